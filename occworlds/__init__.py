@@ -1,0 +1,35 @@
+"""occworlds: 3D occupancy world models for autonomous driving, from interchangeable parts.
+
+>>> import occworlds
+>>> occworlds.list_components("tokenizer")  # doctest: +SKIP
+['vqvae', 'vqvae2']
+"""
+
+__version__ = "0.1.0"
+
+from .config import Config, ConfigError, build, load_config_file
+from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
+from .registry import (
+    DuplicateComponentError,
+    UnknownComponentError,
+    list_components,
+    plugin_failures,
+    register,
+)
+
+__all__ = [
+    "OCC3D_CLASS_NAMES",
+    "OCC3D_NUSCENES",
+    "OCC3D_PALETTE",
+    "Config",
+    "ConfigError",
+    "DuplicateComponentError",
+    "OccupancySpec",
+    "UnknownComponentError",
+    "__version__",
+    "build",
+    "list_components",
+    "load_config_file",
+    "plugin_failures",
+    "register",
+]

@@ -1,0 +1,153 @@
+"""The data contract: what occupancy, ego motion and tokens look like everywhere in occworlds.
+
+Axis glossary (used in shape comments across the package)::
+
+    B batch   T time (frames at 2 Hz)   X, Y, Z voxel grid   K classes
+    C channels   h, w token grid of one scale   V codebook size   D code dimension   M driving modes
+
+- **Occupancy** is an integer tensor ``(B, T, X, Y, Z)`` of class ids. Occ3D-nuScenes: 200 x 200 x 16
+  voxels of 0.4 m over x, y in [-40, 40] m and z in [-1, 5.4] m, 18 classes where 17 is *free*.
+  Grid size, class count and the free id are configurable (:class:`OccupancySpec`).
+- **Ego motion** per frame is ``rel_poses (B, T, 2)`` in metres: frame t+1's ego position expressed in
+  frame t's lidar frame (x right, y forward), exactly OccWorld's ``gt_ego_fut_trajs[0]``. Trajectories
+  are cumulative sums of these offsets.
+- **Commands** are one-hot ``(B, T, 3)`` in VAD's order ``[turn right, turn left, go straight]``
+  (``pose_mode`` / ``gt_ego_fut_cmd``): right if the 3 s endpoint has x >= 2 m, left if x <= -2 m.
+- **Tokens** are one ``LongTensor (B, T, h_k, w_k)`` per scale, coarse scale first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = [
+    "COMMAND_NAMES",
+    "FRAME_RATE_HZ",
+    "OCC3D_CLASS_NAMES",
+    "OCC3D_NUSCENES",
+    "OCC3D_PALETTE",
+    "OccupancySpec",
+    "check_ego",
+    "check_occupancy",
+]
+
+FRAME_RATE_HZ = 2.0
+
+# Occ3D-nuScenes label ids (OccWorld config/label_mapping/nuscenes-occ.yaml); 17 is free space.
+OCC3D_CLASS_NAMES: tuple[str, ...] = (
+    "others",
+    "barrier",
+    "bicycle",
+    "bus",
+    "car",
+    "construction_vehicle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "trailer",
+    "truck",
+    "driveable_surface",
+    "other_flat",
+    "sidewalk",
+    "terrain",
+    "manmade",
+    "vegetation",
+    "free",
+)
+
+# RGB colours of the nuScenes-occupancy palette used by OccWorld's and SurroundOcc's renderers.
+OCC3D_PALETTE: tuple[tuple[int, int, int], ...] = (
+    (0, 0, 0),
+    (255, 120, 50),
+    (255, 192, 203),
+    (255, 255, 0),
+    (0, 150, 245),
+    (0, 255, 255),
+    (200, 180, 0),
+    (255, 0, 0),
+    (255, 240, 150),
+    (135, 60, 0),
+    (160, 32, 240),
+    (255, 0, 255),
+    (139, 137, 137),
+    (75, 0, 75),
+    (150, 240, 80),
+    (230, 230, 250),
+    (0, 175, 0),
+    (255, 255, 255),
+)
+
+COMMAND_NAMES: tuple[str, ...] = ("turn_right", "turn_left", "go_straight")
+
+
+@dataclass(frozen=True)
+class OccupancySpec:
+    """A voxel grid: its size, extent and label set."""
+
+    grid_size: tuple[int, int, int] = (200, 200, 16)
+    num_classes: int = 18
+    free_class: int = 17
+    voxel_size: float = 0.4
+    point_cloud_range: tuple[float, float, float, float, float, float] = (-40.0, -40.0, -1.0, 40.0, 40.0, 5.4)
+
+
+OCC3D_NUSCENES = OccupancySpec()
+
+
+def check_occupancy(
+    occ: torch.Tensor,
+    *,
+    num_classes: int,
+    grid_size: tuple[int, int, int] | None = None,
+    name: str = "occ",
+) -> None:
+    """Raise a ``ValueError`` unless `occ` is an integer ``(B, T, X, Y, Z)`` tensor of ids < num_classes."""
+    if not isinstance(occ, torch.Tensor):
+        raise ValueError(f"{name} must be a torch.Tensor of class ids, got {type(occ).__name__}.")
+    if occ.dtype.is_floating_point or occ.dtype.is_complex or occ.dtype == torch.bool:
+        raise ValueError(
+            f"{name} must hold integer class ids (uint8 or int64), got dtype {occ.dtype}. "
+            "Pass labels, not logits or one-hot: e.g. logits.argmax(-1)."
+        )
+    if occ.dim() != 5:
+        raise ValueError(
+            f"{name} must have shape (B, T, X, Y, Z), got {tuple(occ.shape)} ({occ.dim()} dims). "
+            "Add the missing axes, e.g. occ[None, None] for one frame."
+        )
+    if grid_size is not None and tuple(occ.shape[2:]) != tuple(grid_size):
+        raise ValueError(f"{name} has grid {tuple(occ.shape[2:])}, but this model expects {tuple(grid_size)}.")
+    if occ.numel():
+        low, high = int(occ.min()), int(occ.max())
+        if low < 0 or high >= num_classes:
+            raise ValueError(
+                f"{name} holds class ids in [{low}, {high}], outside [0, {num_classes - 1}] "
+                f"for {num_classes} classes. Remap the labels, or set num_classes."
+            )
+
+
+def check_ego(rel_poses: torch.Tensor, commands: torch.Tensor, *, frames: int | None = None) -> None:
+    """Raise a ``ValueError`` unless `rel_poses` is finite ``(B, T, 2)`` and `commands` one-hot ``(B, T, 3)``."""
+    if rel_poses.dim() != 3 or rel_poses.shape[-1] != 2:
+        raise ValueError(f"rel_poses must have shape (B, T, 2) in metres, got {tuple(rel_poses.shape)}.")
+    if not rel_poses.dtype.is_floating_point:
+        raise ValueError(f"rel_poses must be floating point metres, got dtype {rel_poses.dtype}.")
+    if not torch.isfinite(rel_poses).all():
+        bad = (~torch.isfinite(rel_poses)).nonzero()[0].tolist()
+        raise ValueError(
+            f"rel_poses holds NaN or inf (first at batch {bad[0]}, frame {bad[1]}). Fix or drop that frame."
+        )
+    if commands.dim() != 3 or commands.shape[-1] != len(COMMAND_NAMES):
+        raise ValueError(
+            f"commands must be one-hot with shape (B, T, 3) [turn right, turn left, go straight], "
+            f"got {tuple(commands.shape)}."
+        )
+    if commands.shape[:2] != rel_poses.shape[:2]:
+        raise ValueError(f"rel_poses {tuple(rel_poses.shape)} and commands {tuple(commands.shape)} disagree on (B, T).")
+    if not ((commands == 0) | (commands == 1)).all() or not (commands.sum(-1) == 1).all():
+        raise ValueError("commands must be exactly one-hot per frame (one 1 and two 0s).")
+    if frames is not None and rel_poses.shape[1] != frames:
+        raise ValueError(
+            f"rel_poses and commands have T = {rel_poses.shape[1]} frames, expected {frames} (the occupancy's T)."
+        )

@@ -1,0 +1,199 @@
+"""Registries of interchangeable components, one per kind, and plugin discovery.
+
+Kinds: ``tokenizer``, ``mixer``, ``forecaster`` (classes) and ``model`` (named presets: functions
+that return a model config). Register with the decorator::
+
+    import occworlds
+
+    @occworlds.register("tokenizer", "mypkg.fancy_vq")
+    class FancyVQ(occworlds.Tokenizer):
+        ...
+
+Third-party packages announce themselves through one entry-point group, ``occworlds.plugins``,
+pointing at a module or at a callable that registers their components::
+
+    [project.entry-points."occworlds.plugins"]
+    mypkg = "mypkg.occworlds_plugin:register"
+
+Plugins load lazily, on the first lookup or listing, never at ``import occworlds``. A plugin that fails
+to import is reported (a warning, and in every unknown-name error) and never breaks the core. Set
+``OCCWORLDS_DISABLE_PLUGIN_AUTOLOAD=1`` to skip discovery altogether.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import logging
+import os
+import re
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from ._utils import did_you_mean
+
+__all__ = [
+    "KINDS",
+    "ComponentEntry",
+    "DuplicateComponentError",
+    "PluginFailure",
+    "UnknownComponentError",
+    "component_entry",
+    "list_components",
+    "load_plugins",
+    "lookup",
+    "plugin_failures",
+    "register",
+]
+
+logger = logging.getLogger(__name__)
+
+KINDS = ("tokenizer", "mixer", "forecaster", "model")
+PLUGIN_GROUP = "occworlds.plugins"
+DISABLE_AUTOLOAD_ENV = "OCCWORLDS_DISABLE_PLUGIN_AUTOLOAD"
+_NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_\-]*(\.[a-z0-9][a-z0-9_\-]*)?$")
+
+T = TypeVar("T")
+
+
+class UnknownComponentError(KeyError):
+    """A name that no registry of that kind holds."""
+
+    def __str__(self) -> str:  # KeyError would quote the whole message
+        return str(self.args[0])
+
+
+class DuplicateComponentError(ValueError):
+    """A second registration under a name that is taken, without ``override=True``."""
+
+
+@dataclass(frozen=True)
+class ComponentEntry:
+    """One registered component: what it is and who registered it."""
+
+    kind: str
+    name: str
+    obj: Any
+    module: str
+    plugin: str | None  # the entry point that registered it, None for the core
+
+
+@dataclass(frozen=True)
+class PluginFailure:
+    """A plugin whose entry point raised while loading."""
+
+    name: str
+    distribution: str
+    error: str
+
+    def __str__(self) -> str:
+        return f"plugin {self.name!r} (distribution {self.distribution!r}) failed to load: {self.error}"
+
+
+_entries: dict[str, dict[str, ComponentEntry]] = {kind: {} for kind in KINDS}
+_failures: dict[str, PluginFailure] = {}
+_plugins_loaded = False
+_loading_plugin: str | None = None
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"Unknown component kind {kind!r}.{did_you_mean(kind, KINDS)} Kinds: {', '.join(KINDS)}.")
+
+
+def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T]:
+    """Decorator that registers a class (or, for ``model``, a preset function) under `name`.
+
+    Names are lower case; a plugin's are namespaced by its package (``fsq.fsq``). Registering a
+    taken name raises unless ``override=True``.
+    """
+    _check_kind(kind)
+    if not _NAME_RE.match(name):
+        raise ValueError(
+            f"Invalid {kind} name {name!r}: use lower-case letters, digits, '-' and '_', "
+            "with at most one dot for a plugin namespace (e.g. 'fsq.fsq')."
+        )
+
+    def decorator(obj: T) -> T:
+        old = _entries[kind].get(name)
+        if old is not None and not override:
+            raise DuplicateComponentError(
+                f"{kind} {name!r} is already registered by {old.module}.{getattr(old.obj, '__qualname__', old.obj)}; "
+                f"{getattr(obj, '__module__', '?')} tried to register it again. "
+                "Pick another name, or pass override=True to replace it on purpose."
+            )
+        _entries[kind][name] = ComponentEntry(
+            kind=kind, name=name, obj=obj, module=getattr(obj, "__module__", "?"), plugin=_loading_plugin
+        )
+        if isinstance(obj, type):
+            obj.registered_name = name  # type: ignore[attr-defined]
+        return obj
+
+    return decorator
+
+
+def load_plugins() -> dict[str, PluginFailure]:
+    """Load every ``occworlds.plugins`` entry point once; return the failures by plugin name."""
+    global _plugins_loaded, _loading_plugin
+    if _plugins_loaded:
+        return dict(_failures)
+    _plugins_loaded = True
+    if os.environ.get(DISABLE_AUTOLOAD_ENV, "") not in ("", "0"):
+        logger.info("plugin autoload disabled by %s", DISABLE_AUTOLOAD_ENV)
+        return {}
+    # Imported here so that tests can monkeypatch importlib.metadata.entry_points.
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=PLUGIN_GROUP):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        _loading_plugin = ep.name
+        try:
+            loaded = ep.load()
+            if callable(loaded):
+                loaded()
+        except Exception as error:  # a broken plugin must never break the core
+            failure = PluginFailure(ep.name, dist, f"{type(error).__name__}: {error}")
+            _failures[ep.name] = failure
+            warnings.warn(
+                f"{failure}. Its components are unavailable; the rest of occworlds works. "
+                f"Set {DISABLE_AUTOLOAD_ENV}=1 to skip plugins.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        finally:
+            _loading_plugin = None
+    return dict(_failures)
+
+
+def plugin_failures() -> dict[str, PluginFailure]:
+    """Plugins that failed to load, by entry-point name (loading them first if needed)."""
+    return load_plugins()
+
+
+def component_entry(kind: str, name: str) -> ComponentEntry:
+    """The registry entry for `name`, or an :class:`UnknownComponentError` with suggestions."""
+    _check_kind(kind)
+    load_plugins()
+    try:
+        return _entries[kind][name]
+    except KeyError:
+        available = sorted(_entries[kind])
+        message = (
+            f"Unknown {kind} {name!r}.{did_you_mean(name, available)} Available: {', '.join(available) or 'none'}."
+        )
+        if _failures:
+            message += " Plugins that failed to load: " + "; ".join(str(f) for f in _failures.values()) + "."
+        raise UnknownComponentError(message) from None
+
+
+def lookup(kind: str, name: str) -> Any:
+    """The class (or preset function) registered as `name`."""
+    return component_entry(kind, name).obj
+
+
+def list_components(kind: str, pattern: str = "*") -> list[str]:
+    """Sorted names of the registered components of `kind` that match the shell-style `pattern`."""
+    _check_kind(kind)
+    load_plugins()
+    return sorted(name for name in _entries[kind] if fnmatch.fnmatchcase(name, pattern))
