@@ -7,6 +7,7 @@
 
 __version__ = "0.1.0"
 
+from . import tokenizers  # registers the built-in components
 from .config import Config, ConfigError, build, load_config_file
 from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
 from .registry import (
@@ -32,4 +33,5 @@ __all__ = [
     "load_config_file",
     "plugin_failures",
     "register",
+    "tokenizers",
 ]

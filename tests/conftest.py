@@ -36,3 +36,27 @@ def shared_path(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"{path} is absent: the shared fixtures live outside the repository (see tests/README.md)")
     return path
+
+
+def toy_scene(grid: tuple[int, int, int] = (32, 32, 4), frames: int = 1, seed: int = 0) -> torch.Tensor:
+    """A small structured scene (T, X, Y, Z) of Occ3D class ids: road, sidewalk, terrain, buildings,
+    vegetation, cars and pedestrians, with the cars moving one voxel per frame along x."""
+    g = torch.Generator().manual_seed(seed)
+    X, Y, Z = grid
+    out = torch.full((frames, X, Y, Z), 17, dtype=torch.long)
+    out[:, :, :, 0] = 14  # terrain
+    road = slice(Y // 2 - Y // 8, Y // 2 + Y // 8)
+    out[:, :, road, 0] = 11  # driveable surface
+    out[:, :, Y // 2 + Y // 8 : Y // 2 + Y // 4, 0] = 13  # sidewalk
+    bx = int(torch.randint(0, X // 2, (1,), generator=g))
+    out[:, bx : bx + X // 4, Y - Y // 5 :, : Z - 1] = 15  # a building
+    out[:, X - X // 5 :, : Y // 5, 1:] = 16  # vegetation
+    out[:, :: max(X // 4, 1), Y // 2 + Y // 8, 1] = 1  # barriers along the kerb
+    for f in range(frames):
+        for k in range(2):
+            cx = (int(torch.randint(0, X - 4, (1,), generator=g)) + f) % (X - 4)
+            cy = Y // 2 - Y // 8 + 1 + k * (Y // 8)
+            out[f, cx : cx + 4, cy : cy + 2, 1:3] = 4  # a car
+        px = int(torch.randint(0, X, (1,), generator=g))
+        out[f, px, Y // 2 + Y // 6, 1:3] = 7  # a pedestrian
+    return out

@@ -1,0 +1,19 @@
+"""Scene tokenizers: occupancy voxels <-> discrete tokens, one grid per scale (coarse first)."""
+
+from .base import QuantizedScale, Tokenizer, TokenizerConfig, TokenizerOutput, TokenScale
+from .quantizer import QuantizerConfig, QuantizerOutput, VectorQuantizer
+from .vqvae import VQVAE
+from .vqvae2 import VQVAE2
+
+__all__ = [
+    "VQVAE",
+    "VQVAE2",
+    "QuantizedScale",
+    "QuantizerConfig",
+    "QuantizerOutput",
+    "TokenScale",
+    "Tokenizer",
+    "TokenizerConfig",
+    "TokenizerOutput",
+    "VectorQuantizer",
+]

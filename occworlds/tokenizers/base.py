@@ -1,0 +1,177 @@
+"""The tokenizer protocol that every scene tokenizer, plugins included, implements.
+
+A tokenizer turns occupancy ``(B, T, X, Y, Z)`` into one token grid per scale and back::
+
+    tokens = tokenizer.encode(occ)          # [LongTensor (B, T, h_k, w_k)], coarse scale first
+    logits = tokenizer.decode(tokens)       # (B, T, X, Y, Z, K)
+    codes = tokenizer.embed(tokens)         # [(B, T, D_k, h_k, w_k)]: what a forecaster consumes
+    out = tokenizer(occ)                    # TokenizerOutput: logits, tokens, loss, losses, stats
+
+Implement :meth:`Tokenizer.quantize`, :meth:`Tokenizer.decode_codes`, :meth:`Tokenizer.codebooks` and
+the :attr:`Tokenizer.scales` property; everything else is provided. Frames are tokenized independently.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import torch
+from einops import rearrange
+
+from ..component import Component
+from ..config import Config, ConfigError
+from ..contract import check_occupancy
+from .losses import lovasz_softmax, voxel_cross_entropy
+from .quantizer import QuantizerConfig, squared_distances
+
+__all__ = ["QuantizedScale", "TokenScale", "Tokenizer", "TokenizerConfig", "TokenizerOutput"]
+
+
+@dataclass(kw_only=True)
+class TokenScale(Config):
+    """One scale of tokens: its grid, codebook size V and code dimension D."""
+
+    grid: tuple[int, int]
+    codebook_size: int
+    code_dim: int
+
+
+class QuantizedScale(NamedTuple):
+    """Everything quantization produced at one scale."""
+
+    indices: torch.Tensor  # (B, T, h, w) int64
+    codes: torch.Tensor  # (B, T, D, h, w) code vectors, straight-through in training
+    features: torch.Tensor  # (B, T, D, h, w) the continuous vectors that were quantized
+    loss: torch.Tensor  # () VQ loss
+    stats: dict[str, torch.Tensor]  # perplexity, usage, ...
+
+
+class TokenizerOutput(NamedTuple):
+    logits: torch.Tensor  # (B, T, X, Y, Z, K) reconstruction logits
+    tokens: list[torch.Tensor]  # [(B, T, h_k, w_k)], coarse first
+    loss: torch.Tensor  # () weighted stage-1 loss
+    losses: dict[str, torch.Tensor]  # unweighted terms: recon (cross-entropy), lovasz, vq
+    stats: dict[str, torch.Tensor]  # codebook statistics per scale: "perplexity/0", "usage/0", ...
+
+
+@dataclass(kw_only=True)
+class TokenizerConfig(Config):
+    """Fields every tokenizer has: the label space and grid, and the stage-1 loss (OccWorld's weights)."""
+
+    num_classes: int = 18
+    free_class: int = 17
+    grid_size: tuple[int, int, int] = (200, 200, 16)
+    recon_weight: float = 10.0  # cross-entropy over all classes, free included
+    lovasz_weight: float = 1.0
+    vq_weight: float = 1.0
+    class_weights: tuple[float, ...] | None = None  # per-class cross-entropy weights; None = uniform
+    quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.free_class < self.num_classes:
+            raise ConfigError(f"free_class {self.free_class} must be a class id below num_classes {self.num_classes}.")
+        if self.class_weights is not None and len(self.class_weights) != self.num_classes:
+            raise ConfigError(
+                f"class_weights has {len(self.class_weights)} entries; expected num_classes = {self.num_classes}."
+            )
+
+    def token_scales(self) -> tuple[TokenScale, ...]:
+        """The token scales this config produces, coarse first, computed without building the model."""
+        raise NotImplementedError(f"{type(self).__qualname__} must define token_scales().")
+
+
+class Tokenizer(Component, abc.ABC):
+    """Base class of scene tokenizers. See the module docstring for the protocol."""
+
+    Config = TokenizerConfig
+    cfg: TokenizerConfig
+
+    @property
+    def scales(self) -> tuple[TokenScale, ...]:
+        """Token scales, coarse first."""
+        return self.cfg.token_scales()
+
+    @property
+    def num_classes(self) -> int:
+        return self.cfg.num_classes
+
+    @property
+    def grid_size(self) -> tuple[int, int, int]:
+        return self.cfg.grid_size
+
+    # ---- to implement ----------------------------------------------------------------------
+    @abc.abstractmethod
+    def quantize(self, occ: torch.Tensor) -> list[QuantizedScale]:
+        """(B, T, X, Y, Z) ids -> one :class:`QuantizedScale` per scale, coarse first."""
+
+    @abc.abstractmethod
+    def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
+        """[(B, T, D_k, h_k, w_k)] code vectors, coarse first -> (B, T, X, Y, Z, K) logits."""
+
+    @abc.abstractmethod
+    def codebooks(self) -> list[torch.Tensor]:
+        """[(V_k, D_k)] code vectors of every scale, coarse first."""
+
+    # ---- provided --------------------------------------------------------------------------
+    def check_input(self, occ: torch.Tensor) -> None:
+        check_occupancy(occ, num_classes=self.num_classes, grid_size=self.grid_size)
+
+    def encode(self, occ: torch.Tensor) -> list[torch.Tensor]:
+        """(B, T, X, Y, Z) ids -> [LongTensor (B, T, h_k, w_k)], coarse first."""
+        return [scale.indices for scale in self.quantize(occ)]
+
+    def embed(self, tokens: list[torch.Tensor]) -> list[torch.Tensor]:
+        """[(B, T, h_k, w_k)] ids -> [(B, T, D_k, h_k, w_k)] code vectors."""
+        self._check_tokens(tokens)
+        return [
+            rearrange(torch.nn.functional.embedding(ids, book), "b t h w d -> b t d h w")
+            for ids, book in zip(tokens, self.codebooks())
+        ]
+
+    def decode(self, tokens: list[torch.Tensor]) -> torch.Tensor:
+        """[(B, T, h_k, w_k)] ids -> (B, T, X, Y, Z, K) logits."""
+        return self.decode_codes(self.embed(tokens))
+
+    def soft_labels(self, features: list[torch.Tensor], temperature: float) -> list[torch.Tensor]:
+        """Soft token targets ``softmax(-||f - e_j||^2 / temperature)`` (RQ-Transformer, Lee et al. 2022).
+
+        `features`: [(B, T, D_k, h_k, w_k)] continuous vectors -> [(B, T, h_k, w_k, V_k)] distributions.
+        """
+        out = []
+        for feats, book in zip(features, self.codebooks()):
+            flat = rearrange(feats.float(), "b t d h w -> (b t h w) d")
+            probs = torch.softmax(-squared_distances(flat, book.float()) / temperature, dim=-1)
+            out.append(probs.view(*feats.shape[:2], *feats.shape[3:], -1))
+        return out
+
+    def forward(self, occ: torch.Tensor) -> TokenizerOutput:
+        """Reconstruct `occ` through the quantized bottleneck and compute OccWorld's stage-1 loss."""
+        quantized = self.quantize(occ)
+        logits = self.decode_codes([q.codes for q in quantized])
+        weights = None if self.cfg.class_weights is None else logits.new_tensor(self.cfg.class_weights).float()
+        losses = {
+            "recon": voxel_cross_entropy(logits, occ, weights),
+            "lovasz": lovasz_softmax(logits.float().softmax(-1), occ),
+            "vq": torch.stack([q.loss for q in quantized]).sum(),
+        }
+        loss = (
+            self.cfg.recon_weight * losses["recon"]
+            + self.cfg.lovasz_weight * losses["lovasz"]
+            + self.cfg.vq_weight * losses["vq"]
+        )
+        stats = {f"{name}/{k}": value for k, q in enumerate(quantized) for name, value in q.stats.items()}
+        return TokenizerOutput(logits, [q.indices for q in quantized], loss, losses, stats)
+
+    def _check_tokens(self, tokens: list[torch.Tensor]) -> None:
+        scales = self.scales
+        if len(tokens) != len(scales):
+            raise ValueError(f"Expected {len(scales)} token grids (one per scale, coarse first), got {len(tokens)}.")
+        for k, (ids, scale) in enumerate(zip(tokens, scales)):
+            if ids.dim() != 4 or tuple(ids.shape[2:]) != tuple(scale.grid):
+                raise ValueError(
+                    f"Tokens of scale {k} must be (B, T, {scale.grid[0]}, {scale.grid[1]}), got {tuple(ids.shape)}."
+                )
+            if ids.dtype.is_floating_point:
+                raise ValueError(f"Tokens of scale {k} must be integer ids, got {ids.dtype}.")

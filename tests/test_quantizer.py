@@ -1,0 +1,153 @@
+"""The vector quantizer: OccWorld's default behaviour and the EMA / k-means / dead-code options."""
+
+from __future__ import annotations
+
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+import torch.nn.functional as F
+
+from occworlds.tokenizers import QuantizerConfig, VectorQuantizer
+from occworlds.tokenizers.losses import lovasz_softmax
+
+
+def clusters(n_per: int = 64, centers: int = 4, dim: int = 3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, D, 1) vectors around a few well separated centres, and the centres."""
+    g = torch.Generator().manual_seed(seed)
+    means = torch.eye(centers, dim) * 10
+    points = means.repeat_interleave(n_per, 0) + 0.1 * torch.randn(centers * n_per, dim, generator=g)
+    return points[:, :, None], means
+
+
+def test_default_is_occworld_with_exact_state_dict():
+    vq = VectorQuantizer(512, 128)
+    assert list(vq.state_dict()) == ["embedding.weight"]
+    assert vq.codebook.abs().max() <= 1 / 512
+
+
+def test_nearest_code_loss_and_straight_through():
+    vq = VectorQuantizer(4, 2)
+    with torch.no_grad():
+        vq.embedding.weight.copy_(torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
+    z = torch.tensor([[0.9, 0.1], [0.2, 0.8]]).t()[None, :, :, None].requires_grad_()  # (1, 2, 2, 1)
+    out = vq(z)
+    assert out.indices.tolist() == [[[1], [2]]]
+    z_q = torch.tensor([[1.0, 0.0], [0.0, 1.0]]).t()[None, :, :, None]
+    mse = F.mse_loss(z_q, z.detach())
+    torch.testing.assert_close(out.loss, 2 * mse)  # legacy with beta = 1: both terms weigh 1
+    torch.testing.assert_close(out.quantized, z_q)
+    out.quantized.sum().backward()
+    torch.testing.assert_close(z.grad, torch.ones_like(z))  # straight-through: identity gradient
+
+
+def test_legacy_flag_moves_beta():
+    z = torch.randn(2, 2, 3, 1)
+    vq = VectorQuantizer(8, 2, QuantizerConfig(beta=0.25, legacy=False))
+    legacy = VectorQuantizer(8, 2, QuantizerConfig(beta=0.25))
+    legacy.load_state_dict(vq.state_dict())
+    # the two terms have equal values in the forward pass; only their gradients differ
+    torch.testing.assert_close(vq(z).loss, legacy(z).loss)
+    vq(z.requires_grad_()).loss.backward()
+    commit_grad = z.grad.clone()
+    z.grad = None
+    legacy(z).loss.backward()
+    torch.testing.assert_close(commit_grad * 4, z.grad)  # non-legacy: beta on the commitment term
+
+
+def test_quantizes_in_fp32_under_autocast():
+    torch.manual_seed(0)
+    vq = VectorQuantizer(16, 8)
+    z = torch.randn(2, 8, 4, 4)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = vq(z.bfloat16())
+    assert out.quantized.dtype == torch.bfloat16
+    assert out.loss.dtype == torch.float32
+    assert torch.equal(out.indices, vq(z.bfloat16().float()).indices)
+
+
+def test_ema_moves_codes_to_cluster_means():
+    torch.manual_seed(0)
+    points, means = clusters()
+    vq = VectorQuantizer(4, 3, QuantizerConfig(ema=True, decay=0.5)).train()
+    with torch.no_grad():  # one code near each cluster, a unit away from its mean
+        vq.embedding.weight.copy_(means + 1.0)
+        vq.embed_avg.copy_(vq.embedding.weight)
+    assert not vq.embedding.weight.requires_grad
+    for _ in range(10):
+        vq(points)
+    dist_to_means = torch.cdist(vq.codebook, means).min(0).values
+    assert dist_to_means.max() < 0.05
+
+
+def test_kmeans_init_finds_the_clusters_once():
+    torch.manual_seed(0)
+    points, means = clusters()
+    vq = VectorQuantizer(4, 3, QuantizerConfig(kmeans_init=True)).train()
+    assert not bool(vq.initialized)
+    vq(points)
+    assert bool(vq.initialized)
+    assert torch.cdist(vq.codebook, means).min(0).values.max() < 0.05
+    assert "initialized" in vq.state_dict()
+
+
+def test_dead_code_restart_revives_unused_codes():
+    torch.manual_seed(0)
+    points, _ = clusters(centers=4)
+    vq = VectorQuantizer(16, 3, QuantizerConfig(dead_code_threshold=1.0)).train()
+    with torch.no_grad():  # all codes far away from the data in one corner: only one can ever win
+        vq.embedding.weight.copy_(torch.full((16, 3), -50.0) + 0.01 * torch.randn(16, 3))
+    before = vq(points).stats["usage"]
+    assert before * 16 == 1  # a single live code
+    after = vq(points).stats["usage"]  # dead codes were restarted from the batch after the first step
+    assert after * 16 >= 4
+    assert "usage" in vq.state_dict()
+
+
+def _ddp_worker(rank: int, world: int, path: str, points: torch.Tensor, out: dict) -> None:
+    dist.init_process_group("gloo", init_method=f"file://{path}", rank=rank, world_size=world)
+    torch.manual_seed(0)
+    vq = VectorQuantizer(4, 3, QuantizerConfig(ema=True, decay=0.5)).train()
+    vq(points.chunk(world)[rank])
+    out[rank] = vq.codebook.clone()
+    dist.destroy_process_group()
+
+
+def test_ema_statistics_are_summed_across_processes(tmp_path):
+    points, _ = clusters()
+    points = points[torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(1))]
+    torch.manual_seed(0)
+    single = VectorQuantizer(4, 3, QuantizerConfig(ema=True, decay=0.5)).train()
+    single(points)
+    manager = mp.Manager()
+    out = manager.dict()
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "rendezvous"), points, out), nprocs=2, join=True)
+    torch.testing.assert_close(out[0], out[1])
+    torch.testing.assert_close(out[0], single.codebook, atol=1e-5, rtol=1e-5)
+
+
+def _reference_lovasz(probs: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """The per-class loop of Berman et al.'s reference implementation (classes='present')."""
+    losses = []
+    for c in range(probs.shape[1]):
+        fg = (labels == c).float()
+        if fg.sum() == 0:
+            continue
+        errors = (fg - probs[:, c]).abs()
+        errors_sorted, perm = torch.sort(errors, 0, descending=True)
+        fg_sorted = fg[perm]
+        gts = fg_sorted.sum()
+        intersection = gts - fg_sorted.cumsum(0)
+        union = gts + (1 - fg_sorted).cumsum(0)
+        jaccard = 1.0 - intersection / union
+        jaccard[1:] = jaccard[1:] - jaccard[:-1]
+        losses.append(torch.dot(errors_sorted, jaccard))
+    return torch.stack(losses).mean()
+
+
+def test_batched_lovasz_equals_the_reference_loop():
+    torch.manual_seed(0)
+    probs = torch.randn(500, 6).softmax(-1)
+    labels = torch.randint(0, 4, (500,))  # classes 4 and 5 absent
+    torch.testing.assert_close(lovasz_softmax(probs, labels), _reference_lovasz(probs, labels))
+    perfect = F.one_hot(labels, 6).float()
+    assert lovasz_softmax(perfect, labels) == 0

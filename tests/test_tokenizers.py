@@ -1,0 +1,198 @@
+"""Scene tokenizers: OccWorld parity, the multi-scale VQ-VAE-2, the protocol and bad input."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import shared_path, toy_scene
+from safetensors.torch import load_file, load_model, save_model
+
+import occworlds
+from occworlds.convert import convert_occworld_vae, strip_prefix
+from occworlds.metrics import OccupancyIoU
+from occworlds.tokenizers import VQVAE, VQVAE2, Tokenizer
+
+TINY = {
+    "vqvae": dict(grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32),
+    "vqvae2": dict(
+        grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32, level_channels=32
+    ),
+}
+
+
+def tiny(name: str, **fields) -> Tokenizer:
+    return occworlds.build("tokenizer", {"type": name, **TINY[name], **fields})
+
+
+def test_vqvae_has_occworlds_parameter_count():
+    assert sum(p.numel() for p in VQVAE().parameters()) == 14_168_272
+
+
+def test_vqvae_matches_official_occworld_outputs():
+    fixture = load_file(shared_path("fixtures", "occworld_vae_parity.safetensors"))
+    model = VQVAE().eval()
+    model.load_state_dict(convert_occworld_vae(strip_prefix(fixture, "weights.")), strict=True)
+    occ = fixture["input.semantics"]
+    with torch.no_grad():
+        tokens = model.encode(occ)
+        out = model(occ)
+        from_tokens = model.decode(tokens)
+    decisive_tokens = fixture["output.token_gap"] > 1e-5
+    assert decisive_tokens.float().mean() > 0.99
+    assert torch.equal(tokens[0][0][decisive_tokens], fixture["output.token_ids"][decisive_tokens])
+    decisive_voxels = fixture["output.class_gap"].float() > 1e-4
+    pred = out.logits.argmax(-1)
+    assert torch.equal(pred[decisive_voxels], fixture["output.pred_classes"][decisive_voxels].long())
+    crop = (slice(None), slice(None), slice(90, 110), slice(90, 110))
+    torch.testing.assert_close(out.logits[crop], fixture["output.logits_crop"], atol=1e-4, rtol=0)
+    torch.testing.assert_close(from_tokens[crop], fixture["output.logits_from_tokens_crop"], atol=1e-4, rtol=0)
+    torch.testing.assert_close(out.losses["vq"], fixture["output.embed_loss"][0], rtol=1e-5, atol=0)
+
+
+def test_vqvae2_full_size_grids_and_shapes():
+    model = VQVAE2().eval()
+    assert [s.grid for s in model.scales] == [(13, 13), (25, 25), (50, 50)]
+    occ = torch.randint(0, 18, (2, 3, 200, 200, 16), dtype=torch.uint8)
+    with torch.no_grad():
+        tokens = model.encode(occ)
+        logits = model.decode(tokens)
+    assert [tuple(t.shape) for t in tokens] == [(2, 3, 13, 13), (2, 3, 25, 25), (2, 3, 50, 50)]
+    assert all(t.dtype == torch.int64 for t in tokens)
+    assert logits.shape == (2, 3, 200, 200, 16, 18)
+
+
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+def test_protocol_shapes_and_outputs(name):
+    torch.manual_seed(0)
+    model = tiny(name)
+    occ = toy_scene((32, 32, 4), frames=3)[None].repeat(2, 1, 1, 1, 1)
+    out = model(occ)
+    assert out.logits.shape == (2, 3, 32, 32, 4, 18)
+    assert [tuple(t.shape[2:]) for t in out.tokens] == [s.grid for s in model.scales]
+    assert set(out.losses) == {"recon", "lovasz", "vq"}
+    assert torch.isfinite(out.loss)
+    assert all(k.split("/")[0] in {"perplexity", "usage"} for k in out.stats)
+    codes = model.embed(out.tokens)
+    assert [tuple(c.shape) for c in codes] == [(2, 3, s.code_dim, *s.grid) for s in model.scales]
+    assert model.decode(out.tokens).shape == out.logits.shape
+    model.eval()
+    assert all(torch.equal(a, b) for a, b in zip(model.encode(occ), model.encode(occ)))
+
+
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+def test_gradients_reach_every_parameter(name):
+    torch.manual_seed(0)
+    model = tiny(name)
+    model(toy_scene((32, 32, 4), frames=2)[None]).loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing, f"no gradient reached {missing}"
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+def test_seeded_init_is_deterministic_and_save_load_roundtrips(name, tmp_path):
+    torch.manual_seed(3)
+    a = tiny(name).eval()
+    torch.manual_seed(3)
+    b = tiny(name).eval()
+    occ = toy_scene((32, 32, 4), frames=2)[None]
+    with torch.no_grad():
+        assert torch.equal(a.decode(a.encode(occ)), b.decode(b.encode(occ)))
+    save_model(a, str(tmp_path / "tok.safetensors"))
+    c = occworlds.build("tokenizer", a.config).eval()
+    missing, unexpected = load_model(c, str(tmp_path / "tok.safetensors"), strict=True)
+    assert not missing and not unexpected
+    with torch.no_grad():
+        assert torch.equal(a.decode(a.encode(occ)), c.decode(c.encode(occ)))
+
+
+def test_tokenizers_registered():
+    assert {"vqvae", "vqvae2"} <= set(occworlds.list_components("tokenizer"))
+
+
+def test_vqvae2_levels_and_per_level_codebooks():
+    model = tiny("vqvae2", num_levels=2, codebook_size=[8, 16], code_dim=[4, 8])
+    assert [(s.grid, s.codebook_size, s.code_dim) for s in model.scales] == [((4, 4), 8, 4), ((8, 8), 16, 8)]
+    assert [tuple(b.shape) for b in model.codebooks()] == [(8, 4), (16, 8)]
+    with pytest.raises(occworlds.ConfigError, match="one per level"):
+        tiny("vqvae2", num_levels=3, codebook_size=[8, 16])
+
+
+def test_odd_grid_sizes_round_up():
+    model = occworlds.build(
+        "tokenizer", {**TINY["vqvae2"], "type": "vqvae2", "grid_size": (20, 12, 4), "num_levels": 3}
+    ).eval()
+    assert [s.grid for s in model.scales] == [(2, 1), (3, 2), (5, 3)]
+    occ = torch.randint(0, 18, (1, 1, 20, 12, 4))
+    with torch.no_grad():
+        assert model.decode(model.encode(occ)).shape == (1, 1, 20, 12, 4, 18)
+
+
+@pytest.mark.parametrize(
+    ("occ", "message"),
+    [
+        (torch.zeros(1, 1, 32, 32, 4), "integer class ids"),
+        (torch.zeros(1, 32, 32, 4, dtype=torch.long), r"shape \(B, T, X, Y, Z\)"),
+        (torch.full((1, 1, 32, 32, 4), 18), r"outside \[0, 17\]"),
+        (torch.zeros(1, 1, 32, 8, 4, dtype=torch.long), r"grid \(32, 8, 4\), but this model expects \(32, 32, 4\)"),
+    ],
+)
+def test_bad_input(occ, message):
+    with pytest.raises(ValueError, match=message):
+        tiny("vqvae").encode(occ)
+
+
+def test_grid_not_divisible_by_stride():
+    with pytest.raises(ValueError, match=r"divisible by the encoder stride 4"):
+        VQVAE(grid_size=(18, 16, 4))
+
+
+def test_bad_tokens():
+    model = tiny("vqvae2")
+    tokens = model.encode(toy_scene((32, 32, 4))[None])
+    with pytest.raises(ValueError, match="Expected 3 token grids"):
+        model.decode(tokens[:2])
+    with pytest.raises(ValueError, match=r"Tokens of scale 0 must be \(B, T, 2, 2\)"):
+        model.decode([tokens[1], tokens[1], tokens[2]])
+
+
+def test_soft_labels_are_distributions_peaked_at_the_nearest_code():
+    torch.manual_seed(0)
+    model = tiny("vqvae2").eval()
+    quantized = model.quantize(toy_scene((32, 32, 4), frames=2)[None])
+    soft = model.soft_labels([q.features for q in quantized], temperature=1e-4)
+    for probs, q in zip(soft, quantized):
+        torch.testing.assert_close(probs.sum(-1), torch.ones_like(probs[..., 0]))
+        assert torch.equal(probs.argmax(-1), q.indices)
+
+
+@pytest.mark.slow
+def test_tiny_vqvae2_overfits_a_few_frames():
+    torch.manual_seed(0)
+    occ = toy_scene((32, 32, 4), frames=2)[None]
+    model = VQVAE2(
+        grid_size=(32, 32, 4),
+        codebook_size=64,
+        base_channels=16,
+        z_channels=32,
+        code_dim=32,
+        level_channels=32,
+        channel_mult=(1, 2),
+        attn_levels=(1,),
+        num_levels=2,
+    )
+    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    for _ in range(600):
+        loss = model(occ).loss
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model.eval()
+    with torch.no_grad():
+        pred = model.decode(model.encode(occ)).argmax(-1)
+    metric = OccupancyIoU(num_steps=2)
+    metric.update(pred, occ)
+    scores = metric.compute()
+    present = [c for c in range(17) if (occ == c).any()]
+    assert min(scores.miou) > 90
+    assert sum(scores.per_class[0][c] for c in present) / len(present) > 85
