@@ -7,9 +7,10 @@
 
 __version__ = "0.1.0"
 
-from . import tokenizers  # registers the built-in components
+from . import forecasters, mixers, models, tokenizers  # registers the built-in components
 from .config import Config, ConfigError, build, load_config_file
 from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
+from .models import WorldModel, build_model, get_config, list_models
 from .registry import (
     DuplicateComponentError,
     UnknownComponentError,
@@ -27,10 +28,17 @@ __all__ = [
     "DuplicateComponentError",
     "OccupancySpec",
     "UnknownComponentError",
+    "WorldModel",
     "__version__",
     "build",
+    "build_model",
+    "forecasters",
+    "get_config",
     "list_components",
+    "list_models",
     "load_config_file",
+    "mixers",
+    "models",
     "plugin_failures",
     "register",
     "tokenizers",

@@ -7,9 +7,14 @@ import sys
 from collections.abc import Sequence
 
 from . import __version__
-from .registry import KINDS, list_components, plugin_failures
+from .registry import KINDS, component_entry, list_components, plugin_failures
 
 __all__ = ["main"]
+
+
+def _summary(kind: str, name: str) -> str:
+    doc = (component_entry(kind, name).obj.__doc__ or "").strip()
+    return doc.splitlines()[0] if doc else ""
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -17,8 +22,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for kind in KINDS:
         names = list_components(kind, pattern)
         print(f"{kind}s ({len(names)}):")
+        width = max((len(n) for n in names), default=0)
         for name in names:
-            print(f"  {name}")
+            print(f"  {name:<{width}}  {_summary(kind, name)}".rstrip())
     for failure in plugin_failures().values():
         print(f"warning: {failure}", file=sys.stderr)
     return 0

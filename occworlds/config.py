@@ -17,7 +17,7 @@ import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, TypeVar, Union
+from typing import Any, ClassVar, Literal, TypeVar, Union
 
 from ._utils import deep_merge, did_you_mean
 from .registry import lookup
@@ -33,7 +33,13 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(kw_only=True)
 class Config:
-    """Base class of component configs: keyword-only, validated, JSON-able."""
+    """Base class of component configs: keyword-only, validated, JSON-able.
+
+    ``nested_specs`` names the fields that hold a child component's spec, and its kind; they are
+    resolved (defaults filled in, validated) like any spec.
+    """
+
+    nested_specs: ClassVar[dict[str, str]] = {}
 
     @classmethod
     def from_dict(cls: type[C], data: Mapping[str, Any], *, owner: str = "") -> C:
@@ -47,6 +53,10 @@ class Config:
                 )
         hints = typing.get_type_hints(cls)
         values = {key: _coerce(value, hints[key], f"{owner}.{key}") for key, value in data.items()}
+        for key, kind in cls.nested_specs.items():
+            spec = values.get(key, fields[key].default)
+            if spec is not dataclasses.MISSING:
+                values[key] = resolve_spec(kind, spec)
         missing = [
             name
             for name, f in fields.items()
@@ -181,13 +191,17 @@ def resolve_spec(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> 
             )
     hints = typing.get_type_hints(cls.Config)
     checked = {key: _to_data(_coerce(value, hints[key], f"{owner}.{key}")) for key, value in fields.items()}
-    return {"type": name, **cls.Config.defaults(), **checked}
+    resolved = {**cls.Config.defaults(), **checked}
+    for key, kind in cls.Config.nested_specs.items():
+        if key in resolved:
+            resolved[key] = resolve_spec(kind, resolved[key])
+    return {"type": name, **resolved}
 
 
 def build(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> Any:
     """Build a registered component from a spec; `overrides` are merged over the spec's fields.
 
-    >>> mixer = build("mixer", {"type": "plain", "num_heads": 4}, dim=64)
+    >>> mixer = build("mixer", {"type": "timemixer", "gate_init": 1.0}, dim=64, context_dim=64, num_heads=4)
     """
     if kind == "model":
         from .models import build_model  # models compose the other kinds, so they import this module

@@ -29,6 +29,7 @@ __all__ = [
     "OCC3D_NUSCENES",
     "OCC3D_PALETTE",
     "OccupancySpec",
+    "check_commands",
     "check_ego",
     "check_occupancy",
 ]
@@ -125,6 +126,17 @@ def check_occupancy(
                 f"{name} holds class ids in [{low}, {high}], outside [0, {num_classes - 1}] "
                 f"for {num_classes} classes. Remap the labels, or set num_classes."
             )
+
+
+def check_commands(commands: torch.Tensor) -> None:
+    """Raise a ``ValueError`` unless `commands` is exactly one-hot ``(B, T, 3)``."""
+    if commands.dim() != 3 or commands.shape[-1] != len(COMMAND_NAMES):
+        raise ValueError(
+            f"commands must be one-hot with shape (B, T, 3) [turn right, turn left, go straight], "
+            f"got {tuple(commands.shape)}."
+        )
+    if not ((commands == 0) | (commands == 1)).all() or not (commands.sum(-1) == 1).all():
+        raise ValueError("commands must be exactly one-hot per frame (one 1 and two 0s).")
 
 
 def check_ego(rel_poses: torch.Tensor, commands: torch.Tensor, *, frames: int | None = None) -> None:

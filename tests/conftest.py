@@ -60,3 +60,12 @@ def toy_scene(grid: tuple[int, int, int] = (32, 32, 4), frames: int = 1, seed: i
         px = int(torch.randint(0, X, (1,), generator=g))
         out[f, px, Y // 2 + Y // 6, 1:3] = 7  # a pedestrian
     return out
+
+
+def toy_window(grid: tuple[int, int, int] = (32, 32, 4), frames: int = 6, batch: int = 1, seed: int = 0):
+    """occ (B, T, X, Y, Z), rel_poses (B, T, 2) and one-hot commands (B, T, 3) of toy scenes."""
+    g = torch.Generator().manual_seed(seed)
+    occ = torch.stack([toy_scene(grid, frames, seed + b) for b in range(batch)])
+    rel_poses = torch.randn(batch, frames, 2, generator=g) * 0.5 + torch.tensor([0.0, 3.0])
+    commands = torch.nn.functional.one_hot(torch.randint(0, 3, (batch, frames), generator=g), 3).float()
+    return occ, rel_poses, commands

@@ -26,7 +26,12 @@ from ..contract import check_occupancy
 from .losses import lovasz_softmax, voxel_cross_entropy
 from .quantizer import QuantizerConfig, squared_distances
 
-__all__ = ["QuantizedScale", "TokenScale", "Tokenizer", "TokenizerConfig", "TokenizerOutput"]
+__all__ = ["QuantizedScale", "TokenScale", "Tokenizer", "TokenizerConfig", "TokenizerOutput", "lookup_codes"]
+
+
+def lookup_codes(ids: torch.Tensor, codebook: torch.Tensor) -> torch.Tensor:
+    """Token ids (B, T, h, w) -> code vectors (B, T, D, h, w) from a (V, D) codebook."""
+    return rearrange(torch.nn.functional.embedding(ids, codebook), "b t h w d -> b t d h w")
 
 
 @dataclass(kw_only=True)
@@ -125,10 +130,7 @@ class Tokenizer(Component, abc.ABC):
     def embed(self, tokens: list[torch.Tensor]) -> list[torch.Tensor]:
         """[(B, T, h_k, w_k)] ids -> [(B, T, D_k, h_k, w_k)] code vectors."""
         self._check_tokens(tokens)
-        return [
-            rearrange(torch.nn.functional.embedding(ids, book), "b t h w d -> b t d h w")
-            for ids, book in zip(tokens, self.codebooks())
-        ]
+        return [lookup_codes(ids, book) for ids, book in zip(tokens, self.codebooks())]
 
     def decode(self, tokens: list[torch.Tensor]) -> torch.Tensor:
         """[(B, T, h_k, w_k)] ids -> (B, T, X, Y, Z, K) logits."""

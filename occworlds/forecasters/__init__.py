@@ -1,0 +1,7 @@
+"""Forecasters: from token and ego history, the next frame's tokens per scale and ego motion per mode."""
+
+from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide
+from .cascade import CascadeForecaster
+from .occworld import OccWorldForecaster
+
+__all__ = ["CascadeForecaster", "ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "OccWorldForecaster"]

@@ -1,0 +1,119 @@
+"""Layers of the forecasters, after OccWorld's ``PlanUAutoRegTransformer`` and its pose modules.
+
+Upstream: github.com/wzzheng/OccWorld ``model/transformer/{PlanUtransformer,pose_encoder,pose_decoder}.py``
+(commit 1ee7f77). Every attention layer is post-norm (``x = LN(x + f(x))``); temporal attention goes
+through a pluggable mixer built from a spec.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from torch import nn
+
+from ..config import build
+from ..layers import Attention, FeedForward
+
+__all__ = ["PoseDecoder", "PoseEncoder", "PoseLayer", "TemporalLayer", "UnetBlock", "mlp", "pad_to"]
+
+
+def mlp(in_dim: int, out_dim: int) -> nn.Sequential:
+    """Linear -> ReLU -> Linear -> ReLU, OccWorld's ``pose_en`` / ``pose_mid`` / ``pose_de``."""
+    return nn.Sequential(nn.Linear(in_dim, out_dim), nn.ReLU(), nn.Linear(out_dim, out_dim), nn.ReLU())
+
+
+def pad_to(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Zero-pad (or crop) the last two dims of `x` to `size`, splitting the difference as OccWorld (24 -> 25)."""
+    dh, dw = size[0] - x.shape[-2], size[1] - x.shape[-1]
+    return F.pad(x, (dw // 2, dw - dw // 2, dh // 2, dh - dh // 2))
+
+
+class UnetBlock(nn.Module):
+    """LN -> conv3x3 -> ReLU -> conv3x3, plus a (1x1) shortcut, then ReLU.
+
+    `norm_shape` is OccWorld's: ``(H, W)`` in the encoders (per-channel spatial LayerNorm),
+    ``(C, H, W)`` in the middle and decoder blocks.
+    """
+
+    def __init__(self, norm_shape: tuple[int, ...], in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.ln = nn.LayerNorm(norm_shape)
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, padding=1)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, padding=1)
+        self.shortcut = nn.Conv2d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.conv2(F.relu(self.conv1(self.ln(x))))
+        return F.relu(h + self.shortcut(x))
+
+
+class TemporalLayer(nn.Module):
+    """q = LN(q + mixer(q, context)); q = LN(q + FFN(q)): one of OccWorld's ``temporal_attentions``."""
+
+    def __init__(self, dim: int, mixer: Mapping[str, Any], num_heads: int, context_dim: int | None = None) -> None:
+        super().__init__()
+        self.mixer = build("mixer", mixer, dim=dim, context_dim=context_dim or dim, num_heads=num_heads)
+        self.norm1 = nn.LayerNorm(dim)
+        self.ffn = FeedForward(dim, 4 * dim)
+        self.norm2 = nn.LayerNorm(dim)
+
+    def forward(self, q: torch.Tensor, context: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, T, C) queries over (N, T, C_ctx) context; `extra` is added to the mixer output."""
+        mixed = self.mixer(q, context)
+        if extra is not None:
+            mixed = mixed + extra
+        q = self.norm1(q + mixed)
+        return self.norm2(q + self.ffn(q))
+
+
+class PoseLayer(nn.Module):
+    """One of OccWorld's ``pose_attn`` layers, post-norm:
+
+    1. temporal: pose queries attend to the pose tokens of frames <= t (through the mixer);
+    2. spatial: each frame's pose query attends to that frame's scene queries (all h x w of them);
+    3. feed-forward.
+    """
+
+    def __init__(self, dim: int, mixer: Mapping[str, Any], num_heads: int) -> None:
+        super().__init__()
+        self.mixer = build("mixer", mixer, dim=dim, context_dim=dim, num_heads=num_heads)
+        self.norm1 = nn.LayerNorm(dim)
+        self.spatial_attn = Attention(dim, num_heads)
+        self.norm2 = nn.LayerNorm(dim)
+        self.ffn = FeedForward(dim, 4 * dim)
+        self.norm3 = nn.LayerNorm(dim)
+
+    def forward(self, pose_q: torch.Tensor, pose_tokens: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
+        """pose_q, pose_tokens (B, T, C); scene (B, T, C, h, w) -> (B, T, C)."""
+        B = pose_q.shape[0]
+        pose_q = self.norm1(pose_q + self.mixer(pose_q, pose_tokens))
+        q = rearrange(pose_q, "b t c -> (b t) 1 c")
+        q = self.norm2(q + self.spatial_attn(q, rearrange(scene, "b t c h w -> (b t) (h w) c")))
+        q = self.norm3(q + self.ffn(q))
+        return rearrange(q, "(b t) 1 c -> b t c", b=B)
+
+
+class PoseEncoder(nn.Sequential):
+    """[rel_pose (2), command one-hot (3)] -> pose token: Linear -> ReLU -> Linear (OccWorld ``PoseEncoder``)."""
+
+    def __init__(self, dim: int, num_commands: int = 3) -> None:
+        super().__init__(nn.Linear(2 + num_commands, dim), nn.ReLU(), nn.Linear(dim, dim))
+
+    def forward(self, rel_poses: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        return super().forward(torch.cat([rel_poses, commands], dim=-1).to(self[0].weight.dtype))
+
+
+class PoseDecoder(nn.Sequential):
+    """Pose feature -> (dx, dy) for each driving mode: Linear -> ReLU -> Linear (OccWorld ``PoseDecoder``)."""
+
+    def __init__(self, dim: int, num_modes: int = 3) -> None:
+        super().__init__(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 2 * num_modes))
+        self.num_modes = num_modes
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        """(..., C) -> (..., M, 2)."""
+        return rearrange(super().forward(x), "... (m two) -> ... m two", two=2)

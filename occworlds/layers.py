@@ -1,0 +1,64 @@
+"""Attention and feed-forward layers shared by the temporal mixers and the forecasters."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from torch import nn
+
+__all__ = ["Attention", "FeedForward", "causal_mask"]
+
+
+def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.device | None = None) -> torch.Tensor:
+    """(queries, keys) bool, True where query i (at absolute position offset + i) may see key j <= offset + i."""
+    q = torch.arange(queries, device=device)[:, None] + offset
+    return torch.arange(keys, device=device)[None, :] <= q
+
+
+class Attention(nn.Module):
+    """Multi-head attention of queries ``(N, Tq, dim)`` over a context ``(N, Tk, context_dim)``.
+
+    Computes what ``nn.MultiheadAttention(dim, num_heads, kdim=context_dim, vdim=context_dim)`` does,
+    with separate ``q_proj`` and ``kv_proj`` (so the context may be wider than the queries) and
+    ``F.scaled_dot_product_attention`` as the kernel. ``project_context`` exposes the key/value
+    projection so that callers can cache it during autoregressive rollout.
+    """
+
+    def __init__(self, dim: int, num_heads: int, context_dim: int | None = None) -> None:
+        super().__init__()
+        if dim % num_heads:
+            raise ValueError(f"Attention width {dim} is not divisible by num_heads {num_heads}.")
+        self.num_heads = num_heads
+        self.q_proj = nn.Linear(dim, dim)
+        self.kv_proj = nn.Linear(context_dim or dim, 2 * dim)
+        self.out_proj = nn.Linear(dim, dim)
+
+    def project_context(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, Tk, C_ctx) -> keys and values, each (N, heads, Tk, head_dim)."""
+        k, v = self.kv_proj(context).chunk(2, dim=-1)
+        return (rearrange(x, "n t (h d) -> n h t d", h=self.num_heads) for x in (k, v))  # type: ignore[return-value]
+
+    def attend(
+        self, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Queries (N, Tq, dim) over projected keys/values; `mask` (Tq, Tk) bool, True = may attend."""
+        q = rearrange(self.q_proj(x), "n t (h d) -> n h t d", h=self.num_heads)
+        out = F.scaled_dot_product_attention(q, keys, values, attn_mask=mask)
+        return self.out_proj(rearrange(out, "n h t d -> n t (h d)"))
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        keys, values = self.project_context(context)
+        return self.attend(x, keys, values, mask)
+
+
+class FeedForward(nn.Module):
+    """Linear -> GELU -> Linear, OccWorld's ``FFN`` (``model/transformer/modules.py``)."""
+
+    def __init__(self, dim: int, hidden: int) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden)
+        self.fc2 = nn.Linear(hidden, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(F.gelu(self.fc1(x)))

@@ -1,0 +1,35 @@
+"""Stage-2 losses (OccWorld ``config/train_occworld.py``): code cross-entropy and the planning loss."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+
+__all__ = ["plan_regression_loss", "token_cross_entropy"]
+
+
+def token_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """Mean cross-entropy of code logits ``(B, T, V, h, w)`` against ids ``(B, T, h, w)``, or against soft
+    targets ``(B, T, h, w, V)`` (a distribution over the V codes per token) minus the targets' entropy.
+
+    For soft targets that is KL(targets || prediction): the gradient of the cross-entropy, but a value
+    that reaches 0 when the prediction matches, as the cross-entropy with hard ids does.
+    """
+    flat = rearrange(logits.float(), "b t v h w -> (b t h w) v")
+    if targets.dim() == logits.dim():  # soft targets
+        p = rearrange(targets.float(), "b t h w v -> (b t h w) v")
+        return F.kl_div(flat.log_softmax(-1), p, reduction="sum") / p.shape[0]
+    return F.cross_entropy(flat, targets.reshape(-1))
+
+
+def plan_regression_loss(poses: torch.Tensor, target: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+    """OccWorld's ``PlanRegLossLidar`` (l2, all frames): trajectories are cumulative sums of the per-frame
+    motions, and the distance of every mode's trajectory to the ground truth counts only where that
+    mode is the ground-truth command; the sum is divided by B and T.
+
+    poses ``(B, T, M, 2)`` predicted motion per mode, target ``(B, T, 2)``, commands one-hot ``(B, T, M)``.
+    """
+    B, T = target.shape[:2]
+    error = torch.linalg.vector_norm(poses.float().cumsum(1) - target.float().cumsum(1)[:, :, None], dim=-1)
+    return (error * commands.float()).sum() / (B * T)

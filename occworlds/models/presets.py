@@ -1,0 +1,95 @@
+"""Named model presets: the paper's four ablation rows at full size, and a -tiny variant of each.
+
+A preset is a function returning a model config (data); ``build_model(name, **overrides)`` merges
+overrides into it. The rows of CascadeOcc's ablation table (Cascade x TimeMixer):
+
+| preset | tokenizer | forecaster | mixer |
+|---|---|---|---|
+| ``occworld`` | vqvae | occworld (U-Net) | plain |
+| ``occworld-timemixer`` | vqvae | occworld (U-Net) | timemixer |
+| ``cascadeocc-plain`` | vqvae2 | cascade | plain |
+| ``cascadeocc`` | vqvae2 | cascade | timemixer |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from .._utils import deep_merge
+from ..registry import register
+
+__all__ = ["TINY"]
+
+
+@register("model", "occworld")
+def occworld() -> dict[str, Any]:
+    """OccWorld (Zheng et al., ECCV 2024): VQ-VAE, U-Net transformer with plain temporal attention."""
+    return {"tokenizer": {"type": "vqvae"}, "forecaster": {"type": "occworld", "mixer": {"type": "plain"}}}
+
+
+@register("model", "occworld-timemixer")
+def occworld_timemixer() -> dict[str, Any]:
+    """Ablation: OccWorld's VQ-VAE and U-Net transformer with CascadeOcc's TimeMixer, no cascade."""
+    return {"tokenizer": {"type": "vqvae"}, "forecaster": {"type": "occworld", "mixer": {"type": "timemixer"}}}
+
+
+@register("model", "cascadeocc-plain")
+def cascadeocc_plain() -> dict[str, Any]:
+    """Ablation: CascadeOcc's VQ-VAE-2 and cascade of scale transformers with plain temporal attention."""
+    return {
+        "tokenizer": {"type": "vqvae2"},
+        "forecaster": {"type": "cascade", "mixer": {"type": "plain"}},
+        "soft_labels": True,
+    }
+
+
+@register("model", "cascadeocc")
+def cascadeocc() -> dict[str, Any]:
+    """CascadeOcc (Hwang et al., 2026): VQ-VAE-2, cascade of scale transformers, TimeMixer, soft labels."""
+    return {
+        "tokenizer": {"type": "vqvae2"},
+        "forecaster": {"type": "cascade", "mixer": {"type": "timemixer"}},
+        "soft_labels": True,
+    }
+
+
+# CPU-sized variants: a 64 x 64 x 8 grid (16 x 16 finest tokens), narrower everything.
+TINY: dict[str, Any] = {
+    "tokenizer": {
+        "grid_size": [64, 64, 8],
+        "base_channels": 32,
+        "z_channels": 64,
+        "code_dim": 64,
+        "codebook_size": 256,
+    },
+    "forecaster": {"num_heads": 4},
+}
+_TINY_TOKENIZER = {"vqvae2": {"level_channels": 64}}
+_TINY_FORECASTER = {
+    "occworld": {"channels": [64, 128, 256], "temporal_layers": 2, "pose_layers": 1},
+    "cascade": {"base_width": 64, "pose_dim": 64},
+}
+
+
+def _register_tiny(name: str, full: Callable[[], dict[str, Any]]) -> None:
+    def preset() -> dict[str, Any]:
+        config = full()
+        tokenizer, forecaster = config["tokenizer"]["type"], config["forecaster"]["type"]
+        tiny = deep_merge(
+            TINY,
+            {"tokenizer": _TINY_TOKENIZER.get(tokenizer, {}), "forecaster": _TINY_FORECASTER.get(forecaster, {})},
+        )
+        return deep_merge(config, tiny)
+
+    preset.__doc__ = f"{name} at CPU size: 64 x 64 x 8 grid, narrow layers."
+    register("model", f"{name}-tiny")(preset)
+
+
+for _name, _full in [
+    ("occworld", occworld),
+    ("occworld-timemixer", occworld_timemixer),
+    ("cascadeocc-plain", cascadeocc_plain),
+    ("cascadeocc", cascadeocc),
+]:
+    _register_tiny(_name, _full)

@@ -1,0 +1,248 @@
+"""The world model: a frozen tokenizer, a forecaster, the stage-2 loss and the autoregressive rollout.
+
+Training (teacher forcing, OccWorld ``TransVQVAE.forward_train_with_plan``): encode T+1 frames, feed
+frames 0..T-1 with their ego motion and commands, and predict the tokens and motion of frames 1..T.
+Forecasting (OccWorld ``forward_autoreg_with_pose``): observe a history (OccWorld: 5 frames, the current
+one included), then repeatedly predict the next frame from everything so far, append its tokens and
+its planned motion (the mode of that frame's command, re-encoded with it), and finally decode tokens
+to occupancy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal, NamedTuple
+
+import torch
+from torch import nn
+
+from ..config import Config, ConfigError, build
+from ..contract import check_commands, check_ego, check_occupancy
+from ..forecasters.base import Forecaster
+from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
+from .losses import plan_regression_loss, token_cross_entropy
+
+__all__ = ["Forecast", "WorldModel", "WorldModelConfig", "WorldModelOutput", "sample_tokens"]
+
+
+@dataclass(kw_only=True)
+class WorldModelConfig(Config):
+    tokenizer: str | dict  # tokenizer spec
+    forecaster: str | dict  # forecaster spec (its token scales come from the tokenizer)
+    pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
+    token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
+    soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
+    soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / tau)
+    guidance_source: Literal["ground_truth", "prediction"] = "ground_truth"  # what guides finer scales in training
+
+    nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
+
+    def __post_init__(self) -> None:
+        if self.soft_label_temperature <= 0:
+            raise ConfigError(f"soft_label_temperature must be > 0, got {self.soft_label_temperature}.")
+
+
+class WorldModelOutput(NamedTuple):
+    loss: torch.Tensor  # () weighted stage-2 loss
+    losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first), "pose"
+    logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)] predictions of frames 1..T
+    poses: torch.Tensor  # (B, T, M, 2) predicted motion of frames 1..T per mode
+    targets: list[torch.Tensor]  # [(B, T, h_k, w_k)] token ids of frames 1..T
+
+
+class Forecast(NamedTuple):
+    occupancy: torch.Tensor  # (B, S, X, Y, Z) predicted class ids of the S future frames
+    trajectory: torch.Tensor  # (B, S, 2) planned ego positions: cumulative sum of the chosen modes
+    poses: torch.Tensor  # (B, S, M, 2) predicted motion of every step for every mode
+    commands: torch.Tensor  # (B, S, 3) the command that chose each step's mode
+    tokens: list[torch.Tensor]  # [(B, S, h_k, w_k)] predicted tokens, coarse first
+
+
+def sample_tokens(
+    logits: torch.Tensor, temperature: float = 0.0, top_k: int | None = None, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Code logits (B, V, h, w) -> ids (B, h, w): argmax when temperature is 0, else sampled from
+    softmax(logits / temperature) restricted to the top_k codes."""
+    if temperature <= 0:
+        return logits.argmax(1)
+    B, V, h, w = logits.shape
+    flat = logits.float().permute(0, 2, 3, 1).reshape(-1, V) / temperature
+    if top_k is not None and top_k < V:
+        kth = flat.topk(top_k, dim=-1).values[:, -1:]
+        flat = flat.masked_fill(flat < kth, float("-inf"))
+    ids = torch.multinomial(flat.softmax(-1), 1, generator=generator)
+    return ids.view(B, h, w)
+
+
+class WorldModel(nn.Module):
+    """Tokenizer + forecaster, composed from a model config (see :func:`occworlds.build_model`).
+
+    The tokenizer is frozen, as in OccWorld's stage 2: it stays in eval mode and gets no gradient;
+    train it alone first (``model.tokenizer``), then the forecaster.
+    """
+
+    def __init__(self, config: WorldModelConfig, name: str) -> None:
+        super().__init__()
+        self.cfg, self.name = config, name
+        self.tokenizer: Tokenizer = build("tokenizer", config.tokenizer)
+        scales = self.tokenizer.scales
+        given = config.forecaster.get("scales")
+        if given is not None and tuple(TokenScale.from_dict(s) for s in given) != scales:
+            raise ValueError(
+                f"The forecaster's scales {given} do not match tokenizer {config.tokenizer['type']!r}'s "
+                f"{[s.to_dict() for s in scales]}. Leave 'scales' out of the forecaster config: "
+                "it is set from the tokenizer."
+            )
+        forecaster = {**config.forecaster, "scales": [s.to_dict() for s in scales]}
+        self.forecaster: Forecaster = build("forecaster", forecaster)
+        weights = config.token_loss_weights
+        if weights is not None and len(weights) != len(scales):
+            raise ConfigError(f"token_loss_weights has {len(weights)} entries for {len(scales)} scales.")
+        self.tokenizer.requires_grad_(False)
+        self.tokenizer.eval()
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The full resolved config: ``build_model(model.config)`` rebuilds this architecture."""
+        return {"type": self.name, **self.cfg.to_dict()}
+
+    def train(self, mode: bool = True) -> WorldModel:
+        super().train(mode)
+        self.tokenizer.eval()  # frozen: no quantizer statistics updates, no dropout
+        return self
+
+    # ---- training ---------------------------------------------------------------------------
+    def forward(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor) -> WorldModelOutput:
+        """Teacher-forced stage-2 loss on a window of T+1 frames.
+
+        occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, 2)``, commands ``(B, T+1, 3)``.
+        """
+        self._check_window(occ, rel_poses, commands, minimum=2)
+        with torch.no_grad():
+            quantized = self.tokenizer.quantize(occ)
+        codes = [q.codes.detach() for q in quantized]
+        targets = [q.indices[:, 1:] for q in quantized]
+        books = self.tokenizer.codebooks()
+
+        def guide(k: int, logits: torch.Tensor) -> torch.Tensor:
+            if self.cfg.guidance_source == "ground_truth":
+                return codes[k][:, 1:]
+            return lookup_codes(logits.argmax(2), books[k]).detach()
+
+        out = self.forecaster([c[:, :-1] for c in codes], rel_poses[:, :-1], commands[:, :-1], guide=guide)
+        if self.cfg.soft_labels:
+            with torch.no_grad():
+                features = [q.features[:, 1:] for q in quantized]
+                soft = self.tokenizer.soft_labels(features, self.cfg.soft_label_temperature)
+        losses = {
+            f"tokens/{k}": token_cross_entropy(logits, soft[k] if self.cfg.soft_labels else targets[k])
+            for k, logits in enumerate(out.logits)
+        }
+        pose_terms = [plan_regression_loss(p, rel_poses[:, 1:], commands[:, 1:]) for p in out.scale_poses]
+        losses["pose"] = torch.stack(pose_terms).mean()  # every scale's estimate, equally
+        weights = self.cfg.token_loss_weights or (1.0,) * len(out.logits)
+        loss = sum(w * losses[f"tokens/{k}"] for k, w in enumerate(weights))
+        loss = loss + self.cfg.pose_loss_weight * losses["pose"]
+        return WorldModelOutput(loss, losses, out.logits, out.poses, targets)
+
+    # ---- rollout ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def forecast(
+        self,
+        occ: torch.Tensor,
+        rel_poses: torch.Tensor,
+        commands: torch.Tensor,
+        steps: int = 6,
+        *,
+        temperature: float = 0.0,
+        top_k: int | None = None,
+        generator: torch.Generator | None = None,
+        future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+    ) -> Forecast:
+        """Observe a history and forecast `steps` frames and the ego trajectory.
+
+        occ ``(B, H, X, Y, Z)`` and rel_poses ``(B, H, 2)`` are the H observed frames (OccWorld: 5, the
+        current one last). commands: ``(B, H + steps, 3)`` with ``future_commands="ground_truth"``, the
+        future frames' commands choosing each step's mode as OccWorld does (derived from the ego's own
+        future: a leak, OccWorld issue #30); or ``(B, H, 3)`` with ``"hold"``, the current command kept.
+        Tokens are the argmax unless a temperature (and top_k) is given.
+        """
+        H = occ.shape[1]
+        self._check_history(occ, rel_poses, commands, steps, future_commands)
+        if future_commands == "ground_truth":
+            future = commands[:, H : H + steps]
+        else:
+            future = commands[:, H - 1 : H].expand(-1, steps, -1)
+        tokens = self.tokenizer.encode(occ)
+        books = self.tokenizer.codebooks()
+        codes = [lookup_codes(t, b) for t, b in zip(tokens, books)]
+        poses_in, commands_in = rel_poses, commands[:, :H]
+        step_poses = []
+        for step in range(steps):
+            sampled: dict[int, torch.Tensor] = {}
+
+            def guide(k: int, logits: torch.Tensor, sampled: dict[int, torch.Tensor] = sampled) -> torch.Tensor:
+                # Position t is guided by scale k's codes of frame t+1: known up to the newest frame,
+                # forecast (now) for the next one.
+                sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)
+                return lookup_codes(torch.cat([tokens[k][:, 1:], sampled[k][:, None]], 1), books[k])
+
+            out = self.forecaster(codes, poses_in, commands_in, guide=guide)
+            finest = len(tokens) - 1
+            sampled[finest] = sample_tokens(out.logits[-1][:, -1], temperature, top_k, generator)
+            for k in range(len(tokens)):
+                tokens[k] = torch.cat([tokens[k], sampled[k][:, None]], 1)
+                codes[k] = torch.cat([codes[k], lookup_codes(sampled[k][:, None], books[k])], 1)
+            motion = out.poses[:, -1]  # (B, M, 2): frame H+step's motion per mode
+            chosen = (motion * future[:, step, :, None]).sum(1)  # the mode of that frame's command
+            poses_in = torch.cat([poses_in, chosen[:, None]], 1)
+            commands_in = torch.cat([commands_in, future[:, step : step + 1]], 1)
+            step_poses.append(motion)
+        predicted = [t[:, H:] for t in tokens]
+        occupancy = self.tokenizer.decode(predicted).argmax(-1)
+        poses = torch.stack(step_poses, 1)  # (B, S, M, 2)
+        trajectory = (poses * future[..., None]).sum(2).cumsum(1)
+        return Forecast(occupancy, trajectory, poses, future, predicted)
+
+    # ---- input checks -----------------------------------------------------------------------
+    def _check_window(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, minimum: int) -> None:
+        check_occupancy(occ, num_classes=self.tokenizer.num_classes, grid_size=self.tokenizer.grid_size)
+        if rel_poses.shape[:2] != occ.shape[:2]:
+            raise ValueError(
+                f"occ has (B, T) = {tuple(occ.shape[:2])} but rel_poses has {tuple(rel_poses.shape[:2])}: "
+                "one pose per occupancy frame."
+            )
+        check_ego(rel_poses, commands, frames=occ.shape[1])
+        if occ.shape[1] < minimum:
+            raise ValueError(
+                f"A training window needs at least {minimum} frames (inputs and next-frame targets), "
+                f"got {occ.shape[1]}."
+            )
+        if occ.shape[1] - 1 > self.forecaster.cfg.max_frames:
+            raise ValueError(
+                f"A window of {occ.shape[1]} frames gives {occ.shape[1] - 1} inputs, over the forecaster's "
+                f"max_frames = {self.forecaster.cfg.max_frames}."
+            )
+
+    def _check_history(
+        self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, future_commands: str
+    ) -> None:
+        check_occupancy(occ, num_classes=self.tokenizer.num_classes, grid_size=self.tokenizer.grid_size)
+        B, H = occ.shape[:2]
+        if H < 1 or steps < 1:
+            raise ValueError(f"forecast needs an observed frame and a step at least, got history {H}, steps {steps}.")
+        if rel_poses.shape[:2] != (B, H):
+            raise ValueError(f"rel_poses must be ({B}, {H}, 2) for the history, got {tuple(rel_poses.shape)}.")
+        if future_commands not in ("ground_truth", "hold"):
+            raise ValueError(f"future_commands must be 'ground_truth' or 'hold', got {future_commands!r}.")
+        need = H + steps if future_commands == "ground_truth" else H
+        if commands.dim() != 3 or commands.shape[0] != B or commands.shape[1] < need:
+            hint = " (the history and every future step), or use future_commands='hold'" if need > H else ""
+            raise ValueError(f"commands must be (B, {need}, 3){hint}, got {tuple(commands.shape)}.")
+        check_ego(rel_poses, commands[:, :H])
+        check_commands(commands[:, :need])
+        if H + steps - 1 > self.forecaster.cfg.max_frames:
+            raise ValueError(
+                f"A history of {H} plus {steps} steps needs {H + steps - 1} input frames, over the forecaster's "
+                f"max_frames = {self.forecaster.cfg.max_frames}."
+            )

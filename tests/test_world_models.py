@@ -1,0 +1,260 @@
+"""World models: the four presets, OccWorld's state dict and numerics, causality, training, bad input."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import shared_path, toy_window
+from occworld_reference import ReferenceWorldModel
+from safetensors.torch import load_model, save_model
+
+import occworlds
+from occworlds.convert import OCCWORLD_RULES, convert_occworld, rename_keys, split_in_proj
+from occworlds.forecasters import OccWorldForecaster
+from occworlds.models import plan_regression_loss, sample_tokens
+from occworlds.tokenizers import TokenScale
+
+PRESETS = ["occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc"]
+SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}  # the -tiny presets on an even smaller grid
+
+
+def small(name: str, **overrides):
+    return occworlds.build_model(f"{name}-tiny", **occworlds._utils.deep_merge(SMALL, overrides))
+
+
+# ---- OccWorld faithfulness ---------------------------------------------------------------------
+def official_state_dict() -> dict[str, torch.Tensor]:
+    state = {}
+    for line in shared_path("reference", "state_dict_keys_wm.txt").read_text().splitlines():
+        key, shape, _ = line.split("\t")
+        state[key] = torch.randn(*[int(s) for s in shape.split("x")]) * 0.02
+    return state
+
+
+def test_occworld_parameter_counts():
+    model = occworlds.build_model("occworld")
+    assert sum(p.numel() for p in model.parameters()) == 72_385_578
+    assert sum(p.numel() for p in model.forecaster.parameters()) == 58_217_306
+    assert sum(p.numel() for p in model.parameters() if p.requires_grad) == 58_217_306
+
+
+def test_official_world_model_state_dict_loads_strictly():
+    state = official_state_dict()
+    assert len(state) == 768
+    model = occworlds.build_model("occworld")
+    result = model.load_state_dict(convert_occworld(state), strict=True)
+    assert not result.missing_keys and not result.unexpected_keys
+    ddp = {f"module.{k}": v for k, v in state.items()}
+    model.load_state_dict(convert_occworld(ddp), strict=True)
+    with pytest.raises(ValueError, match="not an OccWorld world-model state dict"):
+        convert_occworld({"foo": torch.zeros(1)})
+
+
+def test_occworld_forecaster_computes_what_the_official_layout_computes():
+    torch.manual_seed(0)
+    reference = ReferenceWorldModel().eval()
+    official = reference.state_dict()
+    ours_state = split_in_proj(rename_keys(official, OCCWORLD_RULES))
+    ours_state = {k.removeprefix("forecaster."): v for k, v in ours_state.items()}
+    scale = TokenScale(grid=(8, 8), codebook_size=32, code_dim=16)
+    ours = OccWorldForecaster(scales=(scale,), channels=(16, 32, 64), temporal_layers=1, pose_layers=1, num_heads=2)
+    ours.load_state_dict(ours_state, strict=True)
+    ours.eval()
+    codes = torch.randn(2, 5, 16, 8, 8)
+    poses = torch.randn(2, 5, 2)
+    commands = torch.nn.functional.one_hot(torch.randint(0, 3, (2, 5)), 3).float()
+    with torch.no_grad():
+        ref_logits, ref_poses = reference(codes, poses, commands)
+        out = ours([codes], poses, commands)
+    torch.testing.assert_close(out.logits[0], ref_logits, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out.poses, ref_poses, atol=1e-5, rtol=1e-5)
+
+
+def test_plan_loss_is_occworlds():
+    poses = torch.tensor([[[[1.0, 0.0], [0.0, 0.0], [5.0, 5.0]], [[1.0, 0.0], [0.0, 0.0], [5.0, 5.0]]]])  # (1, 2, 3, 2)
+    target = torch.tensor([[[1.0, 1.0], [1.0, 1.0]]])
+    commands = torch.tensor([[[1.0, 0, 0], [0, 1.0, 0]]])
+    # cumulative: mode 0 at t0 is (1, 0) vs (1, 1) -> 1; mode 1 at t1 is (0, 0) vs (2, 2) -> sqrt(8)
+    expected = (1.0 + 8**0.5) / (1 * 2)
+    torch.testing.assert_close(plan_regression_loss(poses, target, commands), torch.tensor(expected))
+
+
+# ---- the four presets --------------------------------------------------------------------------
+@pytest.mark.parametrize("name", PRESETS)
+def test_full_size_preset_builds_and_forecasts(name):
+    model = occworlds.build_model(name).eval()
+    occ = torch.randint(0, 18, (1, 5, 200, 200, 16), dtype=torch.uint8)
+    commands = torch.zeros(1, 7, 3)
+    commands[..., 2] = 1
+    out = model.forecast(occ, torch.zeros(1, 5, 2), commands, steps=2)
+    assert out.occupancy.shape == (1, 2, 200, 200, 16)
+    assert out.trajectory.shape == (1, 2, 2) and out.poses.shape == (1, 2, 3, 2)
+    assert [tuple(t.shape[2:]) for t in out.tokens] == [s.grid for s in model.tokenizer.scales]
+
+
+def test_presets_compose_the_ablation_rows():
+    rows = {}
+    for name in PRESETS:
+        config = occworlds.get_config(name)
+        rows[name] = (config["tokenizer"]["type"], config["forecaster"]["type"], config["forecaster"]["mixer"]["type"])
+    assert rows == {
+        "occworld": ("vqvae", "occworld", "plain"),
+        "occworld-timemixer": ("vqvae", "occworld", "timemixer"),
+        "cascadeocc-plain": ("vqvae2", "cascade", "plain"),
+        "cascadeocc": ("vqvae2", "cascade", "timemixer"),
+    }
+    assert set(occworlds.list_models("*-tiny")) == {f"{n}-tiny" for n in PRESETS}
+
+
+def test_config_roundtrip_and_overrides():
+    model = occworlds.build_model("cascadeocc-tiny", tokenizer={"codebook_size": 128})
+    assert model.tokenizer.scales[0].codebook_size == 128
+    assert model.forecaster.transformers[0].conv_out.out_channels == 128  # the forecaster follows
+    again = occworlds.build_model(model.config)
+    assert again.config == model.config
+    assert {k: v.shape for k, v in again.state_dict().items()} == {k: v.shape for k, v in model.state_dict().items()}
+    swapped = occworlds.build_model({"type": "cascadeocc-tiny", "forecaster": {"mixer": "plain"}})
+    assert swapped.config["forecaster"]["mixer"] == {"type": "plain"}
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_tiny_preset_trains_with_falling_loss(name):
+    torch.manual_seed(0)
+    model = occworlds.build_model(f"{name}-tiny")
+    occ, poses, commands = toy_window((64, 64, 8), frames=6)
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    losses = []
+    for _ in range(30):
+        out = model(occ, poses, commands)
+        optimizer.zero_grad()
+        out.loss.backward()
+        optimizer.step()
+        losses.append(out.loss.item())
+    assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5, losses
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_gradients_reach_the_forecaster_only(name):
+    torch.manual_seed(0)
+    model = small(name)
+    model(*toy_window(frames=4)).loss.backward()
+    assert all(p.grad is None for p in model.tokenizer.parameters())
+    missing = [n for n, p in model.forecaster.named_parameters() if p.grad is None]
+    assert not missing, missing
+    assert all(torch.isfinite(p.grad).all() for p in model.forecaster.parameters())
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_seeded_build_is_deterministic_and_save_load_roundtrips(name, tmp_path):
+    torch.manual_seed(1)
+    a = small(name).eval()
+    torch.manual_seed(1)
+    b = small(name).eval()
+    occ, poses, commands = toy_window(frames=5)
+    fa, fb = (
+        a.forecast(occ[:, :3], poses[:, :3], commands, steps=2),
+        b.forecast(occ[:, :3], poses[:, :3], commands, steps=2),
+    )
+    assert torch.equal(fa.occupancy, fb.occupancy) and torch.equal(fa.trajectory, fb.trajectory)
+    save_model(a, str(tmp_path / "model.safetensors"))
+    c = occworlds.build_model(a.config).eval()
+    load_model(c, str(tmp_path / "model.safetensors"), strict=True)
+    fc = c.forecast(occ[:, :3], poses[:, :3], commands, steps=2)
+    assert torch.equal(fa.occupancy, fc.occupancy) and torch.equal(fa.trajectory, fc.trajectory)
+
+
+# ---- causality ---------------------------------------------------------------------------------
+def _perturbed(occ, poses, commands, after: int, seed: int = 5):
+    g = torch.Generator().manual_seed(seed)
+    occ2, poses2, commands2 = occ.clone(), poses.clone(), commands.clone()
+    occ2[:, after + 1 :] = torch.randint(0, 18, occ2[:, after + 1 :].shape, generator=g)
+    poses2[:, after + 1 :] += 1.0
+    commands2[:, after + 1 :] = commands2[:, after + 1 :].roll(1, dims=-1)
+    return occ2, poses2, commands2
+
+
+@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("guidance_source", ["ground_truth", "prediction"])
+def test_training_pass_is_causal(name, guidance_source):
+    """Position t predicts frame t+1. It may use frames <= t, and a cascade trained with ground-truth
+    guidance also the coarser scale's answer for t+1; nothing later."""
+    torch.manual_seed(0)
+    model = small(name, guidance_source=guidance_source).eval()
+    window = toy_window(frames=7)
+    t = 3
+    with torch.no_grad():
+        a = model(*window)
+        b = model(*_perturbed(*window, after=t + 1))  # frames t+2.. changed: positions <= t unchanged
+        c = model(*_perturbed(*window, after=t))  # frame t+1 changed too
+    for la, lb in zip(a.logits, b.logits):
+        torch.testing.assert_close(la[:, : t + 1], lb[:, : t + 1], rtol=0, atol=0)
+    torch.testing.assert_close(a.poses[:, : t + 1], b.poses[:, : t + 1], rtol=0, atol=0)
+    cascaded = len(a.logits) > 1 and guidance_source == "ground_truth"
+    known = t if cascaded else t + 1  # with ground-truth guidance position t sees the coarse frame t+1
+    for la, lc in zip(a.logits, c.logits):
+        torch.testing.assert_close(la[:, :known], lc[:, :known], rtol=0, atol=0)
+    torch.testing.assert_close(a.poses[:, :known], c.poses[:, :known], rtol=0, atol=0)
+    assert not torch.equal(a.logits[-1], c.logits[-1])
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_rollout_is_causal(name):
+    torch.manual_seed(0)
+    model = small(name).eval()
+    occ, poses, commands = toy_window(frames=7)
+    hist = (occ[:, :3], poses[:, :3])
+    base = model.forecast(*hist, commands, steps=4)
+    later = commands.clone()
+    later[:, 5:] = later[:, 5:].roll(1, dims=-1)  # the commands of future steps 3 and 4
+    changed = model.forecast(*hist, later, steps=4)
+    assert torch.equal(base.occupancy[:, :3], changed.occupancy[:, :3])
+    assert torch.equal(base.trajectory[:, :2], changed.trajectory[:, :2])
+    assert torch.equal(base.poses[:, :3], changed.poses[:, :3])
+    hold = model.forecast(*hist, commands[:, :3], steps=4, future_commands="hold")
+    assert torch.equal(hold.commands, commands[:, 2:3].expand(-1, 4, -1))
+
+
+def test_sampling_options():
+    logits = torch.randn(2, 10, 3, 3)
+    assert torch.equal(sample_tokens(logits), logits.argmax(1))
+    assert torch.equal(sample_tokens(logits, temperature=1.0, top_k=1), logits.argmax(1))
+    g = torch.Generator().manual_seed(0)
+    ids = sample_tokens(logits, temperature=2.0, top_k=3, generator=g)
+    top3 = logits.topk(3, dim=1).indices
+    assert ((ids[:, None] == top3).any(1)).all()
+
+
+# ---- bad input ---------------------------------------------------------------------------------
+def test_bad_input_errors():
+    model = small("occworld")
+    occ, poses, commands = toy_window(frames=4)
+    with pytest.raises(ValueError, match=r"one pose per occupancy frame"):
+        model(occ, poses[:, :3], commands[:, :3])
+    with pytest.raises(ValueError, match=r"at least 2 frames"):
+        model(occ[:, :1], poses[:, :1], commands[:, :1])
+    nan = poses.clone()
+    nan[0, 2, 1] = float("nan")
+    with pytest.raises(ValueError, match=r"NaN or inf \(first at batch 0, frame 2\)"):
+        model(occ, nan, commands)
+    with pytest.raises(ValueError, match=r"commands must be \(B, 6, 3\) \(the history and every future step\)"):
+        model.forecast(occ, poses, commands, steps=2)
+    with pytest.raises(ValueError, match=r"an observed frame and a step"):
+        model.forecast(occ[:, :0], poses[:, :0], commands, steps=2)
+    with pytest.raises(ValueError, match=r"over the forecaster's max_frames = 15"):
+        model.forecast(occ, poses, torch.cat([commands] * 5, 1), steps=16)
+    with pytest.raises(ValueError, match=r"class ids in"):
+        model(occ + 18, poses, commands)
+
+
+def test_tokenizer_scales_must_match_the_forecaster():
+    with pytest.raises(
+        occworlds.ConfigError, match=r"occworld forecaster forecasts one token scale; the tokenizer has 3"
+    ):
+        occworlds.build_model("occworld-tiny", tokenizer={"type": "vqvae2"})
+    wrong = [{"grid": [4, 4], "codebook_size": 9, "code_dim": 64}]
+    with pytest.raises(ValueError, match=r"do not match tokenizer 'vqvae'"):
+        occworlds.build_model("occworld-tiny", forecaster={"scales": wrong})
+    with pytest.raises(ValueError, match=r"needs guide"):
+        model = small("cascadeocc")
+        codes = [torch.zeros(1, 2, s.code_dim, *s.grid) for s in model.tokenizer.scales]
+        model.forecaster(codes, torch.zeros(1, 2, 2), torch.eye(3)[None, :2])
