@@ -30,6 +30,15 @@ def fresh_registry(monkeypatch: pytest.MonkeyPatch):
     return registry
 
 
+@pytest.fixture(scope="session")
+def synthetic(tmp_path_factory):
+    """Six synthetic scenes of 40 frames on a 100 x 100 x 8 grid (the CPU-sized layout), made once per session."""
+    from occworlds.data import SynthConfig, synthesize
+
+    folder = tmp_path_factory.mktemp("synth")
+    return synthesize(folder, 6, seed=0, config=SynthConfig(grid_size=(100, 100, 8)), progress=False)
+
+
 def shared_path(*parts: str) -> Path:
     """A path under ../shared, or a skip with the reason when that folder is absent."""
     path = SHARED.joinpath(*parts)

@@ -1,0 +1,35 @@
+"""Data: the Occ3D-nuScenes layout, a safe scene index, windows for training, and a synthetic world.
+
+Three ways to get a scene index (JSON + npz, never pickle):
+
+- ``convert_infos``: from an OccWorld / VAD info pickle, read with a restricted unpickler;
+- ``build_index``: from a nuScenes dataroot's JSON tables;
+- ``synthesize``: a procedural driving world written in the same layout.
+"""
+
+from .cache import FrameCache
+from .dataset import OccupancyWindows, collate_windows
+from .index import SceneIndex, SceneIndexError, SceneRecord
+from .infos import RestrictedUnpickler, UnsafePickleError, convert_infos, load_infos
+from .nuscenes import build_index
+from .occ3d import OccupancyFileError, read_frame, write_frame
+from .synthetic import SynthConfig, synthesize
+
+__all__ = [
+    "FrameCache",
+    "OccupancyFileError",
+    "OccupancyWindows",
+    "RestrictedUnpickler",
+    "SceneIndex",
+    "SceneIndexError",
+    "SceneRecord",
+    "SynthConfig",
+    "UnsafePickleError",
+    "build_index",
+    "collate_windows",
+    "convert_infos",
+    "load_infos",
+    "read_frame",
+    "synthesize",
+    "write_frame",
+]

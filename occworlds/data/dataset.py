@@ -1,0 +1,162 @@
+"""Windows of consecutive frames from a scene index, as a torch ``Dataset``.
+
+OccWorld's protocol (``dataset/dataset.py``): training draws one random window per scene per item,
+``draws_per_scene`` times per epoch (OccWorld: 16 frames, 5 draws); evaluation takes every window of
+11 frames (5 observed + 6 future) of every scene, in order.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .cache import FrameCache
+from .index import BOX_FIELDS, SceneIndex
+from .occ3d import OccupancyFileError, read_frame
+
+__all__ = ["OccupancyWindows", "collate_windows"]
+
+logger = logging.getLogger(__name__)
+
+
+class OccupancyWindows(Dataset):
+    """Windows of `window` frames with their masks, ego motion, commands and agent boxes.
+
+    Args:
+        index: a :class:`SceneIndex` or the folder / ``index.json`` it lives in.
+        window: frames per sample.
+        mode: ``"random"``: item i is a random window of scene ``i % scenes``, so each scene is drawn
+            ``draws_per_scene`` times per epoch (training); ``"sequential"``: every window in order (evaluation).
+        draws_per_scene: items per scene per epoch in random mode (OccWorld: 5).
+        seed: random windows depend on (seed, epoch, item) only: reproducible with any worker count.
+        cache: a folder for a decoded :class:`FrameCache` (built on first use), or None to read npz.
+        skip_bad: drop the windows that touch an unreadable frame instead of raising; the frames and
+            reasons are in :attr:`skipped`.
+        occworld_windows: in sequential mode, start windows where OccWorld's evaluation does
+            (``range(T - window - 1)``: its traverse never uses the last two possible windows).
+
+    Each item is a dict: ``occ`` (T, X, Y, Z) uint8, ``mask_camera`` / ``mask_lidar`` (T, X, Y, Z) bool,
+    ``rel_poses`` (T, 2), ``commands`` (T, 3), ``scene``, ``start``, and ``agents``: the boxes of every
+    frame padded to (T, N, ...) with a ``valid`` (T, N) mask (see :mod:`occworlds.data.index`).
+    """
+
+    def __init__(
+        self,
+        index: SceneIndex | str | Path,
+        window: int,
+        *,
+        mode: Literal["random", "sequential"] = "random",
+        draws_per_scene: int = 5,
+        seed: int = 0,
+        cache: str | Path | None = None,
+        skip_bad: bool = False,
+        occworld_windows: bool = False,
+    ) -> None:
+        self.index = index if isinstance(index, SceneIndex) else SceneIndex.load(index)
+        if window < 1:
+            raise ValueError(f"window must be >= 1 frame, got {window}.")
+        if mode not in ("random", "sequential"):
+            raise ValueError(f"mode must be 'random' or 'sequential', got {mode!r}.")
+        self.window, self.mode, self.draws, self.seed, self.epoch = window, mode, draws_per_scene, seed, 0
+        self.cache = FrameCache(self.index, cache, skip_bad=skip_bad) if cache is not None else None
+        bad = dict(self.cache.bad) if self.cache is not None else (self._scan() if skip_bad else {})
+        self.skipped = [
+            (str(self.index.frame_path(self.index.scenes[s], t)), why) for (s, t), why in sorted(bad.items())
+        ]
+        if self.skipped:
+            logger.warning("skipping %d unreadable frame(s), e.g. %s", len(self.skipped), self.skipped[0][1])
+        self.starts: list[tuple[int, list[int]]] = []  # (scene, valid window starts)
+        for s, scene in enumerate(self.index.scenes):
+            last = len(scene) - window - (1 if occworld_windows and mode == "sequential" else 0)
+            starts = [t for t in range(last + 1) if not any((s, u) in bad for u in range(t, t + window))]
+            if starts:
+                self.starts.append((s, starts))
+        if not self.starts:
+            raise ValueError(
+                f"No window of {window} frames in {self.index.root}: its {len(self.index.scenes)} scene(s) have "
+                f"at most {max((len(sc) for sc in self.index.scenes), default=0)} usable frames."
+            )
+        self.windows = [(s, t) for s, starts in self.starts for t in starts]
+
+    def _scan(self) -> dict[tuple[int, int], str]:
+        bad = {}
+        for s, scene in enumerate(self.index.scenes):
+            for t in range(len(scene)):
+                try:
+                    self._read_npz(s, t, t + 1)
+                except OccupancyFileError as error:
+                    bad[(s, t)] = str(error)
+        return bad
+
+    def set_epoch(self, epoch: int) -> None:
+        """Random windows of another epoch (call before each epoch, as with a DistributedSampler)."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.windows) if self.mode == "sequential" else self.draws * len(self.starts)
+
+    def window_of(self, item: int) -> tuple[int, int]:
+        """(scene, start) of an item."""
+        if self.mode == "sequential":
+            return self.windows[item]
+        s, starts = self.starts[item % len(self.starts)]
+        rng = np.random.default_rng([self.seed, self.epoch, item])
+        return s, starts[int(rng.integers(len(starts)))]
+
+    def _read_npz(self, s: int, start: int, stop: int) -> dict[str, np.ndarray]:
+        scene, grid = self.index.scenes[s], self.index
+        frames = [
+            read_frame(grid.frame_path(scene, t), grid_size=grid.grid_size, num_classes=grid.grid["num_classes"])
+            for t in range(start, stop)
+        ]
+        return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+
+    def __getitem__(self, item: int) -> dict[str, Any]:
+        s, start = self.window_of(item)
+        stop = start + self.window
+        scene = self.index.scenes[s]
+        frames = self.cache.read(s, start, stop) if self.cache is not None else self._read_npz(s, start, stop)
+        boxes = [scene.boxes_of(t) for t in range(start, stop)]
+        n = max((len(b["boxes"]) for b in boxes), default=0)
+        agents = {k: np.zeros((self.window, n, *scene.arrays[k].shape[1:]), scene.arrays[k].dtype) for k in BOX_FIELDS}
+        valid = np.zeros((self.window, n), bool)
+        for t, b in enumerate(boxes):
+            count = len(b["boxes"])
+            valid[t, :count] = True
+            for k in BOX_FIELDS:
+                agents[k][t, :count] = b[k]
+        return {
+            "occ": torch.from_numpy(frames["semantics"]),
+            "mask_lidar": torch.from_numpy(frames["mask_lidar"]).bool(),
+            "mask_camera": torch.from_numpy(frames["mask_camera"]).bool(),
+            "rel_poses": torch.from_numpy(scene.arrays["rel_poses"][start:stop].astype(np.float32)),
+            "commands": torch.from_numpy(scene.arrays["commands"][start:stop].astype(np.float32)),
+            "agents": {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)},
+            "scene": scene.name,
+            "start": start,
+        }
+
+
+def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Stack windows into a batch; agents are padded to the largest count in the batch."""
+    out: dict[str, Any] = {}
+    for key in ("occ", "mask_lidar", "mask_camera", "rel_poses", "commands"):
+        out[key] = torch.stack([s[key] for s in samples])
+    out["scene"] = [s["scene"] for s in samples]
+    out["start"] = torch.tensor([s["start"] for s in samples])
+    n = max(s["agents"]["valid"].shape[1] for s in samples)
+    agents = {}
+    for key in (*BOX_FIELDS, "valid"):
+        padded = []
+        for s in samples:
+            x = s["agents"][key]
+            pad = torch.zeros((x.shape[0], n - x.shape[1], *x.shape[2:]), dtype=x.dtype)
+            padded.append(torch.cat([x, pad], 1))
+        agents[key] = torch.stack(padded)
+    out["agents"] = agents
+    return out

@@ -1,0 +1,88 @@
+"""Poses, frames and the ego quantities the world models consume, computed as VAD / OccWorld do.
+
+Frames: nuScenes' *global* frame; the *ego* frame (x forward, y left, z up; the frame of Occ3D's voxel
+grid); the *lidar* frame of LIDAR_TOP (x right, y forward, z up; the frame of ``rel_poses``, commands
+and agent boxes, as in VAD's info files). Poses are 4 x 4 homogeneous matrices ``target_from_source``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "FUTURE_STEPS",
+    "TURN_THRESHOLD_M",
+    "ego_motion",
+    "invert",
+    "pose_matrix",
+    "quaternion_matrix",
+    "yaw_matrix",
+    "yaw_of",
+]
+
+FUTURE_STEPS = 6  # 3 s at 2 Hz: the horizon of the driving command and of agents' future trajectories
+TURN_THRESHOLD_M = 2.0  # VAD: lateral offset of the 3 s endpoint beyond +-2 m is a turn
+
+
+def quaternion_matrix(wxyz: np.ndarray | list[float]) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) -> 3 x 3 rotation matrix."""
+    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """Rotation by `yaw` radians about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def pose_matrix(translation: np.ndarray | list[float], rotation: np.ndarray) -> np.ndarray:
+    """4 x 4 pose from a translation and a 3 x 3 rotation or a (w, x, y, z) quaternion."""
+    rotation = np.asarray(rotation, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = quaternion_matrix(rotation) if rotation.shape == (4,) else rotation
+    out[:3, 3] = translation
+    return out
+
+
+def invert(pose: np.ndarray) -> np.ndarray:
+    """Inverse of rigid 4 x 4 poses (..., 4, 4)."""
+    out = np.zeros_like(pose)
+    rot_t = np.swapaxes(pose[..., :3, :3], -1, -2)
+    out[..., :3, :3] = rot_t
+    out[..., :3, 3] = -(rot_t @ pose[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def yaw_of(rotation: np.ndarray) -> np.ndarray:
+    """Heading about z of rotation matrices (..., 3, 3)."""
+    return np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
+
+
+def ego_motion(global_from_lidar: np.ndarray, steps: int = FUTURE_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """``rel_poses (T, 2)`` and one-hot ``commands (T, 3)`` of a scene's frames, by VAD's converter rule.
+
+    For each frame t, the lidar origins of frames t .. t+steps (the last one repeated past the scene's
+    end) are expressed in frame t's lidar frame. ``rel_poses[t]`` is the first step's offset (OccWorld's
+    ``gt_ego_fut_trajs[0]``); the command is *turn right* ``[1, 0, 0]`` if the endpoint's x >= 2 m,
+    *turn left* ``[0, 1, 0]`` if x <= -2 m, else *go straight* ``[0, 0, 1]``.
+    """
+    T = len(global_from_lidar)
+    origins = global_from_lidar[:, :3, 3]  # (T, 3) lidar positions in global
+    lidar_from_global = invert(global_from_lidar)
+    rel_poses = np.zeros((T, 2), dtype=np.float32)
+    commands = np.zeros((T, 3), dtype=np.float32)
+    for t in range(T):
+        future = origins[np.minimum(np.arange(t, t + steps + 1), T - 1)]  # (steps + 1, 3)
+        local = (lidar_from_global[t, :3, :3] @ future.T).T + lidar_from_global[t, :3, 3]
+        rel_poses[t] = (local[1] - local[0])[:2]
+        lateral = local[-1, 0]
+        commands[t, 0 if lateral >= TURN_THRESHOLD_M else 1 if lateral <= -TURN_THRESHOLD_M else 2] = 1.0
+    return rel_poses, commands

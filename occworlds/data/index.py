@@ -1,0 +1,250 @@
+"""The scene index: what replaces OccWorld's info pickles, as JSON and npz (no pickle anywhere).
+
+A dataset folder holds ``index.json`` (scenes, frames, grid and conventions) and ``index.npz``
+(per-scene arrays), next to the occupancy in the Occ3D layout::
+
+    <root>/index.json
+    <root>/index.npz
+    <root>/gts/<scene>/<sample_token>/labels.npz      semantics, mask_lidar, mask_camera: (X, Y, Z) uint8
+
+Per scene ``s`` (in scene order), ``index.npz`` holds (T frames, N boxes over all frames)::
+
+    s{s}/rel_poses      (T, 2) float32   next frame's lidar origin in this frame's lidar frame, metres
+    s{s}/commands       (T, 3) float32   one-hot [turn right, turn left, go straight] (VAD's rule)
+    s{s}/ego2global     (T, 4, 4) float64
+    s{s}/lidar2ego      (T, 4, 4) float64
+    s{s}/box_offsets    (T + 1,) int64   boxes of frame t are rows box_offsets[t]:box_offsets[t+1]
+    s{s}/boxes          (N, 7) float32   x, y, z (centre), length, width, height, yaw; lidar frame
+    s{s}/box_classes    (N,) int64       Occ3D class id of each agent
+    s{s}/box_fut_trajs  (N, 6, 2) float32  per-step offsets of the next 6 frames (0.5 s each), lidar frame
+    s{s}/box_fut_masks  (N, 6) float32   1 where that future step exists
+    s{s}/box_fut_yaws   (N, 6) float32   per-step heading change
+
+Writes go to temporary files that are renamed into place, ``index.npz`` first: an interrupted write
+leaves the previous index (or none), never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES, OCC3D_NUSCENES
+
+__all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "atomic_write", "empty_boxes"]
+
+INDEX_FORMAT = "occworlds-scene-index"
+INDEX_VERSION = 1
+BOX_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws")
+SCENE_ARRAYS = ("rel_poses", "commands", "ego2global", "lidar2ego", "box_offsets", *BOX_FIELDS)
+
+
+class SceneIndexError(ValueError):
+    """A scene index that cannot be read or does not describe its files."""
+
+
+def atomic_write(path: Path, write: Any, suffix: str = "") -> None:
+    """Write through `write(tmp_path)` to a temporary file in the same folder, fsync, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{suffix}")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def empty_boxes(frames: int) -> dict[str, np.ndarray]:
+    """Box arrays of a scene without agents."""
+    return {
+        "box_offsets": np.zeros(frames + 1, dtype=np.int64),
+        "boxes": np.zeros((0, 7), np.float32),
+        "box_classes": np.zeros(0, np.int64),
+        "box_fut_trajs": np.zeros((0, 6, 2), np.float32),
+        "box_fut_masks": np.zeros((0, 6), np.float32),
+        "box_fut_yaws": np.zeros((0, 6), np.float32),
+    }
+
+
+@dataclass
+class SceneRecord:
+    """One scene: its frames in time order and their arrays."""
+
+    name: str
+    frames: list[dict[str, Any]]  # {"token", "path" (relative to the index folder), "timestamp"}
+    arrays: dict[str, np.ndarray]
+    token: str = ""
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def boxes_of(self, t: int) -> dict[str, np.ndarray]:
+        """The box arrays of frame t."""
+        lo, hi = self.arrays["box_offsets"][t], self.arrays["box_offsets"][t + 1]
+        return {k: self.arrays[k][lo:hi] for k in BOX_FIELDS}
+
+
+@dataclass
+class SceneIndex:
+    """Scenes, frames and conventions of a dataset in the Occ3D layout."""
+
+    root: Path
+    scenes: list[SceneRecord]
+    dataset: str = "occ3d-nuscenes"
+    grid: dict[str, Any] = field(
+        default_factory=lambda: {
+            "size": list(OCC3D_NUSCENES.grid_size),
+            "voxel_size": OCC3D_NUSCENES.voxel_size,
+            "range": list(OCC3D_NUSCENES.point_cloud_range),
+            "num_classes": OCC3D_NUSCENES.num_classes,
+            "free_class": OCC3D_NUSCENES.free_class,
+            "class_names": list(OCC3D_CLASS_NAMES),
+        }
+    )
+    frame_rate_hz: float = FRAME_RATE_HZ
+    source: str = ""
+
+    @property
+    def grid_size(self) -> tuple[int, int, int]:
+        return tuple(self.grid["size"])  # type: ignore[return-value]
+
+    def scene(self, name: str) -> SceneRecord:
+        for scene in self.scenes:
+            if scene.name == name:
+                return scene
+        raise KeyError(
+            f"No scene {name!r} in the index at {self.root}; scenes: {[s.name for s in self.scenes][:10]}..."
+        )
+
+    # ---- files ------------------------------------------------------------------------------
+    def save(self, root: str | Path | None = None) -> Path:
+        """Write ``index.json`` and ``index.npz`` into `root` (default: the index's own root)."""
+        root = Path(root or self.root)
+        arrays = {}
+        for s, scene in enumerate(self.scenes):
+            self._check_scene(scene)
+            for key in SCENE_ARRAYS:
+                arrays[f"s{s}/{key}"] = scene.arrays[key]
+        meta = {
+            "format": INDEX_FORMAT,
+            "version": INDEX_VERSION,
+            "dataset": self.dataset,
+            "source": self.source,
+            "frame_rate_hz": self.frame_rate_hz,
+            "grid": self.grid,
+            "conventions": {
+                "voxel_grid": "ego frame: x forward, y left, z up (Occ3D)",
+                "rel_poses_commands_boxes": "LIDAR_TOP frame: x right, y forward, z up (VAD / OccWorld)",
+            },
+            "scenes": [{"name": sc.name, "token": sc.token, "frames": sc.frames} for sc in self.scenes],
+        }
+        atomic_write(root / "index.npz", lambda tmp: _save_npz(tmp, arrays), suffix=".npz")
+        atomic_write(root / "index.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
+        return root / "index.json"
+
+    @classmethod
+    def load(cls, path: str | Path) -> SceneIndex:
+        """Read an index from its folder or its ``index.json``; errors name the file and the problem."""
+        path = Path(path)
+        meta_path = path / "index.json" if path.is_dir() else path
+        root = meta_path.parent
+        if not meta_path.is_file():
+            raise SceneIndexError(
+                f"No scene index at {meta_path}. Create one with `occworlds data synth`, "
+                "`occworlds data convert-infos` or `occworlds data build-index`."
+            )
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise SceneIndexError(
+                f"{meta_path} is not valid JSON ({error}); the index is corrupt, regenerate it."
+            ) from error
+        if meta.get("format") != INDEX_FORMAT:
+            raise SceneIndexError(f"{meta_path} is not an occworlds scene index (format {meta.get('format')!r}).")
+        if meta.get("version", 0) > INDEX_VERSION:
+            raise SceneIndexError(
+                f"{meta_path} has index version {meta['version']}, newer than this occworlds reads "
+                f"({INDEX_VERSION}). Upgrade occworlds."
+            )
+        npz_path = root / "index.npz"
+        try:
+            with np.load(npz_path, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except FileNotFoundError as error:
+            raise SceneIndexError(f"{npz_path} is missing: the index at {root} is incomplete.") from error
+        except (ValueError, OSError, EOFError) as error:
+            raise SceneIndexError(
+                f"{npz_path} cannot be read ({error}); the index is corrupt, regenerate it."
+            ) from error
+        scenes = []
+        for s, entry in enumerate(meta["scenes"]):
+            missing = [k for k in SCENE_ARRAYS if f"s{s}/{k}" not in arrays]
+            if missing:
+                raise SceneIndexError(f"{npz_path} lacks {missing} for scene {entry['name']!r}.")
+            scene = SceneRecord(
+                entry["name"], entry["frames"], {k: arrays[f"s{s}/{k}"] for k in SCENE_ARRAYS}, entry.get("token", "")
+            )
+            try:
+                cls._check_scene(scene)
+            except SceneIndexError as error:
+                raise SceneIndexError(f"{meta_path}: {error}") from None
+            scenes.append(scene)
+        return cls(
+            root=root,
+            scenes=scenes,
+            dataset=meta.get("dataset", ""),
+            grid=meta["grid"],
+            frame_rate_hz=meta.get("frame_rate_hz", FRAME_RATE_HZ),
+            source=meta.get("source", ""),
+        )
+
+    def frame_path(self, scene: SceneRecord, t: int) -> Path:
+        path = Path(scene.frames[t]["path"])
+        return path if path.is_absolute() else self.root / path
+
+    def missing_files(self) -> list[Path]:
+        """Occupancy files that the index names but that do not exist."""
+        return [
+            self.frame_path(sc, t) for sc in self.scenes for t in range(len(sc)) if not self.frame_path(sc, t).is_file()
+        ]
+
+    # ---- checks -----------------------------------------------------------------------------
+    @staticmethod
+    def _check_scene(scene: SceneRecord) -> None:
+        T = len(scene.frames)
+        a = scene.arrays
+        expected = {
+            "rel_poses": (T, 2),
+            "commands": (T, 3),
+            "ego2global": (T, 4, 4),
+            "lidar2ego": (T, 4, 4),
+            "box_offsets": (T + 1,),
+        }
+        for key, shape in expected.items():
+            if key not in a or tuple(a[key].shape) != shape:
+                got = None if key not in a else tuple(a[key].shape)
+                raise SceneIndexError(f"scene {scene.name!r}: {key} must have shape {shape}, got {got}.")
+        poses = a["rel_poses"]
+        if not np.isfinite(poses).all() or not np.isfinite(a["ego2global"]).all():
+            raise SceneIndexError(f"scene {scene.name!r}: NaN or inf in its poses.")
+        step = np.linalg.norm(poses, axis=-1).max(initial=0.0)
+        if step > 25.0:  # 50 m/s between 2 Hz frames
+            raise SceneIndexError(
+                f"scene {scene.name!r}: an ego step of {step:.1f} m in 0.5 s is absurd; check the poses."
+            )
+
+
+def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)

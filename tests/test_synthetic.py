@@ -1,0 +1,80 @@
+"""The synthetic world: determinism, the classes and commands it produces, and consistent ego motion."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from occworlds.data import OccupancyWindows, SceneIndex, SynthConfig, read_frame, synthesize
+from occworlds.data.synthetic.render import visibility
+
+STATIC = [0, 1, 8, 11, 12, 13, 14, 15, 16]  # classes that never move (parked vehicles are left out)
+
+
+def test_same_seed_same_bytes_other_seed_other_scene(tmp_path):
+    config = SynthConfig(grid_size=(48, 48, 8), frames=3)
+    a = synthesize(tmp_path / "a", 1, seed=3, config=config, progress=False)
+    b = synthesize(tmp_path / "b", 1, seed=3, config=config, progress=False)
+    c = synthesize(tmp_path / "c", 1, seed=4, config=config, progress=False)
+    fa, fb, fc = (read_frame(i.frame_path(i.scenes[0], 2), grid_size=(48, 48, 8)) for i in (a, b, c))
+    assert all(np.array_equal(fa[k], fb[k]) for k in fa)
+    assert not np.array_equal(fa["semantics"], fc["semantics"])
+    np.testing.assert_array_equal(a.scenes[0].arrays["rel_poses"], b.scenes[0].arrays["rel_poses"])
+
+
+def test_every_class_and_every_command_occurs(synthetic):
+    counts = np.zeros(18, np.int64)
+    for scene in synthetic.scenes:
+        for t in range(len(scene)):
+            counts += np.bincount(
+                read_frame(synthetic.frame_path(scene, t), grid_size=(100, 100, 8))["semantics"].ravel(), minlength=18
+            )
+    assert (counts > 0).all(), f"classes never generated: {np.nonzero(counts == 0)[0].tolist()}"
+    commands = sum(scene.arrays["commands"].sum(0) for scene in synthetic.scenes)
+    assert (commands > 0).all(), commands  # turn right, turn left, go straight
+    for scene in synthetic.scenes:
+        assert set(scene.arrays["box_classes"].tolist()) <= set(range(11))
+        assert len(scene.arrays["boxes"]) > 0
+
+
+def _warp_agreement(synthetic: SceneIndex, scene, t: int, motion: np.ndarray) -> float:
+    """Share of static voxels of frame t+1 that carry the same class in frame t after warping by `motion`
+    (frame t's ego frame from frame t+1's)."""
+    X, Y, Z = synthetic.grid_size
+    v = synthetic.grid["voxel_size"]
+    a = read_frame(synthetic.frame_path(scene, t), grid_size=(X, Y, Z))["semantics"]
+    b = read_frame(synthetic.frame_path(scene, t + 1), grid_size=(X, Y, Z))["semantics"]
+    i, j = np.meshgrid(np.arange(X), np.arange(Y), indexing="ij")
+    pts = np.stack(
+        [(i + 0.5) * v - X * v / 2, (j + 0.5) * v - Y * v / 2, np.zeros_like(i, float), np.ones_like(i, float)], -1
+    )
+    warped = pts.reshape(-1, 4) @ motion.T
+    wi = np.floor((warped[:, 0] + X * v / 2) / v).astype(int)
+    wj = np.floor((warped[:, 1] + Y * v / 2) / v).astype(int)
+    inside = (wi >= 0) & (wi < X) & (wj >= 0) & (wj < Y)
+    la, lb = a[wi[inside], wj[inside]], b.reshape(X * Y, Z)[inside]  # (n, Z) each
+    static = np.isin(la, [*STATIC, 17]) & np.isin(lb, [*STATIC, 17]) & ((la != 17) | (lb != 17))
+    return float((la == lb)[static].mean())
+
+
+def test_static_world_agrees_between_frames_after_the_ego_motion(synthetic):
+    window = OccupancyWindows(synthetic, 11, mode="sequential")
+    scene = synthetic.scenes[0]
+    assert [start for s, start in window.windows if s == 0] == list(range(len(scene) - 11 + 1))  # in time order
+    ego = scene.arrays["ego2global"]
+    moving = [t for t in range(len(scene) - 1) if np.linalg.norm(ego[t + 1, :3, 3] - ego[t, :3, 3]) > 1.5]
+    assert len(moving) > 10
+    right = [_warp_agreement(synthetic, scene, t, np.linalg.inv(ego[t]) @ ego[t + 1]) for t in moving[:5]]
+    wrong = [_warp_agreement(synthetic, scene, t, np.eye(4)) for t in moving[:5]]  # as if the ego stood still
+    assert min(right) > 0.9, right
+    assert max(wrong) < min(right) - 0.1, (right, wrong)
+
+
+def test_visibility_hides_what_is_behind_a_wall():
+    occupied = np.zeros((60, 60, 8), bool)
+    occupied[:, :, 0] = True  # ground
+    occupied[40:42, 20:40, :6] = True  # a wall 10 m ahead
+    seen = visibility(occupied, 0.4, (0.0, 0.0, 1.8))
+    assert seen[:, :, 0].sum() > 0.9 * 60 * 60 - 40 * 20  # the ground, but what the wall hides
+    assert seen[40, 25:35, 1:6].all()  # its face
+    assert not seen[45:55, 25:35, 0].any()  # the ground behind it
+    assert seen[45:55, 25:35, 7].any()  # above its top
