@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["Timing", "device_name", "peak_memory_mb", "time_call"]
+__all__ = ["ForecastTiming", "Timing", "device_name", "peak_memory_mb", "time_call", "time_forecast"]
 
 
 @dataclass(frozen=True)
@@ -107,3 +107,39 @@ def device_name(device: torch.device | str = "cpu") -> str:
                 cpu = line.split(":", 1)[1].strip()
                 break
     return f"{cpu}, {torch.get_num_threads()} threads"
+
+
+@dataclass(frozen=True)
+class ForecastTiming:
+    """FPS as occworlds defines it: future frames forecast per second of wall time, everything included
+    (tokenizing the history, the autoregressive rollout, decoding to voxels), device synchronized."""
+
+    fps: float
+    seconds_per_forecast: float
+    batch: int
+    steps: int
+    device: str
+
+
+def time_forecast(
+    model: torch.nn.Module,
+    occ: torch.Tensor,
+    rel_poses: torch.Tensor,
+    commands: torch.Tensor,
+    steps: int = 6,
+    *,
+    repeats: int = 3,
+    warmup: int = 1,
+    **forecast_kwargs: object,
+) -> ForecastTiming:
+    """Time ``model.forecast`` on one batch (OccWorld's timer skips decoding and never synchronizes)."""
+    device = occ.device
+    with torch.no_grad():
+        timing = time_call(
+            lambda: model.forecast(occ, rel_poses, commands, steps, **forecast_kwargs),
+            device,
+            repeats=repeats,
+            warmup=warmup,
+        )
+    seconds = timing.median_ms / 1e3
+    return ForecastTiming(occ.shape[0] * steps / seconds, seconds, occ.shape[0], steps, device_name(device))

@@ -1,0 +1,131 @@
+"""Running the evaluation protocol: reconstruction, 4D forecasting and planning, as OccWorld runs them.
+
+Forecasting (OccWorld ``eval_metric_stp3.py`` with ``config/occworld.py``): every window of 11 frames,
+5 observed (the current one last) and 6 forecast; occupancy metrics per future step; the planned
+trajectory against the cumulative ground-truth motion, with the agents of the first forecast frame
+(the window's frame 5, OccWorld's reference frame) as obstacles.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from .data import OccupancyWindows, collate_windows
+from .metrics import EvaluationReport, OccupancyIoU, PlanningMetric, agent_occupancy, device_name
+from .models.world_model import WorldModel
+from .tokenizers.base import Tokenizer
+
+__all__ = ["evaluate_forecasting", "evaluate_reconstruction"]
+
+AGENT_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws")
+
+
+def _device_of(module: torch.nn.Module) -> torch.device:
+    return next(module.parameters()).device
+
+
+@torch.no_grad()
+def evaluate_forecasting(
+    model: WorldModel,
+    windows: OccupancyWindows,
+    *,
+    history: int = 5,
+    steps: int = 6,
+    batch_size: int = 1,
+    mask: Literal["none", "camera"] = "none",
+    future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+    limit: int | None = None,
+    progress: bool = True,
+    name: str | None = None,
+) -> EvaluationReport:
+    """Forecasting IoU / mIoU per step and planning L2 / collision over `windows` (sequential windows of
+    ``history + steps`` frames). ``mask="camera"`` scores only voxels inside ``mask_camera`` (Occ3D's
+    convention; OccWorld scores all). FPS counts future frames per second of forecast wall time."""
+    if windows.window < history + steps:
+        raise ValueError(
+            f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
+        )
+    model.eval()
+    device = _device_of(model)
+    tokenizer = model.tokenizer
+    occupancy = OccupancyIoU(steps, tokenizer.num_classes, tokenizer.cfg.free_class)
+    planning = PlanningMetric()
+    loader = DataLoader(windows, batch_size=batch_size, shuffle=False, collate_fn=collate_windows)
+    total = len(loader) if limit is None else min(limit, len(loader))
+    seconds, frames = 0.0, 0
+    for i, batch in enumerate(tqdm(loader, total=total, desc="evaluating", unit="batch", disable=not progress)):
+        if i == total:
+            break
+        occ = batch["occ"].to(device)
+        rel_poses, commands = batch["rel_poses"].to(device), batch["commands"].to(device)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        start = time.perf_counter()
+        out = model.forecast(occ[:, :history], rel_poses[:, :history], commands[:, : history + steps], steps,
+                             future_commands=future_commands)  # fmt: skip
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        seconds += time.perf_counter() - start
+        frames += occ.shape[0] * steps
+        target = occ[:, history : history + steps]
+        occupancy.update(
+            out.occupancy, target, batch["mask_camera"][:, history : history + steps] if mask == "camera" else None
+        )
+        truth = torch.cumsum(batch["rel_poses"][:, history : history + steps], 1)
+        agents = batch["agents"]
+        for b in range(occ.shape[0]):
+            valid = agents["valid"][b, history].numpy()
+            reference = (agents[k][b, history].numpy()[valid] for k in AGENT_FIELDS)  # the first forecast frame's
+            obstacles = agent_occupancy(*reference, steps=steps)
+            planning.update(out.trajectory[b].cpu().numpy(), truth[b].numpy(), obstacles)
+    return EvaluationReport(
+        name=name or model.name,
+        forecasting=occupancy.compute(),
+        planning=planning.compute(),
+        fps=frames / seconds if seconds else None,
+        notes={
+            "windows": total * batch_size if limit else len(windows),
+            "history": history,
+            "steps": steps,
+            "mask": mask,
+            "future_commands": future_commands,
+            "device": device_name(device),
+            "batch_size": batch_size,
+            "dataset": str(windows.index.root),
+        },
+    )
+
+
+@torch.no_grad()
+def evaluate_reconstruction(
+    tokenizer: Tokenizer,
+    windows: OccupancyWindows,
+    *,
+    mask: Literal["none", "camera"] = "none",
+    limit: int | None = None,
+    progress: bool = True,
+    name: str = "tokenizer",
+) -> EvaluationReport:
+    """Reconstruction IoU / mIoU (the papers' "0 s") of ``decode(encode(x))`` over every frame of
+    `windows`, all frames pooled into one dataset-level confusion matrix."""
+    tokenizer.eval()
+    device = _device_of(tokenizer)
+    metric = OccupancyIoU(1, tokenizer.num_classes, tokenizer.cfg.free_class)
+    loader = DataLoader(windows, batch_size=1, shuffle=False, collate_fn=collate_windows)
+    total = len(loader) if limit is None else min(limit, len(loader))
+    frames = 0
+    for i, batch in enumerate(tqdm(loader, total=total, desc="reconstructing", unit="window", disable=not progress)):
+        if i == total:
+            break
+        occ = batch["occ"].to(device)
+        pred = tokenizer.decode(tokenizer.encode(occ)).argmax(-1)
+        frames_as_steps = (-1, 1, *occ.shape[2:])  # (B * T, 1, X, Y, Z): every frame one sample of one step
+        mask_camera = batch["mask_camera"].reshape(frames_as_steps) if mask == "camera" else None
+        metric.update(pred.reshape(frames_as_steps), occ.reshape(frames_as_steps), mask_camera)
+        frames += occ.shape[0] * occ.shape[1]
+    return EvaluationReport(name=name, reconstruction=metric.compute(), notes={"frames": frames, "mask": mask})

@@ -1,0 +1,113 @@
+"""Evaluation results in the papers' table layout (Markdown) and as JSON."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..contract import OCC3D_CLASS_NAMES
+from .occupancy import OccupancyScores
+from .planning import HORIZONS, PlanningScores
+
+__all__ = ["EvaluationReport"]
+
+# Future steps at 2 Hz that the 1 s / 2 s / 3 s columns read: indices 1, 3, 5 (OccWorld eval_metric_stp3.py).
+STEP_OF_SECOND = {1: 1, 2: 3, 3: 5}
+
+
+@dataclass
+class EvaluationReport:
+    """What an evaluation measured; any part may be absent."""
+
+    name: str = "model"
+    forecasting: OccupancyScores | None = None  # per future step (0.5 s apart)
+    reconstruction: OccupancyScores | None = None  # one pooled step
+    planning: PlanningScores | None = None
+    fps: float | None = None  # future frames per second of wall time (see occworlds.metrics.timing)
+    memory_mb: float | None = None
+    notes: dict[str, Any] = field(default_factory=dict)  # samples, device, protocol options
+
+    # ---- tables -----------------------------------------------------------------------------
+    def forecast_row(self) -> dict[str, float]:
+        """mIoU / IoU at 1, 2, 3 s and their mean, in percent."""
+        row: dict[str, float] = {}
+        if self.forecasting is None:
+            return row
+        for metric in ("miou", "iou"):
+            values = getattr(self.forecasting, metric)
+            picked = [values[STEP_OF_SECOND[s]] for s in HORIZONS if STEP_OF_SECOND[s] < len(values)]
+            for s, v in zip(HORIZONS, picked):
+                row[f"{metric}_{s}s"] = v
+            if len(picked) == len(HORIZONS):
+                row[f"{metric}_mean"] = sum(picked) / len(picked)
+        return row
+
+    def to_markdown(self) -> str:
+        """The forecasting-and-planning table (CascadeOcc's Table 2 layout), the planning metrics in both
+        conventions, and the reconstruction table with per-class IoU, as available."""
+        lines = []
+        if self.forecasting is not None or self.planning is not None:
+            head = ["Method", "mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg.",
+                    "L2 1s", "2s", "3s", "Avg.", "Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]  # fmt: skip
+            row = self.forecast_row()
+            cells = [self.name]
+            for metric in ("miou", "iou"):
+                cells += [_fmt(row.get(f"{metric}_{s}s")) for s in HORIZONS] + [_fmt(row.get(f"{metric}_mean"))]
+            for metric, scale in (("l2_at", 1.0), ("collision_at", 100.0)):
+                cells += [_fmt(self._plan(f"{metric}_{s}s"), scale) for s in HORIZONS]
+                cells.append(_fmt(self._plan(f"{metric}_mean"), scale))
+            cells += [_fmt(self.fps), _fmt(self.memory_mb, digits=0)]
+            lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1)), _row(cells), ""]
+        if self.planning is not None:
+            lines += ["| Planning | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
+            conventions = (
+                ("l2_at", "L2 at t (m), UniAD", 1.0),
+                ("l2_avg", "L2 averaged to t (m), ST-P3", 1.0),
+                ("collision_at", "Collision at t (%), UniAD", 100.0),
+                ("collision_avg", "Collision averaged to t (%), ST-P3", 100.0),
+            )
+            for key, label, scale in conventions:
+                cells = [_fmt(self._plan(f"{key}_{s}s"), scale) for s in HORIZONS] + [
+                    _fmt(self._plan(f"{key}_mean"), scale)
+                ]
+                lines.append(_row([label, *cells]))
+            lines.append("")
+        if self.reconstruction is not None:
+            names = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
+            lines += [_row(["Method", "IoU", "mIoU", *names]), _row(["---"] + ["---:"] * (len(names) + 2))]
+            rec = self.reconstruction
+            lines += [_row([self.name, _fmt(rec.iou[0]), _fmt(rec.miou[0]), *[_fmt(v) for v in rec.per_class[0]]]), ""]
+        return "\n".join(lines)
+
+    def _plan(self, key: str) -> float | None:
+        return None if self.planning is None else self.planning.values.get(key)
+
+    # ---- JSON -------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "forecasting": None if self.forecasting is None else {**asdict(self.forecasting), **self.forecast_row()},
+            "reconstruction": None if self.reconstruction is None else asdict(self.reconstruction),
+            "planning": None if self.planning is None else {**self.planning.values, "samples": self.planning.samples},
+            "fps": self.fps,
+            "memory_mb": self.memory_mb,
+            "notes": self.notes,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the report as JSON (and the tables as Markdown next to it, ``.md``)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2))
+        path.with_suffix(".md").write_text(self.to_markdown() + "\n")
+        return path
+
+
+def _fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
+    return "-" if value is None else f"{value * scale:.{digits}f}"
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"

@@ -1,0 +1,265 @@
+"""The evaluation protocol, checked against values worked out by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from occworlds.data import OccupancyWindows
+from occworlds.evaluation import evaluate_forecasting
+from occworlds.metrics import (
+    EvaluationReport,
+    OccupancyIoU,
+    PlanningMetric,
+    agent_occupancy,
+    occupancy_obstacles,
+    time_forecast,
+    trajectory_collisions,
+)
+from occworlds.metrics.planning import ego_footprint, fill_polygon
+from occworlds.models import Forecast
+
+FIXTURES = Path(__file__).parent / "fixtures"
+
+
+def grid(values, free=3):
+    """A (1, 1, n, 1, 1) occupancy from a list of ids."""
+    return torch.tensor(values).view(1, 1, -1, 1, 1)
+
+
+# ---- occupancy -----------------------------------------------------------------------------------
+
+
+def test_known_confusion_counts():
+    metric = OccupancyIoU(1, num_classes=4, free_class=3)
+    metric.update(grid([0, 1, 1, 3]), grid([0, 0, 1, 3]))
+    scores = metric.compute()
+    # class 0: TP 1, GT 2, pred 1 -> 1/2; class 1: TP 1, GT 1, pred 2 -> 1/2; class 2 absent -> 1
+    assert scores.per_class[0] == pytest.approx([50.0, 50.0, 100.0])
+    assert scores.miou[0] == pytest.approx(200 / 3)
+    assert scores.iou[0] == pytest.approx(100.0)  # occupied 3 of 3 in both
+
+
+def test_absent_class_scores_one_even_when_predicted():
+    metric = OccupancyIoU(1, num_classes=4, free_class=3)
+    metric.update(grid([2, 2, 3, 3]), grid([3, 3, 3, 3]))
+    scores = metric.compute()
+    assert scores.per_class[0] == [100.0, 100.0, 100.0]
+    assert scores.iou[0] == 100.0  # OccWorld scores the binary IoU by the same rule: no occupied truth, 1
+
+
+def test_all_free_prediction():
+    metric = OccupancyIoU(1, num_classes=4, free_class=3)
+    metric.update(grid([3, 3, 3, 3]), grid([0, 1, 3, 3]))
+    scores = metric.compute()
+    assert scores.per_class[0] == [0.0, 0.0, 100.0]
+    assert scores.iou[0] == 0.0
+
+
+def test_perfect_and_one_voxel_shift():
+    target = torch.full((1, 1, 8, 4, 2), 17)
+    target[0, 0, 2:5, 1, 0] = 0  # a bar of 3 voxels of class 0
+    metric = OccupancyIoU(1)
+    metric.update(target, target)
+    assert metric.compute().miou == [100.0] and metric.compute().iou == [100.0]
+    shifted = target.roll(1, dims=2)
+    metric.reset()
+    metric.update(shifted, target)
+    scores = metric.compute()
+    assert scores.per_class[0][0] == pytest.approx(50.0)  # TP 2, GT 3, pred 3: 2 / 4
+    assert scores.iou[0] == pytest.approx(50.0)
+    assert scores.miou[0] == pytest.approx((50.0 + 16 * 100.0) / 17)  # the 16 absent classes score 1
+
+
+def test_counts_accumulate_over_the_dataset_not_per_sample():
+    metric = OccupancyIoU(1, num_classes=4, free_class=3)
+    metric.update(grid([0, 3, 3, 3]), grid([0, 3, 3, 3]))  # IoU 1 alone
+    metric.update(grid([3, 3, 3, 3]), grid([0, 0, 0, 3]))  # IoU 0 alone
+    assert metric.compute().per_class[0][0] == pytest.approx(25.0)  # 1 / (4 + 1 - 1), not (1 + 0) / 2
+
+
+def test_steps_are_separate_and_masks_restrict():
+    metric = OccupancyIoU(2, num_classes=4, free_class=3)
+    pred = torch.tensor([[0, 0, 3, 3], [0, 0, 3, 3]]).view(1, 2, 4, 1, 1)
+    target = torch.tensor([[0, 0, 3, 3], [0, 1, 3, 3]]).view(1, 2, 4, 1, 1)
+    metric.update(pred, target)
+    scores = metric.compute()
+    assert scores.per_class[0][:2] == [100.0, 100.0] and scores.per_class[1][:2] == pytest.approx([50.0, 0.0])
+    metric.reset()
+    mask = torch.tensor([[1, 1, 1, 1], [1, 0, 1, 1]]).view(1, 2, 4, 1, 1).bool()
+    metric.update(pred, target, mask)  # the wrong voxel is outside the mask
+    assert metric.compute().per_class[1][:2] == [100.0, 100.0]
+
+
+def test_bad_metric_input():
+    with pytest.raises(ValueError, match=r"must both be \(B, 2, X, Y, Z\)"):
+        OccupancyIoU(2).update(
+            torch.zeros(1, 1, 2, 2, 2, dtype=torch.long), torch.zeros(1, 1, 2, 2, 2, dtype=torch.long)
+        )
+
+
+def _ddp_worker(rank, world, path, preds, targets, plans, truths, out):
+    dist.init_process_group("gloo", init_method=f"file://{path}", rank=rank, world_size=world)
+    occupancy, planning = OccupancyIoU(1, num_classes=4, free_class=3), PlanningMetric()
+    empty = np.zeros((6, 200, 200), bool)
+    for i in range(rank, len(preds), world):
+        occupancy.update(preds[i], targets[i])
+        planning.update(plans[i], truths[i], empty)
+    out[rank] = (occupancy.compute(), planning.compute().values)
+    dist.destroy_process_group()
+
+
+def test_accumulation_is_distributed_safe(tmp_path):
+    g = torch.Generator().manual_seed(0)
+    preds = [torch.randint(0, 4, (1, 1, 6, 1, 1), generator=g) for _ in range(4)]
+    targets = [torch.randint(0, 4, (1, 1, 6, 1, 1), generator=g) for _ in range(4)]
+    plans = [np.cumsum(np.random.default_rng(i).normal(size=(6, 2)), 0) for i in range(4)]
+    truths = [np.cumsum(np.random.default_rng(10 + i).normal(size=(6, 2)), 0) for i in range(4)]
+    single, planning = OccupancyIoU(1, num_classes=4, free_class=3), PlanningMetric()
+    for p, t, a, b in zip(preds, targets, plans, truths):
+        single.update(p, t)
+        planning.update(a, b, np.zeros((6, 200, 200), bool))
+    out = mp.Manager().dict()
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "rdv"), preds, targets, plans, truths, out), nprocs=2, join=True)
+    assert out[0][0] == out[1][0] == single.compute()
+    assert out[0][1] == pytest.approx(planning.compute().values)
+
+
+# ---- planning ------------------------------------------------------------------------------------
+
+PLAN = np.array([[0, 1], [0, 2], [0, 3], [0, 4], [0, 5], [0, 6]], float)
+TRUTH = np.array([[0, 1], [0, 2], [1, 3], [1, 4], [2, 5], [3, 6]], float)  # errors 0, 0, 1, 1, 2, 3
+
+
+def test_l2_in_both_conventions():
+    metric = PlanningMetric()
+    sample = metric.update(PLAN, TRUTH, np.zeros((6, 200, 200), bool))
+    assert sample["l2_at_1s"] == 0 and sample["l2_avg_1s"] == 0
+    assert sample["l2_at_2s"] == 1 and sample["l2_avg_2s"] == 0.5
+    assert sample["l2_at_3s"] == 3 and sample["l2_avg_3s"] == pytest.approx(7 / 6)
+    scores = metric.compute()
+    assert scores["l2_at_mean"] == pytest.approx(4 / 3)
+    assert scores.samples == 1
+
+
+def _car_ahead() -> np.ndarray:
+    """An 8 m long car standing 10 m ahead of the ego on its lane (heading forward: yaw pi / 2)."""
+    boxes = np.array([[0.0, 10.0, 0.0, 8.0, 1.9, 1.6, np.pi / 2]])
+    return agent_occupancy(boxes, np.array([4]), np.zeros((1, 6, 2)), np.ones((1, 6)), np.zeros((1, 6)))
+
+
+def test_collision_counted_unless_the_ground_truth_collides_too():
+    occupancy = _car_ahead()
+    planned = np.array([[0, 2], [0, 3], [0, 8], [0, 10], [0, 12], [0, 14]], float)  # drives into the car
+    swerving = np.array([[1, 2], [2, 3], [4, 8], [5, 10], [6, 12], [7, 14]], float)  # passes it on the right
+    assert trajectory_collisions(planned, occupancy).tolist() == [False, False, True, True, True, True]
+    assert not trajectory_collisions(swerving, occupancy).any()
+    sample = PlanningMetric().update(planned, swerving, occupancy)
+    assert (sample["collision_at_1s"], sample["collision_avg_1s"]) == (0.0, 0.0)
+    assert (sample["collision_at_2s"], sample["collision_avg_2s"]) == (1.0, 0.5)
+    assert (sample["collision_at_3s"], sample["collision_avg_3s"]) == (1.0, pytest.approx(4 / 6))
+    excluded = PlanningMetric().update(planned, planned, occupancy)  # the ground truth collides itself
+    assert all(excluded[f"collision_{c}_{s}s"] == 0 for c in ("at", "avg") for s in (1, 2, 3))
+
+
+def test_only_vehicles_and_pedestrians_are_obstacles():
+    boxes = np.array([[0.0, 10.0, 0.0, 8.0, 1.9, 1.6, np.pi / 2]] * 3)
+    occupancy = agent_occupancy(boxes, np.array([1, 8, 0]), np.zeros((3, 6, 2)), np.ones((3, 6)), np.zeros((3, 6)))
+    assert not occupancy.any()  # a barrier, a cone and 'others'
+    moving = agent_occupancy(
+        boxes[:1], np.array([7]), np.tile([[0.0, 2.0]], (1, 6, 1)), np.ones((1, 6)), np.zeros((1, 6))
+    )
+    rows = [np.nonzero(moving[t].any(1))[0].mean() for t in range(6)]
+    assert np.allclose(np.diff(rows), -4)  # 2 m forward per step = 4 rows up
+
+
+def test_ego_box_and_polygons_are_st_p3s_pixels():
+    footprint = ego_footprint()
+    assert set(map(tuple, footprint.astype(int))) == {(r, c) for r in range(97, 105) for c in range(98, 102)}
+    golden = np.load(FIXTURES / "opencv_fillpoly.npz")  # OpenCV fillPoly of 300 random boxes
+    for corners, packed in zip(golden["corners"], golden["masks"]):
+        expected = np.unpackbits(packed)[: 200 * 200].reshape(200, 200).astype(bool)
+        assert np.array_equal(fill_polygon(corners), expected)
+
+
+def test_occupancy_based_obstacles():
+    semantics = np.full((6, 10, 10, 2), 17, np.uint8)
+    semantics[:, 9, 5, 1] = 4  # a car column at x = 9.5 * 0.4 - 2 = 1.8 m ahead in the ego frame, y = 0.2
+    lidar_from_ego = np.array([[0, -1, 0, 0], [1, 0, 0, -0.94], [0, 0, 1, -1.84], [0, 0, 0, 1.0]])
+    obstacles = occupancy_obstacles(semantics, np.repeat(lidar_from_ego[None], 6, 0), lidar_from_ego, 0.4)
+    rows, cols = np.nonzero(obstacles[0])
+    # ego (1.8, 0.2) -> lidar (x right, y forward) (-0.2, 0.86) -> row (50 - 0.86) / 0.5, column (50 - 0.2) / 0.5
+    assert (rows.tolist(), cols.tolist()) == ([98], [99])
+
+
+# ---- reports, timing, the whole protocol -------------------------------------------------------------
+
+
+def test_report_tables_and_json(tmp_path):
+    occupancy = OccupancyIoU(6)
+    g = torch.Generator().manual_seed(0)
+    occupancy.update(
+        torch.randint(0, 18, (1, 6, 4, 4, 2), generator=g), torch.randint(0, 18, (1, 6, 4, 4, 2), generator=g)
+    )
+    planning = PlanningMetric()
+    planning.update(PLAN, TRUTH, np.zeros((6, 200, 200), bool))
+    report = EvaluationReport("toy", forecasting=occupancy.compute(), planning=planning.compute(), fps=2.5)
+    table = report.to_markdown()
+    row = next(line for line in table.splitlines() if line.startswith("| toy"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    miou = occupancy.compute().miou
+    assert cells[1:5] == [
+        f"{miou[1]:.2f}",
+        f"{miou[3]:.2f}",
+        f"{miou[5]:.2f}",
+        f"{(miou[1] + miou[3] + miou[5]) / 3:.2f}",
+    ]
+    assert cells[9:13] == ["0.00", "1.00", "3.00", "1.33"] and cells[-2:] == ["2.50", "-"]
+    assert "| L2 averaged to t (m), ST-P3 | 0.00 | 0.50 | 1.17 | 0.56 |" in table
+    path = report.save(tmp_path / "report.json")
+    assert path.with_suffix(".md").read_text().startswith("| Method")
+    assert '"l2_avg_3s"' in path.read_text()
+
+
+def test_forecast_timing_states_what_it_timed():
+    from occworlds import build_model
+
+    model = build_model("occworld-tiny", tokenizer={"grid_size": [32, 32, 4]}).eval()
+    commands = torch.eye(3)[[2] * 5][None]
+    timing = time_forecast(
+        model, torch.zeros(1, 3, 32, 32, 4, dtype=torch.long), torch.zeros(1, 3, 2), commands, 2, repeats=1
+    )
+    assert timing.batch == 1 and timing.steps == 2 and timing.fps > 0 and "threads" in timing.device
+    assert timing.fps == pytest.approx(2 / timing.seconds_per_forecast)
+
+
+class Oracle(torch.nn.Module):
+    """Forecasts the truth of the windows it is shown, in order: the protocol must then score perfectly."""
+
+    def __init__(self, windows: OccupancyWindows, history: int) -> None:
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+        self.windows, self.history, self.calls, self.name = windows, history, 0, "oracle"
+        self.tokenizer = type("T", (), {"num_classes": 18, "cfg": type("C", (), {"free_class": 17})})()
+
+    def forecast(self, occ, rel_poses, commands, steps, future_commands="ground_truth"):
+        item = self.windows[self.calls]
+        self.calls += 1
+        future = slice(self.history, self.history + steps)
+        trajectory = item["rel_poses"][future].cumsum(0)[None]
+        return Forecast(
+            item["occ"][future][None].long(), trajectory, torch.zeros(1, steps, 3, 2), commands[:, future], []
+        )
+
+
+def test_the_protocol_scores_a_perfect_forecast_perfectly(synthetic):
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    report = evaluate_forecasting(Oracle(windows, 5), windows, limit=8, progress=False)
+    assert report.forecasting.miou == [100.0] * 6 and report.forecasting.iou == [100.0] * 6
+    assert report.planning["l2_at_3s"] == 0 and report.planning["collision_avg_3s"] == 0
+    assert report.planning.samples == 8 and report.fps > 0
