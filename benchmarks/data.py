@@ -51,18 +51,24 @@ def main() -> None:
             plain = OccupancyWindows(index, window, draws_per_scene=batches)
             cached = OccupancyWindows(index, window, draws_per_scene=batches, cache=Path(tmp) / "cache")
             for workers in (0, 2):
-                rows.append({
-                    "grid": "x".join(map(str, grid)), "synth_frames_per_s": synth_fps, "workers": workers,
-                    "npz_windows_per_s": windows_per_second(plain, workers, batches),
-                    "cache_windows_per_s": windows_per_second(cached, workers, batches),
-                })  # fmt: skip
+                rows.append(
+                    {
+                        "grid": "x".join(map(str, grid)),
+                        "synth_frames_per_s": synth_fps,
+                        "workers": workers,
+                        "npz_windows_per_s": windows_per_second(plain, workers, batches),
+                        "cache_windows_per_s": windows_per_second(cached, workers, batches),
+                    }
+                )
     print(f"Data on {device_name()}, windows of {window} frames, batch 1, torch {torch.__version__}\n")
     print("| grid | synthesis frames/s | DataLoader workers | npz windows/s | cache windows/s | speed-up |")
     print("|---|---:|---:|---:|---:|---:|")
     for r in rows:
         speedup = r["cache_windows_per_s"] / r["npz_windows_per_s"]
-        print(f"| {r['grid']} | {r['synth_frames_per_s']:.1f} | {r['workers']} | {r['npz_windows_per_s']:.1f} | "
-              f"{r['cache_windows_per_s']:.1f} | {speedup:.1f}x |")  # fmt: skip
+        print(
+            f"| {r['grid']} | {r['synth_frames_per_s']:.1f} | {r['workers']} | {r['npz_windows_per_s']:.1f} | "
+            f"{r['cache_windows_per_s']:.1f} | {speedup:.1f}x |"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps({"device": device_name(), "window": window, "rows": rows}, indent=2))
 

@@ -66,8 +66,13 @@ def evaluate_forecasting(
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         start = time.perf_counter()
-        out = model.forecast(occ[:, :history], rel_poses[:, :history], commands[:, : history + steps], steps,
-                             future_commands=future_commands)  # fmt: skip
+        out = model.forecast(
+            occ[:, :history],
+            rel_poses[:, :history],
+            commands[:, : history + steps],
+            steps,
+            future_commands=future_commands,
+        )
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         seconds += time.perf_counter() - start

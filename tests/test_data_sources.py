@@ -22,6 +22,7 @@ from occworlds.data import (
     write_frame,
 )
 from occworlds.data.geometry import ego_motion, pose_matrix, yaw_matrix
+from occworlds.data.nuscenes import TABLES
 
 # ---- Occ3D frames ---------------------------------------------------------------------------------
 
@@ -141,9 +142,7 @@ def _quat(yaw: float) -> list[float]:
 
 def _write_tables(root: Path, frames: int = 8) -> None:
     """One scene: the ego drives along global +y at 5 m/s; a car 10 m ahead in its lane moves at 2 m/s."""
-    names = ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor", "sample_annotation",
-             "instance", "category")  # fmt: skip
-    tables: dict[str, list[dict]] = {k: [] for k in names}
+    tables: dict[str, list[dict]] = {k: [] for k in TABLES}
     tables["sensor"] = [{"token": "lidar", "channel": "LIDAR_TOP"}, {"token": "cam", "channel": "CAM_FRONT"}]
     tables["calibrated_sensor"] = [
         {"token": "cs_lidar", "sensor_token": "lidar", "translation": [1.0, 0.0, 1.8], "rotation": _quat(-np.pi / 2)},
@@ -153,18 +152,47 @@ def _write_tables(root: Path, frames: int = 8) -> None:
     tables["instance"] = [{"token": "i_car", "category_token": "c_car"}]
     for t in range(frames):
         tok = f"s{t}"
-        tables["sample"].append({"token": tok, "timestamp": t * 500_000, "prev": f"s{t - 1}" if t else "",
-                                 "next": f"s{t + 1}" if t < frames - 1 else "", "scene_token": "sc"})  # fmt: skip
+        tables["sample"].append(
+            {
+                "token": tok,
+                "timestamp": t * 500_000,
+                "prev": f"s{t - 1}" if t else "",
+                "next": f"s{t + 1}" if t < frames - 1 else "",
+                "scene_token": "sc",
+            }
+        )
         tables["ego_pose"].append({"token": f"e{t}", "translation": [0.0, 2.5 * t, 0.0], "rotation": _quat(np.pi / 2)})
-        tables["sample_data"].append({"token": f"d{t}", "sample_token": tok, "ego_pose_token": f"e{t}",
-                                      "calibrated_sensor_token": "cs_lidar", "is_key_frame": True})  # fmt: skip
-        tables["sample_data"].append({"token": f"c{t}", "sample_token": tok, "ego_pose_token": f"e{t}",
-                                      "calibrated_sensor_token": "cs_cam", "is_key_frame": True})  # fmt: skip
-        tables["sample_annotation"].append({
-            "token": f"a{t}", "sample_token": tok, "instance_token": "i_car",
-            "translation": [0.0, 2.5 * t + 11.0 + 1.0 * t, 0.8], "size": [1.9, 4.5, 1.6], "rotation": _quat(np.pi / 2),
-            "num_lidar_pts": 10, "num_radar_pts": 0, "next": f"a{t + 1}" if t < frames - 1 else "",
-        })  # fmt: skip
+        tables["sample_data"].append(
+            {
+                "token": f"d{t}",
+                "sample_token": tok,
+                "ego_pose_token": f"e{t}",
+                "calibrated_sensor_token": "cs_lidar",
+                "is_key_frame": True,
+            }
+        )
+        tables["sample_data"].append(
+            {
+                "token": f"c{t}",
+                "sample_token": tok,
+                "ego_pose_token": f"e{t}",
+                "calibrated_sensor_token": "cs_cam",
+                "is_key_frame": True,
+            }
+        )
+        tables["sample_annotation"].append(
+            {
+                "token": f"a{t}",
+                "sample_token": tok,
+                "instance_token": "i_car",
+                "translation": [0.0, 2.5 * t + 11.0 + 1.0 * t, 0.8],
+                "size": [1.9, 4.5, 1.6],
+                "rotation": _quat(np.pi / 2),
+                "num_lidar_pts": 10,
+                "num_radar_pts": 0,
+                "next": f"a{t + 1}" if t < frames - 1 else "",
+            }
+        )
     tables["scene"] = [{"token": "sc", "name": "scene-test", "first_sample_token": "s0"}]
     folder = root / "v1.0-mini"
     folder.mkdir(parents=True)

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from .index import SceneIndex, atomic_write
+from .._io import atomic_write
+from .index import SceneIndex
 from .occ3d import OccupancyFileError, read_frame
 
 __all__ = ["FrameCache"]

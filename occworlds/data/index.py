@@ -27,17 +27,16 @@ leaves the previous index (or none), never half of one.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._io import atomic_write
 from ..contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES, OCC3D_NUSCENES
 
-__all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "atomic_write", "empty_boxes"]
+__all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "empty_boxes"]
 
 INDEX_FORMAT = "occworlds-scene-index"
 INDEX_VERSION = 1
@@ -47,22 +46,6 @@ SCENE_ARRAYS = ("rel_poses", "commands", "ego2global", "lidar2ego", "box_offsets
 
 class SceneIndexError(ValueError):
     """A scene index that cannot be read or does not describe its files."""
-
-
-def atomic_write(path: Path, write: Any, suffix: str = "") -> None:
-    """Write through `write(tmp_path)` to a temporary file in the same folder, fsync, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{suffix}")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def empty_boxes(frames: int) -> dict[str, np.ndarray]:

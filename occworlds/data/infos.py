@@ -51,9 +51,17 @@ ALLOWED_GLOBALS = frozenset(
 
 # nuScenes detection names (VAD's gt_names) -> Occ3D class ids.
 DETECTION_TO_OCC3D = {
-    "barrier": 1, "bicycle": 2, "bus": 3, "car": 4, "construction_vehicle": 5, "motorcycle": 6,
-    "pedestrian": 7, "traffic_cone": 8, "trailer": 9, "truck": 10,
-}  # fmt: skip
+    "barrier": 1,
+    "bicycle": 2,
+    "bus": 3,
+    "car": 4,
+    "construction_vehicle": 5,
+    "motorcycle": 6,
+    "pedestrian": 7,
+    "traffic_cone": 8,
+    "trailer": 9,
+    "truck": 10,
+}
 
 
 class UnsafePickleError(pickle.UnpicklingError):
@@ -165,8 +173,13 @@ def index_from_infos(infos: Any, root: str | Path, *, occ_root: str = "gts", sou
             }
             for f in frames
         ]
-        arrays = {"rel_poses": rel_poses.astype(np.float32), "commands": commands.astype(np.float32),
-                  "ego2global": ego2global, "lidar2ego": lidar2ego, **_boxes(frames)}  # fmt: skip
+        arrays = {
+            "rel_poses": rel_poses.astype(np.float32),
+            "commands": commands.astype(np.float32),
+            "ego2global": ego2global,
+            "lidar2ego": lidar2ego,
+            **_boxes(frames),
+        }
         scenes.append(SceneRecord(name, records, arrays, token))
     return SceneIndex(root=Path(root), scenes=scenes, source=source)
 

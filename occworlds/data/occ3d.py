@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .index import atomic_write
+from .._io import atomic_write
 
 __all__ = ["FRAME_KEYS", "OccupancyFileError", "read_frame", "write_frame"]
 
@@ -27,11 +27,12 @@ class OccupancyFileError(ValueError):
 def read_frame(
     path: str | Path,
     *,
-    grid_size: tuple[int, int, int] = (200, 200, 16),
+    grid_size: tuple[int, int, int] | None = (200, 200, 16),
     num_classes: int = 18,
     keys: tuple[str, ...] = FRAME_KEYS,
 ) -> dict[str, np.ndarray]:
-    """The arrays of one ``labels.npz`` as uint8, checked: present, readable, right shape, ids in range."""
+    """The arrays of one ``labels.npz`` as uint8, checked: present, readable, right shape (any (X, Y, Z)
+    with ``grid_size=None``), ids in range."""
     path = Path(path)
     if not path.is_file():
         raise OccupancyFileError(
@@ -48,8 +49,9 @@ def read_frame(
     except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, KeyError) as error:
         raise OccupancyFileError(f"{path}: corrupt or truncated npz ({type(error).__name__}: {error}).") from error
     for key, array in arrays.items():
-        if tuple(array.shape) != tuple(grid_size):
-            raise OccupancyFileError(f"{path}: {key} has shape {array.shape}, expected {tuple(grid_size)}.")
+        expected = tuple(grid_size) if grid_size is not None else array.shape
+        if array.ndim != 3 or tuple(array.shape) != expected:
+            raise OccupancyFileError(f"{path}: {key} has shape {array.shape}, expected {grid_size or '(X, Y, Z)'}.")
         if array.dtype.kind not in "uib":
             raise OccupancyFileError(f"{path}: {key} has dtype {array.dtype}, expected uint8 labels.")
     semantics = arrays.get("semantics")

@@ -201,8 +201,15 @@ def occupancy_obstacles(
     occupancy = np.zeros((S, BEV_SIZE, BEV_SIZE), bool)
     for t in range(S):
         i, j = np.nonzero(np.isin(semantics[t], classes).any(-1))
-        points = np.stack([(i + 0.5) * voxel_size - X * voxel_size / 2, (j + 0.5) * voxel_size - Y * voxel_size / 2,
-                           np.zeros(len(i)), np.ones(len(i))], 1)  # fmt: skip
+        points = np.stack(
+            [
+                (i + 0.5) * voxel_size - X * voxel_size / 2,
+                (j + 0.5) * voxel_size - Y * voxel_size / 2,
+                np.zeros(len(i)),
+                np.ones(len(i)),
+            ],
+            1,
+        )
         lidar = points @ lidar_from_frames[t].T
         col = np.floor((lidar[:, 0] + BEV_RANGE) / BEV_RES).astype(int)
         row = np.floor((BEV_RANGE - lidar[:, 1]) / BEV_RES).astype(int)

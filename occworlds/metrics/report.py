@@ -49,8 +49,27 @@ class EvaluationReport:
         conventions, and the reconstruction table with per-class IoU, as available."""
         lines = []
         if self.forecasting is not None or self.planning is not None:
-            head = ["Method", "mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg.",
-                    "L2 1s", "2s", "3s", "Avg.", "Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]  # fmt: skip
+            head = [
+                "Method",
+                "mIoU 1s",
+                "2s",
+                "3s",
+                "Avg.",
+                "IoU 1s",
+                "2s",
+                "3s",
+                "Avg.",
+                "L2 1s",
+                "2s",
+                "3s",
+                "Avg.",
+                "Col. 1s",
+                "2s",
+                "3s",
+                "Avg.",
+                "FPS",
+                "Memory (MB)",
+            ]
             row = self.forecast_row()
             cells = [self.name]
             for metric in ("miou", "iou"):

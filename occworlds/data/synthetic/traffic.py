@@ -207,8 +207,18 @@ def simulate(
     ego_street = x_streets[int(np.argmin([abs(s.coord) for s in x_streets]))]
     ego_dir = int(rng.choice([-1, 1]))
     ego_start = float(rng.uniform(-30, 30))
-    ego_route = build_route(world, rng, ego_street, ego_dir, ego_start, 320.0, lanes, turn_radius.get,
-                            turn_p=(0.4, 0.3, 0.3), first_turn=ego_first_turn)  # fmt: skip
+    ego_route = build_route(
+        world,
+        rng,
+        ego_street,
+        ego_dir,
+        ego_start,
+        320.0,
+        lanes,
+        turn_radius.get,
+        turn_p=(0.4, 0.3, 0.3),
+        first_turn=ego_first_turn,
+    )
 
     routes: list[Route | None] = [ego_route]
     agents = [("car", (4.08, 1.85, 1.56), float(rng.uniform(5.0, 9.5)), 12.0, None)]  # kind, size, v, s0, leader
@@ -240,12 +250,20 @@ def simulate(
             agents.append(("trailer", t_size, 0.0, start - (size[0] + t_size[0]) / 2 - 0.6, len(agents) - 1))
     for _ in range(int(rng.integers(15, 35))):
         street, direction, along = spawn_point()
-        route = build_route(world, rng, street, direction, along, 60.0, _sidewalk_offset, lambda _: 1.0,
-                            turn_p=(0.7, 0.15, 0.15))  # fmt: skip
+        route = build_route(
+            world, rng, street, direction, along, 60.0, _sidewalk_offset, lambda _: 1.0, turn_p=(0.7, 0.15, 0.15)
+        )
         lo_v, hi_v = KINDS["pedestrian"][3]
         routes.append(route)
-        agents.append(("pedestrian", _sample_size(rng, "pedestrian"), float(rng.uniform(lo_v, hi_v)),
-                       float(rng.uniform(0, max(route.s[-1] / 2, 1))), None))  # fmt: skip
+        agents.append(
+            (
+                "pedestrian",
+                _sample_size(rng, "pedestrian"),
+                float(rng.uniform(lo_v, hi_v)),
+                float(rng.uniform(0, max(route.s[-1] / 2, 1))),
+                None,
+            )
+        )
 
     n = len(agents)
     kinds = [a[0] for a in agents]
