@@ -7,17 +7,18 @@ TORCH := torch==2.14.1 torchvision==0.29.1
 
 .PHONY: demo test lint install clean
 
-$(BIN)/.installed: pyproject.toml
+$(BIN)/.installed: pyproject.toml plugins/*/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q $(TORCH)
 	$(BIN)/python -m pip install -q -e ".[dev]"
+	$(BIN)/python -m pip install -q -e plugins/occworlds-fsq -e plugins/occworlds-wavenet
 	touch $@
 
 install: $(BIN)/.installed
 
 demo: $(BIN)/.installed
-	$(BIN)/occworlds list
+	$(BIN)/occworlds demo --out demo
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q

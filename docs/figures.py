@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from occworlds.data import SynthConfig, read_frame, synthesize
+from occworlds.demo import run_demo
 from occworlds.viz import bev_image
 
 IMAGES = Path(__file__).parent / "images"
@@ -34,5 +36,13 @@ def synthetic_frames() -> None:
     Image.fromarray(np.concatenate(tiles, 1)).save(IMAGES / "synthetic_frames.png")
 
 
+def demo_panel() -> None:
+    """The README's picture: the first scene of `occworlds demo`, as the demo draws it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        result = run_demo(tmp, scenes=1, progress=False)
+        shutil.copy(next(p for p in result.pictures if p.name == "panel.png"), IMAGES / "demo_panel.png")
+
+
 if __name__ == "__main__":
     synthetic_frames()
+    demo_panel()

@@ -10,6 +10,7 @@ __version__ = "0.1.0"
 from . import forecasters, mixers, models, tokenizers  # registers the built-in components
 from .config import Config, ConfigError, build, load_config_file
 from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
+from .hub import from_pretrained, save_pretrained
 from .models import WorldModel, build_model, get_config, list_models
 from .registry import (
     DuplicateComponentError,
@@ -33,6 +34,7 @@ __all__ = [
     "build",
     "build_model",
     "forecasters",
+    "from_pretrained",
     "get_config",
     "list_components",
     "list_models",
@@ -41,5 +43,6 @@ __all__ = [
     "models",
     "plugin_failures",
     "register",
+    "save_pretrained",
     "tokenizers",
 ]

@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+import torch
 from tqdm.auto import tqdm
 
 from . import __version__
@@ -79,9 +80,133 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import Trainer, TrainingError, load_recipe
+
+    config = load_recipe(args.config, args.set, out=args.out)
+    if config.stage != args.stage:
+        raise TrainingError(
+            f"{args.config} is a {config.stage!r} recipe, not a {args.stage!r} one: "
+            f"run `occworlds train {config.stage}`."
+        )
+    trainer = Trainer(config, tokenizer=getattr(args, "tokenizer", None), resume=args.resume, device=args.device)
+    summary = trainer.fit()
+    if trainer.ctx.main:
+        print(summary.table())
+    return 0
+
+
+def _load_for_eval(path: str) -> torch.nn.Module:
+    from .hub import from_pretrained
+
+    return from_pretrained(path)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from .data import OccupancyWindows
+    from .evaluation import evaluate_forecasting, evaluate_reconstruction
+    from .models import WorldModel
+
+    model = _load_for_eval(args.checkpoint)
+    if args.task == "recon":
+        tokenizer = model.tokenizer if isinstance(model, WorldModel) else model
+        windows = OccupancyWindows(args.data, 1, mode="sequential")
+        report = evaluate_reconstruction(tokenizer, windows, mask=args.mask, limit=args.limit, name=args.name)
+    else:
+        if not isinstance(model, WorldModel):
+            raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
+        windows = OccupancyWindows(args.data, 11, mode="sequential", occworld_windows=args.occworld_windows)
+        report = evaluate_forecasting(
+            model, windows, mask=args.mask, limit=args.limit, name=args.name, future_commands=args.future_commands
+        )
+        if args.task == "plan":
+            report.forecasting = None
+    print(report.to_markdown())
+    if args.json:
+        print(f"wrote {report.save(args.json)}")
+    return 0
+
+
+def _cmd_forecast(args: argparse.Namespace) -> int:
+    from .forecast import forecast_scene
+
+    written = forecast_scene(
+        args.checkpoint,
+        args.scene,
+        args.out,
+        start=args.start,
+        steps=args.steps,
+        history=args.history,
+        future_commands=args.future_commands,
+    )
+    print(f"wrote {len(written['frames'])} forecast frames and {written['trajectory']} to {args.out}")
+    return 0
+
+
+def _cmd_zoo_list(args: argparse.Namespace) -> int:
+    from .zoo import default_zoo
+
+    zoo = default_zoo()
+    rows = [("name", "kind", "architecture", "weights")]
+    for name in zoo.names():
+        e = zoo.entry(name)
+        rows.append((name, e.kind, e.preset or "custom", e.where))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for row in rows:
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
+    return 0
+
+
+def _cmd_zoo_info(args: argparse.Namespace) -> int:
+    import json
+
+    from .zoo import default_zoo
+
+    print(json.dumps(default_zoo().describe(args.name), indent=2))
+    return 0
+
+
+def _cmd_zoo_download(args: argparse.Namespace) -> int:
+    from .zoo import default_zoo
+
+    path = default_zoo().locate(args.name, cache_dir=args.cache_dir, force_download=args.force)
+    print(f"{args.name}: {path} (sha256 verified)")
+    return 0
+
+
+def _cmd_convert_occworld(args: argparse.Namespace) -> int:
+    from .convert import import_occworld
+
+    out = import_occworld(args.checkpoint, args.out)
+    print(f"wrote {out}: load it with occworlds.from_pretrained({str(out)!r})")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    result = run_demo(args.out, model=args.model, scenes=args.scenes, scene=args.scene, frames=args.frames)
+    print(result.report.to_markdown())
+    print(f"pictures: {len(result.pictures)} files under {result.out}/, e.g.")
+    for path in result.pictures[:3]:
+        print(f"  {path}")
+    print(f"done in {result.seconds:.0f} s")
+    return 0
+
+
+def _cmd_viz(args: argparse.Namespace) -> int:
+    from .viz.files import render_path
+
+    written = render_path(args.path, args.out)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="occworlds", description="3D occupancy world models for autonomous driving.")
     parser.add_argument("--version", action="version", version=f"occworlds {__version__}")
+    parser.add_argument("--traceback", action="store_true", help="show the full traceback of an error")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     listing = commands.add_parser("list", help="list registered components and model presets")
@@ -117,7 +242,91 @@ def build_parser() -> argparse.ArgumentParser:
     check = data.add_parser("check", help="read every frame of an index and report the unreadable ones")
     check.add_argument("index", help="the dataset folder or its index.json")
     check.set_defaults(func=_cmd_check)
+
+    train = commands.add_parser("train", help="train a tokenizer, then a world model").add_subparsers(
+        dest="stage", metavar="STAGE", required=True
+    )
+    for stage, help_ in (
+        ("tokenizer", "stage 1: reconstruction"),
+        ("world-model", "stage 2: forecasting (tokenizer frozen)"),
+    ):
+        sub = train.add_parser(stage, help=help_)
+        sub.add_argument("--config", required=True, help="a recipe (YAML or JSON), e.g. recipes/tiny/tokenizer.yaml")
+        sub.add_argument(
+            "--set", action="append", default=[], metavar="KEY=VALUE", help="override a field, e.g. optim.lr=5e-4"
+        )
+        sub.add_argument("--out", help="run folder (overrides the recipe's `out`)")
+        sub.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in the run folder")
+        sub.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
+        if stage == "world-model":
+            sub.add_argument("--tokenizer", required=True, help="the trained tokenizer: <tokenizer run>/final")
+        sub.set_defaults(func=_cmd_train)
+
+    evaluate = commands.add_parser("eval", help="the papers' tables for a trained model")
+    evaluate.add_argument("--checkpoint", required=True, help="a saved model folder (e.g. <run>/final)")
+    evaluate.add_argument("--task", choices=["recon", "forecast", "plan"], default="forecast")
+    evaluate.add_argument("--data", required=True, help="the evaluation dataset folder")
+    evaluate.add_argument("--limit", type=int, help="evaluate only the first N windows")
+    evaluate.add_argument("--mask", choices=["none", "camera"], default="none", help="score only mask_camera voxels")
+    evaluate.add_argument("--future-commands", choices=["ground_truth", "hold"], default="ground_truth")
+    evaluate.add_argument(
+        "--occworld-windows", action="store_true", help="OccWorld's window starts (drops 2 per scene)"
+    )
+    evaluate.add_argument("--name", default="model", help="the row label")
+    evaluate.add_argument("--json", help="also write the report here (and its tables as .md)")
+    evaluate.set_defaults(func=_cmd_eval)
+
+    forecast = commands.add_parser("forecast", help="forecast one scene and write occupancy and the trajectory")
+    forecast.add_argument("--checkpoint", required=True)
+    forecast.add_argument("--scene", required=True, help="a dataset folder (its first scene) or <dataset>/gts/<scene>")
+    forecast.add_argument("--out", required=True)
+    forecast.add_argument("--start", type=int, default=0, help="first observed frame")
+    forecast.add_argument("--history", type=int, default=5)
+    forecast.add_argument("--steps", type=int, default=6)
+    forecast.add_argument("--future-commands", choices=["ground_truth", "hold"], default="hold")
+    forecast.set_defaults(func=_cmd_forecast)
+    demo = commands.add_parser("demo", help="forecast synthetic scenes with the bundled model: a table and pictures")
+    demo.add_argument("--out", default="demo", help="folder for the pictures and the generated scenes")
+    demo.add_argument("--model", default="cascadeocc-tiny.synthetic", help="a zoo name, a saved folder or a repo id")
+    demo.add_argument("--scenes", type=int, default=3, help="synthetic scenes to generate (and to draw)")
+    demo.add_argument("--frames", type=int, default=16, help="frames per synthetic scene (at least 11)")
+    demo.add_argument("--scene", help="use this dataset folder (Occ3D layout) instead of synthetic scenes")
+    demo.set_defaults(func=_cmd_demo)
+
+    viz = commands.add_parser("viz", help="pictures of a labels.npz, a forecast folder or a dataset scene")
+    viz.add_argument("path", help="labels.npz, the folder `occworlds forecast` wrote, or a dataset / scene folder")
+    viz.add_argument("--out", help="where to write (default: next to PATH)")
+    viz.set_defaults(func=_cmd_viz)
+
+    zoo = commands.add_parser("zoo", help="the catalogue of pretrained models").add_subparsers(
+        dest="zoo_command", metavar="ZOO_COMMAND", required=True
+    )
+    zoo.add_parser("list", help="every entry and where its weights are").set_defaults(func=_cmd_zoo_list)
+    info = zoo.add_parser("info", help="all the catalogue says of one entry: source, sha256, metrics")
+    info.add_argument("name")
+    info.set_defaults(func=_cmd_zoo_info)
+    download = zoo.add_parser("download", help="fetch (pinned, sha256-checked) into the Hugging Face cache")
+    download.add_argument("name")
+    download.add_argument("--cache-dir", help="the cache folder (default: HF_HUB_CACHE)")
+    download.add_argument("--force", action="store_true", help="download again even if cached")
+    download.set_defaults(func=_cmd_zoo_download)
+
+    convert = commands.add_parser("convert", help="import another codebase's checkpoint").add_subparsers(
+        dest="source", metavar="SOURCE", required=True
+    )
+    occworld = convert.add_parser("occworld", help="OccWorld's latest.pth (world model or VAE) -> an occworlds folder")
+    occworld.add_argument("checkpoint", help="the .pth file (read with torch.load(weights_only=True) only)")
+    occworld.add_argument("out", help="the folder to write")
+    occworld.set_defaults(func=_cmd_convert_occworld)
     return parser
+
+
+def _is_user_error(error: BaseException) -> bool:
+    """Errors about the input (a wrong path, config, file...) whose message says what to do: no traceback."""
+    from .registry import UnknownComponentError
+    from .train import TrainingError
+
+    return isinstance(error, (ValueError, FileNotFoundError, UnknownComponentError, TrainingError))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -126,7 +335,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except Exception as error:
+        if args.traceback or not _is_user_error(error):
+            raise
+        message = error.args[0] if isinstance(error, KeyError) and error.args else error
+        print(f"error: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -7,16 +7,25 @@ key shows up as a missing or unexpected key, never as silently untrained weights
 
 from __future__ import annotations
 
+import pickle
 import re
 from collections.abc import Mapping
+from pathlib import Path
 
 import torch
+
+from .hub import CheckpointError, load_weights, save_pretrained
+from .models import build_model
+from .tokenizers import VQVAE
+from .zoo import sha256_file
 
 __all__ = [
     "OCCWORLD_RULES",
     "OCCWORLD_VAE_RULES",
     "convert_occworld",
     "convert_occworld_vae",
+    "import_occworld",
+    "read_torch_checkpoint",
     "rename_keys",
     "split_in_proj",
     "strip_prefix",
@@ -109,3 +118,65 @@ def convert_occworld_vae(state_dict: Mapping[str, torch.Tensor]) -> dict[str, to
             "For a full OccWorld checkpoint, take the keys under 'vae.' first."
         )
     return rename_keys(state_dict, OCCWORLD_VAE_RULES)
+
+
+def read_torch_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
+    """The state dict in a PyTorch checkpoint: a training checkpoint's ``state_dict`` (OccWorld's
+    ``{'state_dict', 'optimizer', 'scheduler', 'epoch', 'global_iter'}``) or a bare state dict.
+
+    Read with ``torch.load(weights_only=True)`` and nothing else: a file that needs more than tensors
+    and plain containers is refused with what to do, never unpickled.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist.")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        reason = str(error).strip().splitlines()[0]
+        raise CheckpointError(
+            f"{path} holds Python objects beyond tensors, which torch.load(weights_only=True) refuses to unpickle "
+            f"({reason}). occworlds never unpickles them from a downloaded file (they can run code). If you trust "
+            "the file, extract its state dict in a throwaway environment:\n"
+            f"  python -c \"import torch; c = torch.load('{path.name}', weights_only=False); "
+            "torch.save(c.get('state_dict', c), 'state_dict.pth')\"\n"
+            "and convert state_dict.pth."
+        ) from error
+    except (RuntimeError, EOFError, OSError, ValueError) as error:
+        raise CheckpointError(
+            f"{path} is not a readable PyTorch checkpoint: truncated or corrupt ({error})."
+        ) from error
+    state = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, Mapping) else None
+    if not isinstance(state, Mapping) or not all(torch.is_tensor(v) for v in state.values()):
+        raise CheckpointError(
+            f"{path} holds no state dict (a mapping of names to tensors) at its top or under 'state_dict'."
+        )
+    return dict(state)
+
+
+def import_occworld(checkpoint: str | Path, out: str | Path) -> Path:
+    """Convert OccWorld's released ``latest.pth`` (or a VAE-only checkpoint) into an occworlds folder.
+
+    A world-model checkpoint (VAE under ``vae.``) becomes the ``occworld`` preset, a VAE alone the
+    ``vqvae`` tokenizer; both load strictly, so nothing is silently left untrained. Returns `out`.
+    """
+    state = read_torch_checkpoint(checkpoint)
+    if all(k.startswith("module.") for k in state):
+        state = strip_prefix(state, "module.")
+    if any(k.startswith("transformer.") for k in state):
+        model: torch.nn.Module = build_model("occworld")
+        load_weights(model, convert_occworld(state), source=str(checkpoint))
+        what = "OccWorld world model"
+    else:
+        vae = strip_prefix(state, "vae.") if any(k.startswith("vae.") for k in state) else state
+        model = VQVAE()
+        load_weights(model, convert_occworld_vae(vae), source=str(checkpoint))
+        what = "OccWorld VQ-VAE"
+    card = {
+        "name": f"{what} (converted)",
+        "description": f"{what} converted by `occworlds convert occworld` from {Path(checkpoint).name}.",
+        "training": {"source": f"OccWorld's checkpoint {Path(checkpoint).name} (sha256 {sha256_file(checkpoint)})"},
+        "license": "OccWorld's terms (the weights' licence is not stated with them: ask its authors)",
+        "training_data": "Occ3D-nuScenes train (OccWorld's training)",
+    }
+    return save_pretrained(model, out, card=card)

@@ -17,6 +17,7 @@ from tqdm.auto import tqdm
 
 from .data import OccupancyWindows, collate_windows
 from .metrics import EvaluationReport, OccupancyIoU, PlanningMetric, agent_occupancy, device_name
+from .models.baselines import CopyLast
 from .models.world_model import WorldModel
 from .tokenizers.base import Tokenizer
 
@@ -26,12 +27,12 @@ AGENT_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_f
 
 
 def _device_of(module: torch.nn.Module) -> torch.device:
-    return next(module.parameters()).device
+    return next(module.parameters(), torch.empty(0)).device  # a baseline has no parameters: the CPU
 
 
 @torch.no_grad()
 def evaluate_forecasting(
-    model: WorldModel,
+    model: WorldModel | CopyLast,
     windows: OccupancyWindows,
     *,
     history: int = 5,
@@ -52,8 +53,8 @@ def evaluate_forecasting(
         )
     model.eval()
     device = _device_of(model)
-    tokenizer = model.tokenizer
-    occupancy = OccupancyIoU(steps, tokenizer.num_classes, tokenizer.cfg.free_class)
+    grid = windows.index.grid  # the dataset's classes, which a world model's must match
+    occupancy = OccupancyIoU(steps, grid["num_classes"], grid["free_class"])
     planning = PlanningMetric()
     loader = DataLoader(windows, batch_size=batch_size, shuffle=False, collate_fn=collate_windows)
     total = len(loader) if limit is None else min(limit, len(loader))

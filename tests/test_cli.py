@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +24,7 @@ def test_list_shows_every_kind_with_descriptions(capsys):
     out = capsys.readouterr().out
     for heading in ("tokenizers", "mixers", "forecasters", "models"):
         assert f"{heading} (" in out
-    assert "vqvae2  Multi-scale VQ-VAE-2" in out
+    assert re.search(r"vqvae2 +Multi-scale VQ-VAE-2", out)
     assert "cascadeocc-tiny" in out
 
 

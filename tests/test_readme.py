@@ -1,15 +1,21 @@
-"""The README's Python examples run, and their assertions hold."""
+"""The Python examples of the README and of the getting-started page run, and their assertions hold."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_readme_python_blocks_run():
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert blocks, "the README has no Python example"
+@pytest.mark.parametrize("page", ["README.md", "docs/getting-started.md"])
+def test_python_blocks_run(page, tmp_path, monkeypatch):
+    text = (ROOT / page).read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, f"{page} has no Python example"
+    monkeypatch.chdir(tmp_path)  # examples write relative paths (data/, pictures)
+    namespace: dict = {}  # a page's blocks build on each other
     for block in blocks:
-        exec(compile(block, str(README), "exec"), {})
+        exec(compile(block, str(ROOT / page), "exec"), namespace)

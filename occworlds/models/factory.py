@@ -23,12 +23,27 @@ def resolve_model_config(spec: str | Mapping[str, Any], **overrides: Any) -> dic
     return {"type": name, **config.to_dict()}
 
 
-def build_model(spec: str | Mapping[str, Any], **overrides: Any) -> WorldModel:
+def build_model(spec: str | Mapping[str, Any], *, pretrained: bool = False, **overrides: Any) -> WorldModel:
     """Build a world model from a preset name or a config dict, with overrides merged in.
+
+    With ``pretrained=True`` `spec` is a preset or a zoo name, and the model comes with the zoo's
+    weights for it, in eval mode (``occworlds zoo list``); `overrides` may then only change fields
+    that leave the weights' shapes alone.
 
     >>> model = build_model("cascadeocc-tiny", tokenizer={"codebook_size": 128})
     >>> same = build_model(model.config)  # the identical architecture
+    >>> trained = build_model("cascadeocc-tiny", pretrained=True)  # doctest: +SKIP
     """
+    if pretrained:
+        from ..hub import from_pretrained
+        from ..zoo import default_zoo
+
+        if not isinstance(spec, str):
+            raise ValueError("build_model(..., pretrained=True) takes a preset or zoo name, not a config.")
+        entry = default_zoo().default_for(spec)
+        if entry.kind != "model":
+            raise ValueError(f"{entry.name} holds a tokenizer: load it with occworlds.from_pretrained({entry.name!r}).")
+        return from_pretrained(entry.name, **overrides)
     config = resolve_model_config(spec, **overrides)
     name = config.pop("type")
     return WorldModel(WorldModelConfig.from_dict(config, owner=f"model {name!r}"), name)

@@ -54,21 +54,25 @@ def cascadeocc() -> dict[str, Any]:
     }
 
 
-# CPU-sized variants: a 64 x 64 x 8 grid (16 x 16 finest tokens), narrower everything.
+# CPU-sized variants: a 64 x 64 x 8 grid (16 x 16 finest tokens), about 2 M parameters, small enough
+# to train in minutes on a laptop CPU and to ship inside the package (the zoo's bundled model).
 TINY: dict[str, Any] = {
     "tokenizer": {
         "grid_size": [64, 64, 8],
-        "base_channels": 32,
-        "z_channels": 64,
-        "code_dim": 64,
+        "base_channels": 16,
+        "z_channels": 32,
+        "code_dim": 32,
         "codebook_size": 256,
+        # OccWorld's learned codebook collapses to a handful of codes at this size (perplexity < 5 of
+        # 256 after 200 steps); EMA updates, k-means seeding and dead-code restarts keep it in use.
+        "quantizer": {"ema": True, "kmeans_init": True, "dead_code_threshold": 0.02},
     },
     "forecaster": {"num_heads": 4},
 }
-_TINY_TOKENIZER = {"vqvae2": {"level_channels": 64}}
+_TINY_TOKENIZER = {"vqvae2": {"level_channels": 32}}
 _TINY_FORECASTER = {
-    "occworld": {"channels": [64, 128, 256], "temporal_layers": 2, "pose_layers": 1},
-    "cascade": {"base_width": 64, "pose_dim": 64},
+    "occworld": {"channels": [32, 64, 128], "temporal_layers": 2, "pose_layers": 1},
+    "cascade": {"base_width": 16, "pose_dim": 32},
 }
 
 
@@ -82,7 +86,7 @@ def _register_tiny(name: str, full: Callable[[], dict[str, Any]]) -> None:
         )
         return deep_merge(config, tiny)
 
-    preset.__doc__ = f"{name} at CPU size: 64 x 64 x 8 grid, narrow layers."
+    preset.__doc__ = f"{name} at CPU size: 64 x 64 x 8 grid, about 2 M parameters."
     register("model", f"{name}-tiny")(preset)
 
 

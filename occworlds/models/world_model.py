@@ -19,6 +19,7 @@ from torch import nn
 from ..config import Config, ConfigError, build
 from ..contract import check_commands, check_ego, check_occupancy
 from ..forecasters.base import Forecaster
+from ..hub_mixin import HubMixin
 from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
 from .losses import plan_regression_loss, token_cross_entropy
 
@@ -32,7 +33,7 @@ class WorldModelConfig(Config):
     pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
     token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
     soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
-    soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / tau)
+    soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / (tau * codebook spacing))
     guidance_source: Literal["ground_truth", "prediction"] = "ground_truth"  # what guides finer scales in training
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
@@ -74,7 +75,7 @@ def sample_tokens(
     return ids.view(B, h, w)
 
 
-class WorldModel(nn.Module):
+class WorldModel(nn.Module, HubMixin):
     """Tokenizer + forecaster, composed from a model config (see :func:`occworlds.build_model`).
 
     The tokenizer is frozen, as in OccWorld's stage 2: it stays in eval mode and gets no gradient;

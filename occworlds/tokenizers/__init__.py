@@ -1,5 +1,6 @@
 """Scene tokenizers: occupancy voxels <-> discrete tokens, one grid per scale (coarse first)."""
 
+from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, Tokenizer, TokenizerConfig, TokenizerOutput, TokenScale
 from .quantizer import QuantizerConfig, QuantizerOutput, VectorQuantizer
 from .vqvae import VQVAE
@@ -16,4 +17,6 @@ __all__ = [
     "TokenizerConfig",
     "TokenizerOutput",
     "VectorQuantizer",
+    "VoxelAutoencoder",
+    "VoxelAutoencoderConfig",
 ]

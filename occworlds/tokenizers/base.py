@@ -23,6 +23,7 @@ from einops import rearrange
 from ..component import Component
 from ..config import Config, ConfigError
 from ..contract import check_occupancy
+from ..hub_mixin import HubMixin
 from .losses import lovasz_softmax, voxel_cross_entropy
 from .quantizer import QuantizerConfig, squared_distances
 
@@ -87,7 +88,7 @@ class TokenizerConfig(Config):
         raise NotImplementedError(f"{type(self).__qualname__} must define token_scales().")
 
 
-class Tokenizer(Component, abc.ABC):
+class Tokenizer(Component, HubMixin, abc.ABC):
     """Base class of scene tokenizers. See the module docstring for the protocol."""
 
     Config = TokenizerConfig
@@ -137,14 +138,22 @@ class Tokenizer(Component, abc.ABC):
         return self.decode_codes(self.embed(tokens))
 
     def soft_labels(self, features: list[torch.Tensor], temperature: float) -> list[torch.Tensor]:
-        """Soft token targets ``softmax(-||f - e_j||^2 / temperature)`` (RQ-Transformer, Lee et al. 2022).
+        """Soft token targets ``softmax(-||f - e_j||^2 / (temperature * s))`` (RQ-Transformer, Lee et al. 2022).
+
+        `s` is the codebook's spacing, the mean squared distance from each code to its nearest other
+        code, so the temperature means the same at every scale: codebooks of different norms (measured:
+        0.3 at the coarse scales of a trained tiny VQ-VAE-2, 37 at its finest) would otherwise get
+        near-uniform targets at some scales and one-hot ones at others.
 
         `features`: [(B, T, D_k, h_k, w_k)] continuous vectors -> [(B, T, h_k, w_k, V_k)] distributions.
         """
         out = []
         for feats, book in zip(features, self.codebooks()):
+            book = book.float()
+            between = squared_distances(book, book).fill_diagonal_(float("inf"))
+            spacing = between.min(1).values.mean().clamp_min(1e-12)
             flat = rearrange(feats.float(), "b t d h w -> (b t h w) d")
-            probs = torch.softmax(-squared_distances(flat, book.float()) / temperature, dim=-1)
+            probs = torch.softmax(-squared_distances(flat, book) / (temperature * spacing), dim=-1)
             out.append(probs.view(*feats.shape[:2], *feats.shape[3:], -1))
         return out
 

@@ -1,0 +1,2 @@
+"""The occworlds model zoo: ``catalogue.json`` and the bundled weights under ``weights/``. Data only;
+read it through :mod:`occworlds.zoo` (``occworlds zoo list``)."""

@@ -1,0 +1,90 @@
+"""How the bundled model is made (maintainers): evaluate a trained world model on held-out scenes,
+store it in float16 under ``weights/<name>/`` and write its catalogue entry with sha256 and metrics.
+
+    occworlds data synth --scenes 24 --grid 64 64 8 --out data/synthetic-64
+    occworlds data synth --scenes 4 --grid 64 64 8 --first-scene 100 --out data/synthetic-64-val
+    occworlds train tokenizer --config recipes/tiny/tokenizer.yaml
+    occworlds train world-model --config recipes/tiny/world-model.yaml --tokenizer runs/tiny/tokenizer/final
+    python -m model_zoo.bundle runs/tiny/world-model/final --val data/synthetic-64-val
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import torch
+
+from occworlds.data import OccupancyWindows
+from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
+from occworlds.hub import from_pretrained, read_config, save_pretrained
+from occworlds.models import CopyLast
+from occworlds.zoo import ZOO_ROOT, ZooEntry, sha256_file
+
+NAME = "cascadeocc-tiny.synthetic"
+RECIPES = ("recipes/tiny/tokenizer.yaml", "recipes/tiny/world-model.yaml")
+HORIZONS = ("1s", "2s", "3s", "mean")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model", help="the trained world model folder (<world-model run>/final)")
+    parser.add_argument("--val", required=True, help="held-out synthetic scenes")
+    args = parser.parse_args()
+
+    training = read_config(args.model)["card"]["training"]
+    folder = ZOO_ROOT / "weights" / NAME
+    card = {
+        "name": NAME,
+        "description": (
+            "CascadeOcc at CPU size (cascadeocc-tiny: 64 x 64 x 8 grid, 2.2 M parameters) trained on occworlds' "
+            "synthetic driving world; the package's offline default. Not a model of real driving: a "
+            "working example and a test fixture."
+        ),
+        "license": "apache-2.0",
+        "training_data": "occworlds synthetic world, scenes 0-23 (seed 0), 40 frames each at 2 Hz",
+        "training": training,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        # Measure what ships: the float16-stored weights, loaded back.
+        stored = save_pretrained(from_pretrained(args.model), Path(tmp) / NAME, dtype=torch.float16)
+        model = from_pretrained(stored)
+        windows, frames = (OccupancyWindows(args.val, n, mode="sequential") for n in (11, 1))
+        recon = evaluate_reconstruction(model.tokenizer, frames, progress=False)
+        metrics = {
+            "data": f"{args.val}: synthetic scenes 100-103, every 11-frame window",
+            "reconstruction_miou_iou": [round(recon.reconstruction.miou[0], 2), round(recon.reconstruction.iou[0], 2)],
+        }
+        # The model, and OccWorld's Copy&Paste baseline (constant velocity for the trajectory) beside it.
+        for prefix, forecaster in (("", model), ("copy_last_", CopyLast())):
+            report = evaluate_forecasting(forecaster, windows, progress=False)
+            row, plan = report.forecast_row(), report.planning
+            for metric in ("miou", "iou"):
+                metrics[f"{prefix}forecast_{metric}_1s_2s_3s_avg"] = [round(row[f"{metric}_{h}"], 2) for h in HORIZONS]
+            metrics[f"{prefix}plan_l2_at_1s_2s_3s_avg"] = [round(plan[f"l2_at_{h}"], 2) for h in HORIZONS]
+        save_pretrained(model, folder, card={**card, "metrics": metrics}, dtype=torch.float16)
+    weights = folder / "model.safetensors"
+    entry = ZooEntry(
+        name=NAME,
+        architecture="cascadeocc-tiny",
+        status="bundled",
+        path=f"weights/{NAME}",
+        sha256=sha256_file(weights),
+        size_bytes=weights.stat().st_size,
+        default=True,
+        recipe=RECIPES,
+        metrics=metrics,
+        metrics_command=f"occworlds eval --checkpoint {NAME} --data {args.val} --task forecast",
+        **{k: card[k] for k in ("description", "license", "training_data")},
+    )
+    catalogue_path = ZOO_ROOT / "catalogue.json"
+    catalogue = json.loads(catalogue_path.read_text())
+    catalogue["entries"] = [e for e in catalogue["entries"] if e["name"] != NAME] + [entry.to_dict()]
+    catalogue_path.write_text(json.dumps(catalogue, indent=2) + "\n")
+    print(json.dumps(entry.to_dict(), indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""The main job: a pretrained world model forecasts a few scenes, scored and drawn, offline in a minute.
+
+Without ``--scene`` the scenes come from the synthetic world, numbered from 1000 on: none of them was
+in the bundled model's training (scenes 0-23) or validation (100-103) data.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .data import OccupancyWindows, SceneIndex, SynthConfig, synthesize
+from .evaluation import evaluate_forecasting
+from .forecast import forecast_scene
+from .hub import from_pretrained
+from .metrics import EvaluationReport
+from .models import WorldModel
+
+__all__ = ["DEFAULT_MODEL", "DemoResult", "run_demo"]
+
+DEFAULT_MODEL = "cascadeocc-tiny.synthetic"
+FIRST_DEMO_SCENE = 1000
+
+
+@dataclass
+class DemoResult:
+    report: EvaluationReport
+    pictures: list[Path]
+    out: Path
+    seconds: float
+
+
+def run_demo(
+    out: str | Path,
+    *,
+    model: str | Path = DEFAULT_MODEL,
+    scenes: int = 3,
+    scene: str | Path | None = None,
+    frames: int = 16,
+    seed: int = 0,
+    progress: bool = True,
+) -> DemoResult:
+    """Forecast 3 s from 2 s of history (5 observed frames, 6 forecast) on every window of `scenes`
+    synthetic scenes of `frames` frames (or of the dataset at `scene`), print-ready, with pictures of the
+    first window of each scene under ``out/<scene>/``."""
+    started = time.perf_counter()
+    out = Path(out)
+    world_model = from_pretrained(model)
+    if not isinstance(world_model, WorldModel):
+        raise ValueError(f"{model} is a tokenizer; the demo needs a world model (see occworlds zoo list).")
+    if scene is None:
+        grid = tuple(world_model.tokenizer.grid_size)
+        config = SynthConfig(grid_size=grid, frames=frames)
+        index = synthesize(
+            out / "data", scenes, seed=seed, config=config, first_scene=FIRST_DEMO_SCENE, progress=progress
+        )
+    else:
+        index = SceneIndex.load(scene)
+    windows = OccupancyWindows(index, 11, mode="sequential")
+    report = evaluate_forecasting(world_model, windows, progress=progress, name=str(model))
+    pictures = []
+    for record in index.scenes[:scenes]:
+        written = forecast_scene(
+            world_model, index.root / "gts" / record.name, out / record.name, future_commands="ground_truth"
+        )
+        pictures += [Path(p) for p in written["pictures"]]
+    return DemoResult(report, pictures, out, time.perf_counter() - started)

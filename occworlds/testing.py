@@ -1,0 +1,363 @@
+"""The conformance kit: the contract every tokenizer, mixer and forecaster meets, built-in or plugin.
+
+Call it from any pytest suite::
+
+    from occworlds.testing import check_forecaster, check_mixer, check_model, check_tokenizer
+
+    def test_my_mixer_conforms():
+        check_mixer("mypkg.wavenet")                  # a registered name, or a spec dict
+
+    def test_a_world_model_with_it_trains():
+        check_model("cascadeocc-tiny", forecaster={"mixer": {"type": "mypkg.wavenet"}})
+
+Each function builds the component through the registry at two sizes and runs every check; the first
+failure raises :class:`ConformanceError` naming the check and why. The checks: the component is a
+subclass of its kind's base class; output shapes and dtypes at two sizes and two sequence lengths;
+gradients reach every trainable parameter; the same seed builds the same weights and the same input
+gives the same output; causality (perturbing a later frame never changes an earlier output; for a
+tokenizer, frames are encoded independently); a safetensors save and load gives the same outputs; the
+config rebuilds the same architecture; bf16 autocast runs and stays finite.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import torch
+from safetensors.torch import load, save
+from torch import nn
+
+from .config import build, split_spec
+from .forecasters.base import Forecaster, ForecastOutput
+from .mixers.base import TemporalMixer
+from .tokenizers.base import Tokenizer, TokenizerOutput, TokenScale
+
+__all__ = ["ConformanceError", "check_forecaster", "check_mixer", "check_model", "check_tokenizer"]
+
+Spec = str | Mapping[str, Any]
+
+
+class ConformanceError(AssertionError):
+    """A component that breaks its kind's protocol: the message says which check failed and why."""
+
+
+@contextmanager
+def _check(component: str, name: str) -> Iterator[None]:
+    try:
+        yield
+    except ConformanceError:
+        raise
+    except Exception as error:  # any failure inside a check is that check's verdict
+        raise ConformanceError(f"{component} fails '{name}': {type(error).__name__}: {error}") from error
+
+
+def _require(condition: bool, why: str) -> None:
+    if not condition:
+        raise AssertionError(why)
+
+
+def _seeded(make: Callable[[], nn.Module], seed: int) -> nn.Module:
+    torch.manual_seed(seed)
+    return make()
+
+
+def _roundtrip(module: nn.Module, fresh: nn.Module) -> nn.Module:
+    """Load `module`'s weights into `fresh` through safetensors bytes, strictly."""
+    state = {k: v.detach().contiguous().clone() for k, v in module.state_dict().items()}
+    fresh.load_state_dict(load(save(state)), strict=True)
+    return fresh
+
+
+def _common(component: str, kind: str, make: Callable[[], nn.Module], run: Callable[[nn.Module], Any]) -> None:
+    """Determinism, save/load and config roundtrip: the same for every kind. `run` maps an eval-mode
+    module to a tensor or a list of tensors computed on fixed inputs."""
+
+    def same(a: Any, b: Any) -> bool:
+        a, b = (x if isinstance(x, (list, tuple)) else [x] for x in (a, b))
+        return len(a) == len(b) and all(torch.equal(x, y) for x, y in zip(a, b))
+
+    with _check(component, "determinism"):
+        a, b = _seeded(make, 0).eval(), _seeded(make, 0).eval()
+        other = b.state_dict()
+        for key, value in a.state_dict().items():
+            _require(torch.equal(value, other[key]), f"the same seed built different values of {key!r}")
+        with torch.no_grad():
+            _require(same(run(a), run(a)), "the same input gave different outputs in eval mode")
+            _require(same(run(a), run(b)), "two modules built with the same seed compute different outputs")
+    with _check(component, "save/load roundtrip"):
+        loaded = _roundtrip(a, _seeded(make, 1).eval())
+        with torch.no_grad():
+            _require(same(run(a), run(loaded)), "outputs changed after a safetensors save and load")
+    with _check(component, "config roundtrip"):
+        rebuilt = build(kind, a.config)
+        _require(rebuilt.config == a.config, f"build({kind!r}, module.config) has config {rebuilt.config}")
+        shapes = {k: tuple(v.shape) for k, v in a.state_dict().items()}
+        _require({k: tuple(v.shape) for k, v in rebuilt.state_dict().items()} == shapes, "another state dict")
+
+
+def _gradients(component: str, module: nn.Module, loss: torch.Tensor) -> None:
+    with _check(component, "gradients"):
+        loss.backward()
+        missing = [n for n, p in module.named_parameters() if p.requires_grad and p.grad is None]
+        _require(not missing, f"no gradient reached {missing[:8]}")
+        bad = [n for n, p in module.named_parameters() if p.grad is not None and not torch.isfinite(p.grad).all()]
+        _require(not bad, f"non-finite gradients in {bad[:8]}")
+        total = sum(float(p.grad.abs().sum()) for p in module.parameters() if p.grad is not None)
+        _require(total > 0, "every gradient is zero")
+
+
+def _finite(x: torch.Tensor, what: str) -> None:
+    _require(bool(torch.isfinite(x.float()).all()), f"{what} is not finite")
+
+
+# ---- tokenizers ----------------------------------------------------------------------------------
+def check_tokenizer(
+    spec: Spec,
+    *,
+    grids: Sequence[tuple[int, int, int]] = ((16, 16, 4), (24, 16, 4)),
+    frames: Sequence[int] = (1, 3),
+    batch: int = 2,
+) -> None:
+    """Run the kit on a tokenizer at each grid of `grids` (its ``grid_size``) and each frame count."""
+    name, fields = split_spec("tokenizer", spec)
+    component = f"tokenizer {name!r}"
+    for grid in grids:
+
+        def make(grid: tuple[int, int, int] = grid) -> Tokenizer:
+            return build("tokenizer", {"type": name, **fields, "grid_size": list(grid)})
+
+        with _check(component, "protocol"):
+            model = _seeded(make, 0)
+            _require(isinstance(model, Tokenizer), f"{type(model).__name__} is not an occworlds Tokenizer")
+            _require(len(model.scales) >= 1 and all(isinstance(s, TokenScale) for s in model.scales), "no scales")
+        K, scales = model.num_classes, model.scales
+        g = torch.Generator().manual_seed(0)
+        for T in frames:
+            occ = torch.randint(0, K, (batch, T, *grid), generator=g)
+            with _check(component, f"shapes at grid {grid}, {T} frames"):
+                model.eval()
+                with torch.no_grad():
+                    tokens = model.encode(occ)
+                    _require(len(tokens) == len(scales), f"{len(tokens)} token grids for {len(scales)} scales")
+                    for k, (t, s) in enumerate(zip(tokens, scales)):
+                        _require(t.dtype == torch.long, f"tokens of scale {k} are {t.dtype}, not int64")
+                        _require(tuple(t.shape) == (batch, T, *s.grid), f"tokens of scale {k}: {tuple(t.shape)}")
+                        _require(int(t.min()) >= 0 and int(t.max()) < s.codebook_size, f"ids of scale {k} out of range")
+                    codes = model.embed(tokens)
+                    for k, (c, s) in enumerate(zip(codes, scales)):
+                        _require(tuple(c.shape) == (batch, T, s.code_dim, *s.grid), f"codes of scale {k}: {c.shape}")
+                    logits = model.decode(tokens)
+                    _require(tuple(logits.shape) == (batch, T, *grid, K), f"decoded logits: {tuple(logits.shape)}")
+                    _finite(logits, "the decoded logits")
+            with _check(component, f"training forward at grid {grid}, {T} frames"):
+                model.train()
+                out = model(occ)
+                _require(isinstance(out, TokenizerOutput), f"forward returned {type(out).__name__}")
+                _require(out.loss.dim() == 0, "the loss is not a scalar")
+                _finite(out.loss, "the loss")
+        model.zero_grad(set_to_none=True)
+        _gradients(component, model, model(torch.randint(0, K, (batch, frames[-1], *grid), generator=g)).loss)
+        occ = torch.randint(0, K, (batch, 2, *grid), generator=g)
+        with _check(component, "causality (frames are encoded independently)"):
+            model.eval()
+            changed = occ.clone()
+            changed[:, 1] = torch.randint(0, K, changed[:, 1].shape, generator=g)
+            with torch.no_grad():
+                before, after = model.encode(occ), model.encode(changed)
+            for k, (a, b) in enumerate(zip(before, after)):
+                _require(torch.equal(a[:, 0], b[:, 0]), f"changing frame 1 changed frame 0's tokens of scale {k}")
+        _common(component, "tokenizer", make, lambda m, occ=occ: m.decode(m.encode(occ)))
+        with _check(component, "bf16 autocast"):
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+                tokens = model.eval().encode(occ)
+                logits = model.decode(tokens)
+            _require(all(int(t.min()) >= 0 and int(t.max()) < s.codebook_size for t, s in zip(tokens, scales)), "ids")
+            _finite(logits, "bf16 logits")
+
+
+# ---- mixers --------------------------------------------------------------------------------------
+def check_mixer(
+    spec: Spec,
+    *,
+    sizes: Sequence[tuple[int, int, int]] = ((16, 24, 2), (8, 8, 1)),
+    lengths: Sequence[int] = (3, 6),
+    batch: int = 3,
+    atol: float = 1e-5,
+) -> None:
+    """Run the kit on a mixer at each ``(dim, context_dim, num_heads)`` of `sizes` and each length."""
+    name, fields = split_spec("mixer", spec)
+    component = f"mixer {name!r}"
+    for dim, context_dim, heads in sizes:
+
+        def make(dim: int = dim, context_dim: int = context_dim, heads: int = heads) -> TemporalMixer:
+            config = {"type": name, **fields, "dim": dim, "context_dim": context_dim, "num_heads": heads}
+            return build("mixer", config)
+
+        with _check(component, "protocol"):
+            mixer = _seeded(make, 0).eval()
+            _require(isinstance(mixer, TemporalMixer), f"{type(mixer).__name__} is not an occworlds TemporalMixer")
+        g = torch.Generator().manual_seed(0)
+        for T in lengths:
+            query, context = torch.randn(batch, T, dim, generator=g), torch.randn(batch, T, context_dim, generator=g)
+            with _check(component, f"shapes at dim {dim}, context {context_dim}, {T} frames"), torch.no_grad():
+                out = mixer(query, context)
+                _require(tuple(out.shape) == (batch, T, dim), f"output {tuple(out.shape)}")
+                _require(out.dtype == query.dtype, f"output dtype {out.dtype}")
+                _finite(out, "the output")
+            with _check(component, f"causality at {T} frames"), torch.no_grad():
+                for t in range(T - 1):
+                    q, c = query.clone(), context.clone()
+                    q[:, t + 1 :] += torch.randn(q[:, t + 1 :].shape, generator=g)
+                    c[:, t + 1 :] += torch.randn(c[:, t + 1 :].shape, generator=g)
+                    diff = (mixer(q, c)[:, : t + 1] - out[:, : t + 1]).abs().max()
+                    _require(diff <= atol, f"changing frames > {t} changed the output at frame <= {t} by {diff:.3g}")
+        query, context = (
+            torch.randn(batch, lengths[-1], dim, generator=g),
+            torch.randn(batch, lengths[-1], context_dim, generator=g),
+        )
+        trained = _seeded(make, 0).train()
+        _gradients(
+            component, trained, (trained(query, context) * torch.randn(batch, lengths[-1], dim, generator=g)).sum()
+        )
+        _common(component, "mixer", make, lambda m, q=query, c=context: m(q, c))
+        with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            _finite(mixer(query, context), "the bf16 output")
+
+
+# ---- forecasters ---------------------------------------------------------------------------------
+def _scales(grids: Sequence[tuple[int, int]]) -> tuple[TokenScale, ...]:
+    return tuple(TokenScale(grid=g, codebook_size=16 + 8 * k, code_dim=8) for k, g in enumerate(grids))
+
+
+def _forecaster_inputs(
+    layout: Sequence[TokenScale], batch: int, T: int, g: torch.Generator
+) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor, torch.Tensor]:
+    """Codes, the guidance codes (frame t+1 at each scale), rel_poses and one-hot commands of T frames."""
+    codes = [torch.randn(batch, T, s.code_dim, *s.grid, generator=g) for s in layout]
+    guides = [torch.randn(batch, T, s.code_dim, *s.grid, generator=g) for s in layout]
+    poses = torch.randn(batch, T, 2, generator=g)
+    commands = torch.nn.functional.one_hot(torch.randint(0, 3, (batch, T), generator=g), 3).float()
+    return codes, guides, poses, commands
+
+
+def _forecast(
+    module: Forecaster,
+    codes: list[torch.Tensor],
+    guides: list[torch.Tensor],
+    poses: torch.Tensor,
+    commands: torch.Tensor,
+) -> ForecastOutput:
+    return module(codes, poses, commands, guide=lambda scale, _logits: guides[scale])
+
+
+def check_forecaster(
+    spec: Spec,
+    *,
+    scales: Sequence[Sequence[tuple[int, int]]] = (((8, 8),), ((12, 8),)),
+    lengths: Sequence[int] = (2, 4),
+    batch: int = 2,
+    atol: float = 1e-4,
+) -> None:
+    """Run the kit on a forecaster for each token layout of `scales` (a list of grids per scale,
+    coarse first; e.g. ``[((4, 4), (8, 8)), ((3, 2), (6, 4))]`` for two scales) and each length.
+
+    The guidance a multi-scale forecaster asks for is a fixed input of the check: the codes of frame
+    t+1 at the coarser scale, as under teacher forcing; causality perturbs it with the other inputs.
+    """
+    name, fields = split_spec("forecaster", spec)
+    component = f"forecaster {name!r}"
+    for grids in scales:
+        layout = _scales(grids)
+
+        def make(layout: tuple[TokenScale, ...] = layout) -> Forecaster:
+            return build("forecaster", {"type": name, **fields, "scales": [s.to_dict() for s in layout]})
+
+        with _check(component, "protocol"):
+            forecaster = _seeded(make, 0).eval()
+            _require(isinstance(forecaster, Forecaster), f"{type(forecaster).__name__} is not an occworlds Forecaster")
+        g = torch.Generator().manual_seed(0)
+        for T in lengths:
+            codes, guides, poses, commands = _forecaster_inputs(layout, batch, T, g)
+            with _check(component, f"shapes at grids {list(grids)}, {T} frames"), torch.no_grad():
+                out = _forecast(forecaster, codes, guides, poses, commands)
+                _require(isinstance(out, ForecastOutput), f"forward returned {type(out).__name__}")
+                _require(len(out.logits) == len(layout), f"{len(out.logits)} logits for {len(layout)} scales")
+                for k, (lg, s) in enumerate(zip(out.logits, layout)):
+                    _require(tuple(lg.shape) == (batch, T, s.codebook_size, *s.grid), f"logits {k}: {tuple(lg.shape)}")
+                    _finite(lg, f"the logits of scale {k}")
+                M = forecaster.cfg.num_modes
+                _require(tuple(out.poses.shape) == (batch, T, M, 2), f"poses {tuple(out.poses.shape)}")
+                _require(all(p.shape == out.poses.shape for p in out.scale_poses), "scale_poses of another shape")
+            with _check(component, f"causality at {T} frames"), torch.no_grad():
+                for t in range(T - 1):
+                    changed = [[x.clone() for x in xs] for xs in (codes, guides)]
+                    for x in changed[0] + changed[1]:
+                        x[:, t + 1 :] += torch.randn(x[:, t + 1 :].shape, generator=g)
+                    p, c = poses.clone(), commands.clone()
+                    p[:, t + 1 :] += 1.0
+                    c[:, t + 1 :] = c[:, t + 1 :].roll(1, -1)
+                    other = _forecast(forecaster, changed[0], changed[1], p, c)
+                    for k, (a, b) in enumerate(zip(out.logits, other.logits)):
+                        diff = (a[:, : t + 1] - b[:, : t + 1]).abs().max()
+                        _require(
+                            diff <= atol, f"changing frames > {t} changed scale {k}'s logits at <= {t} by {diff:.3g}"
+                        )
+                    diff = (out.poses[:, : t + 1] - other.poses[:, : t + 1]).abs().max()
+                    _require(diff <= atol, f"changing frames > {t} changed the poses at <= {t} by {diff:.3g}")
+        codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
+        trained = _seeded(make, 0).train()
+        out = _forecast(trained, codes, guides, poses, commands)
+        weights = [torch.randn(lg.shape, generator=g) for lg in out.logits]
+        loss = sum((lg * w).sum() for lg, w in zip(out.logits, weights)) + sum(
+            p.square().sum() for p in out.scale_poses
+        )
+        _gradients(component, trained, loss)
+
+        def run(module: Forecaster, args: tuple = (codes, guides, poses, commands)) -> list[torch.Tensor]:
+            out = _forecast(module, *args)
+            return [*out.logits, out.poses]
+
+        _common(component, "forecaster", make, run)
+        with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            out = _forecast(forecaster, codes, guides, poses, commands)
+            for k, lg in enumerate(out.logits):
+                _finite(lg, f"the bf16 logits of scale {k}")
+            _finite(out.poses, "the bf16 poses")
+
+
+# ---- a whole world model -------------------------------------------------------------------------
+def check_model(spec: Spec, *, grid: tuple[int, int, int] = (32, 32, 4), steps: int = 8, **overrides: Any) -> None:
+    """Build a world model (a preset or config, with `overrides`) on a small `grid`, fit its forecaster
+    to two windows of a synthetic scene for `steps` AdamW steps (the loss must fall by 30 %) and
+    forecast 3 frames from 3."""
+    from .data import OccupancyWindows, SynthConfig, collate_windows, synthesize
+    from .models import build_model
+
+    name = spec if isinstance(spec, str) else spec.get("type", "model")
+    component = f"model {name!r}"
+    with _check(component, "build"):
+        model = build_model(
+            spec, **{**overrides, "tokenizer": {**overrides.get("tokenizer", {}), "grid_size": list(grid)}}
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        index = synthesize(tmp, 1, config=SynthConfig(grid_size=grid, frames=8), progress=False)
+        batch = collate_windows([OccupancyWindows(index, 6, mode="sequential")[i] for i in range(2)])
+    occ, poses, commands = batch["occ"].long(), batch["rel_poses"], batch["commands"]
+    with _check(component, "training"):
+        torch.manual_seed(0)
+        optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-3)
+        losses = []
+        for _ in range(steps):
+            loss = model(occ, poses, commands).loss
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            losses.append(loss.item())
+        _require(losses[-1] < 0.7 * losses[0], f"the loss went {losses[0]:.3f} -> {losses[-1]:.3f} in {steps} steps")
+    with _check(component, "forecast"), torch.no_grad():
+        out = model.eval().forecast(occ[:, :3], poses[:, :3], commands, steps=3)
+        _require(tuple(out.occupancy.shape) == (2, 3, *grid), f"occupancy {tuple(out.occupancy.shape)}")
+        _require(tuple(out.trajectory.shape) == (2, 3, 2), f"trajectory {tuple(out.trajectory.shape)}")

@@ -1,0 +1,95 @@
+"""Training configs: a recipe file (YAML or JSON) validated into dataclasses, with command-line overrides."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from ..config import Config, ConfigError, load_config_file
+
+__all__ = ["DataConfig", "OptimConfig", "TrainConfig", "apply_overrides", "load_recipe"]
+
+
+@dataclass(kw_only=True)
+class DataConfig(Config):
+    root: str  # dataset folder holding index.json (see docs/data.md)
+    window: int = 10  # frames per training sample (OccWorld: 10 for the tokenizer, 16 for the world model)
+    draws_per_scene: int = 5  # random windows per scene per epoch (OccWorld: 5)
+    cache: str | None = None  # folder of the decoded frame cache; None reads the npz files
+    workers: int = 0  # DataLoader worker processes
+    val_root: str | None = None  # validation dataset, evaluated after every `val_every` epochs
+    val_limit: int | None = 16  # validation windows per evaluation (None: all)
+
+
+@dataclass(kw_only=True)
+class OptimConfig(Config):
+    """OccWorld's optimisation: AdamW, a cosine schedule stepped per iteration (timm CosineLRScheduler)."""
+
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 200  # OccWorld: 200 for the tokenizer, 50 for the world model
+    warmup_lr: float = 1e-6
+    min_lr: float = 1e-6
+    grad_clip: float = 35.0  # max gradient norm; 0 disables
+
+
+@dataclass(kw_only=True)
+class TrainConfig(Config):
+    stage: Literal["tokenizer", "world-model"]
+    model: str | dict  # a model preset or config; the tokenizer stage trains its tokenizer
+    data: DataConfig
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    epochs: int = 200
+    max_steps: int | None = None  # stop after this many optimizer steps (the schedule still spans `epochs`)
+    batch_size: int = 1  # per process
+    grad_accum: int = 1  # micro-batches per optimizer step
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"  # fp16 needs CUDA (with a gradient scaler)
+    ema_decay: float | None = None  # keep an exponential moving average of the weights
+    compile: bool = False  # torch.compile the training forward
+    seed: int = 0
+    log_every: int = 10  # optimizer steps between log lines
+    checkpoint_every: int = 500  # optimizer steps between checkpoints (and one at the end)
+    keep_checkpoints: int = 3
+    val_every: int | None = None  # epochs between validations (needs data.val_root)
+    out: str = "runs/run"
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1 or self.grad_accum < 1 or self.epochs < 1:
+            raise ConfigError("batch_size, grad_accum and epochs must be >= 1.")
+
+
+def _set(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    keys = dotted.split(".")
+    node = tree
+    for key in keys[:-1]:
+        if isinstance(node.get(key), str):  # a preset name: `model.tokenizer.x=1` refines the preset
+            node[key] = {"type": node[key]}
+        elif not isinstance(node.get(key), dict):
+            node[key] = {}
+        node = node[key]
+    node[keys[-1]] = value
+
+
+def apply_overrides(recipe: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` overrides (values parsed as YAML scalars: 5e-4, true, [1, 2], null)."""
+    out = copy.deepcopy(recipe)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"Override {item!r} is not key=value (e.g. optim.lr=5e-4).")
+        key, text = item.split("=", 1)
+        _set(out, key.strip(), yaml.safe_load(text))
+    return out
+
+
+def load_recipe(path: str | Path, overrides: list[str] | None = None, **fields: Any) -> TrainConfig:
+    """A validated :class:`TrainConfig` from a recipe file, `overrides` and explicit `fields`."""
+    recipe = apply_overrides(load_config_file(path), overrides or [])
+    for key, value in fields.items():
+        if value is not None:
+            recipe[key] = value
+    return TrainConfig.from_dict(recipe, owner=f"recipe {Path(path).name}")

@@ -1,0 +1,501 @@
+"""One training engine for both stages: the tokenizer (reconstruction), then the world model.
+
+OccWorld trains its VQ-VAE first and then the world model with the tokenizer frozen (``freeze_dict``
+vae=True); a world model trained without a trained tokenizer learns nothing (OccWorld issue #4), so
+the second stage requires one. Everything the field's repos make hard is handled here: one CPU, one
+GPU or a torchrun cluster (DistributedDataParallel), bf16 / fp16, gradient accumulation, an EMA of the
+weights, exact resume from atomic checkpoints, and a clean stop on SIGTERM / SIGINT.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import random
+import signal
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from timm.scheduler import CosineLRScheduler
+from timm.utils import ModelEmaV3
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from ..config import build
+from ..data import OccupancyWindows, SceneIndexError, collate_windows
+from ..hub import CheckpointError, load_weights, read_config, save_pretrained
+from ..models import WorldModel, build_model
+from ..models.factory import resolve_model_config
+from ..tokenizers import Tokenizer
+from ..zoo import default_zoo
+from .checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from .config import TrainConfig
+from .distributed import EpochSampler, setup_distributed
+
+__all__ = ["TrainSummary", "Trainer", "TrainingError"]
+
+logger = logging.getLogger(__name__)
+
+
+class TrainingError(RuntimeError):
+    """A run that cannot start or go on, with what to do about it."""
+
+
+@dataclass
+class TrainSummary:
+    stage: str
+    steps: int
+    epochs_done: float
+    seconds: float
+    samples_per_second: float
+    final_loss: float | None
+    checkpoint: str | None
+    exported: str | None
+    stopped_early: bool = False
+    validation: dict[str, float] = field(default_factory=dict)
+
+    def table(self) -> str:
+        rows = [
+            ("stage", self.stage),
+            ("optimizer steps", self.steps),
+            ("epochs", f"{self.epochs_done:.2f}"),
+            ("wall time", f"{self.seconds:.0f} s"),
+            ("samples / s", f"{self.samples_per_second:.2f}"),
+            ("final loss", "-" if self.final_loss is None else f"{self.final_loss:.4f}"),
+            ("checkpoint", self.checkpoint or "-"),
+            ("exported model", self.exported or "-"),
+        ]
+        rows += [(f"val {k}", f"{v:.2f}") for k, v in self.validation.items()]
+        if self.stopped_early:
+            rows.append(("stopped", "on a signal; resume with --resume"))
+        width = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _is_oom(error: BaseException) -> bool:
+    text = str(error).lower()
+    return isinstance(error, torch.OutOfMemoryError) or "out of memory" in text or "can't allocate memory" in text
+
+
+class Trainer:
+    """Trains the tokenizer or the world model of ``config.model`` on ``config.data``.
+
+    Args:
+        config: the validated recipe.
+        tokenizer: the trained tokenizer for the world-model stage: a folder exported by the tokenizer
+            stage (``<out>/final``) or any saved occworlds model whose tokenizer matches.
+        resume: continue from the newest readable checkpoint in ``<out>/checkpoints``.
+        device: ``"cpu"``, ``"cuda"``...; default CUDA when available.
+        progress: show a progress bar (rank 0 only).
+    """
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        *,
+        tokenizer: str | Path | None = None,
+        resume: bool = False,
+        device: str | None = None,
+        progress: bool = True,
+    ) -> None:
+        self.cfg = config
+        self.ctx = setup_distributed(device)
+        self.out = Path(config.out)
+        self.progress = progress and self.ctx.main
+        _seed_everything(config.seed)
+        if config.precision == "fp16" and self.ctx.device.type != "cuda":
+            raise TrainingError("precision fp16 needs CUDA (it uses a gradient scaler); use bf16 on the CPU.")
+
+        try:
+            self.windows = OccupancyWindows(
+                config.data.root,
+                config.data.window,
+                draws_per_scene=config.data.draws_per_scene,
+                seed=config.seed,
+                cache=config.data.cache,
+            )
+        except SceneIndexError as error:
+            raise TrainingError(f"data.root={config.data.root!r}: {error}") from error
+        self.sampler = EpochSampler(
+            len(self.windows), config.batch_size, seed=config.seed, rank=self.ctx.rank, world_size=self.ctx.world_size
+        )
+        self.loader = DataLoader(
+            self.windows,
+            batch_size=config.batch_size,
+            sampler=self.sampler,
+            num_workers=config.data.workers,
+            collate_fn=collate_windows,
+            # Its own generator: a DataLoader otherwise draws a worker seed from the global RNG at every
+            # epoch start, and a run resumed mid-epoch would then drift from an uninterrupted one.
+            generator=torch.Generator().manual_seed(config.seed),
+        )
+
+        self.model_config = resolve_model_config(config.model)
+        if config.stage == "world-model":
+            self.module: torch.nn.Module = build_model(self.model_config)
+        else:  # the tokenizer alone, as its own config builds it (an EMA codebook takes no gradient)
+            self.module = build("tokenizer", self.model_config["tokenizer"])
+        self._check_grid()
+        if config.stage == "world-model":
+            self._load_tokenizer(tokenizer)
+        self.module.to(self.ctx.device).train()
+
+        params = [p for p in self.module.parameters() if p.requires_grad]
+        opt = config.optim
+        self.optimizer = torch.optim.AdamW(params, lr=opt.lr, betas=opt.betas, weight_decay=opt.weight_decay)
+        self.steps_per_epoch = self.sampler.batches_per_epoch // config.grad_accum
+        if self.steps_per_epoch == 0:
+            raise TrainingError(
+                f"grad_accum {config.grad_accum} exceeds the {self.sampler.batches_per_epoch} batches of an epoch."
+            )
+        self.total_steps = self.steps_per_epoch * config.epochs
+        self.scheduler = CosineLRScheduler(
+            self.optimizer,
+            t_initial=self.total_steps,
+            lr_min=opt.min_lr,
+            warmup_t=opt.warmup_steps,
+            warmup_lr_init=opt.warmup_lr,
+            t_in_epochs=False,
+        )
+        self.scaler = torch.amp.GradScaler("cuda") if config.precision == "fp16" else None
+        self.ema = ModelEmaV3(self.module, decay=config.ema_decay) if config.ema_decay else None
+        self.train_module: torch.nn.Module = self.module
+        if self.ctx.world_size > 1:
+            ids = [self.ctx.local_rank] if self.ctx.device.type == "cuda" else None
+            self.train_module = DistributedDataParallel(self.module, device_ids=ids)
+        if config.compile:
+            self.train_module = torch.compile(self.train_module)
+
+        self.step, self.epoch, self.position = 0, 0, 0  # optimizer steps; epoch; micro-batches into the epoch
+        self.checkpoints = self.out / "checkpoints"
+        if resume:
+            self._resume()
+        self._stop = False
+
+    # ---- set-up ------------------------------------------------------------------------------
+    @property
+    def tokenizer(self) -> Tokenizer:
+        """The tokenizer being trained (stage 1) or the frozen one the world model uses (stage 2)."""
+        return self.module.tokenizer if isinstance(self.module, WorldModel) else self.module
+
+    def _check_grid(self) -> None:
+        data_grid, model_grid = tuple(self.windows.index.grid_size), tuple(self.tokenizer.grid_size)
+        if data_grid != model_grid:
+            raise TrainingError(
+                f"The data at {self.cfg.data.root} has a {data_grid} grid but the model expects {model_grid}: "
+                f"set model.tokenizer.grid_size={list(data_grid)} or use a dataset of the model's grid."
+            )
+
+    def _load_tokenizer(self, path: str | Path | None) -> None:
+        if path is None:
+            raise TrainingError(
+                "A world model needs a trained tokenizer (trained without one, OccWorld reaches IoU 0: its issue #4). "
+                "Train one first with `occworlds train tokenizer --config ...`, then pass --tokenizer <out>/final."
+            )
+        zoo = default_zoo()
+        if not Path(path).exists() and str(path) in zoo:  # a pretrained model's tokenizer, by zoo name
+            path = zoo.locate(str(path))
+        if not Path(path).exists():
+            raise TrainingError(
+                f"The tokenizer {path} does not exist: pass the `final` folder of a tokenizer run "
+                "(e.g. runs/tiny/tokenizer/final), a saved occworlds model or a zoo name (occworlds zoo list)."
+            )
+        meta = read_config(path)
+        config = meta["config"] if meta["kind"] == "tokenizer" else meta["config"]["tokenizer"]
+        ours = self.tokenizer.config
+        if config != ours:
+            diff = sorted(k for k in set(config) | set(ours) if config.get(k) != ours.get(k))
+            raise TrainingError(
+                f"The tokenizer at {path} does not match this model's: they differ in {diff}. "
+                "Train the world model with the recipe the tokenizer was trained with, or retrain the tokenizer."
+            )
+        training = meta.get("card", {}).get("training", {})
+        if not (training.get("steps", 0) > 0 or training.get("source")):
+            raise TrainingError(
+                f"The tokenizer at {path} was never trained (its card records no training). Train it first."
+            )
+        weights = Path(path) / "model.safetensors" if Path(path).is_dir() else Path(path)
+        if meta["kind"] == "tokenizer":
+            load_weights(self.tokenizer, weights)
+        else:
+            donor = build_model(meta["config"])
+            load_weights(donor, weights)
+            self.tokenizer.load_state_dict(donor.tokenizer.state_dict())
+        self.tokenizer.requires_grad_(False)
+
+    def _resume(self) -> None:
+        checkpoint = latest_checkpoint(self.checkpoints)
+        if checkpoint is None:
+            logger.info("no checkpoint in %s: starting from scratch", self.checkpoints)
+            return
+        state = load_checkpoint(checkpoint, self.module, self.optimizer, None if self.ema is None else self.ema.module)
+        self.step, self.epoch, self.position = state["step"], state["epoch"], state["position"]
+        self.scheduler.load_state_dict(state["scheduler"])
+        if self.scaler is not None and state.get("scaler"):
+            self.scaler.load_state_dict(state["scaler"])
+        if self.ctx.main:
+            logger.info("resumed from %s (step %d, epoch %d)", checkpoint, self.step, self.epoch)
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def _autocast(self) -> Any:
+        if self.cfg.precision == "fp32":
+            return nullcontext()
+        dtype = torch.bfloat16 if self.cfg.precision == "bf16" else torch.float16
+        return torch.autocast(self.ctx.device.type, dtype=dtype)
+
+    def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        occ = batch["occ"].to(self.ctx.device, non_blocking=True).long()
+        with self._autocast():
+            if self.cfg.stage == "tokenizer":
+                out = self.train_module(occ)
+                logs = {**out.losses, **out.stats}
+            else:
+                rel_poses = batch["rel_poses"].to(self.ctx.device)
+                commands = batch["commands"].to(self.ctx.device)
+                out = self.train_module(occ, rel_poses, commands)
+                logs = out.losses
+        return out.loss, {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in logs.items()}
+
+    @contextmanager
+    def _signals(self) -> Iterator[None]:
+        def stop(signum: int, _frame: object) -> None:
+            self._stop = True
+            if self.ctx.main:
+                logger.warning("signal %d: saving a checkpoint after this step, then stopping", signum)
+
+        previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            yield
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+    def _state(self) -> dict[str, Any]:
+        return {
+            "epoch": self.epoch,
+            "position": self.position,
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": None if self.scaler is None else self.scaler.state_dict(),
+            "config": self.cfg.to_dict(),
+            "model_config": self.model_config,
+        }
+
+    def save(self) -> Path | None:
+        """Write a checkpoint of the current step (rank 0); return its folder."""
+        if not self.ctx.main:
+            return None
+        ema = None if self.ema is None else self.ema.module
+        return save_checkpoint(
+            self.checkpoints,
+            self.step,
+            self.module,
+            self.optimizer,
+            self._state(),
+            ema=ema,
+            keep=self.cfg.keep_checkpoints,
+        )
+
+    def fit(self) -> TrainSummary:
+        cfg, ctx = self.cfg, self.ctx
+        target = min(self.total_steps, cfg.max_steps or self.total_steps)
+        bar = tqdm(total=target, initial=self.step, desc=f"train {cfg.stage}", unit="step", disable=not self.progress)
+        log_path = self.out / "metrics.jsonl"
+        self.out.mkdir(parents=True, exist_ok=True)
+        writer = self._tensorboard()
+        started, samples, window_loss = time.perf_counter(), 0, []
+        last_loss: float | None = None
+        checkpoint: Path | None = None
+        validation: dict[str, float] = {}
+        with self._signals():
+            while self.step < target and not self._stop:
+                self.windows.set_epoch(self.epoch)
+                self.sampler.set_epoch(self.epoch, self.position)
+                for batch in self.loader:
+                    micro = self.position % cfg.grad_accum
+                    sync = micro == cfg.grad_accum - 1
+                    no_sync = getattr(self.train_module, "no_sync", None)
+                    with no_sync() if (no_sync is not None and not sync) else nullcontext():
+                        try:
+                            loss, logs = self._loss(batch)
+                            scaled = loss / cfg.grad_accum
+                            (self.scaler.scale(scaled) if self.scaler else scaled).backward()
+                        except (RuntimeError, torch.OutOfMemoryError) as error:
+                            if _is_oom(error):
+                                raise TrainingError(
+                                    f"Out of memory at batch_size {cfg.batch_size} x {cfg.data.window} frames: "
+                                    "lower --set batch_size=..., or keep the batch and raise grad_accum, or use "
+                                    "--set precision=bf16."
+                                ) from error
+                            raise
+                    if not math.isfinite(loss.item()):
+                        raise TrainingError(
+                            f"The loss became {loss.item()} at step {self.step}; lower optim.lr or check the data."
+                        )
+                    self.position += 1
+                    samples += batch["occ"].shape[0] * ctx.world_size
+                    window_loss.append(loss.item())
+                    if not sync:
+                        continue
+                    grad_norm = self._optimizer_step()
+                    bar.update()
+                    self._stop = self._any_rank(self._stop)
+                    if self.step % cfg.log_every == 0 or self.step == target:
+                        rate = samples / max(time.perf_counter() - started, 1e-9)
+                        record = {
+                            "step": self.step,
+                            "epoch": self.epoch,
+                            **self._mean_over_ranks({"loss": float(np.mean(window_loss)), **logs}),
+                            "lr": self.optimizer.param_groups[0]["lr"],
+                            "grad_norm": grad_norm,
+                            "samples_per_s": rate,
+                            "elapsed_s": time.perf_counter() - started,
+                        }
+                        window_loss = []
+                        if ctx.main:
+                            with open(log_path, "a") as f:
+                                f.write(json.dumps(record) + "\n")
+                            if writer is not None:
+                                for key, value in record.items():
+                                    writer.add_scalar(key, value, self.step)
+                            bar.set_postfix(loss=f"{record['loss']:.4f}", lr=f"{record['lr']:.2e}", sps=f"{rate:.2f}")
+                        last_loss = record["loss"]
+                    if self.step % cfg.checkpoint_every == 0:
+                        checkpoint = self.save()
+                    if self.step >= target or self._stop:
+                        break
+                else:
+                    self.epoch, self.position = self.epoch + 1, 0
+                    if cfg.val_every and cfg.data.val_root and self.epoch % cfg.val_every == 0:
+                        validation = self._validate(writer)
+        bar.close()
+        checkpoint = self.save() or checkpoint
+        exported = None
+        if ctx.main and not self._stop:
+            exported = str(self._export(validation))
+        if ctx.world_size > 1:
+            dist.barrier()  # the other ranks wait for rank 0's checkpoint and export
+        seconds = time.perf_counter() - started
+        return TrainSummary(
+            cfg.stage,
+            self.step,
+            self.step / self.steps_per_epoch,
+            seconds,
+            samples / max(seconds, 1e-9),
+            last_loss,
+            None if checkpoint is None else str(checkpoint),
+            exported,
+            self._stop,
+            validation,
+        )
+
+    def _any_rank(self, flag: bool) -> bool:
+        """True on every process when it is on one: a signal reaching one rank stops them all at the same step."""
+        if self.ctx.world_size == 1:
+            return flag
+        value = torch.tensor([float(flag)], device=self.ctx.device)
+        dist.all_reduce(value, op=dist.ReduceOp.MAX)
+        return bool(value.item())
+
+    def _mean_over_ranks(self, logs: dict[str, float]) -> dict[str, float]:
+        """The logged losses and codebook statistics averaged over the processes (each saw its own batches)."""
+        if self.ctx.world_size == 1:
+            return logs
+        values = torch.tensor(list(logs.values()), dtype=torch.float64, device=self.ctx.device)
+        dist.all_reduce(values)
+        return dict(zip(logs, (values / self.ctx.world_size).tolist()))
+
+    def _optimizer_step(self) -> float:
+        cfg = self.cfg
+        if self.scaler is not None:
+            self.scaler.unscale_(self.optimizer)
+        params = [p for p in self.module.parameters() if p.requires_grad]
+        grad_norm = float(
+            torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip if cfg.optim.grad_clip > 0 else float("inf"))
+        )
+        if self.scaler is not None:
+            self.scaler.step(self.optimizer)
+            self.scaler.update()
+        else:
+            self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        self.step += 1
+        self.scheduler.step_update(self.step)
+        if self.ema is not None:
+            self.ema.update(self.module, step=self.step)
+        return grad_norm
+
+    def _tensorboard(self) -> Any:
+        if not self.ctx.main:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # tensorboard is optional
+            return None
+        return SummaryWriter(str(self.out / "tensorboard"))
+
+    def _validate(self, writer: Any) -> dict[str, float]:
+        from ..evaluation import evaluate_forecasting, evaluate_reconstruction
+
+        if not self.ctx.main:
+            return {}
+        data = self.cfg.data
+        module = self.ema.module if self.ema is not None else self.module
+        if self.cfg.stage == "tokenizer":
+            windows = OccupancyWindows(data.val_root, 1, mode="sequential")
+            report = evaluate_reconstruction(module, windows, limit=data.val_limit, progress=False)
+            result = {"recon_iou": report.reconstruction.iou[0], "recon_miou": report.reconstruction.miou[0]}
+        else:
+            windows = OccupancyWindows(data.val_root, 11, mode="sequential")
+            report = evaluate_forecasting(module, windows, limit=data.val_limit, progress=False)
+            row = report.forecast_row()
+            result = {
+                "miou_mean": row.get("miou_mean", float("nan")),
+                "iou_mean": row.get("iou_mean", float("nan")),
+                "l2_at_mean": report.planning["l2_at_mean"],
+            }
+        module.train()  # a world model keeps its tokenizer in eval mode
+        with open(self.out / "metrics.jsonl", "a") as f:
+            f.write(
+                json.dumps({"step": self.step, "epoch": self.epoch, **{f"val_{k}": v for k, v in result.items()}})
+                + "\n"
+            )
+        if writer is not None:
+            for key, value in result.items():
+                writer.add_scalar(f"val/{key}", value, self.step)
+        return result
+
+    def _export(self, validation: dict[str, float]) -> Path:
+        """The trained model (EMA weights when kept) in the pretrained format, at ``<out>/final``."""
+        module = self.ema.module if self.ema is not None else self.module
+        card = {
+            "name": f"{self.model_config['type']} {self.cfg.stage}",
+            "description": f"Trained by occworlds ({self.cfg.stage} stage) on {self.cfg.data.root}.",
+            "training_data": self.cfg.data.root,
+            "training": {
+                "stage": self.cfg.stage,
+                "steps": self.step,
+                "epochs": self.step / self.steps_per_epoch,
+                "recipe": self.cfg.to_dict(),
+                "ema": self.ema is not None,
+            },
+            "metrics": validation,
+        }
+        try:
+            return save_pretrained(module, self.out / "final", card=card)
+        except CheckpointError as error:  # pragma: no cover - a save error is already explicit
+            raise TrainingError(str(error)) from error

@@ -1,0 +1,76 @@
+"""``occworlds viz``: pictures of whatever occupancy is on disk."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..contract import FRAME_RATE_HZ
+from ..data import SceneIndex, read_frame
+from .animation import save_gif
+from .bev import draw_bev
+from .panels import scene_sheet, titled
+
+__all__ = ["render_path"]
+
+
+def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Draw `path` and return the files written:
+
+    - a ``labels.npz``: its bird's-eye view, 3D view, side and front cuts (``<out or path>.png``);
+    - a folder written by ``occworlds forecast``: its panel, GIF and 3D views, again (into `out`, default
+      the folder itself), with the ground truth when the dataset it names is still there;
+    - a dataset folder (its first scene) or a scene folder inside one: a GIF of the scene and the sheet of
+      its first frame (into `out`, default ``./<scene>-viz``).
+    """
+    from ..forecast import draw_forecast, locate_scene  # forecast imports this package
+
+    path = Path(path)
+    if path.suffix == ".npz":
+        target = Path(out) if out else path.with_suffix(".png")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        scene_sheet(read_frame(path, grid_size=None)["semantics"]).save(target)
+        return [target]
+    if (path / "trajectory.json").is_file():
+        meta = json.loads((path / "trajectory.json").read_text())
+        forecast = np.stack([read_frame(path / f["path"], grid_size=None)["semantics"] for f in meta["forecast"]])
+        dataset = Path(meta["dataset"])
+        observed, truth = [forecast[0]], None  # without the dataset: no history, no truth
+        extra = {}
+        if (dataset / "index.json").is_file():
+            index = SceneIndex.load(dataset)
+            scene = index.scene(meta["scene"])
+            tokens = {f["token"]: t for t, f in enumerate(scene.frames)}
+
+            def frame(t: int) -> np.ndarray:
+                return read_frame(index.frame_path(scene, t), grid_size=index.grid_size)["semantics"]
+
+            observed = [frame(tokens[token]) for token in meta["observed"]]
+            future = [tokens.get(f["token"]) for f in meta["forecast"]]
+            truth = [frame(t) for t in future] if None not in future else None
+            present = tokens[meta["observed"][-1]]
+            extra = {"voxel_size": index.grid["voxel_size"], "lidar2ego": scene.arrays["lidar2ego"][present]}
+        target = Path(out) if out else path
+        target.mkdir(parents=True, exist_ok=True)
+        ground = None if meta["ground_truth"] is None else np.asarray(meta["ground_truth"])
+        written = draw_forecast(
+            target, np.stack(observed), forecast, truth, planned=np.asarray(meta["planned"]), true_path=ground, **extra
+        )
+        return [Path(p) for p in written]
+    index, s = locate_scene(path)
+    scene = index.scenes[s]
+    target = Path(out) if out else Path.cwd() / f"{scene.name}-viz"
+    target.mkdir(parents=True, exist_ok=True)
+    frames = [read_frame(index.frame_path(scene, t), grid_size=index.grid_size)["semantics"] for t in range(len(scene))]
+    voxel_size = index.grid["voxel_size"]
+    scale = max(1, 256 // max(index.grid_size[:2]))
+    views = [
+        titled(draw_bev(f, voxel_size=voxel_size, scale=scale), f"{scene.name}  t = {t / FRAME_RATE_HZ:g} s")
+        for t, f in enumerate(frames)
+    ]
+    gif = save_gif(views, target / f"{scene.name}.gif")
+    sheet = target / f"{scene.name}-frame0.png"
+    scene_sheet(frames[0], voxel_size=voxel_size).save(sheet)
+    return [gif, sheet]

@@ -1,0 +1,97 @@
+"""Every built-in component passes the conformance kit plugins are held to; broken ones fail it, by name."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+import torch
+
+from occworlds.mixers import MixerConfig, TemporalMixer
+from occworlds.testing import ConformanceError, check_forecaster, check_mixer, check_model, check_tokenizer
+
+SMALL_VQVAE = {"base_channels": 16, "z_channels": 16, "code_dim": 8, "codebook_size": 32}
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        {"type": "vqvae", **SMALL_VQVAE},
+        {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16},
+        {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16, "quantizer": {"ema": True, "kmeans_init": True}},
+    ],
+    ids=["vqvae", "vqvae2", "vqvae2-ema"],
+)
+def test_builtin_tokenizers_conform(spec):
+    check_tokenizer(spec)
+
+
+@pytest.mark.parametrize("spec", ["plain", "timemixer", {"type": "timemixer", "coarse_padding": "valid"}])
+def test_builtin_mixers_conform(spec):
+    check_mixer(spec)
+
+
+OCCWORLD = {"type": "occworld", "channels": [16, 32, 64], "temporal_layers": 1, "pose_layers": 1, "num_heads": 2}
+CASCADE = {"type": "cascade", "base_width": 16, "pose_dim": 16, "num_heads": 2}
+FORECASTERS = {
+    "occworld": (OCCWORLD, [[(8, 8)], [(12, 8)]]),
+    "cascade": (CASCADE, [[(2, 2), (4, 4), (8, 8)], [(2, 2), (3, 4), (6, 8)]]),
+    "cascade-timemixer-context": ({**CASCADE, "mixer": "timemixer", "guidance": "context"}, [[(4, 4), (8, 8)]]),
+}
+
+
+@pytest.mark.parametrize("spec, scales", FORECASTERS.values(), ids=FORECASTERS.keys())
+def test_builtin_forecasters_conform(spec, scales):
+    check_forecaster(spec, scales=scales)
+
+
+@pytest.mark.parametrize("preset", ["occworld-tiny", "cascadeocc-tiny"])
+def test_tiny_presets_train_and_forecast(preset):
+    check_model(preset)
+
+
+# ---- components that break the contract fail it, saying which check and why -----------------------
+def _register_mixer(registry, name: str, forward, *, dead_layer: bool = False):
+    @registry.register("mixer", name)
+    class Broken(TemporalMixer):
+        @dataclass(kw_only=True)
+        class Config(MixerConfig):
+            pass
+
+        def __init__(self, config=None, /, **fields):
+            super().__init__(config, **fields)
+            self.proj = torch.nn.Linear(self.cfg.context_dim, self.cfg.dim)
+            if dead_layer:
+                self.unused = torch.nn.Linear(self.cfg.dim, self.cfg.dim)
+
+        def forward(self, query, context):
+            return forward(self, query, context)
+
+    return Broken
+
+
+def test_a_mixer_that_looks_at_the_future_fails_causality(fresh_registry):
+    # A cumulative sum from the end: every frame sees the frames after it.
+    _register_mixer(fresh_registry, "bad.peeking", lambda self, q, c: self.proj(c).flip(1).cumsum(1).flip(1))
+    with pytest.raises(ConformanceError, match=r"mixer 'bad.peeking' fails 'causality at 3 frames': .*frames > 0"):
+        check_mixer("bad.peeking")
+
+
+def test_a_mixer_with_a_dead_parameter_fails_gradients(fresh_registry):
+    _register_mixer(fresh_registry, "bad.dead", lambda self, q, c: self.proj(c), dead_layer=True)
+    with pytest.raises(
+        ConformanceError, match=r"'gradients': .*no gradient reached \['unused.weight', 'unused.bias'\]"
+    ):
+        check_mixer("bad.dead")
+
+
+def test_a_mixer_of_the_wrong_shape_fails_shapes(fresh_registry):
+    _register_mixer(fresh_registry, "bad.shape", lambda self, q, c: self.proj(c)[:, :1])
+    with pytest.raises(ConformanceError, match=r"'shapes at dim 16, context 24, 3 frames': .*output \(3, 1, 16\)"):
+        check_mixer("bad.shape")
+
+
+def test_a_mixer_that_draws_random_numbers_fails_determinism(fresh_registry):
+    _register_mixer(fresh_registry, "bad.noisy", lambda self, q, c: self.proj(c) + torch.randn_like(q))
+    with pytest.raises(ConformanceError, match="causality|determinism"):
+        check_mixer("bad.noisy")

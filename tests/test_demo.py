@@ -1,0 +1,20 @@
+"""The main job at reduced size: the bundled model forecasts a synthetic scene, scored and drawn."""
+
+from __future__ import annotations
+
+from PIL import Image
+
+from occworlds.cli import main
+
+
+def test_demo_prints_the_tables_and_draws_each_scene(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--scenes", "1", "--frames", "12"]) == 0
+    out = capsys.readouterr().out
+    assert "| cascadeocc-tiny.synthetic |" in out and "L2 at t (m), UniAD" in out
+    scene = tmp_path / "synth-1000"
+    with Image.open(scene / "panel.png") as panel:
+        assert panel.width > 300 and panel.height > 300
+    with Image.open(scene / "forecast.gif") as gif:
+        assert gif.n_frames > 6  # history, then the forecast
+    assert (scene / "voxels.png").is_file() and (scene / "trajectory.json").is_file()
+    assert len(list((scene / "gts").rglob("labels.npz"))) == 6

@@ -1,0 +1,365 @@
+"""The training engine: both stages from the CLI, exact resume, signals, corrupt checkpoints, torchrun DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from occworlds.cli import main
+from occworlds.config import ConfigError
+from occworlds.data import SynthConfig, synthesize
+from occworlds.hub import from_pretrained, save_pretrained
+from occworlds.models import build_model
+from occworlds.train import (
+    EpochSampler,
+    OptimConfig,
+    TrainConfig,
+    Trainer,
+    TrainingError,
+    apply_overrides,
+    latest_checkpoint,
+    load_recipe,
+)
+
+GRID = [32, 32, 8]
+MODEL = {"type": "cascadeocc-tiny", "tokenizer": {"grid_size": GRID}}
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    """Three 16-frame synthetic scenes on a 32 x 32 x 8 grid."""
+    folder = tmp_path_factory.mktemp("synth32")
+    synthesize(folder, 3, seed=0, config=SynthConfig(grid_size=tuple(GRID), frames=16), progress=False)
+    return folder
+
+
+def recipe(data: Path, out: Path, stage: str = "tokenizer", **fields) -> dict:
+    """A few-second recipe: 6 windows per epoch (3 scenes x 2 draws)."""
+    base = {
+        "stage": stage,
+        "model": MODEL,
+        "data": {"root": str(data), "window": 4 if stage == "tokenizer" else 6, "draws_per_scene": 2},
+        "optim": {"lr": 2e-3, "warmup_steps": 2, "min_lr": 1e-5},
+        "epochs": 4,
+        "batch_size": 2 if stage == "tokenizer" else 1,
+        "log_every": 1,
+        "checkpoint_every": 1000,
+        "out": str(out),
+    }
+    return apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in fields.items()])
+
+
+def trainer(data: Path, out: Path, stage: str = "tokenizer", *, tokenizer=None, resume=False, **fields) -> Trainer:
+    config = TrainConfig.from_dict(recipe(data, out, stage, **fields))
+    return Trainer(config, tokenizer=tokenizer, resume=resume, device="cpu", progress=False)
+
+
+def metrics(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def tokenizer_run(data, tmp_path_factory) -> Path:
+    """A tokenizer trained for 12 steps, exported to <out>/final."""
+    out = tmp_path_factory.mktemp("tok")
+    trainer(data, out, max_steps=12).fit()
+    return out
+
+
+# ---- recipes -------------------------------------------------------------------------------------
+def test_overrides_refine_a_preset_and_parse_yaml_scalars():
+    out = apply_overrides(
+        {"model": "cascadeocc-tiny", "optim": {"lr": 1e-3}},
+        ["model.tokenizer.grid_size=[32, 32, 8]", "optim.lr=5e-4", "ema_decay=null"],
+    )
+    assert out["model"] == {"type": "cascadeocc-tiny", "tokenizer": {"grid_size": [32, 32, 8]}}
+    assert out["ema_decay"] is None
+    assert OptimConfig.from_dict(out["optim"]).lr == 5e-4  # YAML 1.1 reads 5e-4 as a string; configs take it
+    with pytest.raises(ConfigError, match="key=value"):
+        apply_overrides({}, ["optim.lr"])
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "recipes").glob("*/*.yaml")), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_recipe_in_the_repo_validates_and_builds(path):
+    config = load_recipe(path)
+    assert config.stage == path.stem
+    build_model(config.model)  # the model a recipe names exists and its overrides are valid
+    if path.parent.name != "tiny":  # the paper's recipes carry OccWorld's hyperparameters
+        assert (config.optim.lr, config.optim.weight_decay, config.optim.grad_clip) == (1e-3, 0.01, 35)
+        assert config.optim.warmup_steps == (200 if config.stage == "tokenizer" else 50)
+        assert config.data.window == (10 if config.stage == "tokenizer" else 16)
+
+
+def test_a_recipe_field_that_does_not_exist_is_an_error(tmp_path, data):
+    with pytest.raises(ConfigError, match="epoch"):
+        TrainConfig.from_dict(recipe(data, tmp_path, epoch=3))
+
+
+# ---- the sampler ---------------------------------------------------------------------------------
+def test_sampler_splits_the_global_batches_of_one_process_between_ranks_and_resumes_mid_epoch():
+    single = EpochSampler(10, 4, seed=3)
+    single.set_epoch(2)
+    ranks = [EpochSampler(10, 2, seed=3, rank=r, world_size=2) for r in range(2)]
+    for r in ranks:
+        r.set_epoch(2)
+    merged = [i for pair in zip(*(list(r) for r in ranks)) for i in pair]  # interleave ... per batch of 2
+    one = list(single)
+    assert len(one) == 8  # 2 full global batches; the incomplete third is dropped
+    per_rank = [list(r) for r in ranks]
+    for b in range(2):
+        assert one[4 * b : 4 * b + 4] == per_rank[0][2 * b : 2 * b + 2] + per_rank[1][2 * b : 2 * b + 2]
+    assert sorted(merged) == sorted(one)
+    single.set_epoch(2, start_batch=1)
+    assert list(single) == one[4:]
+    single.set_epoch(3)
+    assert list(single) != one  # another epoch, another order
+    with pytest.raises(ValueError, match="lower batch_size"):
+        EpochSampler(3, 2, world_size=2)
+
+
+# ---- the two stages, end to end ------------------------------------------------------------------
+def test_tokenizer_stage_learns_and_logs_codebook_statistics(data, tmp_path):
+    summary = trainer(data, tmp_path, max_steps=12).fit()
+    records = metrics(tmp_path)
+    assert [r["step"] for r in records] == list(range(1, 13))
+    first, last = records[0], records[-1]
+    assert last["loss"] < 0.8 * first["loss"], (first["loss"], last["loss"])
+    assert {"recon", "lovasz", "vq", "perplexity/0", "usage/0", "lr", "grad_norm", "samples_per_s"} <= set(last)
+    assert summary.steps == 12 and summary.exported == str(tmp_path / "final")
+    card = json.loads((tmp_path / "final" / "config.json").read_text())
+    assert card["kind"] == "tokenizer" and card["card"]["training"]["steps"] == 12
+    assert "optimizer steps" in summary.table()
+
+
+def test_world_model_stage_freezes_the_tokenizer_and_learns(data, tmp_path, tokenizer_run):
+    tokenizer = from_pretrained(tokenizer_run / "final")
+    run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=14)
+    run.fit()
+    records = metrics(tmp_path)
+    first, last = sum(r["loss"] for r in records[:3]), sum(r["loss"] for r in records[-3:])
+    assert last < 0.8 * first, (first, last)
+    assert {"tokens/0", "tokens/1", "tokens/2", "pose"} <= set(records[-1])
+    for name, value in tokenizer.state_dict().items():  # the tokenizer did not move
+        torch.testing.assert_close(run.tokenizer.state_dict()[name], value, rtol=0, atol=0, msg=name)
+    exported = from_pretrained(tmp_path / "final")
+    assert type(exported).__name__ == "WorldModel"
+
+
+def test_cli_trains_both_stages_then_evaluates_and_forecasts(data, tmp_path, capsys):
+    spec = json.dumps(MODEL)
+    tok = tmp_path / "tok.yaml"
+    tok.write_text(yaml.safe_dump(recipe(data, tmp_path / "tok", max_steps=3)))
+    assert main(["train", "tokenizer", "--config", str(tok), "--device", "cpu", "--set", f"model={spec}"]) == 0
+    assert "exported model" in capsys.readouterr().out
+    wm = tmp_path / "wm.yaml"
+    wm.write_text(yaml.safe_dump(recipe(data, tmp_path / "wm", "world-model", max_steps=3)))
+    args = ["train", "world-model", "--config", str(wm), "--tokenizer", str(tmp_path / "tok" / "final")]
+    assert main([*args, "--device", "cpu"]) == 0
+    capsys.readouterr()
+
+    final = str(tmp_path / "wm" / "final")
+    assert main(["eval", "--checkpoint", final, "--task", "recon", "--data", str(data), "--limit", "2"]) == 0
+    assert "| Method | IoU | mIoU |" in capsys.readouterr().out
+    report = tmp_path / "report.json"
+    args = ["eval", "--checkpoint", final, "--data", str(data), "--limit", "2", "--json", str(report)]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "mIoU 1s" in out and "L2 at t (m), UniAD" in out
+    assert json.loads(report.read_text())["forecasting"]["miou"]
+
+    assert main(["forecast", "--checkpoint", final, "--scene", str(data), "--out", str(tmp_path / "fc")]) == 0
+    trajectory = json.loads((tmp_path / "fc" / "trajectory.json").read_text())
+    assert len(trajectory["forecast"]) == 6 and len(trajectory["planned"]) == 6
+    first = tmp_path / "fc" / trajectory["forecast"][0]["path"]
+    with __import__("numpy").load(first) as npz:
+        assert npz["semantics"].shape == tuple(GRID)
+
+
+# ---- refusals ------------------------------------------------------------------------------------
+def test_world_model_refuses_a_missing_untrained_or_mismatched_tokenizer(data, tmp_path, tokenizer_run):
+    with pytest.raises(TrainingError, match="needs a trained tokenizer"):
+        trainer(data, tmp_path, "world-model")
+    with pytest.raises(TrainingError, match="does not exist"):
+        trainer(data, tmp_path, "world-model", tokenizer=tmp_path / "nowhere")
+    fresh = save_pretrained(build_model(MODEL).tokenizer, tmp_path / "fresh")
+    with pytest.raises(TrainingError, match="never trained"):
+        trainer(data, tmp_path, "world-model", tokenizer=fresh)
+    other = {"type": "cascadeocc-tiny", "tokenizer": {"grid_size": GRID, "codebook_size": 128}}
+    with pytest.raises(TrainingError, match="codebook_size"):
+        trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", model=other)
+
+
+def test_clear_errors_for_missing_data_a_grid_mismatch_and_fp16_on_cpu(data, tmp_path):
+    with pytest.raises(TrainingError, match="No scene index"):
+        trainer(tmp_path / "nothing", tmp_path)
+    with pytest.raises(TrainingError, match=r"set model.tokenizer.grid_size=\[32, 32, 8\]"):
+        trainer(data, tmp_path, model="cascadeocc-tiny")
+    with pytest.raises(TrainingError, match="fp16 needs CUDA"):
+        trainer(data, tmp_path, precision="fp16")
+
+
+def test_cli_refuses_a_recipe_of_the_other_stage_without_a_traceback(data, tmp_path, capsys):
+    path = tmp_path / "tok.yaml"
+    path.write_text(yaml.safe_dump(recipe(data, tmp_path)))
+    assert main(["train", "world-model", "--config", str(path), "--tokenizer", "x", "--device", "cpu"]) == 2
+    assert "is a 'tokenizer' recipe" in capsys.readouterr().err
+    assert main(["train", "tokenizer", "--config", str(path), "--set", "model=occworld-huge"]) == 2
+    assert "occworld-huge" in capsys.readouterr().err
+
+
+# ---- precision, accumulation, EMA ----------------------------------------------------------------
+def test_bf16_autocast_with_accumulation_and_ema_trains_and_keeps_the_codebooks_fp32(data, tmp_path):
+    run = trainer(data, tmp_path, precision="bf16", grad_accum=2, ema_decay=0.9, max_steps=2)
+    summary = run.fit()
+    assert summary.steps == 2 and all(r["loss"] == r["loss"] for r in metrics(tmp_path))
+    assert all(p.dtype == torch.float32 for p in run.module.parameters())
+    assert all(b.dtype == torch.float32 for b in run.module.buffers() if b.is_floating_point())
+    card = json.loads((tmp_path / "final" / "config.json").read_text())["card"]
+    assert card["training"]["ema"] is True
+    exported = from_pretrained(tmp_path / "final")  # the EMA weights, not the raw ones
+    ema = run.ema.module.state_dict()
+    assert all(torch.equal(v, ema[k]) for k, v in exported.state_dict().items())
+
+
+# ---- never lose work -----------------------------------------------------------------------------
+def _assert_same_state(a: Trainer, b: Trainer) -> None:
+    for name, value in a.module.state_dict().items():
+        assert torch.equal(value, b.module.state_dict()[name]), name
+    params_a, params_b = a.optimizer.param_groups[0]["params"], b.optimizer.param_groups[0]["params"]
+    for pa, pb in zip(params_a, params_b):
+        sa, sb = a.optimizer.state.get(pa, {}), b.optimizer.state.get(pb, {})
+        assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert a.optimizer.param_groups[0]["lr"] == b.optimizer.param_groups[0]["lr"]
+
+
+def test_resume_is_bit_identical_to_an_uninterrupted_run(data, tmp_path):
+    # 3 batches per epoch: stopping at step 4 is mid-epoch, so the sampler position matters too.
+    straight = trainer(data, tmp_path / "straight", max_steps=7, ema_decay=0.9)
+    straight.fit()
+    trainer(data, tmp_path / "split", max_steps=4, ema_decay=0.9).fit()
+    resumed = trainer(data, tmp_path / "split", max_steps=7, ema_decay=0.9, resume=True)
+    assert resumed.step == 4 and resumed.epoch == 1 and resumed.position == 1
+    resumed.fit()
+    _assert_same_state(straight, resumed)
+    ema_a, ema_b = straight.ema.module.state_dict(), resumed.ema.module.state_dict()
+    assert all(torch.equal(v, ema_b[k]) for k, v in ema_a.items())
+    losses = [r["loss"] for r in metrics(tmp_path / "straight")]
+    assert [r["loss"] for r in metrics(tmp_path / "split")] == losses
+
+
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous_one(data, tmp_path):
+    trainer(data, tmp_path, max_steps=4, checkpoint_every=2, keep_checkpoints=5).fit()
+    folder = tmp_path / "checkpoints"
+    assert [p.name for p in sorted(folder.glob("step-*"))] == ["step-00000002", "step-00000004"]
+    newest = folder / "step-00000004" / "model.safetensors"
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])  # a crash mid-copy
+    with pytest.warns(RuntimeWarning, match="step-00000004 is corrupt"):
+        assert latest_checkpoint(folder) == folder / "step-00000002"
+    with pytest.warns(RuntimeWarning):
+        resumed = trainer(data, tmp_path, max_steps=4, checkpoint_every=2, resume=True)
+    assert resumed.step == 2
+
+
+def test_checkpoints_keep_the_newest_k_and_a_failed_save_leaves_no_trace(data, tmp_path, monkeypatch):
+    run = trainer(data, tmp_path, max_steps=4, checkpoint_every=1, keep_checkpoints=2)
+    run.fit()
+    folder = tmp_path / "checkpoints"
+    assert [p.name for p in sorted(folder.iterdir())] == ["step-00000003", "step-00000004"]
+
+    import occworlds.train.checkpoint as checkpoint
+
+    def disk_full(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(checkpoint, "save_file", disk_full)
+    run.step = 5
+    with pytest.raises(OSError, match="No space"):
+        run.save()
+    assert [p.name for p in sorted(folder.iterdir())] == ["step-00000003", "step-00000004"]
+
+
+def _spawn(args: list[str], **env: str) -> subprocess.Popen:
+    environment = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1", **env}
+    return subprocess.Popen(args, env=environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_saves_a_checkpoint_and_exits_cleanly(data, tmp_path, signum):
+    path = tmp_path / "tok.yaml"
+    path.write_text(yaml.safe_dump(recipe(data, tmp_path / "run", epochs=200)))
+    process = _spawn(
+        [sys.executable, "-m", "occworlds.cli", "train", "tokenizer", "--config", str(path), "--device", "cpu"]
+    )
+    log = tmp_path / "run" / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while not (log.exists() and log.read_text().count("\n") >= 2):
+        assert process.poll() is None and time.monotonic() < deadline, process.communicate()[0]
+        time.sleep(0.2)
+    process.send_signal(signum)
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    assert "on a signal; resume with --resume" in output
+    steps = [r["step"] for r in metrics(tmp_path / "run")]
+    saved = latest_checkpoint(tmp_path / "run" / "checkpoints")
+    assert saved is not None and saved.name == f"step-{steps[-1]:08d}"
+    assert not (tmp_path / "run" / "final").exists()  # an interrupted run is not exported as finished
+
+
+# ---- torchrun ------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_two_gloo_processes_match_one_process_with_the_same_global_batch(data, tmp_path, tokenizer_run):
+    def run(out: Path, processes: int) -> list[dict]:
+        path = tmp_path / f"{out.name}.yaml"
+        path.write_text(yaml.safe_dump(recipe(data, out, "world-model", batch_size=2 // processes, max_steps=5)))
+        cli = [
+            "-m",
+            "occworlds.cli",
+            "train",
+            "world-model",
+            "--config",
+            str(path),
+            "--tokenizer",
+            str(tokenizer_run / "final"),
+            "--device",
+            "cpu",
+        ]
+        if processes == 1:
+            command = [sys.executable, *cli]
+        else:
+            command = [
+                sys.executable,
+                "-m",
+                "torch.distributed.run",
+                "--standalone",
+                f"--nproc_per_node={processes}",
+                *cli,
+            ]
+        process = _spawn(command)
+        output, _ = process.communicate(timeout=300)
+        assert process.returncode == 0, output
+        return metrics(out)
+
+    single, ddp = run(tmp_path / "single", 1), run(tmp_path / "ddp", 2)
+    assert [r["step"] for r in ddp] == [r["step"] for r in single] == [1, 2, 3, 4, 5]
+    for a, b in zip(single, ddp):
+        # The same samples and the same averaged gradients; only the order of float sums differs.
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), (a, b)
+        assert b["grad_norm"] == pytest.approx(a["grad_norm"], rel=1e-5), (a, b)
+    weights_a = from_pretrained(tmp_path / "single" / "final").state_dict()
+    weights_b = from_pretrained(tmp_path / "ddp" / "final").state_dict()
+    # Compared as a whole: a tensor whose gradient is zero in exact arithmetic (an attention key bias,
+    # which softmax ignores) gets float noise there, and Adam turns noise into full-size steps.
+    a = torch.cat([v.flatten().double() for v in weights_a.values()])
+    b = torch.cat([weights_b[k].flatten().double() for k in weights_a])
+    assert (a - b).norm() / a.norm() < 1e-4, float((a - b).norm() / a.norm())
