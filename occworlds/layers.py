@@ -7,13 +7,19 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-__all__ = ["Attention", "FeedForward", "causal_mask"]
+__all__ = ["Attention", "FeedForward", "causal_mask", "extend_cache"]
 
 
 def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.device | None = None) -> torch.Tensor:
     """(queries, keys) bool, True where query i (at absolute position offset + i) may see key j <= offset + i."""
     q = torch.arange(queries, device=device)[:, None] + offset
     return torch.arange(keys, device=device)[None, :] <= q
+
+
+def extend_cache(cache: dict[str, torch.Tensor], key: str, new: torch.Tensor, dim: int) -> torch.Tensor:
+    """Append `new` to ``cache[key]`` along `dim` (the time axis) and return the whole."""
+    cache[key] = new if key not in cache else torch.cat([cache[key], new], dim=dim)
+    return cache[key]
 
 
 class Attention(nn.Module):
@@ -37,7 +43,8 @@ class Attention(nn.Module):
     def project_context(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, Tk, C_ctx) -> keys and values, each (N, heads, Tk, head_dim)."""
         k, v = self.kv_proj(context).chunk(2, dim=-1)
-        return (rearrange(x, "n t (h d) -> n h t d", h=self.num_heads) for x in (k, v))  # type: ignore[return-value]
+        split = "n t (h d) -> n h t d"
+        return rearrange(k, split, h=self.num_heads), rearrange(v, split, h=self.num_heads)
 
     def attend(
         self, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, mask: torch.Tensor | None = None

@@ -15,8 +15,9 @@ failure raises :class:`ConformanceError` naming the check and why. The checks: t
 subclass of its kind's base class; output shapes and dtypes at two sizes and two sequence lengths;
 gradients reach every trainable parameter; the same seed builds the same weights and the same input
 gives the same output; causality (perturbing a later frame never changes an earlier output; for a
-tokenizer, frames are encoded independently); a safetensors save and load gives the same outputs; the
-config rebuilds the same architecture; bf16 autocast runs and stays finite.
+tokenizer, frames are encoded independently); incremental computation (a mixer's ``step``, a caching
+forecaster's ``RolloutCache``) equals the full pass; a safetensors save and load gives the same
+outputs; the config rebuilds the same architecture; bf16 autocast runs and stays finite.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from safetensors.torch import load, save
 from torch import nn
 
 from .config import build, split_spec
-from .forecasters.base import Forecaster, ForecastOutput
+from .forecasters.base import Forecaster, ForecastOutput, RolloutCache
 from .mixers.base import TemporalMixer
 from .tokenizers.base import Tokenizer, TokenizerOutput, TokenScale
 
@@ -214,6 +215,12 @@ def check_mixer(
                     c[:, t + 1 :] += torch.randn(c[:, t + 1 :].shape, generator=g)
                     diff = (mixer(q, c)[:, : t + 1] - out[:, : t + 1]).abs().max()
                     _require(diff <= atol, f"changing frames > {t} changed the output at frame <= {t} by {diff:.3g}")
+            with _check(component, f"incremental step at {T} frames"), torch.no_grad():
+                cache: dict[str, torch.Tensor] = {}
+                first = mixer.step(query[:, :2], context[:, :2], cache)  # two frames, then one at a time
+                rest = [mixer.step(query[:, t : t + 1], context[:, t : t + 1], cache) for t in range(2, T)]
+                diff = (torch.cat([first, *rest], 1) - out).abs().max()
+                _require(diff <= atol, f"step() frame by frame differs from forward() by {diff:.3g}")
         query, context = (
             torch.randn(batch, lengths[-1], dim, generator=g),
             torch.randn(batch, lengths[-1], context_dim, generator=g),
@@ -249,8 +256,10 @@ def _forecast(
     guides: list[torch.Tensor],
     poses: torch.Tensor,
     commands: torch.Tensor,
+    cache: RolloutCache | None = None,
 ) -> ForecastOutput:
-    return module(codes, poses, commands, guide=lambda scale, _logits: guides[scale])
+    cached = {} if cache is None else {"cache": cache}
+    return module(codes, poses, commands, guide=lambda scale, _logits: guides[scale], **cached)
 
 
 def check_forecaster(
@@ -307,6 +316,19 @@ def check_forecaster(
                         )
                     diff = (out.poses[:, : t + 1] - other.poses[:, : t + 1]).abs().max()
                     _require(diff <= atol, f"changing frames > {t} changed the poses at <= {t} by {diff:.3g}")
+        if forecaster.supports_cache:
+            codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
+            with _check(component, "incremental forward with a RolloutCache"), torch.no_grad():
+                full = _forecast(forecaster, codes, guides, poses, commands)
+                cache, parts = RolloutCache(), []
+                for a, b in ((0, 2), *((t, t + 1) for t in range(2, lengths[-1]))):  # two frames, then one by one
+                    part = [x[:, a:b] for x in codes], [x[:, a:b] for x in guides], poses[:, a:b], commands[:, a:b]
+                    parts.append(_forecast(forecaster, *part, cache=cache))
+                for k, lg in enumerate(full.logits):
+                    diff = (torch.cat([p.logits[k] for p in parts], 1) - lg).abs().max()
+                    _require(diff <= atol, f"scale {k}'s logits differ from the full pass by {diff:.3g}")
+                diff = (torch.cat([p.poses for p in parts], 1) - full.poses).abs().max()
+                _require(diff <= atol, f"the poses differ from the full pass by {diff:.3g}")
         codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
         trained = _seeded(make, 0).train()
         out = _forecast(trained, codes, guides, poses, commands)

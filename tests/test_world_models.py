@@ -214,6 +214,34 @@ def test_rollout_is_causal(name):
     assert torch.equal(hold.commands, commands[:, 2:3].expand(-1, 4, -1))
 
 
+@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("temperature", [0.0, 1.5], ids=["argmax", "sampled"])
+def test_cached_rollout_equals_the_full_recompute(name, temperature):
+    torch.manual_seed(0)
+    model = small(name).eval()
+    assert model.forecaster.supports_cache
+    occ, poses, commands = toy_window(frames=9, batch=2)
+    runs = []
+    for use_cache in (True, False):
+        generator = torch.Generator().manual_seed(1)  # the same draws in both rollouts
+        runs.append(
+            model.forecast(
+                occ[:, :4],
+                poses[:, :4],
+                commands,
+                steps=5,
+                temperature=temperature,
+                top_k=8,
+                generator=generator,
+                use_cache=use_cache,
+            )
+        )
+    cached, full = runs
+    assert all(torch.equal(a, b) for a, b in zip(cached.tokens, full.tokens))
+    assert torch.equal(cached.occupancy, full.occupancy)
+    torch.testing.assert_close(cached.trajectory, full.trajectory, rtol=0, atol=1e-5)
+
+
 def test_sampling_options():
     logits = torch.randn(2, 10, 3, 3)
     assert torch.equal(sample_tokens(logits), logits.argmax(1))

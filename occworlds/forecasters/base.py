@@ -16,6 +16,11 @@ Multi-scale forecasters predict coarse to fine, and a finer scale needs the coar
 for frame t+1. They obtain it by calling ``guide(k, logits_k)``, which returns the codes
 ``(B, T, D_k, h_k, w_k)`` of scale k for frames t+1: the world model's guide gives the ground-truth
 codes under teacher forcing, or the embedding of the forecaster's own (sampled) prediction.
+
+A forecaster with ``supports_cache = True`` also runs incrementally: given a :class:`RolloutCache`,
+its inputs are only the frames after ``cache.frames`` and its outputs are those frames' positions,
+equal to a full pass over all frames (causality makes the earlier positions unchanged). Rollout then
+computes each frame once instead of once per step; forecasters without it are rerun in full.
 """
 
 from __future__ import annotations
@@ -32,9 +37,21 @@ from ..config import Config, ConfigError
 from ..contract import check_ego
 from ..tokenizers.base import TokenScale
 
-__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide"]
+__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache"]
 
 Guide = Callable[[int, torch.Tensor], torch.Tensor]
+
+
+class RolloutCache:
+    """What the temporal layers of one forecaster keep of the frames fed so far (``frames`` of them):
+    one dict per layer, owned by that layer's mixer (see :meth:`TemporalMixer.step`)."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self._slots: dict[int, dict[str, torch.Tensor]] = {}
+
+    def slot(self, layer: torch.nn.Module) -> dict[str, torch.Tensor]:
+        return self._slots.setdefault(id(layer), {})
 
 
 class ForecastOutput(NamedTuple):
@@ -63,6 +80,7 @@ class Forecaster(Component, abc.ABC):
 
     Config = ForecasterConfig
     cfg: ForecasterConfig
+    supports_cache: ClassVar[bool] = False  # forward(..., cache=RolloutCache()) runs incrementally
 
     @property
     def scales(self) -> tuple[TokenScale, ...]:
@@ -76,11 +94,16 @@ class Forecaster(Component, abc.ABC):
         commands: torch.Tensor,
         *,
         guide: Guide | None = None,
+        cache: RolloutCache | None = None,
     ) -> ForecastOutput:
-        """Teacher-forced pass over a whole sequence; see the module docstring."""
+        """Teacher-forced pass over a whole sequence, or over the frames after ``cache.frames`` when
+        a cache is given (``supports_cache``); see the module docstring."""
 
-    def check_inputs(self, codes: list[torch.Tensor], rel_poses: torch.Tensor, commands: torch.Tensor) -> None:
-        """Raise a ``ValueError`` naming the problem unless the inputs fit this forecaster."""
+    def check_inputs(
+        self, codes: list[torch.Tensor], rel_poses: torch.Tensor, commands: torch.Tensor, earlier: int = 0
+    ) -> None:
+        """Raise a ``ValueError`` naming the problem unless the inputs fit this forecaster (`earlier`
+        frames already fed through a cache)."""
         if len(codes) != len(self.scales):
             raise ValueError(
                 f"{type(self).__name__} forecasts {len(self.scales)} scale(s), got codes for {len(codes)}."
@@ -90,9 +113,10 @@ class Forecaster(Component, abc.ABC):
             expected = (B, T, scale.code_dim, *scale.grid)
             if tuple(c.shape) != expected:
                 raise ValueError(f"codes of scale {k} must be {expected} (B, T, D, h, w), got {tuple(c.shape)}.")
-        if self.cfg.max_frames < T:
+        if self.cfg.max_frames < earlier + T:
             raise ValueError(
-                f"{T} input frames exceed max_frames = {self.cfg.max_frames} of this forecaster's temporal embeddings."
+                f"{earlier + T} input frames exceed max_frames = {self.cfg.max_frames} of this forecaster's "
+                "temporal embeddings."
             )
         check_ego(rel_poses, commands, frames=T)
         if rel_poses.shape[0] != B:

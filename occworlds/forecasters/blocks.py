@@ -17,6 +17,7 @@ from torch import nn
 
 from ..config import build
 from ..layers import Attention, FeedForward
+from .base import RolloutCache
 
 __all__ = ["PoseDecoder", "PoseEncoder", "PoseLayer", "TemporalLayer", "UnetBlock", "mlp", "pad_to"]
 
@@ -61,9 +62,16 @@ class TemporalLayer(nn.Module):
         self.ffn = FeedForward(dim, 4 * dim)
         self.norm2 = nn.LayerNorm(dim)
 
-    def forward(self, q: torch.Tensor, context: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        """(N, T, C) queries over (N, T, C_ctx) context; `extra` is added to the mixer output."""
-        mixed = self.mixer(q, context)
+    def forward(
+        self,
+        q: torch.Tensor,
+        context: torch.Tensor,
+        extra: torch.Tensor | None = None,
+        cache: RolloutCache | None = None,
+    ) -> torch.Tensor:
+        """(N, T, C) queries over (N, T, C_ctx) context; `extra` is added to the mixer output. With a
+        cache the T frames are the new ones and the mixer sees the earlier frames through it."""
+        mixed = self.mixer(q, context) if cache is None else self.mixer.step(q, context, cache.slot(self))
         if extra is not None:
             mixed = mixed + extra
         q = self.norm1(q + mixed)
@@ -87,10 +95,19 @@ class PoseLayer(nn.Module):
         self.ffn = FeedForward(dim, 4 * dim)
         self.norm3 = nn.LayerNorm(dim)
 
-    def forward(self, pose_q: torch.Tensor, pose_tokens: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
-        """pose_q, pose_tokens (B, T, C); scene (B, T, C, h, w) -> (B, T, C)."""
+    def forward(
+        self,
+        pose_q: torch.Tensor,
+        pose_tokens: torch.Tensor,
+        scene: torch.Tensor,
+        cache: RolloutCache | None = None,
+    ) -> torch.Tensor:
+        """pose_q, pose_tokens (B, T, C); scene (B, T, C, h, w) -> (B, T, C); `cache` as in TemporalLayer."""
         B = pose_q.shape[0]
-        pose_q = self.norm1(pose_q + self.mixer(pose_q, pose_tokens))
+        mixed = (
+            self.mixer(pose_q, pose_tokens) if cache is None else self.mixer.step(pose_q, pose_tokens, cache.slot(self))
+        )
+        pose_q = self.norm1(pose_q + mixed)
         q = rearrange(pose_q, "b t c -> (b t) 1 c")
         q = self.norm2(q + self.spatial_attn(q, rearrange(scene, "b t c h w -> (b t) (h w) c")))
         q = self.norm3(q + self.ffn(q))

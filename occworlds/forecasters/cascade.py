@@ -33,7 +33,7 @@ from torch import nn
 
 from ..registry import register
 from ..tokenizers.base import TokenScale
-from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide
+from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide, RolloutCache
 from .blocks import PoseDecoder, PoseEncoder, PoseLayer, TemporalLayer, UnetBlock
 from .occworld import per_frame, per_pixel
 
@@ -77,23 +77,29 @@ class ScaleTransformer(nn.Module):
         self.pose_out = nn.Linear(width, cfg.pose_dim)
 
     def forward(
-        self, codes: torch.Tensor, pose_tokens: torch.Tensor, guidance: torch.Tensor | None
+        self,
+        codes: torch.Tensor,
+        pose_tokens: torch.Tensor,
+        guidance: torch.Tensor | None,
+        cache: RolloutCache | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """codes (B, T, D, h, w), pose_tokens (B, T, P), guidance (B, T, D_g, h, w) for frames t+1
-        -> logits (B, T, V, h, w), pose features (B, T, P)."""
-        T = codes.shape[1]
+        -> logits (B, T, V, h, w), pose features (B, T, P); with a cache, T new frames after
+        ``cache.frames``."""
+        first, T = (cache.frames if cache is not None else 0), codes.shape[1]
         x = per_frame(self.in_proj, codes)
         te, pte = self.temporal_embeddings.weight, self.pose_temporal_embeddings.weight
-        q, t = x + te[1 : T + 1, :, None, None], x + te[:T, :, None, None]
+        now, nxt = slice(first, first + T), slice(first + 1, first + T + 1)
+        q, t = x + te[nxt, :, None, None], x + te[now, :, None, None]
         for layer, (temporal, spatial) in enumerate(zip(self.temporal, self.spatial)):
             context = torch.cat([t, guidance], dim=2) if self.guidance == "context" else t
             extra = per_frame(self.guide_proj[layer], guidance) if self.guidance == "value" else None
-            q = per_pixel([temporal], q, context, extra)
+            q = per_pixel([temporal], q, context, extra, cache)
             q, t = per_frame(spatial, q), per_frame(spatial, t)
         pose = self.pose_in(pose_tokens)
-        pq, pt = pose + pte[1 : T + 1], pose + pte[:T]
+        pq, pt = pose + pte[nxt], pose + pte[now]
         for layer in self.pose_layers:
-            pq = layer(pq, pt, q)
+            pq = layer(pq, pt, q, cache)
         return per_frame(self.conv_out, q), self.pose_out(pq)
 
 
@@ -103,6 +109,7 @@ class CascadeForecaster(Forecaster):
 
     Config = CascadeForecasterConfig
     cfg: CascadeForecasterConfig
+    supports_cache = True
 
     def __init__(self, config: CascadeForecasterConfig | None = None, /, **fields: object) -> None:
         super().__init__(config, **fields)
@@ -122,8 +129,9 @@ class CascadeForecaster(Forecaster):
         commands: torch.Tensor,
         *,
         guide: Guide | None = None,
+        cache: RolloutCache | None = None,
     ) -> ForecastOutput:
-        self.check_inputs(codes, rel_poses, commands)
+        self.check_inputs(codes, rel_poses, commands, earlier=0 if cache is None else cache.frames)
         if guide is None and len(self.scales) > 1:
             raise ValueError(
                 "The cascade forecaster needs guide(k, logits_k) -> codes of scale k for frames t+1, to guide "
@@ -137,7 +145,9 @@ class CascadeForecaster(Forecaster):
                 coarse = guide(k - 1, logits[-1])  # (B, T, D_{k+1}, h_{k+1}, w_{k+1}) for frames t+1
                 upsample = partial(F.interpolate, size=self.scales[k].grid, mode="nearest")  # U of eq. 5
                 guidance = per_frame(upsample, coarse)
-            scale_logits, pose_features = transformer(scale_codes, pose_tokens, guidance)
+            scale_logits, pose_features = transformer(scale_codes, pose_tokens, guidance, cache)
             logits.append(scale_logits)
             poses.append(self.pose_decoder(pose_features))
+        if cache is not None:
+            cache.frames += codes[0].shape[1]
         return ForecastOutput(logits, poses[-1], poses)

@@ -26,7 +26,7 @@ from torch import nn
 
 from ..config import ConfigError
 from ..registry import register
-from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide
+from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide, RolloutCache
 from .blocks import PoseDecoder, PoseEncoder, PoseLayer, TemporalLayer, UnetBlock, mlp, pad_to
 
 __all__ = ["OccWorldForecaster", "per_frame", "per_pixel"]
@@ -40,7 +40,11 @@ def per_frame(module: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -
 
 
 def per_pixel(
-    layers: Iterable[TemporalLayer], q: torch.Tensor, context: torch.Tensor, extra: torch.Tensor | None = None
+    layers: Iterable[TemporalLayer],
+    q: torch.Tensor,
+    context: torch.Tensor,
+    extra: torch.Tensor | None = None,
+    cache: RolloutCache | None = None,
 ) -> torch.Tensor:
     """Temporal layers over every pixel's sequence: (B, T, C, H, W) queries and context."""
     B, _, _, H, W = q.shape
@@ -48,7 +52,7 @@ def per_pixel(
     q, context = rearrange(q, to_seq), rearrange(context, to_seq)
     extra = None if extra is None else rearrange(extra, to_seq)
     for layer in layers:
-        q = layer(q, context, extra)
+        q = layer(q, context, extra, cache)
     return rearrange(q, "(b h w) t c -> b t c h w", b=B, h=H, w=W)
 
 
@@ -77,6 +81,7 @@ class OccWorldForecaster(Forecaster):
 
     Config = OccWorldForecasterConfig
     cfg: OccWorldForecasterConfig
+    supports_cache = True
 
     def __init__(self, config: OccWorldForecasterConfig | None = None, /, **fields: object) -> None:
         super().__init__(config, **fields)
@@ -136,22 +141,25 @@ class OccWorldForecaster(Forecaster):
         commands: torch.Tensor,
         *,
         guide: Guide | None = None,  # single scale: nothing to guide
+        cache: RolloutCache | None = None,
     ) -> ForecastOutput:
-        self.check_inputs(codes, rel_poses, commands)
+        first = cache.frames if cache is not None else 0  # absolute index of the first frame given
+        self.check_inputs(codes, rel_poses, commands, earlier=first)
         (x,) = codes  # (B, T, C, H, W)
         T = x.shape[1]
         te, pte = self.temporal_embeddings.weight, self.pose_temporal_embeddings.weight
         # Queries carry the embedding of the frame they predict (t + 1), tokens that of their own frame.
-        q, t = x + te[1 : T + 1, :, None, None], x + te[:T, :, None, None]
+        now, nxt = slice(first, first + T), slice(first + 1, first + T + 1)
+        q, t = x + te[nxt, :, None, None], x + te[now, :, None, None]
         pose_tokens = self.pose_encoder(rel_poses, commands)  # (B, T, C)
-        pq, pt = pose_tokens + pte[1 : T + 1], pose_tokens + pte[:T]
+        pq, pt = pose_tokens + pte[nxt], pose_tokens + pte[now]
 
         skips = []
         for level, encoder in enumerate(self.encoders):
             for layer in self.pose_attn_en[level]:
-                pq = layer(pq, pt, q)  # the scene queries of this level before their temporal attention
+                pq = layer(pq, pt, q, cache)  # the scene queries of this level before their temporal attention
             pq, pt = self.pose_en[level](pq), self.pose_en[level](pt)
-            q = per_pixel(self.temporal_attentions_en[level], q, t)
+            q = per_pixel(self.temporal_attentions_en[level], q, t, cache=cache)
             q, t = per_frame(encoder, q), per_frame(encoder, t)
             skips.append((q, t, pq, pt))
             q, t = per_frame(self.downsamples[level], q), per_frame(self.downsamples[level], t)
@@ -164,11 +172,11 @@ class OccWorldForecaster(Forecaster):
             size = skip_q.shape[-2:]
             q = torch.cat([pad_to(per_frame(self.upsamples[level], q), size), skip_q], dim=2)
             t = torch.cat([pad_to(per_frame(self.upsamples[level], t), size), skip_t], dim=2)
-            q = per_pixel(self.temporal_attentions_de[level], q, t)
+            q = per_pixel(self.temporal_attentions_de[level], q, t, cache=cache)
             pq = torch.cat([self.pose_up[level](pq), skip_pq], dim=-1)
             pt = torch.cat([self.pose_up[level](pt), skip_pt], dim=-1)
             for layer in self.pose_attn_de[level]:
-                pq = layer(pq, pt, q)  # here after the level's temporal attention, as upstream
+                pq = layer(pq, pt, q, cache)  # here after the level's temporal attention, as upstream
             pq, pt = self.pose_de[level](pq), self.pose_de[level](pt)
             q = per_frame(self.decoders[level], q)
             if level != last:
@@ -176,4 +184,6 @@ class OccWorldForecaster(Forecaster):
 
         logits = per_frame(self.conv_out, q)  # (B, T, V, H, W)
         poses = self.pose_decoder(self.pose_out(pq))  # (B, T, M, 2)
+        if cache is not None:
+            cache.frames += T
         return ForecastOutput([logits], poses, [poses])

@@ -4,6 +4,11 @@ A mixer maps queries ``(N, T, dim)`` and a context ``(N, T, context_dim)`` (N is
 for per-pixel scene attention, or the batch for the pose sequence) to ``(N, T, dim)``. It must be
 causal: the output at frame t may depend on queries and context at frames <= t only. Residuals,
 norms and feed-forward layers belong to the forecaster, not to the mixer.
+
+For autoregressive rollout, :meth:`TemporalMixer.step` takes only the new frames and a cache (a dict
+the mixer owns) of what it needs of the earlier ones, and returns the outputs of the new frames. The
+default keeps the whole history and reruns :meth:`forward`, which is exact for any causal mixer; the
+built-in mixers cache their keys and values instead, so that each frame is projected once.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import torch
 
 from ..component import Component
 from ..config import Config
+from ..layers import extend_cache
 
 __all__ = ["MixerConfig", "TemporalMixer"]
 
@@ -35,3 +41,9 @@ class TemporalMixer(Component, abc.ABC):
     @abc.abstractmethod
     def forward(self, query: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, T, dim) queries, (N, T, context_dim) context -> (N, T, dim), causal in T."""
+
+    def step(self, query: torch.Tensor, context: torch.Tensor, cache: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(N, n, dim) queries and (N, n, context_dim) context of n new frames -> (N, n, dim), given
+        `cache`, which this method fills with what later steps need (empty on the first call)."""
+        queries, contexts = extend_cache(cache, "query", query, 1), extend_cache(cache, "context", context, 1)
+        return self(queries, contexts)[:, -query.shape[1] :]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ..layers import Attention, causal_mask
+from ..layers import Attention, causal_mask, extend_cache
 from ..registry import register
 from .base import TemporalMixer
 
@@ -26,3 +26,9 @@ class PlainMixer(TemporalMixer):
     def forward(self, query: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         T = query.shape[1]
         return self.attn(query, context, causal_mask(T, context.shape[1], device=query.device))
+
+    def step(self, query: torch.Tensor, context: torch.Tensor, cache: dict[str, torch.Tensor]) -> torch.Tensor:
+        new_keys, new_values = self.attn.project_context(context)
+        keys, values = extend_cache(cache, "keys", new_keys, 2), extend_cache(cache, "values", new_values, 2)
+        n, total = query.shape[1], keys.shape[2]
+        return self.attn.attend(query, keys, values, causal_mask(n, total, offset=total - n, device=query.device))

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from ..layers import Attention, causal_mask
+from ..layers import Attention, causal_mask, extend_cache
 from ..registry import register
 from .base import MixerConfig, TemporalMixer
 
@@ -89,13 +89,36 @@ class TimeMixer(TemporalMixer):
         self.gate_fine = nn.Parameter(torch.tensor(float(cfg.gate_init)))
 
     def forward(self, query: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        T, device = query.shape[1], query.device
-        causal = causal_mask(T, T, device=device)
-        attn_self = self.self_attn(query, query, causal)  # (N, T, C)
-        attn_fine = self.fine_attn(query, context, causal)
-        coarse = self.pyramid(context)  # (N, T', C_ctx)
-        allowed = self.pyramid.block_ends(coarse.shape[1], device)[None, :] <= torch.arange(T, device=device)[:, None]
-        has_coarse = allowed.any(1)[None, :, None]  # (1, T, 1)
+        selves, fines = self.self_attn.project_context(query), self.fine_attn.project_context(context)
+        return self._mix(query, selves, fines, self.pyramid(context), offset=0)
+
+    def step(self, query: torch.Tensor, context: torch.Tensor, cache: dict[str, torch.Tensor]) -> torch.Tensor:
+        # Keys and values of the queries (self-attention) and of the context are cached; the pyramid is
+        # recomputed over the cached context, a few frames of Conv1d per pixel.
+        (sk, sv), (fk, fv) = self.self_attn.project_context(query), self.fine_attn.project_context(context)
+        selves = extend_cache(cache, "self_keys", sk, 2), extend_cache(cache, "self_values", sv, 2)
+        fines = extend_cache(cache, "fine_keys", fk, 2), extend_cache(cache, "fine_values", fv, 2)
+        contexts = extend_cache(cache, "context", context, 1)
+        return self._mix(query, selves, fines, self.pyramid(contexts), offset=contexts.shape[1] - query.shape[1])
+
+    def _mix(
+        self,
+        query: torch.Tensor,
+        selves: tuple[torch.Tensor, torch.Tensor],
+        fines: tuple[torch.Tensor, torch.Tensor],
+        coarse: torch.Tensor,
+        offset: int,
+    ) -> torch.Tensor:
+        """Eq. 7 for queries (N, n, C) at frames offset .. offset + n - 1, over the projected keys and
+        values of the queries and the context of frames 0 .. offset + n - 1 and the coarse steps (N, T', C)."""
+        n, device = query.shape[1], query.device
+        frames = selves[0].shape[2]
+        causal = causal_mask(n, frames, offset=offset, device=device)
+        attn_self = self.self_attn.attend(query, *selves, causal)  # (N, n, C)
+        attn_fine = self.fine_attn.attend(query, *fines, causal)
+        positions = torch.arange(offset, offset + n, device=device)
+        allowed = self.pyramid.block_ends(coarse.shape[1], device)[None, :] <= positions[:, None]
+        has_coarse = allowed.any(1)[None, :, None]  # (1, n, 1)
         if coarse.shape[1] and has_coarse.any():
             # Rows without a finished block attend to everything here and are replaced below, so that
             # the softmax never sees an all-masked row.

@@ -18,7 +18,7 @@ from torch import nn
 
 from ..config import Config, ConfigError, build
 from ..contract import check_commands, check_ego, check_occupancy
-from ..forecasters.base import Forecaster
+from ..forecasters.base import Forecaster, RolloutCache
 from ..hub_mixin import HubMixin
 from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
 from .losses import plan_regression_loss, token_cross_entropy
@@ -159,6 +159,7 @@ class WorldModel(nn.Module, HubMixin):
         top_k: int | None = None,
         generator: torch.Generator | None = None,
         future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+        use_cache: bool = True,
     ) -> Forecast:
         """Observe a history and forecast `steps` frames and the ego trajectory.
 
@@ -167,6 +168,10 @@ class WorldModel(nn.Module, HubMixin):
         future frames' commands choosing each step's mode as OccWorld does (derived from the ego's own
         future: a leak, OccWorld issue #30); or ``(B, H, 3)`` with ``"hold"``, the current command kept.
         Tokens are the argmax unless a temperature (and top_k) is given.
+
+        With `use_cache` (and a forecaster that supports it) each frame goes through the forecaster
+        once, its temporal layers remembering the earlier frames; otherwise every step reruns it over
+        all frames, as OccWorld does. Both give the same tokens and trajectories.
         """
         H = occ.shape[1]
         self._check_history(occ, rel_poses, commands, steps, future_commands)
@@ -178,17 +183,21 @@ class WorldModel(nn.Module, HubMixin):
         books = self.tokenizer.codebooks()
         codes = [lookup_codes(t, b) for t, b in zip(tokens, books)]
         poses_in, commands_in = rel_poses, commands[:, :H]
+        cache = RolloutCache() if use_cache and self.forecaster.supports_cache else None
         step_poses = []
         for step in range(steps):
+            first = 0 if cache is None else cache.frames  # the frames this pass feeds: first .. newest
             sampled: dict[int, torch.Tensor] = {}
 
-            def guide(k: int, logits: torch.Tensor, sampled: dict[int, torch.Tensor] = sampled) -> torch.Tensor:
+            def guide(k: int, logits: torch.Tensor, sampled: dict = sampled, first: int = first) -> torch.Tensor:
                 # Position t is guided by scale k's codes of frame t+1: known up to the newest frame,
                 # forecast (now) for the next one.
                 sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)
-                return lookup_codes(torch.cat([tokens[k][:, 1:], sampled[k][:, None]], 1), books[k])
+                return lookup_codes(torch.cat([tokens[k][:, first + 1 :], sampled[k][:, None]], 1), books[k])
 
-            out = self.forecaster(codes, poses_in, commands_in, guide=guide)
+            new = [c[:, first:] for c in codes]
+            cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
+            out = self.forecaster(new, poses_in[:, first:], commands_in[:, first:], guide=guide, **cached)
             finest = len(tokens) - 1
             sampled[finest] = sample_tokens(out.logits[-1][:, -1], temperature, top_k, generator)
             for k in range(len(tokens)):
