@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from tqdm.auto import tqdm
 
 from . import __version__
+from .precision import PRECISIONS, autocast
 from .registry import KINDS, component_entry, list_components, plugin_failures
 
 __all__ = ["main"]
@@ -96,10 +98,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_for_eval(path: str) -> torch.nn.Module:
+def _load_for_inference(args: argparse.Namespace) -> torch.nn.Module:
+    """The checkpoint on --device (default: CUDA when available), in eval mode."""
     from .hub import from_pretrained
 
-    return from_pretrained(path)
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    return from_pretrained(args.checkpoint).to(device).eval()
+
+
+def _inference_precision(args: argparse.Namespace, model: torch.nn.Module) -> Any:
+    return autocast(next(model.parameters()).device, args.precision)
+
+
+def _add_inference_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="autocast dtype (fp16: CUDA only)")
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -107,18 +120,20 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from .evaluation import evaluate_forecasting, evaluate_reconstruction
     from .models import WorldModel
 
-    model = _load_for_eval(args.checkpoint)
+    model = _load_for_inference(args)
     if args.task == "recon":
         tokenizer = model.tokenizer if isinstance(model, WorldModel) else model
         windows = OccupancyWindows(args.data, 1, mode="sequential")
-        report = evaluate_reconstruction(tokenizer, windows, mask=args.mask, limit=args.limit, name=args.name)
+        with _inference_precision(args, model):
+            report = evaluate_reconstruction(tokenizer, windows, mask=args.mask, limit=args.limit, name=args.name)
     else:
         if not isinstance(model, WorldModel):
             raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
         windows = OccupancyWindows(args.data, 11, mode="sequential", occworld_windows=args.occworld_windows)
-        report = evaluate_forecasting(
-            model, windows, mask=args.mask, limit=args.limit, name=args.name, future_commands=args.future_commands
-        )
+        with _inference_precision(args, model):
+            report = evaluate_forecasting(
+                model, windows, mask=args.mask, limit=args.limit, name=args.name, future_commands=args.future_commands
+            )
         if args.task == "plan":
             report.forecasting = None
     print(report.to_markdown())
@@ -130,15 +145,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_forecast(args: argparse.Namespace) -> int:
     from .forecast import forecast_scene
 
-    written = forecast_scene(
-        args.checkpoint,
-        args.scene,
-        args.out,
-        start=args.start,
-        steps=args.steps,
-        history=args.history,
-        future_commands=args.future_commands,
-    )
+    model = _load_for_inference(args)
+    with _inference_precision(args, model):
+        written = forecast_scene(
+            model,
+            args.scene,
+            args.out,
+            start=args.start,
+            steps=args.steps,
+            history=args.history,
+            future_commands=args.future_commands,
+        )
     print(f"wrote {len(written['frames'])} forecast frames and {written['trajectory']} to {args.out}")
     return 0
 
@@ -274,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--name", default="model", help="the row label")
     evaluate.add_argument("--json", help="also write the report here (and its tables as .md)")
+    _add_inference_options(evaluate)
     evaluate.set_defaults(func=_cmd_eval)
 
     forecast = commands.add_parser("forecast", help="forecast one scene and write occupancy and the trajectory")
@@ -284,6 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     forecast.add_argument("--history", type=int, default=5)
     forecast.add_argument("--steps", type=int, default=6)
     forecast.add_argument("--future-commands", choices=["ground_truth", "hold"], default="hold")
+    _add_inference_options(forecast)
     forecast.set_defaults(func=_cmd_forecast)
     demo = commands.add_parser("demo", help="forecast synthetic scenes with the bundled model: a table and pictures")
     demo.add_argument("--out", default="demo", help="folder for the pictures and the generated scenes")

@@ -172,7 +172,7 @@ def test_cli_trains_both_stages_then_evaluates_and_forecasts(data, tmp_path, cap
     assert "| Method | IoU | mIoU |" in capsys.readouterr().out
     report = tmp_path / "report.json"
     args = ["eval", "--checkpoint", final, "--data", str(data), "--limit", "2", "--json", str(report)]
-    assert main(args) == 0
+    assert main([*args, "--precision", "bf16", "--device", "cpu"]) == 0
     out = capsys.readouterr().out
     assert "mIoU 1s" in out and "L2 at t (m), UniAD" in out
     assert json.loads(report.read_text())["forecasting"]["miou"]

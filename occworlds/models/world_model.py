@@ -180,9 +180,41 @@ class WorldModel(nn.Module, HubMixin):
         else:
             future = commands[:, H - 1 : H].expand(-1, steps, -1)
         tokens = self.tokenizer.encode(occ)
+        predicted, poses = self.rollout(
+            tokens,
+            rel_poses,
+            commands[:, :H],
+            future,
+            temperature=temperature,
+            top_k=top_k,
+            generator=generator,
+            use_cache=use_cache,
+        )
+        occupancy = self.tokenizer.decode(predicted).argmax(-1)
+        trajectory = (poses * future[..., None]).sum(2).cumsum(1)
+        return Forecast(occupancy, trajectory, poses, future, predicted)
+
+    @torch.no_grad()
+    def rollout(
+        self,
+        tokens: list[torch.Tensor],
+        rel_poses: torch.Tensor,
+        commands: torch.Tensor,
+        future: torch.Tensor,
+        *,
+        temperature: float = 0.0,
+        top_k: int | None = None,
+        generator: torch.Generator | None = None,
+        use_cache: bool = True,
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The token-space part of :meth:`forecast`, without its checks: history tokens per scale
+        ``[(B, H, h_k, w_k)]``, rel_poses and commands ``(B, H, ...)`` of the history, and the command of
+        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, 2)``."""
+        H, steps = rel_poses.shape[1], future.shape[1]
+        tokens = list(tokens)
         books = self.tokenizer.codebooks()
         codes = [lookup_codes(t, b) for t, b in zip(tokens, books)]
-        poses_in, commands_in = rel_poses, commands[:, :H]
+        poses_in, commands_in = rel_poses, commands
         cache = RolloutCache() if use_cache and self.forecaster.supports_cache else None
         step_poses = []
         for step in range(steps):
@@ -208,11 +240,7 @@ class WorldModel(nn.Module, HubMixin):
             poses_in = torch.cat([poses_in, chosen[:, None]], 1)
             commands_in = torch.cat([commands_in, future[:, step : step + 1]], 1)
             step_poses.append(motion)
-        predicted = [t[:, H:] for t in tokens]
-        occupancy = self.tokenizer.decode(predicted).argmax(-1)
-        poses = torch.stack(step_poses, 1)  # (B, S, M, 2)
-        trajectory = (poses * future[..., None]).sum(2).cumsum(1)
-        return Forecast(occupancy, trajectory, poses, future, predicted)
+        return [t[:, H:] for t in tokens], torch.stack(step_poses, 1)
 
     # ---- input checks -----------------------------------------------------------------------
     def _check_window(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, minimum: int) -> None:

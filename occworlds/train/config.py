@@ -10,6 +10,7 @@ from typing import Any, Literal
 import yaml
 
 from ..config import Config, ConfigError, load_config_file
+from ..precision import Precision
 
 __all__ = ["DataConfig", "OptimConfig", "TrainConfig", "apply_overrides", "load_recipe"]
 
@@ -48,7 +49,7 @@ class TrainConfig(Config):
     max_steps: int | None = None  # stop after this many optimizer steps (the schedule still spans `epochs`)
     batch_size: int = 1  # per process
     grad_accum: int = 1  # micro-batches per optimizer step
-    precision: Literal["fp32", "bf16", "fp16"] = "fp32"  # fp16 needs CUDA (with a gradient scaler)
+    precision: Precision = "fp32"  # fp16 needs CUDA (with a gradient scaler)
     ema_decay: float | None = None  # keep an exponential moving average of the weights
     compile: bool = False  # torch.compile the training forward
     seed: int = 0

@@ -35,6 +35,7 @@ from ..data import OccupancyWindows, SceneIndexError, collate_windows
 from ..hub import CheckpointError, load_weights, read_config, save_pretrained
 from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
+from ..precision import autocast
 from ..tokenizers import Tokenizer
 from ..zoo import default_zoo
 from .checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
@@ -252,15 +253,9 @@ class Trainer:
             logger.info("resumed from %s (step %d, epoch %d)", checkpoint, self.step, self.epoch)
 
     # ---- the loop ----------------------------------------------------------------------------
-    def _autocast(self) -> Any:
-        if self.cfg.precision == "fp32":
-            return nullcontext()
-        dtype = torch.bfloat16 if self.cfg.precision == "bf16" else torch.float16
-        return torch.autocast(self.ctx.device.type, dtype=dtype)
-
     def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
         occ = batch["occ"].to(self.ctx.device, non_blocking=True).long()
-        with self._autocast():
+        with autocast(self.ctx.device, self.cfg.precision):
             if self.cfg.stage == "tokenizer":
                 out = self.train_module(occ)
                 logs = {**out.losses, **out.stats}
