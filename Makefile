@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # The torch pair that works with torchvision (needed by timm) on the reference machines.
 TORCH := torch==2.14.1 torchvision==0.29.1
 
-.PHONY: demo test lint install clean
+.PHONY: demo test lint install reproduce clean
 
 $(BIN)/.installed: pyproject.toml plugins/*/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ demo: $(BIN)/.installed
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
+
+# The paper's three tables at CPU scale on synthetic-v1 (docs/results.md): about 2 hours on 2 cores;
+# rerunning continues where it stopped.
+reproduce: $(BIN)/.installed
+	$(BIN)/python benchmarks/reproduce.py
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .

@@ -46,6 +46,17 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_benchmark_data(args: argparse.Namespace) -> int:
+    from .data import get_benchmark
+
+    benchmark = get_benchmark(args.name)
+    out = args.out or f"data/{benchmark.name}"
+    benchmark.generate(out)
+    splits = ", ".join(f"{split} {count} scenes from {first}" for split, (first, count) in benchmark.splits().items())
+    print(f"wrote {benchmark.name} to {out}: {splits}, {benchmark.frames} frames each, grid {benchmark.grid_size}")
+    return 0
+
+
 def _cmd_convert_infos(args: argparse.Namespace) -> int:
     from .data import convert_infos
 
@@ -242,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--grid", type=int, nargs=3, default=[200, 200, 16], metavar=("X", "Y", "Z"))
     synth.add_argument("--voxel-size", type=float, default=0.4)
     synth.set_defaults(func=_cmd_synth)
+    bench = data.add_parser("benchmark", help="generate a named, versioned synthetic benchmark (train/ and val/)")
+    bench.add_argument("name", help="e.g. synthetic-v1 (see docs/results.md)")
+    bench.add_argument("--out", help="output folder (default: data/NAME)")
+    bench.set_defaults(func=_cmd_benchmark_data)
 
     convert = data.add_parser("convert-infos", help="an OccWorld / VAD info pickle -> a safe scene index")
     convert.add_argument("infos", help="the .pkl file (read with a restricted unpickler)")

@@ -33,3 +33,29 @@ def test_inference_benchmark_tiny(tmp_path):
         assert rows[0]["agreement_with_fp32"] is None and all(0 <= v <= 1 for v in agree.values())
     trained = report["trained_agreement"]["bf16"]
     assert trained["voxels_all"] > 0.9  # a trained model's decisive logits survive bf16
+
+
+def test_reproduction_pipeline_at_toy_size(tmp_path):
+    """Every stage of `make reproduce` (benchmark, both stages for every row and seed, evaluation,
+    tables) at toy size, so that the recipes and the script never rot."""
+    script = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "--smoke", "--out", str(tmp_path)]
+    run = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
+    assert run.returncode == 0, run.stderr
+    assert "[24/24] seed 1: evaluated cascadeocc" in run.stdout
+    report = json.loads((tmp_path / "synthetic-v1.json").read_text())
+    assert report["seeds"] == [0, 1] and report["commit"]
+    assert {k: len(v) for k, v in report["results"]["reconstruction"].items()} == {"vqvae": 2, "vqvae2": 2}
+    rows = report["results"]["forecasting"]
+    presets = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
+    assert {k: len(v) for k, v in rows.items()} == dict.fromkeys(presets, 2)
+    assert all(r["memory_mb"] is not None and r["fps"] > 0 for v in rows.values() for r in v)
+    tables = (tmp_path / "synthetic-v1.md").read_text()
+    for heading in ("## 3D occupancy reconstruction", "## 4D occupancy forecasting and planning", "## Ablation"):
+        assert heading in tables
+    assert "| x | x | cascadeocc |" in tables and "L2 averaged to t (ST-P3)" in tables
+
+    finished = (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns
+    rerun = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
+    assert rerun.returncode == 0, rerun.stderr
+    assert (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns == finished
+    assert (tmp_path / "synthetic-v1.md").read_text().split("\n", 3)[3] == tables.split("\n", 3)[3]  # same numbers

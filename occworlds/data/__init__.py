@@ -4,9 +4,11 @@ Three ways to get a scene index (JSON + npz, never pickle):
 
 - ``convert_infos``: from an OccWorld / VAD info pickle, read with a restricted unpickler;
 - ``build_index``: from a nuScenes dataroot's JSON tables;
-- ``synthesize``: a procedural driving world written in the same layout.
+- ``synthesize``: a procedural driving world written in the same layout, and named benchmarks of it
+  (``get_benchmark("synthetic-v1")``) with fixed splits and a fingerprint of their frames.
 """
 
+from .benchmarks import BENCHMARKS, BenchmarkError, SyntheticBenchmark, get_benchmark
 from .cache import FrameCache
 from .dataset import OccupancyWindows, collate_windows
 from .index import SceneIndex, SceneIndexError, SceneRecord
@@ -16,6 +18,8 @@ from .occ3d import OccupancyFileError, read_frame, write_frame
 from .synthetic import SynthConfig, synthesize
 
 __all__ = [
+    "BENCHMARKS",
+    "BenchmarkError",
     "FrameCache",
     "OccupancyFileError",
     "OccupancyWindows",
@@ -24,10 +28,12 @@ __all__ = [
     "SceneIndexError",
     "SceneRecord",
     "SynthConfig",
+    "SyntheticBenchmark",
     "UnsafePickleError",
     "build_index",
     "collate_windows",
     "convert_infos",
+    "get_benchmark",
     "load_infos",
     "read_frame",
     "synthesize",

@@ -1,0 +1,290 @@
+"""The paper's three tables at CPU scale: reconstruction, forecasting with planning, and the ablation.
+
+    make reproduce                                    # = python benchmarks/reproduce.py: ~2 h on 2 cores
+    python benchmarks/reproduce.py --seeds 0 1 2      # more seeds
+    python benchmarks/reproduce.py --smoke --out /tmp/smoke   # the whole pipeline at toy size, ~1 min
+
+On the ``synthetic-v1`` benchmark (generated into ``data/synthetic-v1`` when missing, checked
+against its fingerprint otherwise), for each seed: train the two tokenizers (``vqvae``, ``vqvae2``,
+recipe ``recipes/synthetic-v1/tokenizer.yaml``), evaluate their reconstruction on the validation
+scenes, then train the four ablation rows on their tokenizer of the same seed (recipe
+``recipes/synthetic-v1/world-model.yaml``) and evaluate forecasting, planning, FPS and memory. Each
+finished run leaves ``final/`` and ``eval.json`` under ``--out`` and is skipped by a rerun, so an
+interrupted reproduction continues where it stopped (training itself resumes from its checkpoints).
+
+The tables (Markdown and JSON, with the command and the commit) go to ``--tables``: every cell is
+the mean over seeds and its half range; two rows are called different on a metric only when their
+intervals (mean +- half range) do not overlap, otherwise a tie.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from occworlds.contract import OCC3D_CLASS_NAMES
+from occworlds.data import OccupancyWindows, get_benchmark
+from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
+from occworlds.hub import from_pretrained
+from occworlds.metrics import EvaluationReport, peak_memory_mb
+from occworlds.models import WorldModel
+from occworlds.train import Trainer, load_recipe
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes" / "synthetic-v1"
+# The tokenizers, each as the -tiny preset it belongs to, and the ablation rows (CascadeOcc's
+# "Ablation studies" table): preset -> (tokenizer, Cascade, TimeMixer).
+TOKENIZERS = {"vqvae": "occworld-tiny", "vqvae2": "cascadeocc-tiny"}
+ROWS = {
+    "occworld": ("vqvae", False, False),
+    "occworld-timemixer": ("vqvae", False, True),
+    "cascadeocc-plain": ("vqvae2", True, False),
+    "cascadeocc": ("vqvae2", True, True),
+}
+HORIZONS = ("1s", "2s", "3s", "mean")
+SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
+SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1"]
+
+
+class Progress:
+    """One line per stage of the reproduction: [k/N] what, and the time so far."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.started = total, 0, time.perf_counter()
+
+    def __call__(self, what: str) -> None:
+        self.done += 1
+        minutes = (time.perf_counter() - self.started) / 60
+        print(f"[{self.done}/{self.total}] {what}  ({minutes:.1f} min so far)", flush=True)
+
+
+def train(recipe: str, out: Path, overrides: list[str], device: str, tokenizer: Path | None = None) -> Path:
+    """Train one run into `out` unless it has finished; resume it if it was interrupted."""
+    final = out / "final"
+    if not (final / "model.safetensors").is_file():
+        config = load_recipe(RECIPES / recipe, overrides, out=str(out))
+        Trainer(config, tokenizer=tokenizer, resume=True, device=device).fit()
+    return final
+
+
+def evaluated(path: Path, evaluate: Callable[[], EvaluationReport]) -> dict:
+    """The saved evaluation at `path`, or run `evaluate()` (an EvaluationReport) and save it."""
+    if not path.is_file():
+        evaluate().save(path)
+    return json.loads(path.read_text())
+
+
+def evaluate_row(model: WorldModel, windows: OccupancyWindows, limit: int | None, name: str) -> EvaluationReport:
+    """Forecasting, planning and FPS over `windows`, and the peak memory of one 5 -> 6 forecast."""
+    report = evaluate_forecasting(model, windows, limit=limit, progress=False, name=name)
+    sample = windows[0]
+    occ, poses, commands = (sample[k][None] for k in ("occ", "rel_poses", "commands"))
+    with torch.no_grad():
+        report.memory_mb = peak_memory_mb(lambda: model.forecast(occ[:, :5], poses[:, :5], commands, 6))
+    return report
+
+
+def run(args: argparse.Namespace) -> dict:
+    benchmark = get_benchmark(args.benchmark)
+    if args.smoke:
+        benchmark = benchmark.resized(**SMOKE)
+    data = Path(args.data or (Path(args.out) / "data" if args.smoke else ROOT / "data" / benchmark.name))
+    if (data / "benchmark.json").is_file():
+        benchmark.check(data)
+    else:
+        print(f"generating {benchmark.name} into {data}", flush=True)
+        benchmark.generate(data, progress=not args.smoke)
+    train_root, val_root = data / "train", data / "val"
+    common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
+    limit = 2 if args.smoke else None
+    recon_windows = OccupancyWindows(val_root, 1, mode="sequential")
+    forecast_windows = OccupancyWindows(val_root, 11, mode="sequential")
+    progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)))
+    results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}}
+    for seed in args.seeds:
+        runs = Path(args.out) / f"seed-{seed}"
+        tokenizers = {}
+        for name, preset in TOKENIZERS.items():
+            out = runs / f"tokenizer-{name}"
+            tokenizers[name] = train("tokenizer.yaml", out, [*common, f"model={preset}", f"seed={seed}"], args.device)
+            progress(f"seed {seed}: trained tokenizer {name}")
+            tokenizer = from_pretrained(tokenizers[name])
+            evaluate = partial(
+                evaluate_reconstruction, tokenizer, recon_windows, limit=limit, progress=False, name=name
+            )
+            report = evaluated(out / "eval.json", evaluate)
+            results["reconstruction"].setdefault(name, []).append(report)
+            progress(f"seed {seed}: evaluated reconstruction of {name}")
+        for row, (tokenizer_name, _, _) in ROWS.items():
+            out = runs / row
+            overrides = [*common, f"model={row}-tiny", f"seed={seed}"]
+            final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
+            progress(f"seed {seed}: trained {row}")
+            evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, row)
+            results["forecasting"].setdefault(row, []).append(evaluated(out / "eval.json", evaluate))
+            progress(f"seed {seed}: evaluated {row}")
+    return {
+        "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
+        "seeds": args.seeds,
+        "command": " ".join(["python", "benchmarks/reproduce.py", *sys.argv[1:]]),
+        "commit": _commit(),
+        "torch": torch.__version__,
+        "results": results,
+    }
+
+
+def _commit() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (not a git checkout)"
+    return head.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
+
+
+# ---- tables ----------------------------------------------------------------------------------
+def spread(values: list[float | None]) -> tuple[float, float] | None:
+    """Mean and half range over seeds."""
+    values = [v for v in values if v is not None]
+    if not values:
+        return None
+    return statistics.fmean(values), (max(values) - min(values)) / 2
+
+
+def cell(stat: tuple[float, float] | None, scale: float = 1.0) -> str:
+    if stat is None:
+        return "-"
+    mean, half = stat
+    return f"{mean * scale:.2f} ± {half * scale:.2f}"
+
+
+def forecast_metrics(report: dict) -> dict[str, float | None]:
+    """The numbers of one forecasting report that the tables read, by column name."""
+    f, p = report["forecasting"], report["planning"]
+    values: dict[str, float | None] = {}
+    for h in HORIZONS:
+        values.update({f"{metric}_{h}": f.get(f"{metric}_{h}") for metric in ("miou", "iou")})
+        values.update(
+            {f"{key}_{h}": p.get(f"{key}_{h}") for key in ("l2_at", "l2_avg", "collision_at", "collision_avg")}
+        )
+    values["fps"], values["memory_mb"] = report["fps"], report["memory_mb"]
+    return values
+
+
+def summarize(reports: list[dict], metrics: Any) -> dict[str, tuple[float, float] | None]:
+    per_seed = [metrics(r) for r in reports]
+    return {key: spread([m[key] for m in per_seed]) for key in per_seed[0]}
+
+
+def reconstruction_metrics(report: dict) -> dict[str, float]:
+    rec = report["reconstruction"]
+    names = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
+    return {"iou": rec["iou"][0], "miou": rec["miou"][0], **dict(zip(names, rec["per_class"][0]))}
+
+
+def verdict(a: tuple[float, float] | None, b: tuple[float, float] | None, higher_is_better: bool) -> str:
+    """Is row a better, worse or tied with row b, given their intervals?"""
+    if a is None or b is None:
+        return "-"
+    if abs(a[0] - b[0]) <= a[1] + b[1]:
+        return "tie"
+    return "better" if (a[0] > b[0]) == higher_is_better else "worse"
+
+
+def tables(report: dict) -> str:
+    results = report["results"]
+    lines = [
+        f"# Reproduction on {report['benchmark']}",
+        "",
+        f"Command: `{report['command']}`; commit {report['commit']}; torch {report['torch']}; "
+        f"seeds {', '.join(map(str, report['seeds']))}. Cells: mean ± half range over seeds.",
+        "",
+        "## 3D occupancy reconstruction",
+        "",
+    ]
+    recon = {name: summarize(reports, reconstruction_metrics) for name, reports in results["reconstruction"].items()}
+    classes = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
+    lines += ["| tokenizer | IoU | mIoU |", "|---|---:|---:|"]
+    lines += [f"| {name} | {cell(s['iou'])} | {cell(s['miou'])} |" for name, s in recon.items()]
+    lines += ["", "Per-class IoU (mean over seeds):", "", "| tokenizer | " + " | ".join(classes) + " |"]
+    lines += ["|---|" + "---:|" * len(classes)]
+    lines += [f"| {name} | " + " | ".join(f"{s[c][0]:.1f}" for c in classes) + " |" for name, s in recon.items()]
+
+    rows = {name: summarize(reports, forecast_metrics) for name, reports in results["forecasting"].items()}
+    lines += ["", "## 4D occupancy forecasting and planning", ""]
+    head = ["mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg.", "L2 1s", "2s", "3s", "Avg."]
+    head += ["Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
+    lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]
+    for name, s in rows.items():
+        cells = [cell(s[f"{m}_{h}"]) for m in ("miou", "iou", "l2_at") for h in HORIZONS]
+        cells += [cell(s[f"collision_at_{h}"], 100) for h in HORIZONS]
+        cells += [cell(s["fps"]), cell(s["memory_mb"])]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "Planning in both conventions (L2 in m, collision in %):", ""]
+    lines += ["| method | metric | 1s | 2s | 3s | Avg. |", "|---|---|---:|---:|---:|---:|"]
+    conventions = (
+        ("l2_at", "L2 at t (UniAD)", 1),
+        ("l2_avg", "L2 averaged to t (ST-P3)", 1),
+        ("collision_at", "collision at t (UniAD)", 100),
+        ("collision_avg", "collision averaged to t (ST-P3)", 100),
+    )
+    for name, s in rows.items():
+        for key, label, scale in conventions:
+            lines.append(f"| {name} | {label} | " + " | ".join(cell(s[f"{key}_{h}"], scale) for h in HORIZONS) + " |")
+
+    lines += ["", "## Ablation: Cascade x TimeMixer", ""]
+    lines += ["| Cascade | TimeMixer | preset | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. | FPS |"]
+    lines += ["|:---:|:---:|---|---:|---:|---:|---:|---:|"]
+    for name, s in rows.items():
+        _, cascade, timemixer = ROWS[name]
+        marks = ["x" if cascade else "", "x" if timemixer else ""]
+        values = [cell(s["miou_mean"]), cell(s["iou_mean"]), cell(s["l2_at_mean"]), cell(s["collision_at_mean"], 100)]
+        lines.append(f"| {marks[0]} | {marks[1]} | {name} | " + " | ".join([*values, cell(s["fps"])]) + " |")
+    if "occworld" in rows:
+        lines += ["", "Each row against `occworld` (better / worse / tie, by non-overlapping intervals):", ""]
+        lines += ["| preset | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. |", "|---|---|---|---|---|"]
+        base = rows["occworld"]
+        for name, s in rows.items():
+            if name == "occworld":
+                continue
+            keys = (("miou_mean", True), ("iou_mean", True), ("l2_at_mean", False), ("collision_at_mean", False))
+            lines.append(f"| {name} | " + " | ".join(verdict(s[k], base[k], up) for k, up in keys) + " |")
+    if "vqvae" in recon and "vqvae2" in recon:
+        pairs = (("IoU", "iou"), ("mIoU", "miou"))
+        said = ", ".join(f"{label} {verdict(recon['vqvae2'][k], recon['vqvae'][k], True)}" for label, k in pairs)
+        lines += ["", f"Reconstruction, vqvae2 against vqvae: {said}."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--benchmark", default="synthetic-v1")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--out", default="runs/synthetic-v1", help="the runs (skipped by a rerun once finished)")
+    parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
+    parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")
+    parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU, as the tables)")
+    parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
+    args = parser.parse_args()
+    report = run(args)
+    folder = Path(args.tables or (args.out if args.smoke else ROOT / "docs" / "reproduction"))
+    folder.mkdir(parents=True, exist_ok=True)
+    name = report["benchmark"].split()[0]
+    (folder / f"{name}.json").write_text(json.dumps(report, indent=2))
+    (folder / f"{name}.md").write_text(tables(report))
+    print(tables(report))
+    print(f"wrote {folder / name}.md and .json")
+
+
+if __name__ == "__main__":
+    main()
