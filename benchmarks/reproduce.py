@@ -37,6 +37,7 @@ from occworlds.data import OccupancyWindows, get_benchmark
 from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
 from occworlds.hub import from_pretrained
 from occworlds.metrics import EvaluationReport, peak_memory_mb
+from occworlds.metrics.report import PLANNING_CONVENTIONS
 from occworlds.models import WorldModel
 from occworlds.train import Trainer, load_recipe
 
@@ -95,6 +96,7 @@ def evaluate_row(model: WorldModel, windows: OccupancyWindows, limit: int | None
 
 
 def run(args: argparse.Namespace) -> dict:
+    commit = _commit()  # of the code that trains: taken before the hours of training
     benchmark = get_benchmark(args.benchmark)
     if args.smoke:
         benchmark = benchmark.resized(**SMOKE)
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> dict:
         "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
         "seeds": args.seeds,
         "command": " ".join(["python", "benchmarks/reproduce.py", *sys.argv[1:]]),
-        "commit": _commit(),
+        "commit": commit,
         "torch": torch.__version__,
         "results": results,
     }
@@ -230,16 +232,10 @@ def tables(report: dict) -> str:
         cells += [cell(s[f"collision_at_{h}"], 100) for h in HORIZONS]
         cells += [cell(s["fps"]), cell(s["memory_mb"])]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines += ["", "Planning in both conventions (L2 in m, collision in %):", ""]
+    lines += ["", "Planning in both conventions:", ""]
     lines += ["| method | metric | 1s | 2s | 3s | Avg. |", "|---|---|---:|---:|---:|---:|"]
-    conventions = (
-        ("l2_at", "L2 at t (UniAD)", 1),
-        ("l2_avg", "L2 averaged to t (ST-P3)", 1),
-        ("collision_at", "collision at t (UniAD)", 100),
-        ("collision_avg", "collision averaged to t (ST-P3)", 100),
-    )
     for name, s in rows.items():
-        for key, label, scale in conventions:
+        for key, label, scale in PLANNING_CONVENTIONS:
             lines.append(f"| {name} | {label} | " + " | ".join(cell(s[f"{key}_{h}"], scale) for h in HORIZONS) + " |")
 
     lines += ["", "## Ablation: Cascade x TimeMixer", ""]

@@ -52,7 +52,7 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     tables = (tmp_path / "synthetic-v1.md").read_text()
     for heading in ("## 3D occupancy reconstruction", "## 4D occupancy forecasting and planning", "## Ablation"):
         assert heading in tables
-    assert "| x | x | cascadeocc |" in tables and "L2 averaged to t (ST-P3)" in tables
+    assert "| x | x | cascadeocc |" in tables and "L2 averaged to t (m), ST-P3" in tables
 
     finished = (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns
     rerun = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)

@@ -11,10 +11,17 @@ from ..contract import OCC3D_CLASS_NAMES
 from .occupancy import OccupancyScores
 from .planning import HORIZONS, PlanningScores
 
-__all__ = ["EvaluationReport"]
+__all__ = ["PLANNING_CONVENTIONS", "EvaluationReport"]
 
 # Future steps at 2 Hz that the 1 s / 2 s / 3 s columns read: indices 1, 3, 5 (OccWorld eval_metric_stp3.py).
 STEP_OF_SECOND = {1: 1, 2: 3, 3: 5}
+# The planning metrics in both conventions: key prefix, label, scale to the unit shown.
+PLANNING_CONVENTIONS = (
+    ("l2_at", "L2 at t (m), UniAD", 1.0),
+    ("l2_avg", "L2 averaged to t (m), ST-P3", 1.0),
+    ("collision_at", "Collision at t (%), UniAD", 100.0),
+    ("collision_avg", "Collision averaged to t (%), ST-P3", 100.0),
+)
 
 
 @dataclass
@@ -81,13 +88,7 @@ class EvaluationReport:
             lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1)), _row(cells), ""]
         if self.planning is not None:
             lines += ["| Planning | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
-            conventions = (
-                ("l2_at", "L2 at t (m), UniAD", 1.0),
-                ("l2_avg", "L2 averaged to t (m), ST-P3", 1.0),
-                ("collision_at", "Collision at t (%), UniAD", 100.0),
-                ("collision_avg", "Collision averaged to t (%), ST-P3", 100.0),
-            )
-            for key, label, scale in conventions:
+            for key, label, scale in PLANNING_CONVENTIONS:
                 cells = [_fmt(self._plan(f"{key}_{s}s"), scale) for s in HORIZONS] + [
                     _fmt(self._plan(f"{key}_mean"), scale)
                 ]
