@@ -32,8 +32,10 @@ def test_other_frames_and_other_benchmarks_are_refused(small, tmp_path):
     benchmark, root = small
     with pytest.raises(BenchmarkError, match="cannot be compared"):
         dataclasses.replace(benchmark, fingerprint="0" * 64).generate(tmp_path / "x", progress=False)
-    with pytest.raises(BenchmarkError, match=r"differs in \['fingerprint', 'frames', 'train_scenes', 'val_scenes'\]"):
+    with pytest.raises(BenchmarkError, match=r"differs in \['frames', 'train_scenes', 'val_scenes'\]"):
         get_benchmark("synthetic-v1").check(root)
+    with pytest.raises(BenchmarkError, match="other frames than synthetic-v1's"):
+        dataclasses.replace(benchmark, fingerprint="0" * 64).check(root)
     with pytest.raises(BenchmarkError, match="benchmark.json is missing.*occworlds data benchmark synthetic-v1"):
         benchmark.check(tmp_path)
     with pytest.raises(BenchmarkError, match="Did you mean .synthetic-v1."):

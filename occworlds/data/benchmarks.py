@@ -74,11 +74,13 @@ class SyntheticBenchmark:
         path = root / MANIFEST
         if not path.is_file():
             raise BenchmarkError(f"{root} holds no benchmark ({MANIFEST} is missing): {hint}.")
-        written = json.loads(path.read_text())["benchmark"]
+        manifest = json.loads(path.read_text())
         expected = json.loads(json.dumps(asdict(self)))  # tuples as JSON lists, as written
-        if written != expected:
-            differ = sorted(k for k in expected if written.get(k) != expected[k])
+        differ = sorted(k for k in expected if k != "fingerprint" and manifest["benchmark"].get(k) != expected[k])
+        if differ:
             raise BenchmarkError(f"{root} holds another benchmark than {self.name} (differs in {differ}): {hint}.")
+        if self.fingerprint is not None and manifest["fingerprint"] != self.fingerprint:
+            raise BenchmarkError(f"{root} holds other frames than {self.name}'s (sha256 differs): {hint}.")
         return root
 
 
