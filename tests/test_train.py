@@ -94,7 +94,7 @@ def test_every_recipe_in_the_repo_validates_and_builds(path):
     config = load_recipe(path)
     assert config.stage == path.stem
     build_model(config.model)  # the model a recipe names exists and its overrides are valid
-    if path.parent.name != "tiny":  # the paper's recipes carry OccWorld's hyperparameters
+    if path.parent.name in ("occworld", "cascadeocc"):  # the paper's recipes carry OccWorld's hyperparameters
         assert (config.optim.lr, config.optim.weight_decay, config.optim.grad_clip) == (1e-3, 0.01, 35)
         assert config.optim.warmup_steps == (200 if config.stage == "tokenizer" else 50)
         assert config.data.window == (10 if config.stage == "tokenizer" else 16)
