@@ -33,7 +33,7 @@ from occworlds.data import OccupancyWindows, SynthConfig, synthesize
 from occworlds.hub import from_pretrained
 from occworlds.metrics import device_name, peak_memory_mb, time_call
 from occworlds.models import Forecast, WorldModel, build_model
-from occworlds.precision import PRECISIONS, autocast
+from occworlds.precision import DTYPES, PRECISIONS, autocast
 
 PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
 HISTORY, STEPS = 5, 6  # OccWorld's protocol: 2 s observed, 3 s forecast at 2 Hz
@@ -41,8 +41,7 @@ TRAINED = "cascadeocc-tiny.synthetic"
 
 
 def matmul_peak_gflops(device: torch.device, precision: str, size: int = 2048, repeats: int = 5) -> float:
-    dtype = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
-    a, b = (torch.randn(size, size, device=device, dtype=dtype) for _ in range(2))
+    a, b = (torch.randn(size, size, device=device, dtype=DTYPES[precision]) for _ in range(2))
     timing = time_call(lambda: a @ b, device, repeats=repeats, warmup=2)
     return 2 * size**3 / (timing.min_ms / 1e3) / 1e9
 

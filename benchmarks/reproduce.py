@@ -28,7 +28,6 @@ import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any
 
 import torch
 
@@ -183,7 +182,9 @@ def forecast_metrics(report: dict) -> dict[str, float | None]:
     return values
 
 
-def summarize(reports: list[dict], metrics: Any) -> dict[str, tuple[float, float] | None]:
+def summarize(
+    reports: list[dict], metrics: Callable[[dict], dict[str, float | None]]
+) -> dict[str, tuple[float, float] | None]:
     per_seed = [metrics(r) for r in reports]
     return {key: spread([m[key] for m in per_seed]) for key in per_seed[0]}
 

@@ -7,10 +7,11 @@ from typing import Literal, get_args
 
 import torch
 
-__all__ = ["PRECISIONS", "Precision", "autocast"]
+__all__ = ["DTYPES", "PRECISIONS", "Precision", "autocast"]
 
 Precision = Literal["fp32", "bf16", "fp16"]
 PRECISIONS: tuple[str, ...] = get_args(Precision)
+DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 def autocast(device: torch.device | str, precision: Precision) -> contextlib.AbstractContextManager:
@@ -23,4 +24,4 @@ def autocast(device: torch.device | str, precision: Precision) -> contextlib.Abs
         return contextlib.nullcontext()
     if precision == "fp16" and device.type != "cuda":
         raise ValueError("precision fp16 needs CUDA; use bf16 on the CPU.")
-    return torch.autocast(device.type, dtype=torch.bfloat16 if precision == "bf16" else torch.float16)
+    return torch.autocast(device.type, dtype=DTYPES[precision])
