@@ -8,7 +8,8 @@ On the ``synthetic-v1`` benchmark (generated into ``data/synthetic-v1`` when mis
 against its fingerprint otherwise), for each seed: train the two tokenizers (``vqvae``, ``vqvae2``,
 recipe ``recipes/synthetic-v1/tokenizer.yaml``), evaluate their reconstruction on the validation
 scenes, then train the four ablation rows on their tokenizer of the same seed (recipe
-``recipes/synthetic-v1/world-model.yaml``) and evaluate forecasting, planning, FPS and memory. Each
+``recipes/synthetic-v1/world-model.yaml``) and evaluate forecasting, planning, FPS and memory; once,
+OccWorld's Copy&Paste reference (:class:`~occworlds.models.CopyLast`) on the same windows. Each
 finished run leaves ``final/`` and ``eval.json`` under ``--out`` and is skipped by a rerun, so an
 interrupted reproduction continues where it stopped (training itself resumes from its checkpoints).
 
@@ -37,7 +38,7 @@ from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
 from occworlds.hub import from_pretrained
 from occworlds.metrics import EvaluationReport, peak_memory_mb
 from occworlds.metrics.report import PLANNING_CONVENTIONS
-from occworlds.models import WorldModel
+from occworlds.models import CopyLast, WorldModel
 from occworlds.train import Trainer, load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,8 +111,14 @@ def run(args: argparse.Namespace) -> dict:
     limit = 2 if args.smoke else None
     recon_windows = OccupancyWindows(val_root, 1, mode="sequential")
     forecast_windows = OccupancyWindows(val_root, 11, mode="sequential")
-    progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)))
+    progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)) + 1)
     results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}}
+    # OccWorld's Copy&Paste row, to read the rows against: it learns nothing, so one run serves all seeds.
+    evaluate = partial(
+        evaluate_forecasting, CopyLast(), forecast_windows, limit=limit, progress=False, name="copy-last"
+    )
+    results["reference"] = {"copy-last": [evaluated(Path(args.out) / "copy-last" / "eval.json", evaluate)]}
+    progress("evaluated the copy-last reference")
     for seed in args.seeds:
         runs = Path(args.out) / f"seed-{seed}"
         tokenizers = {}
@@ -204,6 +211,17 @@ def verdict(a: tuple[float, float] | None, b: tuple[float, float] | None, higher
     return "better" if (a[0] > b[0]) == higher_is_better else "worse"
 
 
+def comparison(rows: dict[str, dict[str, tuple[float, float] | None]], base: str) -> list[str]:
+    """The table of every other row against `base`: better / worse / tie on the four averages."""
+    keys = (("miou_mean", True), ("iou_mean", True), ("l2_at_mean", False), ("collision_at_mean", False))
+    lines = ["", f"Each row against `{base}` (better / worse / tie, by non-overlapping intervals):", ""]
+    lines += ["| method | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. |", "|---|---|---|---|---|"]
+    for name, s in rows.items():
+        if name != base:
+            lines.append(f"| {name} | " + " | ".join(verdict(s[k], rows[base][k], up) for k, up in keys) + " |")
+    return lines
+
+
 def tables(report: dict) -> str:
     results = report["results"]
     lines = [
@@ -224,18 +242,24 @@ def tables(report: dict) -> str:
     lines += [f"| {name} | " + " | ".join(f"{s[c][0]:.1f}" for c in classes) + " |" for name, s in recon.items()]
 
     rows = {name: summarize(reports, forecast_metrics) for name, reports in results["forecasting"].items()}
+    # A reference computes nothing, so its speed and memory say nothing: no FPS or memory cells.
+    reference = {
+        name: {**summarize(reports, forecast_metrics), "fps": None, "memory_mb": None}
+        for name, reports in results.get("reference", {}).items()
+    }
+    everything = {**rows, **reference}
     lines += ["", "## 4D occupancy forecasting and planning", ""]
     head = ["mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg.", "L2 1s", "2s", "3s", "Avg."]
     head += ["Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
     lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]
-    for name, s in rows.items():
+    for name, s in everything.items():
         cells = [cell(s[f"{m}_{h}"]) for m in ("miou", "iou", "l2_at") for h in HORIZONS]
         cells += [cell(s[f"collision_at_{h}"], 100) for h in HORIZONS]
         cells += [cell(s["fps"]), cell(s["memory_mb"])]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Planning in both conventions:", ""]
     lines += ["| method | metric | 1s | 2s | 3s | Avg. |", "|---|---|---:|---:|---:|---:|"]
-    for name, s in rows.items():
+    for name, s in everything.items():
         for key, label, scale in PLANNING_CONVENTIONS:
             lines.append(f"| {name} | {label} | " + " | ".join(cell(s[f"{key}_{h}"], scale) for h in HORIZONS) + " |")
 
@@ -247,15 +271,9 @@ def tables(report: dict) -> str:
         marks = ["x" if cascade else "", "x" if timemixer else ""]
         values = [cell(s["miou_mean"]), cell(s["iou_mean"]), cell(s["l2_at_mean"]), cell(s["collision_at_mean"], 100)]
         lines.append(f"| {marks[0]} | {marks[1]} | {name} | " + " | ".join([*values, cell(s["fps"])]) + " |")
-    if "occworld" in rows:
-        lines += ["", "Each row against `occworld` (better / worse / tie, by non-overlapping intervals):", ""]
-        lines += ["| preset | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. |", "|---|---|---|---|---|"]
-        base = rows["occworld"]
-        for name, s in rows.items():
-            if name == "occworld":
-                continue
-            keys = (("miou_mean", True), ("iou_mean", True), ("l2_at_mean", False), ("collision_at_mean", False))
-            lines.append(f"| {name} | " + " | ".join(verdict(s[k], base[k], up) for k, up in keys) + " |")
+    for base in ("occworld", "copy-last"):
+        if base in everything:
+            lines += comparison(everything, base)
     if "vqvae" in recon and "vqvae2" in recon:
         pairs = (("IoU", "iou"), ("mIoU", "miou"))
         said = ", ".join(f"{label} {verdict(recon['vqvae2'][k], recon['vqvae'][k], True)}" for label, k in pairs)

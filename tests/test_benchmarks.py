@@ -41,7 +41,7 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     script = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "--smoke", "--out", str(tmp_path)]
     run = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
     assert run.returncode == 0, run.stderr
-    assert "[24/24] seed 1: evaluated cascadeocc" in run.stdout
+    assert "[25/25] seed 1: evaluated cascadeocc" in run.stdout
     report = json.loads((tmp_path / "synthetic-v1.json").read_text())
     assert report["seeds"] == [0, 1] and report["commit"]
     assert {k: len(v) for k, v in report["results"]["reconstruction"].items()} == {"vqvae": 2, "vqvae2": 2}
@@ -49,13 +49,32 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     presets = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
     assert {k: len(v) for k, v in rows.items()} == dict.fromkeys(presets, 2)
     assert all(r["memory_mb"] is not None and r["fps"] > 0 for v in rows.values() for r in v)
+    assert len(report["results"]["reference"]["copy-last"]) == 1  # learns nothing: one run for all seeds
     tables = (tmp_path / "synthetic-v1.md").read_text()
     for heading in ("## 3D occupancy reconstruction", "## 4D occupancy forecasting and planning", "## Ablation"):
         assert heading in tables
     assert "| x | x | cascadeocc |" in tables and "L2 averaged to t (m), ST-P3" in tables
+    assert "| copy-last |" in tables and "Each row against `copy-last`" in tables
 
     finished = (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns
     rerun = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
     assert rerun.returncode == 0, rerun.stderr
     assert (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns == finished
     assert (tmp_path / "synthetic-v1.md").read_text().split("\n", 3)[3] == tables.split("\n", 3)[3]  # same numbers
+
+
+def test_reproduction_calls_a_difference_only_beyond_the_spread():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import reproduce
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    assert reproduce.spread([1.0, 3.0, None]) == (2.0, 1.0)
+    assert reproduce.verdict((2.0, 0.5), (1.0, 0.4), higher_is_better=True) == "better"
+    assert reproduce.verdict((2.0, 0.5), (1.0, 0.4), higher_is_better=False) == "worse"
+    assert reproduce.verdict((2.0, 0.5), (1.0, 0.5), higher_is_better=True) == "tie"  # intervals touch
+    rows = {
+        "a": {"miou_mean": (20.0, 0.1), "iou_mean": (70.0, 1.0), "l2_at_mean": (3.0, 0.1), "collision_at_mean": None},
+        "b": {"miou_mean": (21.0, 0.1), "iou_mean": (70.5, 1.0), "l2_at_mean": (2.0, 0.1), "collision_at_mean": None},
+    }
+    assert reproduce.comparison(rows, "a")[-1] == "| b | better | tie | better | - |"
