@@ -96,7 +96,7 @@ def evaluate_row(model: WorldModel, windows: OccupancyWindows, limit: int | None
 
 
 def run(args: argparse.Namespace) -> dict:
-    commit = _commit()  # of the code that trains: taken before the hours of training
+    commit = _commit(ignore=tables_folder(args))  # of the code that trains: taken before the hours of training
     benchmark = get_benchmark(args.benchmark)
     if args.smoke:
         benchmark = benchmark.resized(**SMOKE)
@@ -151,10 +151,18 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
-def _commit() -> str:
+def tables_folder(args: argparse.Namespace) -> Path:
+    return Path(args.tables or (args.out if args.smoke else ROOT / "docs" / "reproduction"))
+
+
+def _commit(ignore: Path) -> str:
+    """HEAD, and whether the checkout differs from it anywhere but in `ignore` (the tables being rewritten)."""
+    status = ["git", "status", "--porcelain"]
+    if ignore.resolve().is_relative_to(ROOT):
+        status += ["--", ".", f":(exclude){ignore.resolve()}"]
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(status, cwd=ROOT, capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
         return "unknown (not a git checkout)"
     return head.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
@@ -292,7 +300,7 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
     args = parser.parse_args()
     report = run(args)
-    folder = Path(args.tables or (args.out if args.smoke else ROOT / "docs" / "reproduction"))
+    folder = tables_folder(args)
     folder.mkdir(parents=True, exist_ok=True)
     name = report["benchmark"].split()[0]
     (folder / f"{name}.json").write_text(json.dumps(report, indent=2))
