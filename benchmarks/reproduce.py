@@ -1,6 +1,6 @@
 """The paper's three tables at CPU scale: reconstruction, forecasting with planning, and the ablation.
 
-    make reproduce                                    # = python benchmarks/reproduce.py: ~85 min on 2 cores
+    make reproduce                                    # = python benchmarks/reproduce.py: ~90 min on 2 cores
     python benchmarks/reproduce.py --seeds 0 1 2      # more seeds
     python benchmarks/reproduce.py --smoke --out /tmp/smoke   # the whole pipeline at toy size, ~1 min
 
