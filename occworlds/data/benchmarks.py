@@ -1,7 +1,7 @@
 """Named, versioned synthetic benchmarks: a fixed grid, seed and scene split, so that every run of a
 comparison trains and evaluates on the same frames, and a change of the generator is noticed.
 
-    occworlds data benchmark synthetic-v1 --out data/synthetic-v1     # train/ and val/, ~2 min
+    occworlds data benchmark synthetic-v1 --out data/synthetic-v1     # train/ and val/, ~1.5 min
 
 A benchmark's ``fingerprint`` is the sha256 of every frame's semantics as this version generates
 them; generating it elsewhere checks that fingerprint, so a table made on ``synthetic-v1`` is only
