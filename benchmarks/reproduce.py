@@ -1,7 +1,7 @@
 """The paper's three tables at CPU scale: reconstruction, forecasting with planning, and the ablation.
 
-    make reproduce                                    # = python benchmarks/reproduce.py: ~90 min on 2 cores
-    python benchmarks/reproduce.py --seeds 0 1 2      # more seeds
+    make reproduce                                    # = python benchmarks/reproduce.py: 3 seeds, ~4 h on 2 cores
+    python benchmarks/reproduce.py --seeds 0          # one seed
     python benchmarks/reproduce.py --smoke --out /tmp/smoke   # the whole pipeline at toy size, ~1 min
 
 On the ``synthetic-v1`` benchmark (generated into ``data/synthetic-v1`` when missing, checked
@@ -9,7 +9,8 @@ against its fingerprint otherwise), for each seed: train the two tokenizers (``v
 recipe ``recipes/synthetic-v1/tokenizer.yaml``), evaluate their reconstruction on the validation
 scenes, then train the four ablation rows on their tokenizer of the same seed (recipe
 ``recipes/synthetic-v1/world-model.yaml``) and evaluate forecasting, planning, FPS and memory; once,
-OccWorld's Copy&Paste reference (:class:`~occworlds.models.CopyLast`) on the same windows. Each
+the two reference rows on the same windows (:data:`~occworlds.evaluation.REFERENCES`: OccWorld's
+Copy&Paste, and the last frame warped by the true ego motion). Each
 finished run leaves ``final/`` and ``eval.json`` under ``--out`` and is skipped by a rerun, so an
 interrupted reproduction continues where it stopped (training itself resumes from its checkpoints).
 
@@ -34,11 +35,11 @@ import torch
 
 from occworlds.contract import OCC3D_CLASS_NAMES
 from occworlds.data import OccupancyWindows, get_benchmark
-from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
+from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
 from occworlds.hub import from_pretrained
 from occworlds.metrics import EvaluationReport, peak_memory_mb
 from occworlds.metrics.report import PLANNING_CONVENTIONS
-from occworlds.models import CopyLast, WorldModel
+from occworlds.models import WorldModel
 from occworlds.train import Trainer, load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,6 +96,11 @@ def evaluate_row(model: WorldModel, windows: OccupancyWindows, limit: int | None
     return report
 
 
+def _reference(name: str, windows: OccupancyWindows, limit: int | None) -> EvaluationReport:
+    (report,) = evaluate_references(windows, (name,), limit=limit, progress=False)
+    return report
+
+
 def run(args: argparse.Namespace) -> dict:
     commit = _commit(ignore=tables_folder(args))  # of the code that trains: taken before the hours of training
     benchmark = get_benchmark(args.benchmark)
@@ -111,20 +117,19 @@ def run(args: argparse.Namespace) -> dict:
     limit = 2 if args.smoke else None
     recon_windows = OccupancyWindows(val_root, 1, mode="sequential")
     forecast_windows = OccupancyWindows(val_root, 11, mode="sequential")
-    progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)) + 1)
-    results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}}
-    # OccWorld's Copy&Paste row, to read the rows against: it learns nothing, so one run serves all seeds.
-    evaluate = partial(
-        evaluate_forecasting, CopyLast(), forecast_windows, limit=limit, progress=False, name="copy-last"
-    )
-    results["reference"] = {"copy-last": [evaluated(Path(args.out) / "copy-last" / "eval.json", evaluate)]}
-    progress("evaluated the copy-last reference")
+    progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)) + len(REFERENCES))
+    results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}, "reference": {}}
+    # The reference rows, to read the models against: they learn nothing, so one run serves all seeds.
+    for name in REFERENCES:
+        evaluate = partial(_reference, name, forecast_windows, limit)
+        results["reference"][name] = [evaluated(Path(args.out) / name / "eval.json", evaluate)]
+        progress(f"evaluated the {name} reference")
     for seed in args.seeds:
         runs = Path(args.out) / f"seed-{seed}"
         tokenizers = {}
         for name, preset in TOKENIZERS.items():
             out = runs / f"tokenizer-{name}"
-            tokenizers[name] = train("tokenizer.yaml", out, [*common, f"model={preset}", f"seed={seed}"], args.device)
+            tokenizers[name] = train("tokenizer.yaml", out, [*common, f"model.type={preset}", f"seed={seed}"], args.device)
             progress(f"seed {seed}: trained tokenizer {name}")
             tokenizer = from_pretrained(tokenizers[name])
             evaluate = partial(
@@ -135,7 +140,7 @@ def run(args: argparse.Namespace) -> dict:
             progress(f"seed {seed}: evaluated reconstruction of {name}")
         for row, (tokenizer_name, _, _) in ROWS.items():
             out = runs / row
-            overrides = [*common, f"model={row}-tiny", f"seed={seed}"]
+            overrides = [*common, f"model.type={row}-tiny", f"seed={seed}"]
             final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
             progress(f"seed {seed}: trained {row}")
             evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, row)
@@ -219,11 +224,23 @@ def verdict(a: tuple[float, float] | None, b: tuple[float, float] | None, higher
     return "better" if (a[0] > b[0]) == higher_is_better else "worse"
 
 
-def comparison(rows: dict[str, dict[str, tuple[float, float] | None]], base: str) -> list[str]:
-    """The table of every other row against `base`: better / worse / tie on the four averages."""
-    keys = (("miou_mean", True), ("iou_mean", True), ("l2_at_mean", False), ("collision_at_mean", False))
+AVERAGES = (("miou_mean", True), ("iou_mean", True), ("l2_at_mean", False), ("collision_at_mean", False))
+HORIZON_COLUMNS = tuple((f"{m}_{h}", True) for m in ("miou", "iou") for h in HORIZONS[:3])
+
+
+def comparison(
+    rows: dict[str, dict[str, tuple[float, float] | None]],
+    base: str,
+    keys: tuple[tuple[str, bool], ...] = AVERAGES,
+) -> list[str]:
+    """The table of every other row against `base`: better / worse / tie on `keys` (metric, higher is better)."""
+    labels = {"miou": "mIoU", "iou": "IoU", "l2_at": "L2", "collision_at": "Col."}
+    head = []
+    for key, _ in keys:
+        metric, horizon = key.rsplit("_", 1)
+        head.append(f"{labels[metric]} {'Avg.' if horizon == 'mean' else horizon}")
     lines = ["", f"Each row against `{base}` (better / worse / tie, by non-overlapping intervals):", ""]
-    lines += ["| method | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. |", "|---|---|---|---|---|"]
+    lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
     for name, s in rows.items():
         if name != base:
             lines.append(f"| {name} | " + " | ".join(verdict(s[k], rows[base][k], up) for k, up in keys) + " |")
@@ -279,9 +296,10 @@ def tables(report: dict) -> str:
         marks = ["x" if cascade else "", "x" if timemixer else ""]
         values = [cell(s["miou_mean"]), cell(s["iou_mean"]), cell(s["l2_at_mean"]), cell(s["collision_at_mean"], 100)]
         lines.append(f"| {marks[0]} | {marks[1]} | {name} | " + " | ".join([*values, cell(s["fps"])]) + " |")
-    for base in ("occworld", "copy-last"):
-        if base in everything:
-            lines += comparison(everything, base)
+    if "occworld" in rows:
+        lines += comparison(everything, "occworld")
+    for base in reference:  # a model must beat each reference at every horizon
+        lines += comparison({**rows, base: reference[base]}, base, HORIZON_COLUMNS)
     if "vqvae" in recon and "vqvae2" in recon:
         pairs = (("IoU", "iou"), ("mIoU", "miou"))
         said = ", ".join(f"{label} {verdict(recon['vqvae2'][k], recon['vqvae'][k], True)}" for label, k in pairs)
@@ -292,7 +310,7 @@ def tables(report: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--benchmark", default="synthetic-v1")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", default="runs/synthetic-v1", help="the runs (skipped by a rerun once finished)")
     parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
     parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")

@@ -93,6 +93,22 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
+def _cmd_stats(args: argparse.Namespace) -> int:
+    from .contract import OCC3D_CLASS_NAMES
+    from .data import SceneIndex, balanced_class_weights, class_frequencies
+
+    index = SceneIndex.load(args.index)
+    frequencies = class_frequencies(index)
+    weights = balanced_class_weights(frequencies, args.power)
+    names = index.grid.get("class_names", OCC3D_CLASS_NAMES)
+    print(f"{'class':<22} {'voxels (%)':>11} {'weight':>8}")
+    for name, f, w in zip(names, frequencies, weights):
+        print(f"{name:<22} {100 * f:>11.4f} {w:>8.2f}")
+    print(f"\n# for a tokenizer recipe: (f_max / f) ** {args.power}, from {index.root}")
+    print(f"class_weights: [{', '.join(f'{w:g}' for w in weights)}]")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .train import Trainer, TrainingError, load_recipe
 
@@ -117,8 +133,9 @@ def _load_for_inference(args: argparse.Namespace) -> torch.nn.Module:
     return from_pretrained(args.checkpoint).to(device).eval()
 
 
-def _inference_precision(args: argparse.Namespace, model: torch.nn.Module) -> Any:
-    return autocast(next(model.parameters()).device, args.precision)
+def _inference_precision(args: argparse.Namespace, model: torch.nn.Module | None) -> Any:
+    device = "cpu" if model is None else next(model.parameters()).device
+    return autocast(device, args.precision)
 
 
 def _add_inference_options(parser: argparse.ArgumentParser) -> None:
@@ -128,23 +145,29 @@ def _add_inference_options(parser: argparse.ArgumentParser) -> None:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from .data import OccupancyWindows
-    from .evaluation import evaluate_forecasting, evaluate_reconstruction
+    from .evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
     from .models import WorldModel
 
-    model = _load_for_inference(args)
+    if args.baseline and args.task == "recon":
+        raise ValueError(f"--baseline {args.baseline} forecasts; it has no reconstruction (use --task forecast).")
+    model = None if args.baseline else _load_for_inference(args)
     if args.task == "recon":
         tokenizer = model.tokenizer if isinstance(model, WorldModel) else model
         windows = OccupancyWindows(args.data, 1, mode="sequential")
         with _inference_precision(args, model):
             report = evaluate_reconstruction(tokenizer, windows, mask=args.mask, limit=args.limit, name=args.name)
     else:
-        if not isinstance(model, WorldModel):
+        if model is not None and not isinstance(model, WorldModel):
             raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
         windows = OccupancyWindows(args.data, 11, mode="sequential", occworld_windows=args.occworld_windows)
-        with _inference_precision(args, model):
-            report = evaluate_forecasting(
-                model, windows, mask=args.mask, limit=args.limit, name=args.name, future_commands=args.future_commands
-            )
+        protocol = dict(mask=args.mask, limit=args.limit, future_commands=args.future_commands)
+        if model is None:
+            (report,) = evaluate_references(windows, (args.baseline,), **protocol)
+        else:
+            with _inference_precision(args, model):
+                report = evaluate_forecasting(model, windows, name=args.name, **protocol)
+            if not args.no_references:  # every table reads a model against them
+                report.references = evaluate_references(windows, REFERENCES, progress=False, **protocol)
         if args.task == "plan":
             report.forecasting = None
     print(report.to_markdown())
@@ -275,6 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("index", help="the dataset folder or its index.json")
     check.set_defaults(func=_cmd_check)
 
+    stats = data.add_parser("stats", help="class frequencies of a dataset and balanced cross-entropy weights")
+    stats.add_argument("index", help="the dataset folder or its index.json")
+    stats.add_argument("--power", type=float, default=0.5, help="weights (f_max / f) ** POWER (default 0.5)")
+    stats.set_defaults(func=_cmd_stats)
+
     train = commands.add_parser("train", help="train a tokenizer, then a world model").add_subparsers(
         dest="stage", metavar="STAGE", required=True
     )
@@ -294,15 +322,33 @@ def build_parser() -> argparse.ArgumentParser:
             sub.add_argument("--tokenizer", required=True, help="the trained tokenizer: <tokenizer run>/final")
         sub.set_defaults(func=_cmd_train)
 
-    evaluate = commands.add_parser("eval", help="the papers' tables for a trained model")
-    evaluate.add_argument("--checkpoint", required=True, help="a saved model folder (e.g. <run>/final)")
-    evaluate.add_argument("--task", choices=["recon", "forecast", "plan"], default="forecast")
+    evaluate = commands.add_parser(
+        "eval", help="the papers' tables for a trained model (or a reference row), read against the references"
+    )
+    what = evaluate.add_mutually_exclusive_group(required=True)
+    what.add_argument("--checkpoint", help="a saved model folder (e.g. <run>/final), a zoo name or a repo id")
+    what.add_argument(
+        "--baseline",
+        choices=["copy-last", "copy-warped"],
+        help="evaluate a reference row instead of a model: the last frame copied, or warped by the true ego motion",
+    )
+    evaluate.add_argument(
+        "--task", choices=["recon", "forecast", "plan"], default="forecast", help="which table (default: forecast)"
+    )
     evaluate.add_argument("--data", required=True, help="the evaluation dataset folder")
     evaluate.add_argument("--limit", type=int, help="evaluate only the first N windows")
     evaluate.add_argument("--mask", choices=["none", "camera"], default="none", help="score only mask_camera voxels")
-    evaluate.add_argument("--future-commands", choices=["ground_truth", "hold"], default="ground_truth")
+    evaluate.add_argument(
+        "--future-commands",
+        choices=["ground_truth", "hold"],
+        default="ground_truth",
+        help="the command of each future step: the true one (OccWorld) or the current one held",
+    )
     evaluate.add_argument(
         "--occworld-windows", action="store_true", help="OccWorld's window starts (drops 2 per scene)"
+    )
+    evaluate.add_argument(
+        "--no-references", action="store_true", help="skip the copy-last and copy-warped rows under the model's"
     )
     evaluate.add_argument("--name", default="model", help="the row label")
     evaluate.add_argument("--json", help="also write the report here (and its tables as .md)")

@@ -93,6 +93,17 @@ class OccupancySpec:
     voxel_size: float = 0.4
     point_cloud_range: tuple[float, float, float, float, float, float] = (-40.0, -40.0, -1.0, 40.0, 40.0, 5.4)
 
+    @classmethod
+    def from_grid(cls, grid: dict) -> OccupancySpec:
+        """The spec of a scene index's ``grid`` entry (size, voxel_size, range, num_classes, free_class)."""
+        return cls(
+            grid_size=tuple(grid["size"]),
+            num_classes=grid["num_classes"],
+            free_class=grid["free_class"],
+            voxel_size=grid["voxel_size"],
+            point_cloud_range=tuple(grid["range"]),
+        )
+
 
 OCC3D_NUSCENES = OccupancySpec()
 

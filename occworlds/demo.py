@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data import OccupancyWindows, SceneIndex, SynthConfig, synthesize
-from .evaluation import evaluate_forecasting
+from .evaluation import REFERENCES, evaluate_forecasting, evaluate_references
 from .forecast import forecast_scene
 from .hub import from_pretrained
 from .metrics import EvaluationReport
@@ -59,6 +59,7 @@ def run_demo(
         index = SceneIndex.load(scene)
     windows = OccupancyWindows(index, 11, mode="sequential")
     report = evaluate_forecasting(world_model, windows, progress=progress, name=str(model))
+    report.references = evaluate_references(windows, REFERENCES, progress=False)  # the rows to beat
     pictures = []
     for record in index.scenes[:scenes]:
         written = forecast_scene(

@@ -15,13 +15,16 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
+from .contract import OccupancySpec
 from .data import OccupancyWindows, collate_windows
 from .metrics import EvaluationReport, OccupancyIoU, PlanningMetric, agent_occupancy, device_name
-from .models.baselines import CopyLast
+from .models.baselines import BASELINES, CopyLast
 from .models.world_model import WorldModel
 from .tokenizers.base import Tokenizer
 
-__all__ = ["evaluate_forecasting", "evaluate_reconstruction"]
+__all__ = ["REFERENCES", "evaluate_forecasting", "evaluate_reconstruction", "evaluate_references"]
+
+REFERENCES = ("copy-last", "copy-warped")  # the rows every forecasting table reads a model against
 
 AGENT_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws")
 
@@ -67,12 +70,15 @@ def evaluate_forecasting(
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         start = time.perf_counter()
+        # A reference that uses the true ego motion (copy-warped) gets the window's poses; models never do.
+        oracle = {"ego2global": batch["ego2global"]} if getattr(model, "needs_ego2global", False) else {}
         out = model.forecast(
             occ[:, :history],
             rel_poses[:, :history],
             commands[:, : history + steps],
             steps,
             future_commands=future_commands,
+            **oracle,
         )
         if device.type == "cuda":
             torch.cuda.synchronize(device)
@@ -105,6 +111,22 @@ def evaluate_forecasting(
             "dataset": str(windows.index.root),
         },
     )
+
+
+def evaluate_references(
+    windows: OccupancyWindows, names: tuple[str, ...] = REFERENCES, **options: object
+) -> list[EvaluationReport]:
+    """The reference rows (:data:`~occworlds.models.baselines.BASELINES`) on the same windows and
+    protocol `options` as :func:`evaluate_forecasting`; they compute nothing, so they have no FPS."""
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    reports = []
+    for name in names:
+        if name not in BASELINES:
+            raise ValueError(f"Unknown reference {name!r}; choose from {', '.join(BASELINES)}.")
+        report = evaluate_forecasting(BASELINES[name](spec), windows, name=name, **options)
+        report.fps = None
+        reports.append(report)
+    return reports
 
 
 @torch.no_grad()

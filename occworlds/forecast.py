@@ -144,6 +144,7 @@ def draw_forecast(
     panel = forecast_panel(
         pick,
         None if truth is None else [truth[s - 1] for s in steps],
+        observed=observed[-1],
         steps=steps,
         planned=planned,
         true_path=true_path,

@@ -38,10 +38,11 @@ def test_inference_benchmark_tiny(tmp_path):
 def test_reproduction_pipeline_at_toy_size(tmp_path):
     """Every stage of `make reproduce` (benchmark, both stages for every row and seed, evaluation,
     tables) at toy size, so that the recipes and the script never rot."""
-    script = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "--smoke", "--out", str(tmp_path)]
+    script = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "--smoke", "--seeds", "0", "1"]
+    script += ["--out", str(tmp_path)]
     run = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
     assert run.returncode == 0, run.stderr
-    assert "[25/25] seed 1: evaluated cascadeocc" in run.stdout
+    assert "[26/26] seed 1: evaluated cascadeocc" in run.stdout
     report = json.loads((tmp_path / "synthetic-v1.json").read_text())
     assert report["seeds"] == [0, 1] and report["commit"]
     assert {k: len(v) for k, v in report["results"]["reconstruction"].items()} == {"vqvae": 2, "vqvae2": 2}
@@ -49,12 +50,16 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     presets = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
     assert {k: len(v) for k, v in rows.items()} == dict.fromkeys(presets, 2)
     assert all(r["memory_mb"] is not None and r["fps"] > 0 for v in rows.values() for r in v)
-    assert len(report["results"]["reference"]["copy-last"]) == 1  # learns nothing: one run for all seeds
+    references = report["results"]["reference"]
+    assert {k: len(v) for k, v in references.items()} == {"copy-last": 1, "copy-warped": 1}  # one run for all seeds
     tables = (tmp_path / "synthetic-v1.md").read_text()
     for heading in ("## 3D occupancy reconstruction", "## 4D occupancy forecasting and planning", "## Ablation"):
         assert heading in tables
     assert "| x | x | cascadeocc |" in tables and "L2 averaged to t (m), ST-P3" in tables
-    assert "| copy-last |" in tables and "Each row against `copy-last`" in tables
+    for reference in ("copy-last", "copy-warped"):
+        assert f"| {reference} |" in tables
+        assert f"Each row against `{reference}`" in tables
+    assert "| method | mIoU 1s | mIoU 2s | mIoU 3s | IoU 1s | IoU 2s | IoU 3s |" in tables  # per horizon
 
     finished = (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns
     rerun = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)

@@ -11,6 +11,7 @@ def test_demo_prints_the_tables_and_draws_each_scene(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path), "--scenes", "1", "--frames", "12"]) == 0
     out = capsys.readouterr().out
     assert "| cascadeocc-tiny.synthetic |" in out and "L2 at t (m), UniAD" in out
+    assert "| copy-last |" in out and "| copy-warped |" in out  # the rows to read the model against
     scene = tmp_path / "synth-1000"
     with Image.open(scene / "panel.png") as panel:
         assert panel.width > 300 and panel.height > 300

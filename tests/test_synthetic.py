@@ -78,3 +78,19 @@ def test_visibility_hides_what_is_behind_a_wall():
     assert seen[40, 25:35, 1:6].all()  # its face
     assert not seen[45:55, 25:35, 0].any()  # the ground behind it
     assert seen[45:55, 25:35, 7].any()  # above its top
+
+
+def test_class_frequencies_and_balanced_weights(synthetic, capsys):
+    from occworlds.cli import main
+    from occworlds.data import balanced_class_weights, class_frequencies
+
+    frequencies = class_frequencies(synthetic)
+    assert frequencies.shape == (18,) and abs(frequencies.sum() - 1) < 1e-9
+    assert frequencies.argmax() == 17  # most of a driving scene is free space
+    weights = balanced_class_weights(frequencies)
+    assert weights[17] == 1.0 and all(w >= 1.0 for w in weights)
+    rare, common = frequencies[frequencies > 0].argmin(), 11  # the rarest class weighs most
+    assert weights[rare] == max(weights) > weights[common]
+    assert balanced_class_weights(np.array([0.5, 0.0, 0.5]), power=1.0) == (1.0, 1.0, 1.0)  # absent: the max
+    assert main(["data", "stats", str(synthetic.root)]) == 0
+    assert "class_weights: [" in capsys.readouterr().out

@@ -15,6 +15,7 @@ from .index import SceneIndex, SceneIndexError, SceneRecord
 from .infos import RestrictedUnpickler, UnsafePickleError, convert_infos, load_infos
 from .nuscenes import build_index
 from .occ3d import OccupancyFileError, read_frame, write_frame
+from .stats import balanced_class_weights, class_frequencies
 from .synthetic import SynthConfig, synthesize
 
 __all__ = [
@@ -30,7 +31,9 @@ __all__ = [
     "SynthConfig",
     "SyntheticBenchmark",
     "UnsafePickleError",
+    "balanced_class_weights",
     "build_index",
+    "class_frequencies",
     "collate_windows",
     "convert_infos",
     "get_benchmark",

@@ -41,8 +41,9 @@ class OccupancyWindows(Dataset):
             (``range(T - window - 1)``: its traverse never uses the last two possible windows).
 
     Each item is a dict: ``occ`` (T, X, Y, Z) uint8, ``mask_camera`` / ``mask_lidar`` (T, X, Y, Z) bool,
-    ``rel_poses`` (T, 2), ``commands`` (T, 3), ``scene``, ``start``, and ``agents``: the boxes of every
-    frame padded to (T, N, ...) with a ``valid`` (T, N) mask (see :mod:`occworlds.data.index`).
+    ``rel_poses`` (T, 2), ``commands`` (T, 3), ``ego2global`` (T, 4, 4) float64, ``scene``, ``start``, and
+    ``agents``: the boxes of every frame padded to (T, N, ...) with a ``valid`` (T, N) mask (see
+    :mod:`occworlds.data.index`).
     """
 
     def __init__(
@@ -136,6 +137,7 @@ class OccupancyWindows(Dataset):
             "mask_camera": torch.from_numpy(frames["mask_camera"]).bool(),
             "rel_poses": torch.from_numpy(scene.arrays["rel_poses"][start:stop].astype(np.float32)),
             "commands": torch.from_numpy(scene.arrays["commands"][start:stop].astype(np.float32)),
+            "ego2global": torch.from_numpy(scene.arrays["ego2global"][start:stop].astype(np.float64)),
             "agents": {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)},
             "scene": scene.name,
             "start": start,
@@ -145,7 +147,7 @@ class OccupancyWindows(Dataset):
 def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:
     """Stack windows into a batch; agents are padded to the largest count in the batch."""
     out: dict[str, Any] = {}
-    for key in ("occ", "mask_lidar", "mask_camera", "rel_poses", "commands"):
+    for key in ("occ", "mask_lidar", "mask_camera", "rel_poses", "commands", "ego2global"):
         out[key] = torch.stack([s[key] for s in samples])
     out["scene"] = [s["scene"] for s in samples]
     out["start"] = torch.tensor([s["start"] for s in samples])

@@ -35,6 +35,7 @@ class EvaluationReport:
     fps: float | None = None  # future frames per second of wall time (see occworlds.metrics.timing)
     memory_mb: float | None = None
     notes: dict[str, Any] = field(default_factory=dict)  # samples, device, protocol options
+    references: list[EvaluationReport] = field(default_factory=list)  # rows to read this one against
 
     # ---- tables -----------------------------------------------------------------------------
     def forecast_row(self) -> dict[str, float]:
@@ -52,40 +53,16 @@ class EvaluationReport:
         return row
 
     def to_markdown(self) -> str:
-        """The forecasting-and-planning table (CascadeOcc's Table 2 layout), the planning metrics in both
-        conventions, and the reconstruction table with per-class IoU, as available."""
+        """The forecasting-and-planning table (CascadeOcc's Table 2 layout) with the reference rows under
+        this one, the planning metrics in both conventions, and the reconstruction table with per-class
+        IoU, as available."""
         lines = []
         if self.forecasting is not None or self.planning is not None:
-            head = [
-                "Method",
-                "mIoU 1s",
-                "2s",
-                "3s",
-                "Avg.",
-                "IoU 1s",
-                "2s",
-                "3s",
-                "Avg.",
-                "L2 1s",
-                "2s",
-                "3s",
-                "Avg.",
-                "Col. 1s",
-                "2s",
-                "3s",
-                "Avg.",
-                "FPS",
-                "Memory (MB)",
-            ]
-            row = self.forecast_row()
-            cells = [self.name]
-            for metric in ("miou", "iou"):
-                cells += [_fmt(row.get(f"{metric}_{s}s")) for s in HORIZONS] + [_fmt(row.get(f"{metric}_mean"))]
-            for metric, scale in (("l2_at", 1.0), ("collision_at", 100.0)):
-                cells += [_fmt(self._plan(f"{metric}_{s}s"), scale) for s in HORIZONS]
-                cells.append(_fmt(self._plan(f"{metric}_mean"), scale))
-            cells += [_fmt(self.fps), _fmt(self.memory_mb, digits=0)]
-            lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1)), _row(cells), ""]
+            head = ["Method", "mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg."]
+            head += ["L2 1s", "2s", "3s", "Avg.", "Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
+            lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
+            lines += [_row(report._table_cells()) for report in (self, *self.references)]
+            lines.append("")
         if self.planning is not None:
             lines += ["| Planning | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
             for key, label, scale in PLANNING_CONVENTIONS:
@@ -101,6 +78,17 @@ class EvaluationReport:
             lines += [_row([self.name, _fmt(rec.iou[0]), _fmt(rec.miou[0]), *[_fmt(v) for v in rec.per_class[0]]]), ""]
         return "\n".join(lines)
 
+    def _table_cells(self) -> list[str]:
+        """This report's row of the forecasting-and-planning table."""
+        row = self.forecast_row()
+        cells = [self.name]
+        for metric in ("miou", "iou"):
+            cells += [_fmt(row.get(f"{metric}_{s}s")) for s in HORIZONS] + [_fmt(row.get(f"{metric}_mean"))]
+        for metric, scale in (("l2_at", 1.0), ("collision_at", 100.0)):
+            cells += [_fmt(self._plan(f"{metric}_{s}s"), scale) for s in HORIZONS]
+            cells.append(_fmt(self._plan(f"{metric}_mean"), scale))
+        return [*cells, _fmt(self.fps), _fmt(self.memory_mb, digits=0)]
+
     def _plan(self, key: str) -> float | None:
         return None if self.planning is None else self.planning.values.get(key)
 
@@ -114,6 +102,7 @@ class EvaluationReport:
             "fps": self.fps,
             "memory_mb": self.memory_mb,
             "notes": self.notes,
+            "references": [r.to_dict() for r in self.references],
         }
 
     def save(self, path: str | Path) -> Path:

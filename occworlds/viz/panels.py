@@ -93,6 +93,7 @@ def forecast_panel(
     forecast: Sequence[np.ndarray],
     truth: Sequence[np.ndarray] | None = None,
     *,
+    observed: np.ndarray | None = None,
     steps: Sequence[int] | None = None,
     planned: np.ndarray | None = None,
     true_path: np.ndarray | None = None,
@@ -102,7 +103,8 @@ def forecast_panel(
     free_class: int = 17,
 ) -> Image.Image:
     """Bird's-eye views of forecast frames, one column each, with the ground truth above them and an
-    error map below when `truth` is given, and a legend.
+    error map below when `truth` is given, and a legend. `observed`, the last observed frame, opens
+    the first row in a column of its own ("now"), so that a reader sees what the forecast started from.
 
     `steps` are the frames' places in the forecast (1 = the first future frame; default 1, 2, ...),
     which title the columns (+0.5 s per step at 2 Hz) and cut the trajectories: `planned` and
@@ -129,7 +131,11 @@ def forecast_panel(
         errors = [error_image(t, f, free_class) for t, f in zip(truth, forecast)]
         rows.append([_upscale(e, scale) for e in errors])
         names.append("errors")
-    frames = [*forecast, *(truth or [])]
+    if observed is not None:
+        now = view(observed, 0, "now (last observed)")
+        blank = Image.new("RGB", now.size, (255, 255, 255))
+        rows = [[now if r == 0 else blank, *row] for r, row in enumerate(rows)]
+    frames = [*forecast, *(truth or []), *([] if observed is None else [observed])]
     classes = np.unique(np.concatenate([np.unique(f) for f in frames]))
     extra = {k: TRAJECTORY_COLOURS[k] for k in paths}
     if truth is not None:

@@ -1,0 +1,45 @@
+"""How often each class occurs in a dataset, and the cross-entropy weights that balance them.
+
+In a driving scene three quarters of the voxels are free and a traffic cone is one voxel in 50,000
+(synthetic-v1's training split): with an unweighted cross-entropy a tokenizer learns the road and the
+buildings and leaves the small classes at zero IoU (docs/tokenizers.md, "Small classes"). Weights
+``(f_max / f_c) ** power`` give the rare classes the gradient they lack; ``power = 0.5`` (inverse square
+root of the frequency) is the usual compromise between none (0) and full balance (1), which floods the
+output with false alarms of the rare classes.
+
+    occworlds data stats data/synthetic-v1/train     # the table and a `class_weights:` line for a recipe
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .index import SceneIndex
+from .occ3d import read_frame
+
+__all__ = ["balanced_class_weights", "class_frequencies"]
+
+
+def class_frequencies(index: SceneIndex | str | Path) -> np.ndarray:
+    """``(K,)`` the fraction of all voxels of every frame of `index` that holds each class."""
+    index = index if isinstance(index, SceneIndex) else SceneIndex.load(index)
+    K = index.grid["num_classes"]
+    counts = np.zeros(K, np.int64)
+    for scene in index.scenes:
+        for t in range(len(scene)):
+            frame = read_frame(index.frame_path(scene, t), grid_size=index.grid_size, num_classes=K)
+            counts += np.bincount(frame["semantics"].reshape(-1), minlength=K)
+    return counts / max(counts.sum(), 1)
+
+
+def balanced_class_weights(frequencies: np.ndarray, power: float = 0.5) -> tuple[float, ...]:
+    """Cross-entropy weights ``(f_max / f_c) ** power``, 1 for the most frequent class; a class that never
+    occurs gets the largest weight of the others (it has no voxel to weigh, so the value is moot)."""
+    f = np.asarray(frequencies, np.float64)
+    if f.ndim != 1 or not (f > 0).any():
+        raise ValueError(f"frequencies must be a (K,) array with some class present, got {f}.")
+    weights = np.where(f > 0, (f.max() / np.where(f > 0, f, 1.0)) ** power, 0.0)
+    weights[f == 0] = weights.max()
+    return tuple(round(float(w), 2) for w in weights)

@@ -1,0 +1,91 @@
+"""The reference rows: copy-last and copy-warped, their warp, and their place in every forecasting table."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from occworlds.cli import main
+from occworlds.contract import OccupancySpec
+from occworlds.data import OccupancyWindows, SynthConfig, synthesize
+from occworlds.data.geometry import pose_matrix, yaw_matrix
+from occworlds.evaluation import evaluate_forecasting, evaluate_references
+from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
+
+SPEC = OccupancySpec(grid_size=(8, 8, 2), voxel_size=1.0, point_cloud_range=(-4.0, -4.0, -1.0, 4.0, 4.0, 1.0))
+
+
+def _poses(*matrices: np.ndarray) -> torch.Tensor:
+    return torch.tensor(np.stack(matrices))[None]  # (1, S, 4, 4)
+
+
+def test_warp_by_the_identity_is_a_copy():
+    occ = torch.randint(0, 18, (2, 8, 8, 2))
+    same = warp_occupancy(occ, torch.eye(4, dtype=torch.float64).expand(2, 3, 4, 4), SPEC)
+    assert same.shape == (2, 3, 8, 8, 2) and torch.equal(same, occ[:, None].expand(-1, 3, -1, -1, -1))
+
+
+def test_warp_moves_the_world_against_the_ego_and_frees_what_comes_into_view():
+    occ = torch.randint(0, 17, (1, 8, 8, 2))  # no free voxel, so every free output came into view
+    ahead = pose_matrix([1.0, 0.0, 0.0], np.eye(3))  # the future ego 1 m ahead: target point p is p + 1 m here
+    (moved,) = warp_occupancy(occ, _poses(ahead), SPEC)[0]
+    assert torch.equal(moved[:-1], occ[0, 1:])  # what was 1 m ahead is now at the ego's row
+    assert (moved[-1] == SPEC.free_class).all()  # the new last row came into view
+
+
+def test_warp_rotates_with_the_ego():
+    occ = torch.randint(0, 17, (1, 8, 8, 2))
+    left = pose_matrix([0.0, 0.0, 0.0], yaw_matrix(math.pi / 2))  # the future ego turned 90 degrees left
+    (turned,) = warp_occupancy(occ, _poses(left), SPEC)[0]
+    # Target x (forward) is the source's y: the target's voxel (i, j) holds the source's (7 - j, i).
+    assert torch.equal(turned, occ[0].flip(0).transpose(0, 1))
+
+
+def test_copy_warped_needs_the_true_poses_and_plans_like_copy_last():
+    occ = torch.randint(0, 18, (1, 5, 8, 8, 2))
+    rel_poses, commands = torch.rand(1, 5, 2), torch.eye(3)[[2] * 11][None]
+    with pytest.raises(ValueError, match=r"ego2global \(B, 11, 4, 4\)"):
+        CopyWarped(SPEC).forecast(occ, rel_poses, commands, 6)
+    poses = torch.eye(4, dtype=torch.float64).expand(1, 11, 4, 4)
+    warped = CopyWarped(SPEC).forecast(occ, rel_poses, commands, 6, ego2global=poses)
+    copied = CopyLast(SPEC).forecast(occ, rel_poses, commands, 6)
+    assert torch.equal(warped.occupancy, copied.occupancy)  # standing still, the warp is the copy
+    assert torch.equal(warped.trajectory, copied.trajectory)
+    assert torch.allclose(copied.trajectory[0, -1], 6 * rel_poses[0, -1])  # constant velocity
+
+
+@pytest.fixture(scope="module")
+def driving(tmp_path_factory):
+    root = tmp_path_factory.mktemp("driving")
+    synthesize(root, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=12), first_scene=3, progress=False)
+    return root
+
+
+def test_warping_beats_copying_on_a_driving_scene(driving):
+    """The ego drives: the warp keeps the static world in place, so its semantics score higher."""
+    windows = OccupancyWindows(driving, 11, mode="sequential")
+    last, warped = evaluate_references(windows, progress=False)
+    assert (last.name, warped.name) == ("copy-last", "copy-warped")
+    assert warped.forecasting.miou[0] > last.forecasting.miou[0]
+    assert last.fps is None and warped.fps is None  # they compute nothing
+    assert warped.planning.values == last.planning.values  # one constant-velocity plan for both
+
+
+def test_eval_cli_runs_a_baseline_and_puts_the_references_under_a_model(driving, tmp_path, capsys):
+    assert main(["eval", "--baseline", "copy-warped", "--data", str(driving), "--json", str(tmp_path / "w.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "| copy-warped |" in printed and "| copy-last |" not in printed
+    with pytest.raises(SystemExit):  # a model or a baseline, not both
+        main(["eval", "--baseline", "copy-last", "--checkpoint", "x", "--data", str(driving)])
+
+
+def test_a_report_shows_its_references_under_its_row(driving):
+    windows = OccupancyWindows(driving, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    report = evaluate_forecasting(CopyLast(spec), windows, progress=False, name="model")
+    report.references = evaluate_references(windows, progress=False)
+    rows = [line.split(" |")[0] for line in report.to_markdown().splitlines() if line.startswith("| ")]
+    assert rows[2:5] == ["| model", "| copy-last", "| copy-warped"]
+    assert [r["name"] for r in report.to_dict()["references"]] == ["copy-last", "copy-warped"]
+
