@@ -144,10 +144,15 @@ def _reference_lovasz(probs: torch.Tensor, labels: torch.Tensor) -> torch.Tensor
     return torch.stack(losses).mean()
 
 
-def test_batched_lovasz_equals_the_reference_loop():
+def test_bucketed_lovasz_is_the_reference_loop_within_a_bucket():
     torch.manual_seed(0)
-    probs = torch.randn(500, 6).softmax(-1)
-    labels = torch.randint(0, 4, (500,))  # classes 4 and 5 absent
-    torch.testing.assert_close(lovasz_softmax(probs, labels), _reference_lovasz(probs, labels))
+    probs = torch.randn(5000, 6).softmax(-1).requires_grad_()
+    labels = torch.randint(0, 4, (5000,))  # classes 4 and 5 absent
+    ours, reference = lovasz_softmax(probs, labels, bins=4096), _reference_lovasz(probs, labels)
+    assert abs(float(ours - reference)) < 1 / 4096  # the bound the docstring gives
+    (g_ours,), (g_reference,) = (torch.autograd.grad(v, probs) for v in (ours, reference))
+    assert F.cosine_similarity(g_ours.flatten(), g_reference.flatten(), dim=0) > 0.99  # ties averaged
+    coarse = lovasz_softmax(probs, labels, bins=8)  # wide buckets: visibly off, still within its bound
+    assert 1e-4 < abs(float(coarse - reference)) < 1 / 8
     perfect = F.one_hot(labels, 6).float()
     assert lovasz_softmax(perfect, labels) == 0

@@ -145,6 +145,28 @@ def test_bad_input(occ, message):
 def test_grid_not_divisible_by_stride():
     with pytest.raises(ValueError, match=r"divisible by the encoder stride 4"):
         VQVAE(grid_size=(18, 16, 4))
+    with pytest.raises(ValueError, match=r"divisible by the encoder stride 8 \(patch_size \* 2"):
+        VQVAE(grid_size=(36, 32, 4), patch_size=2)
+    with pytest.raises(ValueError, match="patch_size must be >= 1"):
+        VQVAE(grid_size=(32, 32, 4), patch_size=0)
+
+
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+def test_patches_fold_blocks_of_columns_into_channels(name):
+    """patch_size 2 with one ResNet level: the same 2x2-column tokens as two levels, every conv on the token grid."""
+    torch.manual_seed(0)
+    patched = tiny(name, patch_size=2, channel_mult=(1,), attn_levels=())
+    levels = tiny(name, channel_mult=(1, 2), attn_levels=())
+    assert patched.scales == levels.scales and patched.scales[-1].grid == (16, 16)
+    assert patched.encoder.conv_in.in_channels == 4 * 4 * 8  # 2 x 2 columns of Z = 4 voxels, 8 dims each
+    occ = toy_scene((32, 32, 4), frames=2)[None]
+    out = patched(occ)
+    assert out.logits.shape == (1, 2, 32, 32, 4, 18)
+    out.loss.backward()
+    assert all(p.grad is not None for p in patched.parameters() if p.requires_grad)
+    # Space to depth and back is a permutation: a voxel's logits depend on its own column's slot.
+    folded = patched.class_embeds.fold(occ)
+    assert torch.equal(torch.nn.functional.pixel_shuffle(torch.nn.functional.pixel_unshuffle(folded, 2), 2), folded)
 
 
 def test_bad_tokens():

@@ -185,6 +185,18 @@ def test_cli_trains_both_stages_then_evaluates_and_forecasts(data, tmp_path, cap
         assert npz["semantics"].shape == tuple(GRID)
 
 
+def test_a_world_model_takes_its_tokenizers_stage1_loss_settings(data, tmp_path):
+    """Class weights are how stage 1 trained, not architecture: the world-model recipe need not repeat
+    them, and the exported world model records the tokenizer's."""
+    weights = [float(c + 1) for c in range(18)]
+    tok = {"type": "cascadeocc-tiny", "tokenizer": {"grid_size": GRID, "class_weights": weights}}
+    trainer(data, tmp_path / "tok", model=tok, max_steps=2).fit()
+    run = trainer(data, tmp_path / "wm", "world-model", tokenizer=tmp_path / "tok" / "final", max_steps=2)
+    assert run.tokenizer.cfg.class_weights == tuple(weights)
+    run.fit()
+    assert from_pretrained(tmp_path / "wm" / "final").config["tokenizer"]["class_weights"] == weights
+
+
 # ---- refusals ------------------------------------------------------------------------------------
 def test_world_model_refuses_a_missing_untrained_or_mismatched_tokenizer(data, tmp_path, tokenizer_run):
     with pytest.raises(TrainingError, match="needs a trained tokenizer"):

@@ -4,6 +4,11 @@ Stem: a class embedding with the height folded into channels (200 x 200 x 16 ids
 and OccWorld's 2D ResNet encoder to the finest token grid (50 x 50). Head: OccWorld's decoder back to
 200 x 200 and the output layer weight-tied to the class embedding. The quantized bottleneck between
 them is what the subclasses differ in.
+
+``patch_size`` p > 1 (ours; OccWorld has p = 1) also folds each p x p block of columns into channels
+before the encoder (space to depth, as a ViT's patch embedding) and unfolds the decoder's output the
+same way, so that the ResNet levels run on a p times coarser grid. At CPU scale this learns much faster
+per step than full-resolution levels of the same cost (docs/tokenizers.md, "Patches").
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from ..config import ConfigError
 from .base import Tokenizer, TokenizerConfig
@@ -30,11 +36,14 @@ class VoxelAutoencoderConfig(TokenizerConfig):
     attn_levels: tuple[int, ...] = (2,)  # levels with self-attention after each block (OccWorld: the 50 x 50 one)
     z_channels: int = 128
     dropout: float = 0.0
+    patch_size: int = 1  # p: p x p voxel columns folded into channels before the encoder; 1 = OccWorld
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.channel_mult:
             raise ConfigError("channel_mult needs at least one level.")
+        if self.patch_size < 1:
+            raise ConfigError(f"patch_size must be >= 1 (1: no patches, OccWorld), got {self.patch_size}.")
         bad = [level for level in self.attn_levels if not 0 <= level < len(self.channel_mult)]
         if bad:
             raise ConfigError(f"attn_levels {bad} are outside the {len(self.channel_mult)} levels of channel_mult.")
@@ -43,13 +52,14 @@ class VoxelAutoencoderConfig(TokenizerConfig):
         if x % stride or y % stride:
             raise ConfigError(
                 f"grid_size {self.grid_size}: X and Y must be divisible by the encoder stride {stride} "
-                f"(2 ** (len(channel_mult) - 1)); e.g. {(max(x // stride, 1) * stride, max(y // stride, 1) * stride)}."
+                f"(patch_size * 2 ** (len(channel_mult) - 1)); "
+                f"e.g. {(max(x // stride, 1) * stride, max(y // stride, 1) * stride)}."
             )
 
     @property
     def stride(self) -> int:
         """Spatial downsampling from voxels to the finest token grid."""
-        return 2 ** (len(self.channel_mult) - 1)
+        return self.patch_size * 2 ** (len(self.channel_mult) - 1)
 
     @property
     def base_grid(self) -> tuple[int, int]:
@@ -68,7 +78,8 @@ class VoxelAutoencoder(Tokenizer):
         super().__init__(config, **fields)
         cfg = self.cfg
         x, y, z = cfg.grid_size
-        folded = z * cfg.class_embed_dim
+        p = cfg.patch_size
+        channels = z * cfg.class_embed_dim * p * p  # a p x p block of folded columns
         layout = dict(
             ch=cfg.base_channels,
             ch_mult=cfg.channel_mult,
@@ -78,15 +89,18 @@ class VoxelAutoencoder(Tokenizer):
             dropout=cfg.dropout,
         )
         self.class_embeds = FoldedClassEmbedding(cfg.num_classes, cfg.class_embed_dim)
-        self.encoder = Encoder2D(folded, **layout)
-        self.decoder = Decoder2D(folded, **layout)
-        self._level_sizes = level_sizes((x, y), len(cfg.channel_mult))
+        self.encoder = Encoder2D(channels, **layout)
+        self.decoder = Decoder2D(channels, **layout)
+        self._level_sizes = level_sizes((x // p, y // p), len(cfg.channel_mult))
 
     def encode_voxels(self, occ: torch.Tensor) -> torch.Tensor:
         """(B, T, X, Y, Z) ids -> (B*T, z_channels, h, w) features on the finest token grid."""
         self.check_input(occ)
-        return self.encoder(self.class_embeds.fold(occ))
+        folded = self.class_embeds.fold(occ)  # (B*T, Z*E, X, Y)
+        p = self.cfg.patch_size
+        return self.encoder(folded if p == 1 else F.pixel_unshuffle(folded, p))  # in: (B*T, Z*E*p*p, X/p, Y/p)
 
     def decode_voxels(self, z: torch.Tensor, batch: int) -> torch.Tensor:
         """(B*T, z_channels, h, w) -> (B, T, X, Y, Z, K) class logits."""
-        return self.class_embeds.logits(self.decoder(z, self._level_sizes), batch)
+        h, p = self.decoder(z, self._level_sizes), self.cfg.patch_size
+        return self.class_embeds.logits(h if p == 1 else F.pixel_shuffle(h, p), batch)

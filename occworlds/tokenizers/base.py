@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import torch
 from einops import rearrange
@@ -74,6 +74,10 @@ class TokenizerConfig(Config):
     vq_weight: float = 1.0
     class_weights: tuple[float, ...] | None = None  # per-class cross-entropy weights; None = uniform
     quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
+
+    # How stage 1 weighs its losses: a world model takes them from its trained tokenizer, whatever its
+    # recipe says, since they do not change the architecture.
+    STAGE1_LOSS_FIELDS: ClassVar[tuple[str, ...]] = ("recon_weight", "lovasz_weight", "vq_weight", "class_weights")
 
     def __post_init__(self) -> None:
         if not 0 <= self.free_class < self.num_classes:
@@ -137,25 +141,29 @@ class Tokenizer(Component, HubMixin, abc.ABC):
         """[(B, T, h_k, w_k)] ids -> (B, T, X, Y, Z, K) logits."""
         return self.decode_codes(self.embed(tokens))
 
-    def soft_labels(self, features: list[torch.Tensor], temperature: float) -> list[torch.Tensor]:
-        """Soft token targets ``softmax(-||f - e_j||^2 / (temperature * s))`` (RQ-Transformer, Lee et al. 2022).
+    def code_affinities(self, vectors: list[torch.Tensor]) -> list[torch.Tensor]:
+        """``-||v - e_j||^2 / s`` of every vector to every code: [(B, T, D_k, h_k, w_k)] -> [(B, T, V_k, h_k, w_k)].
 
         `s` is the codebook's spacing, the mean squared distance from each code to its nearest other
-        code, so the temperature means the same at every scale: codebooks of different norms (measured:
-        0.3 at the coarse scales of a trained tiny VQ-VAE-2, 37 at its finest) would otherwise get
-        near-uniform targets at some scales and one-hot ones at others.
-
-        `features`: [(B, T, D_k, h_k, w_k)] continuous vectors -> [(B, T, h_k, w_k, V_k)] distributions.
+        code, so one unit means the same at every scale: codebooks of different norms (measured: 0.3 at
+        the coarse scales of a trained tiny VQ-VAE-2, 37 at its finest) would otherwise be near-uniform
+        at some scales and one-hot at others.
         """
         out = []
-        for feats, book in zip(features, self.codebooks()):
+        for vecs, book in zip(vectors, self.codebooks()):
             book = book.float()
             between = squared_distances(book, book).fill_diagonal_(float("inf"))
             spacing = between.min(1).values.mean().clamp_min(1e-12)
-            flat = rearrange(feats.float(), "b t d h w -> (b t h w) d")
-            probs = torch.softmax(-squared_distances(flat, book) / (temperature * spacing), dim=-1)
-            out.append(probs.view(*feats.shape[:2], *feats.shape[3:], -1))
+            flat = rearrange(vecs.float(), "b t d h w -> (b t h w) d")
+            B, T, _, h, w = vecs.shape
+            out.append(rearrange(-squared_distances(flat, book) / spacing, "(b t h w) v -> b t v h w", b=B, t=T, h=h))
         return out
+
+    def soft_labels(self, features: list[torch.Tensor], temperature: float) -> list[torch.Tensor]:
+        """Soft token targets ``softmax(-||f - e_j||^2 / (temperature * s))`` (RQ-Transformer, Lee et al.
+        2022), `s` the codebook's spacing (:meth:`code_affinities`): [(B, T, D_k, h_k, w_k)] continuous
+        vectors -> [(B, T, h_k, w_k, V_k)] distributions."""
+        return [(a / temperature).softmax(2).movedim(2, -1) for a in self.code_affinities(features)]
 
     def forward(self, occ: torch.Tensor) -> TokenizerOutput:
         """Reconstruct `occ` through the quantized bottleneck and compute OccWorld's stage-1 loss."""

@@ -18,27 +18,35 @@ def voxel_cross_entropy(
     )
 
 
-def lovasz_softmax(probs: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Lovasz-softmax loss (Berman et al., CVPR 2018) over the classes present in `labels`.
+def lovasz_softmax(probs: torch.Tensor, labels: torch.Tensor, bins: int = 4096) -> torch.Tensor:
+    """Lovasz-softmax loss (Berman et al., CVPR 2018) over the classes present in `labels`, as OccWorld's
+    ``lovasz_softmax(probas, labels, classes='present')``.
 
-    `probs` ``(..., K)`` class probabilities, `labels` ``(...)`` ids. All classes are handled in one
-    batched sort instead of a Python loop over classes; the value equals the reference
-    ``lovasz_softmax(probas, labels, classes='present')`` that OccWorld uses.
+    `probs` ``(..., K)`` class probabilities, `labels` ``(...)`` ids. The loss is the Lovasz extension of
+    the Jaccard loss: errors sorted in decreasing order, each weighted by the Jaccard increment at its
+    rank. Instead of sorting the P errors of every class (the reference's cost, O(P log P), a third of a
+    tokenizer's training step on a CPU), the errors fall into `bins` buckets and the increments are
+    computed bucket by bucket, every error of a bucket taking the bucket's mean increment: that is the
+    loss of the sorted errors with ties broken evenly, and it differs from the reference by less than
+    ``1 / bins`` (the widest tie), with the reference's gradient up to the order inside a bucket.
     """
+    num_classes = probs.shape[-1]
     probs = rearrange(probs, "... k -> (...) k").float()
     labels = labels.reshape(-1).long()
-    num_classes = probs.shape[1]
-    fg = F.one_hot(labels, num_classes).float()  # (P, K)
-    present = fg.sum(0) > 0
-    if not present.any():
+    present = torch.bincount(labels, minlength=num_classes).nonzero()[:, 0]  # (C,)
+    if not len(present):
         return probs.sum() * 0.0
-    fg, probs = fg[:, present], probs[:, present]
-    errors = (fg - probs).abs()
-    errors_sorted, order = errors.sort(0, descending=True)
-    fg_sorted = fg.gather(0, order)
-    gts = fg_sorted.sum(0)
-    intersection = gts - fg_sorted.cumsum(0)
-    union = gts + (1.0 - fg_sorted).cumsum(0)
-    jaccard = 1.0 - intersection / union
-    grad = torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]], 0)  # the Lovasz extension's gradient
-    return (errors_sorted * grad).sum(0).mean()
+    C = len(present)
+    fg = labels[None] == present[:, None]  # (C, P)
+    errors = (fg.float() - probs.t()[present]).abs()  # (C, P)
+    with torch.no_grad():
+        # Bucket 0 holds the largest errors, so that running sums over buckets follow the sorted order.
+        bucket = (bins - 1) - (errors * bins).long().clamp_(max=bins - 1)
+        slot = (bucket + bins * torch.arange(C, device=errors.device)[:, None]).reshape(-1)  # (C * P,)
+        counts = torch.bincount(slot, minlength=C * bins).view(C, bins).float()
+        hits = torch.bincount(slot, weights=fg.reshape(-1).float(), minlength=C * bins).view(C, bins)
+        gts = hits.sum(1, keepdim=True)
+        jaccard = 1.0 - (gts - hits.cumsum(1)) / (gts + (counts - hits).cumsum(1)).clamp_min(1e-12)
+        increment = torch.diff(jaccard, dim=1, prepend=jaccard.new_zeros(C, 1))  # the Lovasz gradient
+        weight = (increment / counts.clamp_min(1)).reshape(-1)[slot].view(C, -1)
+    return (errors * weight).sum(1).mean()

@@ -88,6 +88,10 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def _fields(spec: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in spec.items() if k != "type"}
+
+
 def _is_oom(error: BaseException) -> bool:
     text = str(error).lower()
     return isinstance(error, torch.OutOfMemoryError) or "out of memory" in text or "can't allocate memory" in text
@@ -219,8 +223,14 @@ class Trainer:
         meta = read_config(path)
         config = meta["config"] if meta["kind"] == "tokenizer" else meta["config"]["tokenizer"]
         ours = self.tokenizer.config
-        if config != ours:
-            diff = sorted(k for k in set(config) | set(ours) if config.get(k) != ours.get(k))
+        if config.get("type") == ours["type"]:  # fields added since it was saved take their defaults
+            config = {"type": config["type"], **self.tokenizer.Config.from_dict(_fields(config)).to_dict()}
+        # Stage 1's loss settings are not architecture: the world model records the tokenizer's own.
+        loss_fields = self.tokenizer.Config.STAGE1_LOSS_FIELDS
+        if {k: v for k, v in config.items() if k not in loss_fields} != {
+            k: v for k, v in ours.items() if k not in loss_fields
+        }:
+            diff = sorted(k for k in set(config) | set(ours) if config.get(k) != ours.get(k) and k not in loss_fields)
             raise TrainingError(
                 f"The tokenizer at {path} does not match this model's: they differ in {diff}. "
                 "Train the world model with the recipe the tokenizer was trained with, or retrain the tokenizer."
@@ -230,6 +240,7 @@ class Trainer:
             raise TrainingError(
                 f"The tokenizer at {path} was never trained (its card records no training). Train it first."
             )
+        self._adopt_tokenizer_config(config)
         weights = Path(path) / "model.safetensors" if Path(path).is_dir() else Path(path)
         if meta["kind"] == "tokenizer":
             load_weights(self.tokenizer, weights)
@@ -238,6 +249,14 @@ class Trainer:
             load_weights(donor, weights)
             self.tokenizer.load_state_dict(donor.tokenizer.state_dict())
         self.tokenizer.requires_grad_(False)
+
+    def _adopt_tokenizer_config(self, config: dict[str, Any]) -> None:
+        """Make the world model's config hold the loaded tokenizer's `config` (its stage-1 loss settings)."""
+        assert isinstance(self.module, WorldModel)
+        tokenizer = self.module.tokenizer
+        tokenizer.cfg = tokenizer.Config.from_dict(_fields(config))
+        self.module.cfg = self.module.cfg.replace(tokenizer=config)
+        self.model_config = {**self.model_config, "tokenizer": config}
 
     def _resume(self) -> None:
         checkpoint = latest_checkpoint(self.checkpoints)
