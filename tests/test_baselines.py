@@ -11,6 +11,7 @@ from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows, SynthConfig, synthesize
 from occworlds.data.geometry import pose_matrix, yaw_matrix
 from occworlds.evaluation import evaluate_forecasting, evaluate_references
+from occworlds.forecasters.base import to_next_frame
 from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
 
 SPEC = OccupancySpec(grid_size=(8, 8, 2), voxel_size=1.0, point_cloud_range=(-4.0, -4.0, -1.0, 4.0, 4.0, 1.0))
@@ -89,3 +90,20 @@ def test_a_report_shows_its_references_under_its_row(driving):
     assert rows[2:5] == ["| model", "| copy-last", "| copy-warped"]
     assert [r["name"] for r in report.to_dict()["references"]] == ["copy-last", "copy-warped"]
 
+
+def test_motion_compensation_moves_codes_as_the_ego_warp_moves_voxels():
+    # A one-hot grid moved by whole voxels with to_next_frame is the nearest-voxel warp of the same step,
+    # wherever the warp sees the old grid (cells coming into view differ: free there, the edge here).
+    spec = OccupancySpec(grid_size=(16, 12, 1), voxel_size=0.4, point_cloud_range=(-3.2, -2.4, -1.0, 3.2, 2.4, -0.6))
+    occ = torch.randint(0, 17, (1, 16, 12, 1), generator=torch.Generator().manual_seed(0))
+    forward, left = 0.8, -0.4  # metres, ego axes: 2 voxels ahead, 1 to the right
+    step = torch.eye(4, dtype=torch.float64)
+    step[0, 3], step[1, 3] = forward, left  # frame t+1 in frame t
+    warped = warp_occupancy(occ, step[None, None], spec)[0, 0, :, :, 0]  # (X, Y)
+    one_hot = torch.nn.functional.one_hot(occ[..., 0], 18).permute(0, 3, 1, 2)[:, None].float()  # (1, 1, K, X, Y)
+    rel_pose = torch.tensor([[[-left, forward]]])  # lidar axes: x right, y forward
+    moved = to_next_frame(one_hot, rel_pose, (6.4, 4.8))[0, 0].argmax(0)  # (X, Y)
+    seen = warped != spec.free_class
+    assert seen.sum() > 100
+    torch.testing.assert_close(moved[seen], warped[seen])
+    assert torch.equal(moved[:-2, 1:], occ[0, 2:, :-1, 0])  # p in frame t+1 is p + (2, -1) voxels in frame t

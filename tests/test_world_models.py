@@ -11,6 +11,7 @@ from safetensors.torch import load_model, save_model
 import occworlds
 from occworlds.convert import OCCWORLD_RULES, convert_occworld, rename_keys, split_in_proj
 from occworlds.forecasters import OccWorldForecaster
+from occworlds.forecasters.base import to_next_frame
 from occworlds.models import plan_regression_loss, sample_tokens
 from occworlds.tokenizers import TokenScale
 
@@ -173,13 +174,24 @@ def _perturbed(occ, poses, commands, after: int, seed: int = 5):
     return occ2, poses2, commands2
 
 
+# Our options that change what the forecaster reads: each must keep causality and the cached rollout exact.
+OPTIONS = {
+    "faithful": {},
+    "ego": {"forecaster": {"ego_conditioning": True}},
+    "moving": {"forecaster": {"motion_compensation": True}, "copy_prior": True, "motion_prior": True},
+}
+
+
 @pytest.mark.parametrize("name", PRESETS)
-@pytest.mark.parametrize("guidance_source", ["ground_truth", "prediction"])
-def test_training_pass_is_causal(name, guidance_source):
+@pytest.mark.parametrize(
+    ("guidance_source", "options"),
+    [("ground_truth", "faithful"), ("prediction", "faithful"), ("ground_truth", "ego"), ("prediction", "moving")],
+)
+def test_training_pass_is_causal(name, guidance_source, options):
     """Position t predicts frame t+1. It may use frames <= t, and a cascade trained with ground-truth
     guidance also the coarser scale's answer for t+1; nothing later."""
     torch.manual_seed(0)
-    model = small(name, guidance_source=guidance_source).eval()
+    model = small(name, guidance_source=guidance_source, **OPTIONS[options]).eval()
     window = toy_window(frames=7)
     t = 3
     with torch.no_grad():
@@ -215,10 +227,14 @@ def test_rollout_is_causal(name):
 
 
 @pytest.mark.parametrize("name", PRESETS)
-@pytest.mark.parametrize("temperature", [0.0, 1.5], ids=["argmax", "sampled"])
-def test_cached_rollout_equals_the_full_recompute(name, temperature):
+@pytest.mark.parametrize(
+    ("temperature", "options"),
+    [(0.0, "faithful"), (1.5, "faithful"), (0.0, "ego"), (1.5, "moving")],
+    ids=["argmax", "sampled", "ego", "moving"],
+)
+def test_cached_rollout_equals_the_full_recompute(name, temperature, options):
     torch.manual_seed(0)
-    model = small(name).eval()
+    model = small(name, **OPTIONS[options]).eval()
     assert model.forecaster.supports_cache
     occ, poses, commands = toy_window(frames=9, batch=2)
     runs = []
@@ -240,6 +256,68 @@ def test_cached_rollout_equals_the_full_recompute(name, temperature):
     assert all(torch.equal(a, b) for a, b in zip(cached.tokens, full.tokens))
     assert torch.equal(cached.occupancy, full.occupancy)
     torch.testing.assert_close(cached.trajectory, full.trajectory, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_ego_conditioning_lets_the_scene_see_the_ego_motion(name):
+    """Off (OccWorld, CascadeOcc), a frame's motion reaches the scene logits only through the scene
+    itself; on, the scene queries read it directly."""
+    torch.manual_seed(0)
+    occ, poses, commands = toy_window(frames=4)
+    moved = poses.clone()
+    moved[:, 1] += 3.0
+    for ego in (False, True):
+        model = small(name, forecaster={"ego_conditioning": ego}).eval()
+        with torch.no_grad():
+            a, b = model(occ, poses, commands), model(occ, moved, commands)
+        assert torch.equal(a.logits[-1][:, 0], b.logits[-1][:, 0])  # causal either way
+        assert torch.equal(a.logits[-1][:, 1], b.logits[-1][:, 1]) != ego
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_a_dominant_copy_prior_forecasts_the_last_frame_moved_by_the_ego(name):
+    torch.manual_seed(0)
+    model = small(name, forecaster={"motion_compensation": True}, copy_prior=True, copy_prior_gain=1e4).eval()
+    occ, poses, commands = toy_window(frames=6)
+    poses[:, 2] = torch.tensor([-2.0, 6.0])  # the last observed step: 6 m ahead, 2 m to the right
+    forecast = model.forecast(occ[:, :3], poses[:, :3], commands, steps=1)
+    last = [t[:, -1:] for t in model.tokenizer.encode(occ[:, 2:3])]  # [(B, 1, h, w)]
+    extent = model.forecaster.cfg.grid_extent
+    for predicted, tokens in zip(forecast.tokens, last):
+        moved = to_next_frame(tokens[:, :, None].float(), poses[:, 2:3], extent, mode="nearest")[:, :, 0]
+        assert torch.equal(predicted, moved.long())
+        assert not torch.equal(predicted, tokens)  # it did move
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_the_motion_prior_plans_constant_velocity_before_training(name):
+    torch.manual_seed(0)
+    model = small(name, motion_prior=True).eval()
+    last = model.forecaster.pose_decoder[-1]
+    torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)  # the decoder adds nothing
+    occ, poses, commands = toy_window(frames=7)
+    forecast = model.forecast(occ[:, :3], poses[:, :3], commands, steps=4)
+    steps = torch.arange(1, 5, dtype=poses.dtype)[None, :, None]
+    torch.testing.assert_close(forecast.trajectory, poses[:, 2:3] * steps)
+
+
+def test_scheduled_sampling_feeds_the_models_own_tokens_in_training_only():
+    torch.manual_seed(0)
+    window = toy_window(frames=5)
+    teacher = small("cascadeocc")
+    mixed = small("cascadeocc", scheduled_sampling=1.0)
+    mixed.load_state_dict(teacher.state_dict())
+    a, b = teacher(*window), mixed(*window)
+    for la, lb in zip(a.logits, b.logits):
+        torch.testing.assert_close(la[:, 0], lb[:, 0])  # frame 0 is always the truth
+        assert not torch.allclose(la[:, 1:], lb[:, 1:])  # later inputs were the model's own argmax
+    b.loss.backward()
+    assert all(p.grad is not None for p in mixed.forecaster.parameters())
+    mixed.eval()
+    with torch.no_grad():  # evaluation never mixes
+        assert torch.equal(mixed(*window).logits[-1], teacher.eval()(*window).logits[-1])
+    with pytest.raises(occworlds.ConfigError, match="probability"):
+        small("occworld", scheduled_sampling=1.5)
 
 
 def test_sampling_options():

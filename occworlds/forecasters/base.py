@@ -31,15 +31,38 @@ from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import torch
+import torch.nn.functional as F
 
 from ..component import Component
 from ..config import Config, ConfigError
 from ..contract import check_ego
 from ..tokenizers.base import TokenScale
 
-__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache"]
+__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache", "to_next_frame"]
 
 Guide = Callable[[int, torch.Tensor], torch.Tensor]
+
+
+def to_next_frame(
+    x: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float], mode: str = "bilinear"
+) -> torch.Tensor:
+    """Move every frame's features into the next frame's grid by its ego step (translation only).
+
+    x ``(B, T, C, h, w)`` on a grid of `extent` metres along (X forward, Y left) with the ego at its
+    centre; rel_poses ``(B, T, 2)`` the next frame's origin in this frame's lidar axes (x right,
+    y forward; :mod:`occworlds.data.geometry`). Interpolated by `mode` (``grid_sample``'s); cells that
+    come into view repeat the grid's edge (the road goes on), a better first guess than nothing.
+    """
+    B, T, C, h, w = x.shape
+    forward, left = rel_poses[..., 1], -rel_poses[..., 0]  # (B, T) metres, ego axes
+    # A cell of frame t+1 at p lies at p + step in frame t; grid_sample's coordinates are (w, h) in [-1, 1].
+    theta = torch.zeros(B * T, 2, 3, dtype=x.dtype, device=x.device)
+    theta[:, 0, 0] = theta[:, 1, 1] = 1
+    theta[:, 0, 2] = (2 * left / extent[1]).reshape(-1)
+    theta[:, 1, 2] = (2 * forward / extent[0]).reshape(-1)
+    grid = F.affine_grid(theta, [B * T, C, h, w], align_corners=False)
+    moved = F.grid_sample(x.reshape(B * T, C, h, w), grid, mode=mode, padding_mode="border", align_corners=False)
+    return moved.view(B, T, C, h, w)
 
 
 class RolloutCache:
@@ -67,12 +90,26 @@ class ForecasterConfig(Config):
     num_modes: int = 3  # driving modes, one trajectory each (OccWorld / VAD: right, left, straight)
     max_frames: int = 15  # longest input sequence (OccWorld trains on 15 input frames)
     num_heads: int = 8
+    # Ours, off in OccWorld and CascadeOcc: the scene queries and tokens of every frame also receive its
+    # pose token (the ego motion to the next frame and the command), as action-conditioned world
+    # models do (DOME, Drive-OccWorld). Without it the scene branch must infer the ego motion from how
+    # the tokens moved (docs/design-decisions.md, "World-model options of ours").
+    ego_conditioning: bool = False
+    # Ours, off in OccWorld and CascadeOcc: the scene queries of frame t (which predict frame t+1) read
+    # frame t's codes moved into frame t+1's grid by the ego step rel_poses[t], so that "the same place
+    # in the world" is the same position and the static scene only has to be copied
+    # (docs/design-decisions.md, "World-model options of ours"). grid_extent: the metres the token grid covers
+    # along X and Y, the ego at its centre (Occ3D-nuScenes: 200 voxels x 0.4 m).
+    motion_compensation: bool = False
+    grid_extent: tuple[float, float] = (80.0, 80.0)
 
     nested_specs: ClassVar[dict[str, str]] = {"mixer": "mixer"}
 
     def __post_init__(self) -> None:
         if self.max_frames < 1:
             raise ConfigError(f"max_frames must be >= 1, got {self.max_frames}.")
+        if len(self.grid_extent) != 2 or min(self.grid_extent) <= 0:
+            raise ConfigError(f"grid_extent is the grid's (X, Y) size in metres, both > 0; got {self.grid_extent}.")
 
 
 class Forecaster(Component, abc.ABC):
@@ -85,6 +122,11 @@ class Forecaster(Component, abc.ABC):
     @property
     def scales(self) -> tuple[TokenScale, ...]:
         return self.cfg.scales
+
+    def query_codes(self, x: torch.Tensor, rel_poses: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:
+        """What the scene queries of frames t read: their codes (B, T, C, h, w), moved into frame t+1's
+        grid when ``motion_compensation`` is on."""
+        return to_next_frame(x, rel_poses, self.cfg.grid_extent, mode) if self.cfg.motion_compensation else x
 
     @abc.abstractmethod
     def forward(

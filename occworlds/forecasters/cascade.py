@@ -66,6 +66,7 @@ class ScaleTransformer(nn.Module):
         self.temporal_embeddings = nn.Embedding(cfg.max_frames + 1, width)
         self.pose_temporal_embeddings = nn.Embedding(cfg.max_frames + 1, width)
         self.pose_in = nn.Linear(cfg.pose_dim, width)
+        self.ego_proj = nn.Linear(cfg.pose_dim, width) if cfg.ego_conditioning else None
         self.temporal = nn.ModuleList(
             TemporalLayer(width, cfg.mixer, cfg.num_heads, context_dim) for _ in range(cfg.num_layers)
         )
@@ -79,18 +80,23 @@ class ScaleTransformer(nn.Module):
     def forward(
         self,
         codes: torch.Tensor,
+        query_codes: torch.Tensor,
         pose_tokens: torch.Tensor,
         guidance: torch.Tensor | None,
         cache: RolloutCache | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """codes (B, T, D, h, w), pose_tokens (B, T, P), guidance (B, T, D_g, h, w) for frames t+1
-        -> logits (B, T, V, h, w), pose features (B, T, P); with a cache, T new frames after
-        ``cache.frames``."""
+        """codes (B, T, D, h, w), the codes the queries read (:meth:`Forecaster.query_codes`), pose_tokens
+        (B, T, P), guidance (B, T, D_g, h, w) for frames t+1 -> logits (B, T, V, h, w), pose features
+        (B, T, P); with a cache, T new frames after ``cache.frames``."""
         first, T = (cache.frames if cache is not None else 0), codes.shape[1]
         x = per_frame(self.in_proj, codes)
+        xq = x if query_codes is codes else per_frame(self.in_proj, query_codes)
         te, pte = self.temporal_embeddings.weight, self.pose_temporal_embeddings.weight
         now, nxt = slice(first, first + T), slice(first + 1, first + T + 1)
-        q, t = x + te[nxt, :, None, None], x + te[now, :, None, None]
+        q, t = xq + te[nxt, :, None, None], x + te[now, :, None, None]
+        if self.ego_proj is not None:  # ForecasterConfig.ego_conditioning
+            ego = self.ego_proj(pose_tokens)[..., None, None]  # (B, T, C, 1, 1)
+            q, t = q + ego, t + ego
         for layer, (temporal, spatial) in enumerate(zip(self.temporal, self.spatial)):
             context = torch.cat([t, guidance], dim=2) if self.guidance == "context" else t
             extra = per_frame(self.guide_proj[layer], guidance) if self.guidance == "value" else None
@@ -145,7 +151,8 @@ class CascadeForecaster(Forecaster):
                 coarse = guide(k - 1, logits[-1])  # (B, T, D_{k+1}, h_{k+1}, w_{k+1}) for frames t+1
                 upsample = partial(F.interpolate, size=self.scales[k].grid, mode="nearest")  # U of eq. 5
                 guidance = per_frame(upsample, coarse)
-            scale_logits, pose_features = transformer(scale_codes, pose_tokens, guidance, cache)
+            query_codes = self.query_codes(scale_codes, rel_poses)
+            scale_logits, pose_features = transformer(scale_codes, query_codes, pose_tokens, guidance, cache)
             logits.append(scale_logits)
             poses.append(self.pose_decoder(pose_features))
         if cache is not None:

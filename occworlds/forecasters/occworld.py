@@ -95,6 +95,7 @@ class OccWorldForecaster(Forecaster):
         mixer, heads = cfg.mixer, cfg.num_heads
 
         self.pose_encoder = PoseEncoder(dim)
+        self.ego_proj = nn.Linear(dim, dim) if cfg.ego_conditioning else None
         self.temporal_embeddings = nn.Embedding(cfg.max_frames + 1, dim)
         self.pose_temporal_embeddings = nn.Embedding(cfg.max_frames + 1, dim)
 
@@ -150,8 +151,11 @@ class OccWorldForecaster(Forecaster):
         te, pte = self.temporal_embeddings.weight, self.pose_temporal_embeddings.weight
         # Queries carry the embedding of the frame they predict (t + 1), tokens that of their own frame.
         now, nxt = slice(first, first + T), slice(first + 1, first + T + 1)
-        q, t = x + te[nxt, :, None, None], x + te[now, :, None, None]
+        q, t = self.query_codes(x, rel_poses) + te[nxt, :, None, None], x + te[now, :, None, None]
         pose_tokens = self.pose_encoder(rel_poses, commands)  # (B, T, C)
+        if self.ego_proj is not None:  # ForecasterConfig.ego_conditioning
+            ego = self.ego_proj(pose_tokens)[..., None, None]  # (B, T, C, 1, 1)
+            q, t = q + ego, t + ego
         pq, pt = pose_tokens + pte[nxt], pose_tokens + pte[now]
 
         skips = []

@@ -18,7 +18,7 @@ from torch import nn
 
 from ..config import Config, ConfigError, build
 from ..contract import check_commands, check_ego, check_occupancy
-from ..forecasters.base import Forecaster, RolloutCache
+from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub_mixin import HubMixin
 from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
 from .losses import plan_regression_loss, token_cross_entropy
@@ -35,12 +35,27 @@ class WorldModelConfig(Config):
     soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
     soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / (tau * codebook spacing))
     guidance_source: Literal["ground_truth", "prediction"] = "ground_truth"  # what guides finer scales in training
+    # Exposure bias (Bengio et al. 2015, scheduled sampling): the probability that an input token of
+    # frames 1..T-1 is the model's own prediction of it (a first pass without gradient), not the truth.
+    scheduled_sampling: float = 0.0
+    # Ours, off in OccWorld and CascadeOcc: a copy prior. At each position the code that was at the
+    # same place one frame earlier (moved by the ego step when the forecaster compensates motion) gets
+    # copy_prior_gain added to its logit, the gain learned per scale (8: about 85 % on the copy out of
+    # 512 codes before training). The forecaster then learns what changes rather than the whole scene,
+    # and the rare codes of small objects are kept from the first step (docs/design-decisions.md).
+    copy_prior: bool = False
+    copy_prior_gain: float = 8.0
+    # Ours, off in OccWorld: the motion predicted for frame t+1 is frame t's motion plus what the pose
+    # decoder outputs, so an untrained planner drives at constant velocity rather than anywhere.
+    motion_prior: bool = False
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
 
     def __post_init__(self) -> None:
         if self.soft_label_temperature <= 0:
             raise ConfigError(f"soft_label_temperature must be > 0, got {self.soft_label_temperature}.")
+        if not 0.0 <= self.scheduled_sampling <= 1.0:
+            raise ConfigError(f"scheduled_sampling is a probability in [0, 1], got {self.scheduled_sampling}.")
 
 
 class WorldModelOutput(NamedTuple):
@@ -101,6 +116,7 @@ class WorldModel(nn.Module, HubMixin):
             raise ConfigError(f"token_loss_weights has {len(weights)} entries for {len(scales)} scales.")
         self.tokenizer.requires_grad_(False)
         self.tokenizer.eval()
+        self.copy_gain = nn.Parameter(torch.full((len(scales),), config.copy_prior_gain)) if config.copy_prior else None
 
     @property
     def config(self) -> dict[str, Any]:
@@ -130,7 +146,10 @@ class WorldModel(nn.Module, HubMixin):
                 return codes[k][:, 1:]
             return lookup_codes(logits.argmax(2), books[k]).detach()
 
-        out = self.forecaster([c[:, :-1] for c in codes], rel_poses[:, :-1], commands[:, :-1], guide=guide)
+        inputs = [c[:, :-1] for c in codes]  # frames 0..T-1, (B, T, D_k, h_k, w_k)
+        if self.training and self.cfg.scheduled_sampling > 0:
+            inputs = self._with_own_predictions(inputs, rel_poses[:, :-1], commands[:, :-1], guide)
+        out = self.predict(inputs, rel_poses[:, :-1], commands[:, :-1], guide=guide)
         if self.cfg.soft_labels:
             with torch.no_grad():
                 features = [q.features[:, 1:] for q in quantized]
@@ -145,6 +164,55 @@ class WorldModel(nn.Module, HubMixin):
         loss = sum(w * losses[f"tokens/{k}"] for k, w in enumerate(weights))
         loss = loss + self.cfg.pose_loss_weight * losses["pose"]
         return WorldModelOutput(loss, losses, out.logits, out.poses, targets)
+
+    @torch.no_grad()
+    def _with_own_predictions(
+        self, inputs: list[torch.Tensor], rel_poses: torch.Tensor, commands: torch.Tensor, guide: Guide
+    ) -> list[torch.Tensor]:
+        """The input codes with each token of frames 1..T-1 replaced, with probability
+        ``scheduled_sampling``, by the code a teacher-forced pass predicts for it (its argmax)."""
+        first = self.predict(inputs, rel_poses, commands, guide=guide)
+        mixed = []
+        for codes, logits, book in zip(inputs, first.logits, self.tokenizer.codebooks()):
+            predicted = lookup_codes(logits[:, :-1].argmax(2), book)  # position t predicts frame t+1
+            swap = torch.rand(predicted[:, :, :1].shape, device=codes.device) < self.cfg.scheduled_sampling
+            mixed.append(torch.cat([codes[:, :1], torch.where(swap, predicted, codes[:, 1:])], 1))
+        return mixed
+
+    def predict(
+        self,
+        codes: list[torch.Tensor],
+        rel_poses: torch.Tensor,
+        commands: torch.Tensor,
+        *,
+        guide: Guide,
+        cache: RolloutCache | None = None,
+    ) -> ForecastOutput:
+        """The forecaster's pass (see :class:`Forecaster`), its code logits on top of the copy prior
+        when ``copy_prior`` is on; the guide of a finer scale sees the coarser one's logits with it."""
+        cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
+        if self.copy_gain is None:
+            out = self.forecaster(codes, rel_poses, commands, guide=guide, **cached)
+            return self._with_motion_prior(out, rel_poses)
+        # The code at the same place one frame earlier: moved by the ego step to the nearest token, so
+        # it is still a code vector, and its own nearest code.
+        previous = [self.forecaster.query_codes(c, rel_poses, mode="nearest") for c in codes]
+        ids = [a.argmax(2, keepdim=True) for a in self.tokenizer.code_affinities(previous)]  # (B, T, 1, h, w)
+        prior = [
+            torch.zeros(*i.shape[:2], scale.codebook_size, *i.shape[3:], device=i.device).scatter_(2, i, g.expand_as(i))
+            for i, g, scale in zip(ids, self.copy_gain, self.tokenizer.scales)
+        ]
+        out = self.forecaster(
+            codes, rel_poses, commands, guide=lambda k, logits: guide(k, logits + prior[k]), **cached
+        )
+        out = out._replace(logits=[logits + p for logits, p in zip(out.logits, prior)])
+        return self._with_motion_prior(out, rel_poses)
+
+    def _with_motion_prior(self, out: ForecastOutput, rel_poses: torch.Tensor) -> ForecastOutput:
+        if not self.cfg.motion_prior:
+            return out
+        last = rel_poses[:, :, None]  # (B, T, 1, 2): frame t's motion, for every mode
+        return out._replace(poses=out.poses + last, scale_poses=[p + last for p in out.scale_poses])
 
     # ---- rollout ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -228,8 +296,7 @@ class WorldModel(nn.Module, HubMixin):
                 return lookup_codes(torch.cat([tokens[k][:, first + 1 :], sampled[k][:, None]], 1), books[k])
 
             new = [c[:, first:] for c in codes]
-            cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
-            out = self.forecaster(new, poses_in[:, first:], commands_in[:, first:], guide=guide, **cached)
+            out = self.predict(new, poses_in[:, first:], commands_in[:, first:], guide=guide, cache=cache)
             finest = len(tokens) - 1
             sampled[finest] = sample_tokens(out.logits[-1][:, -1], temperature, top_k, generator)
             for k in range(len(tokens)):
