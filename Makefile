@@ -23,7 +23,7 @@ demo: $(BIN)/.installed
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
 
-# The paper's three tables at CPU scale on synthetic-v1 (docs/results.md): about 90 minutes on 2 cores;
+# The paper's three tables at CPU scale on synthetic-v1 (docs/results.md), 3 seeds: about 4 hours on 2 cores;
 # rerunning continues where it stopped.
 reproduce: $(BIN)/.installed
 	$(BIN)/python benchmarks/reproduce.py

@@ -224,7 +224,8 @@ def main() -> None:
     device = torch.device(args.device)
     presets = [f"{p}-tiny" if args.tiny else p for p in args.presets]
     report: dict = {"device": device_name(device), "torch": torch.__version__, "compile": args.compile, "presets": {}}
-    report["matmul_peak_gflops"] = {p: matmul_peak_gflops(device, p) for p in args.precisions}
+    size = 512 if args.tiny else 2048  # bf16 without AMX runs at a few GFLOP/s: 2048^3 takes seconds per call
+    report["matmul_peak_gflops"] = {p: matmul_peak_gflops(device, p, size) for p in args.precisions}
     with tempfile.TemporaryDirectory(prefix="occworlds-bench-") as tmp:
         windows: dict[tuple, dict] = {}
         for name in presets:

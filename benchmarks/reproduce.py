@@ -129,7 +129,9 @@ def run(args: argparse.Namespace) -> dict:
         tokenizers = {}
         for name, preset in TOKENIZERS.items():
             out = runs / f"tokenizer-{name}"
-            tokenizers[name] = train("tokenizer.yaml", out, [*common, f"model.type={preset}", f"seed={seed}"], args.device)
+            tokenizers[name] = train(
+                "tokenizer.yaml", out, [*common, f"model.type={preset}", f"seed={seed}"], args.device
+            )
             progress(f"seed {seed}: trained tokenizer {name}")
             tokenizer = from_pretrained(tokenizers[name])
             evaluate = partial(

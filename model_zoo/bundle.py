@@ -1,11 +1,15 @@
 """How the bundled model is made (maintainers): evaluate a trained world model on held-out scenes,
 store it in float16 under ``weights/<name>/`` and write its catalogue entry with sha256 and metrics.
 
-    occworlds data synth --scenes 24 --grid 64 64 8 --out data/synthetic-64
-    occworlds data synth --scenes 4 --grid 64 64 8 --first-scene 100 --out data/synthetic-64-val
-    occworlds train tokenizer --config recipes/tiny/tokenizer.yaml
-    occworlds train world-model --config recipes/tiny/world-model.yaml --tokenizer runs/tiny/tokenizer/final
-    python -m model_zoo.bundle runs/tiny/world-model/final --val data/synthetic-64-val
+The bundled model is the ``cascadeocc`` row of seed 0 in the synthetic-v1 reproduction
+(``benchmarks/reproduce.py``), which trains it with the recipes below:
+
+    occworlds data benchmark synthetic-v1 --out data/synthetic-v1
+    occworlds train tokenizer --config recipes/synthetic-v1/tokenizer.yaml --set model.type=cascadeocc-tiny \
+        --set out=runs/synthetic-v1/seed-0/tokenizer-vqvae2
+    occworlds train world-model --config recipes/synthetic-v1/world-model.yaml --set model.type=cascadeocc-tiny \
+        --set out=runs/synthetic-v1/seed-0/cascadeocc --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae2/final
+    python -m model_zoo.bundle runs/synthetic-v1/seed-0/cascadeocc/final --val data/synthetic-v1/val
 """
 
 from __future__ import annotations
@@ -18,13 +22,12 @@ from pathlib import Path
 import torch
 
 from occworlds.data import OccupancyWindows
-from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
+from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
 from occworlds.hub import from_pretrained, read_config, save_pretrained
-from occworlds.models import CopyLast
 from occworlds.zoo import ZOO_ROOT, ZooEntry, sha256_file
 
 NAME = "cascadeocc-tiny.synthetic"
-RECIPES = ("recipes/tiny/tokenizer.yaml", "recipes/tiny/world-model.yaml")
+RECIPES = ("recipes/synthetic-v1/tokenizer.yaml", "recipes/synthetic-v1/world-model.yaml")
 HORIZONS = ("1s", "2s", "3s", "mean")
 
 
@@ -35,12 +38,14 @@ def main() -> None:
     args = parser.parse_args()
 
     training = read_config(args.model)["card"]["training"]
+    source = from_pretrained(args.model)
+    millions = sum(p.numel() for p in source.parameters()) / 1e6
     folder = ZOO_ROOT / "weights" / NAME
     card = {
         "name": NAME,
         "description": (
-            "CascadeOcc at CPU size (cascadeocc-tiny: 64 x 64 x 8 grid, 2.2 M parameters) trained on occworlds' "
-            "synthetic driving world; the package's offline default. Not a model of real driving: a "
+            f"CascadeOcc at CPU size (cascadeocc-tiny: 64 x 64 x 8 grid, {millions:.1f} M parameters) trained on "
+            "occworlds' synthetic driving world; the package's offline default. Not a model of real driving: a "
             "working example and a test fixture."
         ),
         "license": "apache-2.0",
@@ -49,17 +54,20 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as tmp:
         # Measure what ships: the float16-stored weights, loaded back.
-        stored = save_pretrained(from_pretrained(args.model), Path(tmp) / NAME, dtype=torch.float16)
+        stored = save_pretrained(source, Path(tmp) / NAME, dtype=torch.float16)
         model = from_pretrained(stored)
         windows, frames = (OccupancyWindows(args.val, n, mode="sequential") for n in (11, 1))
         recon = evaluate_reconstruction(model.tokenizer, frames, progress=False)
         metrics = {
-            "data": f"{args.val}: synthetic scenes 100-103, every 11-frame window",
+            "data": f"{args.val}: every 11-frame window",
             "reconstruction_miou_iou": [round(recon.reconstruction.miou[0], 2), round(recon.reconstruction.iou[0], 2)],
         }
-        # The model, and OccWorld's Copy&Paste baseline (constant velocity for the trajectory) beside it.
-        for prefix, forecaster in (("", model), ("copy_last_", CopyLast())):
-            report = evaluate_forecasting(forecaster, windows, progress=False)
+        # The model, and the reference rows (copy-last, copy-warped) on the same windows beside it.
+        reports = [("", evaluate_forecasting(model, windows, progress=False))]
+        reports += [
+            (f"{r.name.replace('-', '_')}_", r) for r in evaluate_references(windows, REFERENCES, progress=False)
+        ]
+        for prefix, report in reports:
             row, plan = report.forecast_row(), report.planning
             for metric in ("miou", "iou"):
                 metrics[f"{prefix}forecast_{metric}_1s_2s_3s_avg"] = [round(row[f"{metric}_{h}"], 2) for h in HORIZONS]

@@ -311,7 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
         ("world-model", "stage 2: forecasting (tokenizer frozen)"),
     ):
         sub = train.add_parser(stage, help=help_)
-        sub.add_argument("--config", required=True, help="a recipe (YAML or JSON), e.g. recipes/tiny/tokenizer.yaml")
+        sub.add_argument(
+            "--config", required=True, help="a recipe (YAML or JSON), e.g. recipes/synthetic-v1/tokenizer.yaml"
+        )
         sub.add_argument(
             "--set", action="append", default=[], metavar="KEY=VALUE", help="override a field, e.g. optim.lr=5e-4"
         )

@@ -83,3 +83,19 @@ def test_reproduction_calls_a_difference_only_beyond_the_spread():
         "b": {"miou_mean": (21.0, 0.1), "iou_mean": (70.5, 1.0), "l2_at_mean": (2.0, 0.1), "collision_at_mean": None},
     }
     assert reproduce.comparison(rows, "a")[-1] == "| b | better | tie | better | - |"
+
+
+def test_warp_ceiling_takes_the_warp_apart(tmp_path):
+    from occworlds.data import SynthConfig, synthesize
+
+    config = SynthConfig(grid_size=(64, 64, 8), frames=11)
+    synthesize(tmp_path / "val", 1, config=config, first_scene=100, progress=False)
+    script = ROOT / "benchmarks" / "warp_ceiling.py"
+    args = ["--data", str(tmp_path / "val"), "--tokenizer", "cascadeocc-tiny.synthetic"]
+    run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300, check=False)
+    assert run.returncode == 0, run.stderr
+    rows = [line for line in run.stdout.splitlines() if line.startswith("| ") and "/" in line and "mIoU" not in line]
+    assert len(rows) == 5 and rows[0].startswith("| copy-warped")
+    for row in rows:
+        values = [float(v) for cell in row.split("|")[2:4] for v in cell.split("/")]
+        assert len(values) == 6 and all(0 <= v <= 100 for v in values)

@@ -92,7 +92,7 @@ def test_the_bundled_model_loads_offline_and_matches_its_catalogue_entry(hf_offl
     assert all(torch.equal(v, same.state_dict()[k]) for k, v in model.state_dict().items())
     card = json.loads((path.parent / "config.json").read_text())["card"]
     assert card["training"]["steps"] > 0 and entry.metrics and entry.metrics_command
-    assert set(entry.recipe) == {"recipes/tiny/tokenizer.yaml", "recipes/tiny/world-model.yaml"}
+    assert set(entry.recipe) == {"recipes/synthetic-v1/tokenizer.yaml", "recipes/synthetic-v1/world-model.yaml"}
     assert all((REPO / r).is_file() for r in entry.recipe)
 
 

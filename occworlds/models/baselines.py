@@ -34,7 +34,9 @@ def warp_occupancy(
     B, X, Y, Z = occ.shape
     lo = torch.tensor(spec.point_cloud_range[:3], dtype=torch.float64, device=occ.device)
     v = spec.voxel_size
-    axes = [lo[d] + (torch.arange(n, dtype=torch.float64, device=occ.device) + 0.5) * v for d, n in enumerate((X, Y, Z))]
+    axes = [
+        lo[d] + (torch.arange(n, dtype=torch.float64, device=occ.device) + 0.5) * v for d, n in enumerate((X, Y, Z))
+    ]
     centres = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)  # (N, 3) target-frame points
     pose = source_from_target.to(torch.float64)
     points = torch.einsum("bsij,nj->bsni", pose[..., :3, :3], centres) + pose[..., None, :3, 3]  # (B, S, N, 3)

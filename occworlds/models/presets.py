@@ -54,24 +54,32 @@ def cascadeocc() -> dict[str, Any]:
     }
 
 
-# CPU-sized variants: a 64 x 64 x 8 grid (16 x 16 finest tokens), about 2 M parameters, small enough
-# to train in minutes on a laptop CPU and to ship inside the package (the zoo's bundled model).
+# CPU-sized variants: a 64 x 64 x 8 grid (32 x 32 finest tokens, one per 2 x 2 columns), a few M
+# parameters, small enough to train in minutes on a laptop CPU and to ship inside the package (the
+# zoo's bundled model). Their token grid is finer than the full-size 4 x 4 columns per token because
+# at 64 x 64 x 8 a 4 x 4 x 8 token cannot hold the small classes: 512 codes cover 6.5 % of the
+# synthetic world's 4 x 4 patches that hold one, 84 % of the 2 x 2 ones (docs/tokenizers.md).
 TINY: dict[str, Any] = {
     "tokenizer": {
         "grid_size": [64, 64, 8],
-        "base_channels": 16,
+        # 2 x 2 columns folded into channels and one ResNet level on the token grid: the same tokens as
+        # two levels, learnt several times faster per step on a CPU (docs/tokenizers.md, "Patches").
+        "patch_size": 2,
+        "channel_mult": [1],
+        "attn_levels": [],
+        "base_channels": 32,
         "z_channels": 32,
         "code_dim": 32,
-        "codebook_size": 256,
+        "codebook_size": 512,
         # OccWorld's learned codebook collapses to a handful of codes at this size (perplexity < 5 of
         # 256 after 200 steps); EMA updates, k-means seeding and dead-code restarts keep it in use.
         "quantizer": {"ema": True, "kmeans_init": True, "dead_code_threshold": 0.02},
     },
-    "forecaster": {"num_heads": 4},
+    "forecaster": {"num_heads": 4, "grid_extent": [25.6, 25.6]},  # 64 voxels x 0.4 m
 }
 _TINY_TOKENIZER = {"vqvae2": {"level_channels": 32}}
 _TINY_FORECASTER = {
-    "occworld": {"channels": [32, 64, 128], "temporal_layers": 2, "pose_layers": 1},
+    "occworld": {"channels": [16, 32, 64], "temporal_layers": 2, "pose_layers": 1},
     "cascade": {"base_width": 16, "pose_dim": 32},
 }
 

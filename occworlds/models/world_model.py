@@ -202,9 +202,7 @@ class WorldModel(nn.Module, HubMixin):
             torch.zeros(*i.shape[:2], scale.codebook_size, *i.shape[3:], device=i.device).scatter_(2, i, g.expand_as(i))
             for i, g, scale in zip(ids, self.copy_gain, self.tokenizer.scales)
         ]
-        out = self.forecaster(
-            codes, rel_poses, commands, guide=lambda k, logits: guide(k, logits + prior[k]), **cached
-        )
+        out = self.forecaster(codes, rel_poses, commands, guide=lambda k, logits: guide(k, logits + prior[k]), **cached)
         out = out._replace(logits=[logits + p for logits, p in zip(out.logits, prior)])
         return self._with_motion_prior(out, rel_poses)
 

@@ -155,7 +155,7 @@ class Tokenizer(Component, HubMixin, abc.ABC):
             between = squared_distances(book, book).fill_diagonal_(float("inf"))
             spacing = between.min(1).values.mean().clamp_min(1e-12)
             flat = rearrange(vecs.float(), "b t d h w -> (b t h w) d")
-            B, T, _, h, w = vecs.shape
+            B, T, _, h, _ = vecs.shape
             out.append(rearrange(-squared_distances(flat, book) / spacing, "(b t h w) v -> b t v h w", b=B, t=T, h=h))
         return out
 

@@ -218,7 +218,7 @@ class Trainer:
         if not Path(path).exists():
             raise TrainingError(
                 f"The tokenizer {path} does not exist: pass the `final` folder of a tokenizer run "
-                "(e.g. runs/tiny/tokenizer/final), a saved occworlds model or a zoo name (occworlds zoo list)."
+                "(e.g. runs/synthetic-v1/tokenizer/final), a saved occworlds model or a zoo name (occworlds zoo list)."
             )
         meta = read_config(path)
         config = meta["config"] if meta["kind"] == "tokenizer" else meta["config"]["tokenizer"]

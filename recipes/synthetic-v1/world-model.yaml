@@ -1,22 +1,31 @@
 # Stage 2 of the CPU-scale reproduction (docs/results.md): each ablation row on its own tokenizer
-# (the same seed's), windows of 16 frames as OccWorld's. benchmarks/reproduce.py sets `model` (one
-# of the four -tiny presets), `seed`, `out` and the tokenizer; 5-15 min each on 2 CPU cores.
+# (the same seed's), on windows of 11 frames: OccWorld's evaluation window (5 observed, 6 forecast).
+# benchmarks/reproduce.py sets `model.type` (one of the four -tiny presets), `seed`, `out` and the
+# tokenizer; 6-10 min each on 2 CPU cores.
 #   occworlds train world-model --config recipes/synthetic-v1/world-model.yaml \
-#     --set model=occworld-tiny --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae/final
+#     --set model.type=occworld-tiny --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae/final
 stage: world-model
-model: cascadeocc-tiny
+model:
+  type: cascadeocc-tiny
+  # Our options, the same for all four rows (docs/design-decisions.md, "World-model options of ours"):
+  # without them no row learns in minutes to forecast better than copying (docs/results.md).
+  copy_prior: true  # the code one frame earlier at the same place starts with a learned bonus
+  motion_prior: true  # the planner starts from constant velocity
+  forecaster:
+    motion_compensation: true  # queries read their frame moved into the next frame's grid
+    ego_conditioning: true  # the scene queries see the ego step and the command
 data:
   root: data/synthetic-v1/train
-  window: 16
+  window: 11
   draws_per_scene: 5
   cache: data/synthetic-v1/train/.cache
 optim:
-  lr: 1.0e-3
+  lr: 2.0e-3
   weight_decay: 0.01
   warmup_steps: 50
   min_lr: 1.0e-5
   grad_clip: 35
-epochs: 10
+epochs: 6  # 720 steps of one window
 batch_size: 1
 log_every: 20
 checkpoint_every: 200

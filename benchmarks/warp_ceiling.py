@@ -1,0 +1,98 @@
+"""How far copying can go: the copy-warped reference row taken apart, on the evaluation's windows.
+
+    python benchmarks/warp_ceiling.py --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae/final
+    python benchmarks/warp_ceiling.py                  # without the rows that need a tokenizer
+
+Every row moves the last observed frame into the future frames and forecasts nothing else. From the
+copy-warped row (true SE(3) ego poses, nearest voxel, cells coming into view free) each next row takes
+away one thing a token world model does not have: the rotation (OccWorld's ``rel_poses`` carry none;
+the grid's edge is repeated into the new cells, as motion compensation does), the true future
+(constant velocity instead), voxel precision (the frame through the tokenizer; then moved in token
+space, whole tokens at a time). Prints one Markdown row per variant, mIoU and IoU at 1 / 2 / 3 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from occworlds.contract import OccupancySpec
+from occworlds.data import OccupancyWindows
+from occworlds.evaluation import evaluate_forecasting
+from occworlds.forecasters.base import to_next_frame
+from occworlds.hub import from_pretrained
+from occworlds.models.baselines import CopyWarped
+from occworlds.tokenizers.base import Tokenizer
+
+
+class Shifted(CopyWarped):
+    """The last frame moved by the ego translation only (nearest cell, the edge repeated): the true
+    future one, or the last observed step repeated (`constant_velocity`); voxel by voxel, through a
+    `tokenizer`, or token by token (`in_tokens`)."""
+
+    def __init__(
+        self,
+        spec: OccupancySpec,
+        *,
+        constant_velocity: bool = False,
+        tokenizer: Tokenizer | None = None,
+        in_tokens: bool = False,
+    ) -> None:
+        super().__init__(spec)
+        self.constant_velocity, self.tokenizer, self.in_tokens = constant_velocity, tokenizer, in_tokens
+
+    def future_occupancy(self, occ: torch.Tensor, steps: int, ego2global: torch.Tensor | None) -> torch.Tensor:
+        H, (X, Y) = occ.shape[1], occ.shape[2:4]
+        poses = ego2global.to(torch.float64)
+        if self.constant_velocity:
+            last_step = (torch.linalg.inv(poses[:, H - 2]) @ poses[:, H - 1])[:, None, :2, 3]  # (B, 1, 2)
+            offset = last_step * torch.arange(1, steps + 1, dtype=torch.float64)[None, :, None]
+        else:
+            offset = (torch.linalg.inv(poses[:, H - 1 : H]) @ poses[:, H : H + steps])[..., :2, 3]  # (B, S, 2)
+        rel_poses = torch.stack([-offset[..., 1], offset[..., 0]], -1).float()  # ego (forward, left) -> lidar axes
+        extent = (X * self.spec.voxel_size, Y * self.spec.voxel_size)
+        last = occ[:, -1:].expand(-1, steps, -1, -1, -1)  # (B, S, X, Y, Z)
+        if self.in_tokens:
+            tokens = [t.expand(-1, steps, -1, -1) for t in self.tokenizer.encode(occ[:, -1:])]
+            moved = [move(t[:, :, None], rel_poses, extent)[:, :, 0] for t in tokens]
+            return self.tokenizer.decode(moved).argmax(-1)
+        moved = move(last.permute(0, 1, 4, 2, 3), rel_poses, extent).permute(0, 1, 3, 4, 2)  # Z as channels
+        if self.tokenizer is not None:
+            return self.tokenizer.decode(self.tokenizer.encode(moved)).argmax(-1)
+        return moved
+
+
+def move(ids: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
+    """Integer maps (B, S, C, h, w) moved by to_next_frame to the nearest cell: still ids."""
+    return to_next_frame(ids.float(), rel_poses, extent, mode="nearest").round().long()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", default="data/synthetic-v1/val", help="a scene index (the validation split)")
+    parser.add_argument("--tokenizer", help="a trained tokenizer or world model, for the rows through tokens")
+    parser.add_argument("--limit", type=int, help="evaluate only the first windows")
+    args = parser.parse_args()
+
+    windows = OccupancyWindows(args.data, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    rows = {
+        "copy-warped: true SE(3) poses, nearest voxel, new cells free": CopyWarped(spec),
+        "voxel shift by the true translation (no rotation), edge repeated": Shifted(spec),
+        "voxel shift at constant velocity (the last observed step)": Shifted(spec, constant_velocity=True),
+    }
+    if args.tokenizer:
+        model = from_pretrained(args.tokenizer)
+        tokenizer = getattr(model, "tokenizer", model).eval()
+        rows["the true translation, through the tokenizer (encode, decode)"] = Shifted(spec, tokenizer=tokenizer)
+        rows["the true translation in token space (nearest token)"] = Shifted(spec, tokenizer=tokenizer, in_tokens=True)
+    print("| | mIoU 1 / 2 / 3 s | IoU 1 / 2 / 3 s |\n|---|---|---|")
+    for name, reference in rows.items():
+        row = evaluate_forecasting(reference, windows, limit=args.limit, progress=False).forecast_row()
+        miou, iou = (" / ".join(f"{row[f'{m}_{h}']:.2f}" for h in ("1s", "2s", "3s")) for m in ("miou", "iou"))
+        print(f"| {name} | {miou} | {iou} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
