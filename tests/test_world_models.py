@@ -234,9 +234,12 @@ def test_rollout_is_causal(name):
 )
 def test_cached_rollout_equals_the_full_recompute(name, temperature, options):
     torch.manual_seed(0)
-    model = small(name, **OPTIONS[options]).eval()
+    # In float64: the two paths sum in different orders, and in float32 a near-tie of a random model's
+    # logits (or of a sampling threshold) can flip a token and with it every later step.
+    model = small(name, **OPTIONS[options]).eval().double()
     assert model.forecaster.supports_cache
     occ, poses, commands = toy_window(frames=9, batch=2)
+    poses, commands = poses.double(), commands.double()
     runs = []
     for use_cache in (True, False):
         generator = torch.Generator().manual_seed(1)  # the same draws in both rollouts

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..config import Config, ConfigError, build
@@ -197,9 +198,9 @@ class WorldModel(nn.Module, HubMixin):
         # The code at the same place one frame earlier: moved by the ego step to the nearest token, so
         # it is still a code vector, and its own nearest code.
         previous = [self.forecaster.query_codes(c, rel_poses, mode="nearest") for c in codes]
-        ids = [a.argmax(2, keepdim=True) for a in self.tokenizer.code_affinities(previous)]  # (B, T, 1, h, w)
-        prior = [
-            torch.zeros(*i.shape[:2], scale.codebook_size, *i.shape[3:], device=i.device).scatter_(2, i, g.expand_as(i))
+        ids = [a.argmax(2) for a in self.tokenizer.code_affinities(previous)]  # (B, T, h, w)
+        prior = [  # (B, T, V, h, w): the gain on the copied code, 0 elsewhere
+            g * F.one_hot(i, scale.codebook_size).movedim(-1, 2).to(g.dtype)
             for i, g, scale in zip(ids, self.copy_gain, self.tokenizer.scales)
         ]
         out = self.forecaster(codes, rel_poses, commands, guide=lambda k, logits: guide(k, logits + prior[k]), **cached)
