@@ -1,6 +1,6 @@
 # Stage 1 of the CPU-scale reproduction (docs/results.md): one tokenizer per row family on the
 # synthetic-v1 benchmark. benchmarks/reproduce.py sets `model` (occworld-tiny for the VQ-VAE,
-# cascadeocc-tiny for the VQ-VAE-2), `seed` and `out`; ~15 min each on 2 CPU cores.
+# cascadeocc-tiny for the VQ-VAE-2), `seed` and `out`; 15-19 min each on 2 CPU cores.
 #   occworlds data benchmark synthetic-v1
 #   occworlds train tokenizer --config recipes/synthetic-v1/tokenizer.yaml --set model=occworld-tiny --set seed=1
 stage: tokenizer
@@ -24,7 +24,7 @@ optim:
   warmup_steps: 50
   min_lr: 1.0e-5
   grad_clip: 35
-epochs: 10  # 1,200 steps of 8 frames
+epochs: 12  # 1,440 steps of 8 frames: at 1,200 the VQ-VAE-2 left the traffic cone at IoU 43 (seed 0)
 batch_size: 8
 log_every: 20
 checkpoint_every: 200
