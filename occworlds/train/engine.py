@@ -227,10 +227,8 @@ class Trainer:
             config = {"type": config["type"], **self.tokenizer.Config.from_dict(_fields(config)).to_dict()}
         # Stage 1's loss settings are not architecture: the world model records the tokenizer's own.
         loss_fields = self.tokenizer.Config.STAGE1_LOSS_FIELDS
-        if {k: v for k, v in config.items() if k not in loss_fields} != {
-            k: v for k, v in ours.items() if k not in loss_fields
-        }:
-            diff = sorted(k for k in set(config) | set(ours) if config.get(k) != ours.get(k) and k not in loss_fields)
+        diff = sorted(k for k in set(config) | set(ours) if k not in loss_fields and config.get(k) != ours.get(k))
+        if diff:
             raise TrainingError(
                 f"The tokenizer at {path} does not match this model's: they differ in {diff}. "
                 "Train the world model with the recipe the tokenizer was trained with, or retrain the tokenizer."
