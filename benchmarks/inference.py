@@ -61,8 +61,8 @@ def gflops(fn: Callable[[], object]) -> float:
 
 
 def scene_window(grid: tuple[int, int, int], tmp: Path, device: torch.device) -> dict[str, torch.Tensor]:
-    """The 11 frames of a synthetic scene at `grid`, as batch-1 tensors."""
-    root = synthesize(tmp / f"scene-{'x'.join(map(str, grid))}", 1, config=SynthConfig(grid, frames=11), progress=False)
+    """The first 11-frame window of a 12-frame synthetic scene at `grid` (a window needs its next frame)."""
+    root = synthesize(tmp / f"scene-{'x'.join(map(str, grid))}", 1, config=SynthConfig(grid, frames=12), progress=False)
     sample = OccupancyWindows(root.root, HISTORY + STEPS, mode="sequential")[0]
     return {k: sample[k][None].to(device) for k in ("occ", "rel_poses", "commands")}
 
@@ -149,7 +149,8 @@ def trained_agreement(tmp: Path, device: torch.device, precision: str, scenes: i
     """bf16 (or fp16) against fp32 for the bundled trained model, averaged over synthetic scenes."""
     model = from_pretrained(TRAINED).to(device).eval()
     grid = tuple(model.tokenizer.grid_size)
-    root = synthesize(tmp / "trained", scenes, config=SynthConfig(grid, frames=HISTORY + STEPS), progress=False).root
+    frames = HISTORY + STEPS + 1  # one window and its next frame
+    root = synthesize(tmp / "trained", scenes, config=SynthConfig(grid, frames=frames), progress=False).root
     windows = OccupancyWindows(root, HISTORY + STEPS, mode="sequential")
     totals: dict[str, float] = {}
     with torch.no_grad():

@@ -75,14 +75,23 @@ def train(recipe: str, out: Path, overrides: list[str], device: str, tokenizer: 
     final = out / "final"
     if not (final / "model.safetensors").is_file():
         config = load_recipe(RECIPES / recipe, overrides, out=str(out))
-        Trainer(config, tokenizer=tokenizer, resume=True, device=device).fit()
+        if Trainer(config, tokenizer=tokenizer, resume=True, device=device).fit().stopped_early:
+            print(f"stopped by a signal; {out} resumes from its checkpoint when this command runs again", flush=True)
+            sys.exit(1)
     return final
 
 
-def evaluated(path: Path, evaluate: Callable[[], EvaluationReport]) -> dict:
-    """The saved evaluation at `path`, or run `evaluate()` (an EvaluationReport) and save it."""
-    if not path.is_file():
-        evaluate().save(path)
+def evaluated(path: Path, evaluate: Callable[[], EvaluationReport], protocol: dict) -> dict:
+    """The saved evaluation at `path` if its notes match `protocol` (windows, planning target ...), else
+    run `evaluate()` (an EvaluationReport) and save it: a code change that moves the protocol redoes
+    the evaluations made before it, not the training."""
+    if path.is_file():
+        saved = json.loads(path.read_text())
+        changed = {k: saved["notes"].get(k) for k, v in protocol.items() if saved["notes"].get(k) != v}
+        if not changed:
+            return saved
+        print(f"re-evaluating {path}: it was made with {changed}, the protocol is now {protocol}", flush=True)
+    evaluate().save(path)
     return json.loads(path.read_text())
 
 
@@ -115,14 +124,20 @@ def run(args: argparse.Namespace) -> dict:
     train_root, val_root = data / "train", data / "val"
     common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
     limit = 2 if args.smoke else None
-    recon_windows = OccupancyWindows(val_root, 1, mode="sequential")
+    recon_windows = OccupancyWindows(val_root, 1, mode="sequential", next_frame=False)
     forecast_windows = OccupancyWindows(val_root, 11, mode="sequential")
+    recon_protocol = {"frames": len(recon_windows) if limit is None else limit}
+    forecast_protocol = {
+        "windows": len(forecast_windows) if limit is None else limit,
+        "planning_target": "occworld",
+        "occworld_windows": False,
+    }
     progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)) + len(REFERENCES))
     results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}, "reference": {}}
     # The reference rows, to read the models against: they learn nothing, so one run serves all seeds.
     for name in REFERENCES:
         evaluate = partial(_reference, name, forecast_windows, limit)
-        results["reference"][name] = [evaluated(Path(args.out) / name / "eval.json", evaluate)]
+        results["reference"][name] = [evaluated(Path(args.out) / name / "eval.json", evaluate, forecast_protocol)]
         progress(f"evaluated the {name} reference")
     for seed in args.seeds:
         runs = Path(args.out) / f"seed-{seed}"
@@ -137,7 +152,7 @@ def run(args: argparse.Namespace) -> dict:
             evaluate = partial(
                 evaluate_reconstruction, tokenizer, recon_windows, limit=limit, progress=False, name=name
             )
-            report = evaluated(out / "eval.json", evaluate)
+            report = evaluated(out / "eval.json", evaluate, recon_protocol)
             results["reconstruction"].setdefault(name, []).append(report)
             progress(f"seed {seed}: evaluated reconstruction of {name}")
         for row, (tokenizer_name, _, _) in ROWS.items():
@@ -146,7 +161,7 @@ def run(args: argparse.Namespace) -> dict:
             final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
             progress(f"seed {seed}: trained {row}")
             evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, row)
-            results["forecasting"].setdefault(row, []).append(evaluated(out / "eval.json", evaluate))
+            results["forecasting"].setdefault(row, []).append(evaluated(out / "eval.json", evaluate, forecast_protocol))
             progress(f"seed {seed}: evaluated {row}")
     return {
         "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
@@ -275,7 +290,14 @@ def tables(report: dict) -> str:
         for name, reports in results.get("reference", {}).items()
     }
     everything = {**rows, **reference}
+    notes = next(iter(results["forecasting"].values()))[0]["notes"] if results["forecasting"] else {}
+    rule = "OccWorld's traverse" if notes.get("occworld_windows") else "every window whose next frame exists"
     lines += ["", "## 4D occupancy forecasting and planning", ""]
+    lines += [
+        f"Windows: {notes.get('windows', '?')} of 11 frames ({rule}), 5 observed and 6 forecast; planning "
+        f"target: {notes.get('planning_target', 'occworld')} (docs/evaluation.md).",
+        "",
+    ]
     head = ["mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg.", "L2 1s", "2s", "3s", "Avg."]
     head += ["Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
     lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]

@@ -56,10 +56,11 @@ def main() -> None:
         # Measure what ships: the float16-stored weights, loaded back.
         stored = save_pretrained(source, Path(tmp) / NAME, dtype=torch.float16)
         model = from_pretrained(stored)
-        windows, frames = (OccupancyWindows(args.val, n, mode="sequential") for n in (11, 1))
+        windows = OccupancyWindows(args.val, 11, mode="sequential")
+        frames = OccupancyWindows(args.val, 1, mode="sequential", next_frame=False)
         recon = evaluate_reconstruction(model.tokenizer, frames, progress=False)
         metrics = {
-            "data": f"{args.val}: every 11-frame window",
+            "data": f"{args.val}: every 11-frame window whose next frame exists",
             "reconstruction_miou_iou": [round(recon.reconstruction.miou[0], 2), round(recon.reconstruction.iou[0], 2)],
         }
         # The model, and the reference rows (copy-last, copy-warped) on the same windows beside it.

@@ -12,6 +12,7 @@ from .config import Config, ConfigError, build, load_config_file
 from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
 from .hub import from_pretrained, save_pretrained
 from .models import WorldModel, build_model, get_config, list_models
+from .precision import exact_arithmetic
 from .registry import (
     DuplicateComponentError,
     UnknownComponentError,
@@ -33,6 +34,7 @@ __all__ = [
     "__version__",
     "build",
     "build_model",
+    "exact_arithmetic",
     "forecasters",
     "from_pretrained",
     "get_config",

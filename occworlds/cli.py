@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -11,7 +12,8 @@ import torch
 from tqdm.auto import tqdm
 
 from . import __version__
-from .precision import PRECISIONS, autocast
+from .metrics.planning import PLANNING_TARGETS
+from .precision import PRECISIONS, autocast, exact_arithmetic
 from .registry import KINDS, component_entry, list_components, plugin_failures
 
 __all__ = ["main"]
@@ -135,12 +137,20 @@ def _load_for_inference(args: argparse.Namespace) -> torch.nn.Module:
 
 def _inference_precision(args: argparse.Namespace, model: torch.nn.Module | None) -> Any:
     device = "cpu" if model is None else next(model.parameters()).device
-    return autocast(device, args.precision)
+    stack = contextlib.ExitStack()
+    stack.enter_context(autocast(device, args.precision))
+    stack.enter_context(exact_arithmetic(args.exact_arithmetic))
+    return stack
 
 
 def _add_inference_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="autocast dtype (fp16: CUDA only)")
+    parser.add_argument(
+        "--exact-arithmetic",
+        action="store_true",
+        help="OccWorld's formulas, for bit-level parity with the official code (slower; docs/tokenizers.md)",
+    )
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -153,14 +163,16 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     model = None if args.baseline else _load_for_inference(args)
     if args.task == "recon":
         tokenizer = model.tokenizer if isinstance(model, WorldModel) else model
-        windows = OccupancyWindows(args.data, 1, mode="sequential")
+        windows = OccupancyWindows(args.data, 1, mode="sequential", next_frame=False)
         with _inference_precision(args, model):
             report = evaluate_reconstruction(tokenizer, windows, mask=args.mask, limit=args.limit, name=args.name)
     else:
         if model is not None and not isinstance(model, WorldModel):
             raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
         windows = OccupancyWindows(args.data, 11, mode="sequential", occworld_windows=args.occworld_windows)
-        protocol = dict(mask=args.mask, limit=args.limit, future_commands=args.future_commands)
+        protocol = dict(
+            mask=args.mask, limit=args.limit, future_commands=args.future_commands, planning_target=args.planning_target
+        )
         if model is None:
             (report,) = evaluate_references(windows, (args.baseline,), **protocol)
         else:
@@ -347,7 +359,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="the command of each future step: the true one (OccWorld) or the current one held",
     )
     evaluate.add_argument(
-        "--occworld-windows", action="store_true", help="OccWorld's window starts (drops 2 per scene)"
+        "--occworld-windows",
+        action="store_true",
+        help="exactly OccWorld's traverse: T - 12 windows per scene of T frames (default: T - 11, every window "
+        "whose next frame exists)",
+    )
+    evaluate.add_argument(
+        "--planning-target",
+        choices=PLANNING_TARGETS,
+        default="occworld",
+        help="ground-truth trajectory: OccWorld's unrotated sum of steps (default, as published) or the exact "
+        "composed poses",
     )
     evaluate.add_argument(
         "--no-references", action="store_true", help="skip the copy-last and copy-warped rows under the model's"

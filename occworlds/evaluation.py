@@ -2,8 +2,9 @@
 
 Forecasting (OccWorld ``eval_metric_stp3.py`` with ``config/occworld.py``): every window of 11 frames,
 5 observed (the current one last) and 6 forecast; occupancy metrics per future step; the planned
-trajectory against the cumulative ground-truth motion, with the agents of the first forecast frame
-(the window's frame 5, OccWorld's reference frame) as obstacles.
+trajectory against a ground-truth trajectory (OccWorld's planning target, or the exact one: see
+:mod:`occworlds.metrics.planning`), with the agents of the first forecast frame (the window's frame 5,
+OccWorld's reference frame) as obstacles.
 """
 
 from __future__ import annotations
@@ -17,7 +18,15 @@ from tqdm.auto import tqdm
 
 from .contract import OccupancySpec
 from .data import OccupancyWindows, collate_windows
-from .metrics import EvaluationReport, OccupancyIoU, PlanningMetric, agent_occupancy, device_name
+from .metrics import (
+    EvaluationReport,
+    OccupancyIoU,
+    PlanningMetric,
+    PlanningTarget,
+    agent_occupancy,
+    device_name,
+    ground_truth_trajectory,
+)
 from .models.baselines import BASELINES, CopyLast
 from .models.world_model import WorldModel
 from .tokenizers.base import Tokenizer
@@ -43,13 +52,15 @@ def evaluate_forecasting(
     batch_size: int = 1,
     mask: Literal["none", "camera"] = "none",
     future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+    planning_target: PlanningTarget = "occworld",
     limit: int | None = None,
     progress: bool = True,
     name: str | None = None,
 ) -> EvaluationReport:
     """Forecasting IoU / mIoU per step and planning L2 / collision over `windows` (sequential windows of
     ``history + steps`` frames). ``mask="camera"`` scores only voxels inside ``mask_camera`` (Occ3D's
-    convention; OccWorld scores all). FPS counts future frames per second of forecast wall time."""
+    convention; OccWorld scores all). `planning_target` is OccWorld's approximate ground-truth
+    trajectory or the ``exact`` one. FPS counts future frames per second of forecast wall time."""
     if windows.window < history + steps:
         raise ValueError(
             f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
@@ -88,7 +99,9 @@ def evaluate_forecasting(
         occupancy.update(
             out.occupancy, target, batch["mask_camera"][:, history : history + steps] if mask == "camera" else None
         )
-        truth = torch.cumsum(batch["rel_poses"][:, history : history + steps], 1)
+        truth = ground_truth_trajectory(
+            batch["rel_poses"], batch["ego_future"], batch["ego_future_valid"], history, steps, planning_target
+        )
         agents = batch["agents"]
         for b in range(occ.shape[0]):
             valid = agents["valid"][b, history].numpy()
@@ -106,6 +119,8 @@ def evaluate_forecasting(
             "steps": steps,
             "mask": mask,
             "future_commands": future_commands,
+            "planning_target": planning_target,
+            "occworld_windows": windows.occworld_windows,
             "device": device_name(device),
             "batch_size": batch_size,
             "dataset": str(windows.index.root),

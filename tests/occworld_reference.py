@@ -1,13 +1,17 @@
-"""A test-only reference of OccWorld's PlanUAutoRegTransformer in the official module layout.
+"""Test-only references of OccWorld's code, written as the official code computes.
 
-It uses ``nn.MultiheadAttention`` with the official bool mask (True = masked) and the official
-ModuleList nesting, so that it loads state dicts with official names. The test compares it with the
-``occworld`` forecaster after ``occworlds.convert`` renames the same weights.
+- ``ReferenceTransformer`` / ``ReferenceWorldModel``: OccWorld's PlanUAutoRegTransformer in the official
+  module layout, with ``nn.MultiheadAttention``, the official bool mask (True = masked) and ModuleList
+  nesting, so that it loads state dicts with official names. The test compares it with the ``occworld``
+  forecaster after ``occworlds.convert`` renames the same weights.
+- ``reference_*``: the VQ-VAE's blocks (``model/VAE/vae_2d_resnet.py``, after taming-transformers) as
+  plain functions of our modules' weights, formula for formula and in the official operation order.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
@@ -171,3 +175,64 @@ class ReferenceWorldModel(nn.Module):
         pose_tokens = self.pose_encoder.pose_encoder(torch.cat([rel_poses, commands], -1))
         logits, pose = self.transformer(codes, pose_tokens)
         return logits, self.pose_decoder.pose_decoder(pose).reshape(*pose.shape[:-1], 3, 2)
+
+
+# ---- the VQ-VAE, formula for formula -------------------------------------------------------------
+
+
+def nonlinearity(x):
+    return x * torch.sigmoid(x)
+
+
+def reference_resnet_block(m, x):
+    h = m.conv1(nonlinearity(m.norm1(x)))
+    h = m.conv2(m.dropout(nonlinearity(m.norm2(h))))
+    if m.conv1.in_channels != m.conv1.out_channels:
+        x = m.nin_shortcut(x)
+    return x + h
+
+
+def reference_attn_block(m, x):
+    h_ = m.norm(x)
+    q, k, v = m.q(h_), m.k(h_), m.v(h_)
+    b, c, h, w = q.shape
+    q = q.reshape(b, c, h * w).permute(0, 2, 1)  # b, hw, c
+    k = k.reshape(b, c, h * w)  # b, c, hw
+    w_ = torch.bmm(q, k) * (int(c) ** (-0.5))
+    w_ = F.softmax(w_, dim=2)
+    v = v.reshape(b, c, h * w)
+    w_ = w_.permute(0, 2, 1)
+    h_ = torch.bmm(v, w_).reshape(b, c, h, w)
+    return x + m.proj_out(h_)
+
+
+def _reference_level(level, h):
+    for i, block in enumerate(level.block):
+        h = reference_resnet_block(block, h)
+        if len(level.attn):
+            h = reference_attn_block(level.attn[i], h)
+    return h
+
+
+def _reference_mid(mid, h):
+    return reference_resnet_block(mid.block_2, reference_attn_block(mid.attn_1, reference_resnet_block(mid.block_1, h)))
+
+
+def reference_encoder(m, x):
+    h = m.conv_in(x)
+    for level in m.down:
+        h = _reference_level(level, h)
+        if hasattr(level, "downsample"):
+            h = level.downsample.conv(h)
+    return m.conv_out(nonlinearity(m.norm_out(_reference_mid(m.mid, h))))
+
+
+def reference_decoder(m, z, sizes):
+    h = _reference_mid(m.mid, m.conv_in(z))
+    for i in reversed(range(len(m.up))):
+        h = _reference_level(m.up[i], h)
+        if i != 0:  # official: nearest x2, then pad to the skip size (no pad for even sizes)
+            h = F.interpolate(h, scale_factor=2.0, mode="nearest")
+            assert tuple(h.shape[2:]) == tuple(sizes[i - 1])
+            h = m.up[i].upsample.conv(h)
+    return m.conv_out(nonlinearity(m.norm_out(h)))

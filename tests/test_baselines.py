@@ -59,7 +59,7 @@ def test_copy_warped_needs_the_true_poses_and_plans_like_copy_last():
 @pytest.fixture(scope="module")
 def driving(tmp_path_factory):
     root = tmp_path_factory.mktemp("driving")
-    synthesize(root, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=12), first_scene=3, progress=False)
+    synthesize(root, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=13), first_scene=3, progress=False)
     return root
 
 

@@ -88,7 +88,7 @@ def test_reproduction_calls_a_difference_only_beyond_the_spread():
 def test_warp_ceiling_takes_the_warp_apart(tmp_path):
     from occworlds.data import SynthConfig, synthesize
 
-    config = SynthConfig(grid_size=(64, 64, 8), frames=11)
+    config = SynthConfig(grid_size=(64, 64, 8), frames=12)  # one window of 11 and its next frame
     synthesize(tmp_path / "val", 1, config=config, first_scene=100, progress=False)
     script = ROOT / "benchmarks" / "warp_ceiling.py"
     args = ["--data", str(tmp_path / "val"), "--tokenizer", "cascadeocc-tiny.synthetic"]

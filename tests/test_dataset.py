@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from occworlds.data import FrameCache, OccupancyFileError, OccupancyWindows, collate_windows, read_frame
+from occworlds.data import FrameCache, OccupancyFileError, OccupancyWindows, SceneIndex, collate_windows, read_frame
+from occworlds.data.geometry import ego_motion
+from occworlds.data.index import SceneRecord, empty_boxes
 
 
-def test_sequential_windows_cover_every_start(synthetic):
+def test_sequential_windows_cover_every_start_with_a_next_frame(synthetic):
     data = OccupancyWindows(synthetic, 11, mode="sequential")
-    assert len(data) == sum(len(s) - 11 + 1 for s in synthetic.scenes)
+    assert len(data) == sum(len(s) - 11 for s in synthetic.scenes)
+    frames = OccupancyWindows(synthetic, 1, mode="sequential", next_frame=False)
+    assert len(frames) == sum(len(s) for s in synthetic.scenes)
     item = data[3]
     scene = synthetic.scenes[0]
     assert item["scene"] == scene.name and item["start"] == 3
@@ -26,8 +32,46 @@ def test_sequential_windows_cover_every_start(synthetic):
     count = len(boxes["boxes"])
     assert item["agents"]["valid"][2].sum() == count
     np.testing.assert_array_equal(item["agents"]["boxes"][2, :count].numpy(), boxes["boxes"])
-    occworld = OccupancyWindows(synthetic, 11, mode="sequential", occworld_windows=True)
-    assert len(occworld) == len(data) - len(synthetic.scenes)  # OccWorld's traverse drops one more window per scene
+    np.testing.assert_allclose(item["ego_future"][0].numpy(), _future(scene, 3), atol=1e-5)
+    assert item["ego_future_valid"].all()
+
+
+def _future(scene, t: int) -> np.ndarray:
+    """The lidar origins of frames t+1 .. t+6 in frame t's lidar frame, one matrix product at a time."""
+    pose = scene.arrays["ego2global"] @ scene.arrays["lidar2ego"]
+    return np.stack([(np.linalg.inv(pose[t]) @ pose[t + k])[:2, 3] for k in range(1, 7)])
+
+
+def _straight_scenes(*lengths: int) -> SceneIndex:
+    """Scenes of the given lengths, driving 4 m per frame; no frame files (windows never read them)."""
+    scenes = []
+    for n, length in enumerate(lengths):
+        poses = np.tile(np.eye(4), (length, 1, 1))
+        poses[:, 0, 3] = 4.0 * np.arange(length)
+        rel_poses, commands = ego_motion(poses)
+        arrays = {"rel_poses": rel_poses, "commands": commands, "ego2global": poses, **empty_boxes(length)}
+        arrays["lidar2ego"] = np.tile(np.eye(4), (length, 1, 1))
+        frames = [{"token": f"{n}-{t}", "path": f"gts/{n}/{t}.npz", "timestamp": t} for t in range(length)]
+        scenes.append(SceneRecord(f"scene-{n}", frames, arrays))
+    return SceneIndex(root=Path("nowhere"), scenes=scenes)
+
+
+def test_window_starts_by_hand_on_scenes_of_40_and_41_frames():
+    index = _straight_scenes(40, 41)
+    # OccWorld's traverse (return_len 12, offset 0): scene_lens = l - 12 windows, starts range(l - 12).
+    occworld = OccupancyWindows(index, 11, mode="sequential", occworld_windows=True)
+    assert occworld.windows == [(0, t) for t in range(28)] + [(1, t) for t in range(29)]
+    assert len(occworld) == 57
+    # Ours: every start whose 11 frames and the next one exist: 0 .. l - 12, one window more per scene.
+    default = OccupancyWindows(index, 11, mode="sequential")
+    assert default.windows == [(0, t) for t in range(29)] + [(1, t) for t in range(30)]
+    # Training windows (OccWorld's randint(0, l - return_len + 1)) may end with the scene.
+    assert OccupancyWindows(index, 11).starts == [(0, list(range(30))), (1, list(range(31)))]
+    # Scene 0's last window, frames 28 .. 38: every step is a real one, the target from its frame 5 whole.
+    np.testing.assert_allclose(np.linalg.norm(index.scenes[0].arrays["rel_poses"][28:39], axis=-1), 4.0)
+    assert default.ego_future[0][1][28 + 5].all()
+    with pytest.raises(ValueError, match="and the 1 frame"):
+        OccupancyWindows(_straight_scenes(11), 11, mode="sequential")
 
 
 def test_random_windows_are_reproducible_per_seed_and_epoch(synthetic):
@@ -55,8 +99,6 @@ def test_cache_reads_what_npz_reads_and_refreshes(synthetic, tmp_path):
 
 def test_bad_frames_raise_or_are_skipped(synthetic, tmp_path):
     import shutil
-
-    from occworlds.data import SceneIndex
 
     root = tmp_path / "copy"
     shutil.copytree(synthetic.root, root)

@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+from conftest import shared_path
 
 from occworlds.data import OccupancyWindows
 from occworlds.evaluation import evaluate_forecasting
@@ -241,25 +242,57 @@ def test_forecast_timing_states_what_it_timed():
 class Oracle(torch.nn.Module):
     """Forecasts the truth of the windows it is shown, in order: the protocol must then score perfectly."""
 
-    def __init__(self, windows: OccupancyWindows, history: int) -> None:
+    def __init__(self, windows: OccupancyWindows, history: int, target: str = "occworld") -> None:
         super().__init__()
         self.weight = torch.nn.Parameter(torch.zeros(1))
         self.windows, self.history, self.calls, self.name = windows, history, 0, "oracle"
+        self.target = target
         self.tokenizer = type("T", (), {"num_classes": 18, "cfg": type("C", (), {"free_class": 17})})()
 
     def forecast(self, occ, rel_poses, commands, steps, future_commands="ground_truth"):
         item = self.windows[self.calls]
         self.calls += 1
         future = slice(self.history, self.history + steps)
-        trajectory = item["rel_poses"][future].cumsum(0)[None]
+        if self.target == "exact":
+            trajectory = item["ego_future"][self.history, :steps][None]
+        else:
+            trajectory = item["rel_poses"][future].cumsum(0)[None]
         return Forecast(
             item["occ"][future][None].long(), trajectory, torch.zeros(1, steps, 3, 2), commands[:, future], []
         )
 
 
-def test_the_protocol_scores_a_perfect_forecast_perfectly(synthetic):
+@pytest.mark.parametrize("target", ["occworld", "exact"])
+def test_the_protocol_scores_a_perfect_forecast_perfectly(synthetic, target):
     windows = OccupancyWindows(synthetic, 11, mode="sequential")
-    report = evaluate_forecasting(Oracle(windows, 5), windows, limit=8, progress=False)
+    report = evaluate_forecasting(Oracle(windows, 5, target), windows, limit=8, planning_target=target, progress=False)
     assert report.forecasting.miou == [100.0] * 6 and report.forecasting.iou == [100.0] * 6
     assert report.planning["l2_at_3s"] == 0 and report.planning["collision_avg_3s"] == 0
     assert report.planning.samples == 8 and report.fps > 0
+    assert report.notes["planning_target"] == target
+    table = report.to_markdown()
+    assert f"planning target: {target}" in table and f"Planning (target: {target})" in table
+
+
+def test_planning_targets_on_real_mini_val_poses(tmp_path):
+    from occworlds.data.geometry import future_positions
+    from occworlds.data.infos import index_from_infos, load_infos, scenes_of
+    from occworlds.metrics import ground_truth_trajectory
+
+    infos = load_infos(shared_path("data", "nuscenes_mini_infos", "nuscenes_mini_infos_val.pkl"))
+    index = index_from_infos(infos, tmp_path)
+    checked = 0
+    for scene, (_, _, frames) in zip(index.scenes, scenes_of(infos)):
+        positions, valid = future_positions(scene.arrays["ego2global"] @ scene.arrays["lidar2ego"])
+        window = [torch.from_numpy(a)[None] for a in (scene.arrays["rel_poses"], positions, valid)]
+        for t in range(len(scene) - 6):
+            exact = ground_truth_trajectory(*window, t, 6, "exact")[0].numpy()
+            summed = np.cumsum(np.asarray(frames[t]["gt_ego_fut_trajs"], np.float64), 0)  # float32 steps
+            np.testing.assert_allclose(exact, summed, rtol=0, atol=1e-6)
+            # OccWorld: GT = cumsum(rel_poses[5:11]) of the window, rel_poses[i] = info[idx + i]["gt_ego_fut_trajs"][0]
+            official = torch.tensor(np.stack([frames[t + i]["gt_ego_fut_trajs"][0] for i in range(6)])).cumsum(0)
+            assert torch.equal(ground_truth_trajectory(*window, t, 6, "occworld")[0], official)
+            checked += 1
+        with pytest.raises(ValueError, match="past its scene's end"):
+            ground_truth_trajectory(*window, len(scene) - 6, 6, "exact")
+    assert checked == 69

@@ -59,7 +59,7 @@ def _warp_agreement(synthetic: SceneIndex, scene, t: int, motion: np.ndarray) ->
 def test_static_world_agrees_between_frames_after_the_ego_motion(synthetic):
     window = OccupancyWindows(synthetic, 11, mode="sequential")
     scene = synthetic.scenes[0]
-    assert [start for s, start in window.windows if s == 0] == list(range(len(scene) - 11 + 1))  # in time order
+    assert [start for s, start in window.windows if s == 0] == list(range(len(scene) - 11))  # in time order
     ego = scene.arrays["ego2global"]
     moving = [t for t in range(len(scene) - 1) if np.linalg.norm(ego[t + 1, :3, 3] - ego[t, :3, 3]) > 1.5]
     assert len(moving) > 10

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 from conftest import shared_path, toy_scene
+from occworld_reference import reference_attn_block, reference_decoder, reference_encoder, reference_resnet_block
 from safetensors.torch import load_file, load_model, save_model
 
 import occworlds
@@ -28,12 +29,13 @@ def test_vqvae_has_occworlds_parameter_count():
     assert sum(p.numel() for p in VQVAE().parameters()) == 14_168_272
 
 
-def test_vqvae_matches_official_occworld_outputs():
+@pytest.mark.parametrize("exact", [False, True], ids=["fast", "exact-arithmetic"])
+def test_vqvae_matches_official_occworld_outputs(exact):
     fixture = load_file(shared_path("fixtures", "occworld_vae_parity.safetensors"))
     model = VQVAE().eval()
     model.load_state_dict(convert_occworld_vae(strip_prefix(fixture, "weights.")), strict=True)
     occ = fixture["input.semantics"]
-    with torch.no_grad():
+    with torch.no_grad(), occworlds.exact_arithmetic(exact):
         tokens = model.encode(occ)
         out = model(occ)
         from_tokens = model.decode(tokens)
@@ -47,6 +49,27 @@ def test_vqvae_matches_official_occworld_outputs():
     torch.testing.assert_close(out.logits[crop], fixture["output.logits_crop"], atol=1e-4, rtol=0)
     torch.testing.assert_close(from_tokens[crop], fixture["output.logits_from_tokens_crop"], atol=1e-4, rtol=0)
     torch.testing.assert_close(out.losses["vq"], fixture["output.embed_loss"][0], rtol=1e-5, atol=0)
+
+
+def test_exact_arithmetic_blocks_equal_the_official_formulas_bit_for_bit():
+    torch.manual_seed(0)
+    model = VQVAE(grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32).eval()
+    encoder, decoder = model.encoder, model.decoder
+    resnet, attention = encoder.down[0].block[0], encoder.mid.attn_1
+    x, z = torch.randn(2, 32, 16, 16), torch.randn(2, 16, 8, 8)
+    folded = torch.randn(2, encoder.conv_in.in_channels, 32, 32)
+    attended = torch.randn(2, attention.q.in_channels, 8, 8)
+    sizes = [(32, 32), (16, 16), (8, 8)]
+    blocks = {
+        "ResnetBlock": (lambda: resnet(x), lambda: reference_resnet_block(resnet, x)),
+        "AttnBlock": (lambda: attention(attended), lambda: reference_attn_block(attention, attended)),
+        "Encoder2D": (lambda: encoder(folded), lambda: reference_encoder(encoder, folded)),
+        "Decoder2D": (lambda: decoder(z, sizes), lambda: reference_decoder(decoder, z, sizes)),
+    }
+    with torch.no_grad():
+        for name, (ours, official) in blocks.items():
+            with occworlds.exact_arithmetic():
+                assert torch.equal(ours(), official()), name
 
 
 def test_vqvae2_full_size_grids_and_shapes():
@@ -77,6 +100,19 @@ def test_protocol_shapes_and_outputs(name):
     assert model.decode(out.tokens).shape == out.logits.shape
     model.eval()
     assert all(torch.equal(a, b) for a, b in zip(model.encode(occ), model.encode(occ)))
+
+
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+def test_a_decoded_frame_does_not_depend_on_the_frames_beside_it(name):
+    torch.manual_seed(0)
+    model = tiny(name).eval()
+    tokens = [torch.randint(0, 32, (2, 3, *s.grid)) for s in model.scales]  # 16 x 16 and smaller grids
+    with torch.no_grad():
+        together = model.decode(tokens)
+        for b in range(2):
+            for t in range(3):
+                alone = model.decode([ids[b : b + 1, t : t + 1] for ids in tokens])
+                assert torch.equal(together[b, t], alone[0, 0]), (b, t)
 
 
 @pytest.mark.parametrize("name", ["vqvae", "vqvae2"])

@@ -254,6 +254,30 @@ def _assert_same_state(a: Trainer, b: Trainer) -> None:
     assert a.optimizer.param_groups[0]["lr"] == b.optimizer.param_groups[0]["lr"]
 
 
+def test_the_learning_rate_follows_occworlds_schedule_step_for_step(data, tmp_path):
+    from timm.scheduler import CosineLRScheduler
+
+    # 3 batches per epoch x 700 epochs = 2,100 steps, warmup 200 (OccWorld's tokenizer stage).
+    ours = trainer(data, tmp_path, optim={"lr": 1e-3, "warmup_steps": 200, "min_lr": 1e-6}, epochs=700, ema_decay=None)
+    assert ours.total_steps == 2100
+    used = []
+    for _ in range(ours.total_steps):
+        used.append(ours.optimizer.param_groups[0]["lr"])  # what the optimizer step is about to use
+        ours._optimizer_step()
+    # OccWorld's train.py: optimizer.step(); scheduler.step_update(global_iter); global_iter += 1
+    optimizer = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=1e-3, weight_decay=0.01)
+    scheduler = CosineLRScheduler(
+        optimizer, t_initial=2100, lr_min=1e-6, warmup_t=200, warmup_lr_init=1e-6, t_in_epochs=False
+    )
+    official = []
+    for global_iter in range(2100):
+        official.append(optimizer.param_groups[0]["lr"])
+        scheduler.step_update(global_iter)
+    for step in (0, 1, 50, 200, 1000, 2099):
+        assert used[step] == official[step], step
+    assert used[1] == 1e-6 and used[2] > 1e-6  # step 1 still at the warmup's start, as OccWorld's
+
+
 def test_resume_is_bit_identical_to_an_uninterrupted_run(data, tmp_path):
     # 3 batches per epoch: stopping at step 4 is mid-epoch, so the sampler position matters too.
     straight = trainer(data, tmp_path / "straight", max_steps=7, ema_decay=0.9)

@@ -3,6 +3,11 @@
 OccWorld's protocol (``dataset/dataset.py``): training draws one random window per scene per item,
 ``draws_per_scene`` times per epoch (OccWorld: 16 frames, 5 draws); evaluation takes every window of
 11 frames (5 observed + 6 future) of every scene, in order.
+
+A forecasting window also needs the frame after it: the last frame's ``rel_poses`` is the step to that
+frame, and the planning target runs to it. Sequential windows therefore end one frame before their
+scene does (``next_frame``), so no window is scored as if the ego stopped at the scene's end
+(docs/evaluation.md); frame-wise uses such as reconstruction turn that off.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import torch
 from torch.utils.data import Dataset
 
 from .cache import FrameCache
+from .geometry import future_positions
 from .index import BOX_FIELDS, SceneIndex
 from .occ3d import OccupancyFileError, read_frame
 
@@ -37,11 +43,16 @@ class OccupancyWindows(Dataset):
         cache: a folder for a decoded :class:`FrameCache` (built on first use), or None to read npz.
         skip_bad: drop the windows that touch an unreadable frame instead of raising; the frames and
             reasons are in :attr:`skipped`.
-        occworld_windows: in sequential mode, start windows where OccWorld's evaluation does
-            (``range(T - window - 1)``: its traverse never uses the last two possible windows).
+        next_frame: in sequential mode, keep only the windows whose next frame exists (forecasting and
+            planning); False: every window, to the scene's last frame (reconstruction).
+        occworld_windows: in sequential mode, exactly OccWorld's traverse (``nuScenesSceneDatasetLidarTraverse``
+            with ``return_len = window + 1``): starts ``range(T - window - 1)``, so ``T - 12`` windows of 11
+            frames per scene of T frames, one fewer than the default's ``T - 11`` (its last start unused).
 
     Each item is a dict: ``occ`` (T, X, Y, Z) uint8, ``mask_camera`` / ``mask_lidar`` (T, X, Y, Z) bool,
-    ``rel_poses`` (T, 2), ``commands`` (T, 3), ``ego2global`` (T, 4, 4) float64, ``scene``, ``start``, and
+    ``rel_poses`` (T, 2), ``commands`` (T, 3), ``ego2global`` (T, 4, 4) float64, ``ego_future`` (T, 6, 2)
+    each frame's next 6 ego positions in its lidar frame (:func:`~occworlds.data.geometry.future_positions`)
+    with ``ego_future_valid`` (T, 6) bool, ``scene``, ``start``, and
     ``agents``: the boxes of every frame padded to (T, N, ...) with a ``valid`` (T, N) mask (see
     :mod:`occworlds.data.index`).
     """
@@ -56,6 +67,7 @@ class OccupancyWindows(Dataset):
         seed: int = 0,
         cache: str | Path | None = None,
         skip_bad: bool = False,
+        next_frame: bool = True,
         occworld_windows: bool = False,
     ) -> None:
         self.index = index if isinstance(index, SceneIndex) else SceneIndex.load(index)
@@ -64,6 +76,7 @@ class OccupancyWindows(Dataset):
         if mode not in ("random", "sequential"):
             raise ValueError(f"mode must be 'random' or 'sequential', got {mode!r}.")
         self.window, self.mode, self.draws, self.seed, self.epoch = window, mode, draws_per_scene, seed, 0
+        self.occworld_windows = occworld_windows
         self.cache = FrameCache(self.index, cache, skip_bad=skip_bad) if cache is not None else None
         bad = dict(self.cache.bad) if self.cache is not None else (self._scan() if skip_bad else {})
         self.skipped = [
@@ -71,18 +84,25 @@ class OccupancyWindows(Dataset):
         ]
         if self.skipped:
             logger.warning("skipping %d unreadable frame(s), e.g. %s", len(self.skipped), self.skipped[0][1])
+        # The last start: training windows may end with their scene (as OccWorld's); evaluation windows
+        # need the next frame's pose (see the module docstring); OccWorld's traverse stops one earlier.
+        spare = 0 if mode == "random" else 2 if occworld_windows else int(next_frame)
         self.starts: list[tuple[int, list[int]]] = []  # (scene, valid window starts)
         for s, scene in enumerate(self.index.scenes):
-            last = len(scene) - window - (1 if occworld_windows and mode == "sequential" else 0)
+            last = len(scene) - window - spare
             starts = [t for t in range(last + 1) if not any((s, u) in bad for u in range(t, t + window))]
             if starts:
                 self.starts.append((s, starts))
         if not self.starts:
+            after = f" (and the {spare} frame(s) an evaluation window needs after it)" if spare else ""
             raise ValueError(
-                f"No window of {window} frames in {self.index.root}: its {len(self.index.scenes)} scene(s) have "
-                f"at most {max((len(sc) for sc in self.index.scenes), default=0)} usable frames."
+                f"No window of {window} frames{after} in {self.index.root}: its {len(self.index.scenes)} scene(s) "
+                f"have at most {max((len(sc) for sc in self.index.scenes), default=0)} usable frames."
             )
         self.windows = [(s, t) for s, starts in self.starts for t in starts]
+        self.ego_future = [
+            future_positions(scene.arrays["ego2global"] @ scene.arrays["lidar2ego"]) for scene in self.index.scenes
+        ]
 
     def _scan(self) -> dict[tuple[int, int], str]:
         bad = {}
@@ -138,16 +158,21 @@ class OccupancyWindows(Dataset):
             "rel_poses": torch.from_numpy(scene.arrays["rel_poses"][start:stop].astype(np.float32)),
             "commands": torch.from_numpy(scene.arrays["commands"][start:stop].astype(np.float32)),
             "ego2global": torch.from_numpy(scene.arrays["ego2global"][start:stop].astype(np.float64)),
+            "ego_future": torch.from_numpy(self.ego_future[s][0][start:stop].astype(np.float32)),
+            "ego_future_valid": torch.from_numpy(self.ego_future[s][1][start:stop]),
             "agents": {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)},
             "scene": scene.name,
             "start": start,
         }
 
 
+STACKED = ("occ", "mask_lidar", "mask_camera", "rel_poses", "commands", "ego2global", "ego_future", "ego_future_valid")
+
+
 def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:
     """Stack windows into a batch; agents are padded to the largest count in the batch."""
     out: dict[str, Any] = {}
-    for key in ("occ", "mask_lidar", "mask_camera", "rel_poses", "commands", "ego2global"):
+    for key in STACKED:
         out[key] = torch.stack([s[key] for s in samples])
     out["scene"] = [s["scene"] for s in samples]
     out["start"] = torch.tensor([s["start"] for s in samples])

@@ -13,6 +13,7 @@ __all__ = [
     "FUTURE_STEPS",
     "TURN_THRESHOLD_M",
     "ego_motion",
+    "future_positions",
     "invert",
     "pose_matrix",
     "quaternion_matrix",
@@ -66,23 +67,27 @@ def yaw_of(rotation: np.ndarray) -> np.ndarray:
     return np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
 
 
+def future_positions(global_from_lidar: np.ndarray, steps: int = FUTURE_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's next `steps` lidar origins in its own lidar frame: ``(T, steps, 2)`` x, y metres and
+    ``(T, steps)`` bool, False past the scene's end (where the last frame is repeated, so the ego seems
+    to stop). The exact future path, composed through every rotation: VAD's ``gt_ego_fut_trajs`` summed."""
+    T = len(global_from_lidar)
+    later = np.arange(T)[:, None] + np.arange(1, steps + 1)  # (T, steps) frame indices
+    origins = global_from_lidar[np.minimum(later, T - 1), :3, 3]  # (T, steps, 3) in global
+    lidar_from_global = invert(global_from_lidar)
+    local = np.einsum("tij,tsj->tsi", lidar_from_global[:, :3, :3], origins) + lidar_from_global[:, None, :3, 3]
+    return local[..., :2], later < T
+
+
 def ego_motion(global_from_lidar: np.ndarray, steps: int = FUTURE_STEPS) -> tuple[np.ndarray, np.ndarray]:
     """``rel_poses (T, 2)`` and one-hot ``commands (T, 3)`` of a scene's frames, by VAD's converter rule.
 
-    For each frame t, the lidar origins of frames t .. t+steps (the last one repeated past the scene's
-    end) are expressed in frame t's lidar frame. ``rel_poses[t]`` is the first step's offset (OccWorld's
-    ``gt_ego_fut_trajs[0]``); the command is *turn right* ``[1, 0, 0]`` if the endpoint's x >= 2 m,
-    *turn left* ``[0, 1, 0]`` if x <= -2 m, else *go straight* ``[0, 0, 1]``.
+    ``rel_poses[t]`` is the first of frame t's :func:`future_positions` (OccWorld's
+    ``gt_ego_fut_trajs[0]``; zero for the scene's last frame); the command is *turn right* ``[1, 0, 0]``
+    if the endpoint's x >= 2 m (the last frame repeated past the scene's end), *turn left* ``[0, 1, 0]``
+    if x <= -2 m, else *go straight* ``[0, 0, 1]``.
     """
-    T = len(global_from_lidar)
-    origins = global_from_lidar[:, :3, 3]  # (T, 3) lidar positions in global
-    lidar_from_global = invert(global_from_lidar)
-    rel_poses = np.zeros((T, 2), dtype=np.float32)
-    commands = np.zeros((T, 3), dtype=np.float32)
-    for t in range(T):
-        future = origins[np.minimum(np.arange(t, t + steps + 1), T - 1)]  # (steps + 1, 3)
-        local = (lidar_from_global[t, :3, :3] @ future.T).T + lidar_from_global[t, :3, 3]
-        rel_poses[t] = (local[1] - local[0])[:2]
-        lateral = local[-1, 0]
-        commands[t, 0 if lateral >= TURN_THRESHOLD_M else 1 if lateral <= -TURN_THRESHOLD_M else 2] = 1.0
-    return rel_poses, commands
+    positions, _ = future_positions(global_from_lidar, steps)
+    lateral = positions[:, -1, 0]
+    mode = np.select([lateral >= TURN_THRESHOLD_M, lateral <= -TURN_THRESHOLD_M], [0, 1], default=2)
+    return positions[:, 0].astype(np.float32), np.eye(3, dtype=np.float32)[mode]

@@ -31,6 +31,7 @@ __all__ = [
     "convert_infos",
     "index_from_infos",
     "load_infos",
+    "scenes_of",
 ]
 
 ALLOWED_GLOBALS = frozenset(
@@ -95,7 +96,7 @@ def load_infos(path: str | Path) -> Any:
             raise ValueError(f"{path}: truncated or corrupt pickle ({type(error).__name__}: {error}).") from error
 
 
-def _scenes_of(infos: Any) -> list[tuple[str, str, list[dict[str, Any]]]]:
+def scenes_of(infos: Any) -> list[tuple[str, str, list[dict[str, Any]]]]:
     """(name, token, frames in time order) per scene, for either layout."""
     if not isinstance(infos, dict) or "infos" not in infos:
         raise ValueError("An info file is a dict with an 'infos' entry (OccWorld's or VAD's layout).")
@@ -156,7 +157,7 @@ def index_from_infos(infos: Any, root: str | Path, *, occ_root: str = "gts", sou
     ``gt_ego_fut_cmd``) when present, else computed from the poses with VAD's rule.
     """
     scenes = []
-    for name, token, frames in _scenes_of(infos):
+    for name, token, frames in scenes_of(infos):
         ego2global = np.stack([pose_matrix(f["ego2global_translation"], f["ego2global_rotation"]) for f in frames])
         lidar2ego = np.stack([pose_matrix(f["lidar2ego_translation"], f["lidar2ego_rotation"]) for f in frames])
         rel_poses, commands = ego_motion(ego2global @ lidar2ego)

@@ -1,11 +1,22 @@
 """Planning metrics exactly as OccWorld measures them: ST-P3's code, as used in VAD.
 
 OccWorld ``utils/metric_stp3.py`` and ``TransVQVAE.compute_planner_metric_stp3`` (commit 1ee7f77).
-Everything is in the lidar frame of the *reference frame* (x right, y forward): the first forecast
-frame, whose agents' boxes and future trajectories make the obstacles, and from which the ground-truth
-trajectory is the cumulative sum of the next 6 ``rel_poses``.
+Everything is compared in the lidar frame of the *reference frame* (x right, y forward): the first
+forecast frame, whose agents' boxes moved along their future trajectories make the obstacles. The
+ground-truth ego trajectory runs from it over the next 6 frames, by one of two **planning targets**:
 
-- **L2**: Euclidean distance between the planned and ground-truth positions (cumulative sums).
+- ``occworld`` (OccWorld's, for comparability with published numbers): the cumulative sum of the next
+  6 ``rel_poses``, each step in *its own* frame's axes, added without rotation. On a turn it drifts
+  from the true path (on nuScenes-mini val by 0.10 / 0.60 / 1.49 m on average at 1 / 2 / 3 s, 7.26 m
+  at most: ``benchmarks/planning_targets.py``), so its collisions compare a trajectory that is off on
+  turns with boxes in the reference frame.
+- ``exact``: the true future positions in the reference lidar frame, composed through every rotation
+  (:func:`~occworlds.data.geometry.future_positions`; VAD's ``gt_ego_fut_trajs`` summed), the same
+  frame as the boxes.
+
+The models' planned trajectory is the cumulative sum of their per-step motions either way (OccWorld's).
+
+- **L2**: Euclidean distance between the planned and the ground-truth positions.
 - **Collision**: the ego box (4.084 x 1.85 m, its centre 0.5 m ahead of the trajectory point) against
   the vehicles and pedestrians, each rasterised at every future step (its box moved along its own
   future trajectory) into a 200 x 200 bird's-eye grid of 0.5 m over [-50, 50] m. Steps at which the
@@ -20,6 +31,7 @@ trajectory is the cumulative sum of the next 6 ``rel_poses``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -27,12 +39,15 @@ import torch.distributed as dist
 
 __all__ = [
     "HUMAN_CLASSES",
+    "PLANNING_TARGETS",
     "VEHICLE_CLASSES",
     "PlanningMetric",
     "PlanningScores",
+    "PlanningTarget",
     "agent_occupancy",
     "ego_footprint",
     "fill_polygon",
+    "ground_truth_trajectory",
     "occupancy_obstacles",
     "trajectory_collisions",
 ]
@@ -44,6 +59,40 @@ HORIZONS = (1, 2, 3)  # seconds; steps 2, 4, 6 at 2 Hz
 # trailer, truck; emergency vehicles are cars) and human.pedestrian.*.
 VEHICLE_CLASSES = (2, 3, 4, 5, 6, 9, 10)
 HUMAN_CLASSES = (7,)
+PlanningTarget = Literal["occworld", "exact"]
+PLANNING_TARGETS: tuple[str, ...] = get_args(PlanningTarget)
+
+
+def ground_truth_trajectory(
+    rel_poses: torch.Tensor,
+    ego_future: torch.Tensor,
+    ego_future_valid: torch.Tensor,
+    reference: int,
+    steps: int,
+    target: PlanningTarget = "occworld",
+) -> torch.Tensor:
+    """(B, steps, 2) ground-truth positions from frame `reference` of a window, by a planning target.
+
+    rel_poses (B, T, 2), ego_future (B, T, 6, 2) and ego_future_valid (B, T, 6) are a window's
+    (:class:`~occworlds.data.OccupancyWindows`). Both targets need the frame ``reference + steps``,
+    which sequential windows always have; a window that runs past its scene's end is refused, not
+    scored as if the ego had stopped there.
+    """
+    if target not in PLANNING_TARGETS:
+        raise ValueError(f"Unknown planning target {target!r}; choose one of {', '.join(PLANNING_TARGETS)}.")
+    if not 0 < steps <= ego_future.shape[2] or reference + steps > rel_poses.shape[1]:
+        raise ValueError(
+            f"A {steps}-step target from frame {reference} needs steps <= {ego_future.shape[2]} and "
+            f"frames up to {reference + steps}; the window has {rel_poses.shape[1]}."
+        )
+    if not bool(ego_future_valid[:, reference, :steps].all()):
+        raise ValueError(
+            f"The window's future runs past its scene's end (frame {reference + steps} does not exist): "
+            "evaluate on sequential OccupancyWindows, which end one frame before their scene."
+        )
+    if target == "exact":
+        return ego_future[:, reference, :steps]
+    return torch.cumsum(rel_poses[:, reference : reference + steps], 1)
 
 
 _XY_SHIFT = 16  # OpenCV's fixed-point precision for polygon edges

@@ -23,6 +23,8 @@ PLANNING_CONVENTIONS = (
     ("collision_avg", "Collision averaged to t (%), ST-P3", 100.0),
 )
 
+TARGET_NAMES = {"occworld": "occworld (OccWorld's unrotated sum of steps)", "exact": "exact (the composed poses)"}
+
 
 @dataclass
 class EvaluationReport:
@@ -62,9 +64,10 @@ class EvaluationReport:
             head += ["L2 1s", "2s", "3s", "Avg.", "Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
             lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
             lines += [_row(report._table_cells()) for report in (self, *self.references)]
-            lines.append("")
+            lines += ["", self._protocol(), ""]
         if self.planning is not None:
-            lines += ["| Planning | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
+            target = self.notes.get("planning_target", "occworld")
+            lines += [f"| Planning (target: {target}) | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
             for key, label, scale in PLANNING_CONVENTIONS:
                 cells = [_fmt(self._plan(f"{key}_{s}s"), scale) for s in HORIZONS] + [
                     _fmt(self._plan(f"{key}_mean"), scale)
@@ -88,6 +91,13 @@ class EvaluationReport:
             cells += [_fmt(self._plan(f"{metric}_{s}s"), scale) for s in HORIZONS]
             cells.append(_fmt(self._plan(f"{metric}_mean"), scale))
         return [*cells, _fmt(self.fps), _fmt(self.memory_mb, digits=0)]
+
+    def _protocol(self) -> str:
+        """The windows and the planning target the table was measured on, in one line."""
+        notes = self.notes
+        rule = "OccWorld's traverse" if notes.get("occworld_windows") else "every window with its next frame"
+        target = TARGET_NAMES.get(notes.get("planning_target", "occworld"), notes.get("planning_target"))
+        return f"Windows: {notes.get('windows', '?')} ({rule}); planning target: {target}."
 
     def _plan(self, key: str) -> float | None:
         return None if self.planning is None else self.planning.values.get(key)

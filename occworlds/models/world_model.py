@@ -21,6 +21,7 @@ from ..config import Config, ConfigError, build
 from ..contract import check_commands, check_ego, check_occupancy
 from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub_mixin import HubMixin
+from ..precision import is_exact_arithmetic
 from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
 from .losses import plan_regression_loss, token_cross_entropy
 
@@ -246,12 +247,16 @@ class WorldModel(nn.Module, HubMixin):
             future = commands[:, H : H + steps]
         else:
             future = commands[:, H - 1 : H].expand(-1, steps, -1)
-        tokens = self.tokenizer.encode(occ)
+        observed = self.tokenizer.quantize(occ)
+        # OccWorld feeds the observed frames' straight-through vectors z + (e - z), which differ from
+        # the codebook's e in the last bits; exact arithmetic does too (occworlds.precision).
+        codes = [q.codes for q in observed] if is_exact_arithmetic() else None
         predicted, poses = self.rollout(
-            tokens,
+            [q.indices for q in observed],
             rel_poses,
             commands[:, :H],
             future,
+            codes=codes,
             temperature=temperature,
             top_k=top_k,
             generator=generator,
@@ -269,6 +274,7 @@ class WorldModel(nn.Module, HubMixin):
         commands: torch.Tensor,
         future: torch.Tensor,
         *,
+        codes: list[torch.Tensor] | None = None,
         temperature: float = 0.0,
         top_k: int | None = None,
         generator: torch.Generator | None = None,
@@ -276,11 +282,12 @@ class WorldModel(nn.Module, HubMixin):
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
         """The token-space part of :meth:`forecast`, without its checks: history tokens per scale
         ``[(B, H, h_k, w_k)]``, rel_poses and commands ``(B, H, ...)`` of the history, and the command of
-        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, 2)``."""
+        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, 2)``.
+        `codes`: the history's code vectors ``[(B, H, D_k, h_k, w_k)]`` (default: the tokens' codebook vectors)."""
         H, steps = rel_poses.shape[1], future.shape[1]
         tokens = list(tokens)
         books = self.tokenizer.codebooks()
-        codes = [lookup_codes(t, b) for t, b in zip(tokens, books)]
+        codes = [lookup_codes(t, b) for t, b in zip(tokens, books)] if codes is None else list(codes)
         poses_in, commands_in = rel_poses, commands
         cache = RolloutCache() if use_cache and self.forecaster.supports_cache else None
         step_poses = []
@@ -292,7 +299,7 @@ class WorldModel(nn.Module, HubMixin):
                 # Position t is guided by scale k's codes of frame t+1: known up to the newest frame,
                 # forecast (now) for the next one.
                 sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)
-                return lookup_codes(torch.cat([tokens[k][:, first + 1 :], sampled[k][:, None]], 1), books[k])
+                return torch.cat([codes[k][:, first + 1 :], lookup_codes(sampled[k][:, None], books[k])], 1)
 
             new = [c[:, first:] for c in codes]
             out = self.predict(new, poses_in[:, first:], commands_in[:, first:], guide=guide, cache=cache)

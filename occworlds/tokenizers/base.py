@@ -139,7 +139,27 @@ class Tokenizer(Component, HubMixin, abc.ABC):
 
     def decode(self, tokens: list[torch.Tensor]) -> torch.Tensor:
         """[(B, T, h_k, w_k)] ids -> (B, T, X, Y, Z, K) logits."""
-        return self.decode_codes(self.embed(tokens))
+        return self._decode(self.embed(tokens))
+
+    def _decode(self, codes: list[torch.Tensor]) -> torch.Tensor:
+        """decode_codes on contiguous codes; without gradients one frame at a time, so that a frame's
+        logits never depend on the frames decoded beside it.
+
+        The convolutions' kernels are chosen by batch size and memory layout (oneDNN, cuDNN): decoding 6
+        frames at once differed from decoding each alone by up to 1e-4 in the logits (3e-4 with the
+        channels-last views an embedding lookup gives). Alone, the peak memory is one frame's too.
+        """
+        codes = [c.contiguous() for c in codes]
+        B, T = codes[0].shape[:2]
+        if torch.is_grad_enabled() or B * T == 1:
+            return self.decode_codes(codes)
+        frames = [rearrange(c, "b t ... -> (b t) 1 ...") for c in codes]
+        out = None
+        for i in range(B * T):
+            logits = self.decode_codes([f[i : i + 1] for f in frames])  # (1, 1, X, Y, Z, K)
+            out = logits.new_empty((B * T, *logits.shape[1:])) if out is None else out
+            out[i] = logits[0]
+        return rearrange(out, "(b t) 1 ... -> b t ...", b=B)
 
     def code_affinities(self, vectors: list[torch.Tensor]) -> list[torch.Tensor]:
         """``-||v - e_j||^2 / s`` of every vector to every code: [(B, T, D_k, h_k, w_k)] -> [(B, T, V_k, h_k, w_k)].
@@ -168,7 +188,7 @@ class Tokenizer(Component, HubMixin, abc.ABC):
     def forward(self, occ: torch.Tensor) -> TokenizerOutput:
         """Reconstruct `occ` through the quantized bottleneck and compute OccWorld's stage-1 loss."""
         quantized = self.quantize(occ)
-        logits = self.decode_codes([q.codes for q in quantized])
+        logits = self._decode([q.codes for q in quantized])
         weights = None if self.cfg.class_weights is None else logits.new_tensor(self.cfg.class_weights).float()
         losses = {
             "recon": voxel_cross_entropy(logits, occ, weights),

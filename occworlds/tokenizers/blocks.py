@@ -14,6 +14,8 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
+from ..precision import is_exact_arithmetic
+
 __all__ = [
     "AttnBlock",
     "Decoder2D",
@@ -23,12 +25,19 @@ __all__ = [
     "ResnetBlock",
     "Upsample",
     "level_sizes",
+    "swish",
 ]
 
 
 def group_norm(channels: int) -> nn.GroupNorm:
     """OccWorld's ``Normalize``: 32 groups (C // 4 for C <= 32), eps 1e-6."""
     return nn.GroupNorm(32 if channels > 32 else channels // 4, channels, eps=1e-6)
+
+
+def swish(x: torch.Tensor) -> torch.Tensor:
+    """OccWorld's ``nonlinearity``, ``x * sigmoid(x)``: ``F.silu``, the same function fused, unless
+    :func:`~occworlds.precision.exact_arithmetic` asks for the official formula."""
+    return x * torch.sigmoid(x) if is_exact_arithmetic() else F.silu(x)
 
 
 def level_sizes(size: tuple[int, int], levels: int) -> list[tuple[int, int]]:
@@ -53,8 +62,8 @@ class ResnetBlock(nn.Module):
         self.nin_shortcut = nn.Conv2d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.conv1(F.silu(self.norm1(x)))
-        h = self.conv2(self.dropout(F.silu(self.norm2(h))))
+        h = self.conv1(swish(self.norm1(x)))
+        h = self.conv2(self.dropout(swish(self.norm2(h))))
         return self.nin_shortcut(x) + h
 
 
@@ -72,6 +81,11 @@ class AttnBlock(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.norm(x)
         height = x.shape[2]
+        if is_exact_arithmetic():  # OccWorld's (taming's) formula and operation order
+            q, k, v = (rearrange(f(h), "n c h w -> n c (h w)") for f in (self.q, self.k, self.v))
+            weights = torch.bmm(q.permute(0, 2, 1), k) * int(q.shape[1]) ** (-0.5)  # (N, hw_q, hw_k)
+            out = torch.bmm(v, F.softmax(weights, dim=2).permute(0, 2, 1))  # (N, C, hw_q)
+            return x + self.proj_out(rearrange(out, "n c (h w) -> n c h w", h=height))
         q, k, v = (rearrange(f(h), "n c h w -> n 1 (h w) c") for f in (self.q, self.k, self.v))
         out = F.scaled_dot_product_attention(q, k, v)  # softmax(q k^T / sqrt(C)) v
         return x + self.proj_out(rearrange(out, "n 1 (h w) c -> n c h w", h=height))
@@ -168,7 +182,7 @@ class Encoder2D(nn.Module):
             if hasattr(level, "downsample"):
                 h = level.downsample(h)
         h = self.mid(h)
-        return self.conv_out(F.silu(self.norm_out(h)))
+        return self.conv_out(swish(self.norm_out(h)))
 
 
 class Decoder2D(nn.Module):
@@ -208,7 +222,7 @@ class Decoder2D(nn.Module):
             h = self.up[i](h)
             if i != 0:
                 h = self.up[i].upsample(h, sizes[i - 1])
-        return self.conv_out(F.silu(self.norm_out(h)))
+        return self.conv_out(swish(self.norm_out(h)))
 
 
 class FoldedClassEmbedding(nn.Embedding):

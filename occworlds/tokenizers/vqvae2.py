@@ -28,7 +28,7 @@ from ..config import ConfigError
 from ..registry import register
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, TokenScale
-from .blocks import AttnBlock, Downsample, ResnetBlock, Upsample, group_norm, level_sizes
+from .blocks import AttnBlock, Downsample, ResnetBlock, Upsample, group_norm, level_sizes, swish
 from .quantizer import VectorQuantizer
 
 __all__ = ["VQVAE2"]
@@ -79,7 +79,7 @@ class CoarseEncoder(nn.Module):
         h = self.downsample(e)
         for block in self.block:
             h = block(h)
-        return self.conv_out(F.silu(self.norm_out(self.attn(h))))
+        return self.conv_out(swish(self.norm_out(self.attn(h))))
 
 
 class ConditionDecoder(nn.Module):
@@ -95,7 +95,7 @@ class ConditionDecoder(nn.Module):
 
     def forward(self, z_q: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
         h = self.upsample(self.block(self.conv_in(z_q)), size)
-        return self.conv_out(F.silu(self.norm_out(h)))
+        return self.conv_out(swish(self.norm_out(h)))
 
 
 @register("tokenizer", "vqvae2")

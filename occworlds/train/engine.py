@@ -445,8 +445,10 @@ class Trainer:
         else:
             self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
-        self.step += 1
+        # OccWorld's train.py order: step_update(global_iter), then global_iter += 1, so step k runs
+        # at lr(k - 1) (step 0 at the warmup's start).
         self.scheduler.step_update(self.step)
+        self.step += 1
         if self.ema is not None:
             self.ema.update(self.module, step=self.step)
         return grad_norm
@@ -468,7 +470,7 @@ class Trainer:
         data = self.cfg.data
         module = self.ema.module if self.ema is not None else self.module
         if self.cfg.stage == "tokenizer":
-            windows = OccupancyWindows(data.val_root, 1, mode="sequential")
+            windows = OccupancyWindows(data.val_root, 1, mode="sequential", next_frame=False)
             report = evaluate_reconstruction(module, windows, limit=data.val_limit, progress=False)
             result = {"recon_iou": report.reconstruction.iou[0], "recon_miou": report.reconstruction.miou[0]}
         else:
