@@ -6,14 +6,64 @@ file or folder lives next to its target, so the final rename stays on one file s
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_folder", "atomic_write"]
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import save_file
+
+__all__ = ["atomic_folder", "atomic_write", "save_safetensors", "storage_advice"]
+
+# What to do when the operating system refuses a write, by errno.
+_STORAGE_ADVICE = {
+    errno.ENOSPC: "the disk is full: free some space or write somewhere else",
+    errno.EDQUOT: "the disk quota is used up: free some space or write somewhere else",
+    errno.EFBIG: "a file-size limit stops the write (ulimit -f): raise it or write somewhere else",
+    errno.EROFS: "the file system is read-only: write somewhere else",
+    errno.EACCES: "no permission to write there: write somewhere else or fix the permissions",
+    errno.EPERM: "no permission to write there: write somewhere else or fix the permissions",
+}
+
+
+def storage_advice(error: OSError) -> str | None:
+    """One line for an OSError a user can fix (full disk, size limit, read-only or forbidden place), or None."""
+    advice = _STORAGE_ADVICE.get(error.errno)
+    if advice is None:
+        return None
+    where = error.filename or "a file"
+    return f"cannot write {where}: {error.strerror or os.strerror(error.errno)}; {advice}."
+
+
+def save_safetensors(tensors: Mapping[str, torch.Tensor], path: Path, metadata: dict[str, str] | None = None) -> None:
+    """``safetensors.torch.save_file``, with its I/O failures raised as the OSError they are (errno and
+    file name), not as a SafetensorError that names neither."""
+    try:
+        save_file(dict(tensors), str(path), metadata=metadata)
+    except SafetensorError as error:
+        code = re.search(r"os error (\d+)", str(error))  # "I/O error: File too large (os error 27)"
+        if code is None:
+            raise
+        number = int(code.group(1))
+        raise OSError(number, os.strerror(number), str(path)) from error
+
+
+def _raise_naming(error: BaseException, target: Path, tmp: Path | None = None) -> None:
+    """Re-raise a failed write's OSError naming what was being written: `target`, or its file for an
+    error in the temporary folder `tmp` (whose random name means nothing to a reader)."""
+    if not isinstance(error, OSError) or error.errno is None:
+        return
+    name = error.filename
+    if name is None:
+        raise OSError(error.errno, error.strerror, str(target)) from error
+    if tmp is not None and Path(name).is_relative_to(tmp):
+        raise OSError(error.errno, error.strerror, str(target / Path(name).relative_to(tmp))) from error
 
 
 def _umask() -> int:
@@ -39,8 +89,9 @@ def atomic_write(path: Path, write: Callable[[Path], object], suffix: str = "") 
         _fsync(tmp)
         tmp.chmod(0o666 & ~_umask())  # mkstemp makes files private (0600)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as error:
         tmp.unlink(missing_ok=True)
+        _raise_naming(error, path)
         raise
 
 
@@ -67,6 +118,7 @@ def atomic_folder(folder: Path) -> Iterator[Path]:
             shutil.rmtree(old, ignore_errors=True)
         else:
             tmp.rename(folder)
-    except BaseException:
+    except BaseException as error:
         shutil.rmtree(tmp, ignore_errors=True)
+        _raise_naming(error, folder, tmp)
         raise

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -78,6 +79,9 @@ def _cmd_build_index(args: argparse.Namespace) -> int:
     return 0
 
 
+EVAL_WINDOW = 11  # 5 observed + 6 forecast frames (OccWorld's protocol)
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
     from .data import OccupancyFileError, SceneIndex, read_frame
 
@@ -92,6 +96,14 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for problem in problems[:20]:
         print(problem)
     print(f"{len(index.scenes)} scenes, {len(frames)} frames, {len(problems)} unreadable")
+    needed = EVAL_WINDOW + 1  # an evaluation window and its next frame (docs/evaluation.md)
+    short = [f"{s.name} ({len(s)} frames)" for s in index.scenes if len(s) < needed]
+    if short:
+        print(
+            f"warning: {len(short)} scene(s) have fewer than {needed} frames, too short for an evaluation window "
+            f"({EVAL_WINDOW} frames and the next one); occworlds eval leaves them out: {', '.join(short[:10])}"
+            f"{' ...' if len(short) > 10 else ''}"
+        )
     return 1 if problems else 0
 
 
@@ -169,7 +181,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         if model is not None and not isinstance(model, WorldModel):
             raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
-        windows = OccupancyWindows(args.data, 11, mode="sequential", occworld_windows=args.occworld_windows)
+        windows = OccupancyWindows(args.data, EVAL_WINDOW, mode="sequential", occworld_windows=args.occworld_windows)
         protocol = dict(
             mask=args.mask, limit=args.limit, future_commands=args.future_commands, planning_target=args.planning_target
         )
@@ -269,7 +281,12 @@ def _cmd_viz(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="occworlds", description="3D occupancy world models for autonomous driving.")
     parser.add_argument("--version", action="version", version=f"occworlds {__version__}")
-    parser.add_argument("--traceback", action="store_true", help="show the full traceback of an error")
+    parser.add_argument(
+        "--traceback",
+        "--debug",
+        action="store_true",
+        help="show the full traceback of an error (also with OCCWORLDS_DEBUG=1)",
+    )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     listing = commands.add_parser("list", help="list registered components and model presets")
@@ -425,12 +442,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _is_user_error(error: BaseException) -> bool:
-    """Errors about the input (a wrong path, config, file...) whose message says what to do: no traceback."""
+def _user_message(error: BaseException) -> str | None:
+    """The one line for an error the user can fix (a wrong path, config or file, an unsafe pickle, a
+    full or read-only disk), whose message says what to do; None for a bug, which keeps its traceback."""
+    import pickle
+
+    from ._io import storage_advice
     from .registry import UnknownComponentError
     from .train import TrainingError
 
-    return isinstance(error, (ValueError, FileNotFoundError, UnknownComponentError, TrainingError))
+    if isinstance(error, UnknownComponentError):  # a KeyError: str() would quote its sentence
+        return str(error.args[0])
+    if isinstance(error, (ValueError, FileNotFoundError, TrainingError, pickle.UnpicklingError)):
+        return str(error)
+    if isinstance(error, OSError):
+        return storage_advice(error)
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -442,9 +469,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except Exception as error:
-        if args.traceback or not _is_user_error(error):
+        message = _user_message(error)
+        if message is None or args.traceback or os.environ.get("OCCWORLDS_DEBUG"):
             raise
-        message = error.args[0] if isinstance(error, KeyError) and error.args else error
         print(f"error: {message}", file=sys.stderr)
         return 2
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import pickle
 import re
+import shlex
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -138,8 +139,8 @@ def read_torch_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
             f"{path} holds Python objects beyond tensors, which torch.load(weights_only=True) refuses to unpickle "
             f"({reason}). occworlds never unpickles them from a downloaded file (they can run code). If you trust "
             "the file, extract its state dict in a throwaway environment:\n"
-            f"  python -c \"import torch; c = torch.load('{path.name}', weights_only=False); "
-            "torch.save(c.get('state_dict', c), 'state_dict.pth')\"\n"
+            "  python -c 'import sys, torch; c = torch.load(sys.argv[1], weights_only=False); "
+            f'torch.save(c.get("state_dict", c), "state_dict.pth")\' {shlex.quote(str(path))}\n'
             "and convert state_dict.pth."
         ) from error
     except (RuntimeError, EOFError, OSError, ValueError) as error:

@@ -115,6 +115,8 @@ def evaluate_forecasting(
         fps=frames / seconds if seconds else None,
         notes={
             "windows": total * batch_size if limit else len(windows),
+            "scenes": len(windows.starts),
+            "dropped_scenes": dict(windows.dropped),
             "history": history,
             "steps": steps,
             "mask": mask,

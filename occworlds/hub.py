@@ -32,10 +32,10 @@ from huggingface_hub.errors import (
     RevisionNotFoundError,
 )
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from . import __version__
-from ._io import atomic_folder
+from ._io import atomic_folder, save_safetensors
 from .config import build
 from .models import WorldModel, build_model
 
@@ -128,7 +128,7 @@ def save_pretrained(
         "occworlds.format_version": str(FORMAT_VERSION),
     }
     with atomic_folder(folder) as tmp:
-        save_file(state, str(tmp / "model.safetensors"), metadata=metadata)
+        save_safetensors(state, tmp / "model.safetensors", metadata)
         (tmp / "config.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
         (tmp / "README.md").write_text(_card(meta))
     return folder
@@ -136,9 +136,9 @@ def save_pretrained(
 
 def read_config(path: str | Path) -> dict[str, Any]:
     """The metadata of a saved model: from ``config.json``, or from a lone ``.safetensors`` file's header."""
-    path = Path(path)
+    path = source = Path(path)
     if path.is_dir():
-        meta_path = path / "config.json"
+        meta_path = source = path / "config.json"
         if not meta_path.is_file():
             raise CheckpointError(f"{path} has no config.json: not an occworlds model folder.")
         try:
@@ -153,12 +153,25 @@ def read_config(path: str | Path) -> dict[str, Any]:
             raise CheckpointError(f"{path} is not a readable safetensors file ({error}).") from error
         if raw is None:
             raise CheckpointError(f"{path} carries no occworlds config in its metadata; pass its folder instead.")
-        meta = json.loads(raw)
-    if meta.get("format") != "occworlds":
-        raise CheckpointError(f"{path} is not an occworlds checkpoint (format {meta.get('format')!r}).")
+        try:
+            meta = json.loads(raw)
+        except json.JSONDecodeError as error:
+            raise CheckpointError(
+                f"{path}: the occworlds config in its metadata is not valid JSON ({error}); the file is damaged, "
+                "save or download it again."
+            ) from error
+    if not isinstance(meta, dict) or meta.get("format") != "occworlds":
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise CheckpointError(f"{source} is not an occworlds checkpoint (format {found!r}).")
+    missing = [key for key in ("kind", "config") if key not in meta]
+    if missing or meta["kind"] not in ("model", "tokenizer") or not isinstance(meta["config"], dict):
+        raise CheckpointError(
+            f"{source}: its occworlds metadata lacks {missing or 'a valid kind (model or tokenizer) and config'}; "
+            "the file is damaged or was edited by hand: save it again with save_pretrained."
+        )
     if meta.get("format_version", 0) > FORMAT_VERSION:
         raise CheckpointError(
-            f"{path} was saved in format version {meta['format_version']}, newer than this occworlds "
+            f"{source} was saved in format version {meta['format_version']}, newer than this occworlds "
             f"({__version__}) reads ({FORMAT_VERSION}). Upgrade: pip install -U occworlds."
         )
     return meta

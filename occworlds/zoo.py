@@ -171,10 +171,8 @@ class Zoo:
             )
         actual = sha256_file(path)
         if actual != entry.sha256:
-            if entry.status == "hub":  # drop the cached copy (link and blob) so that a retry downloads again
-                blob = path.resolve()
-                path.unlink(missing_ok=True)
-                blob.unlink(missing_ok=True)
+            if entry.status == "hub":  # drop the cached copy so that a retry downloads it again
+                _evict(path)
             raise ZooError(
                 f"{name}: {path} has sha256 {actual}, the catalogue expects {entry.sha256}. The file is corrupt "
                 "or was replaced; it was removed from the cache, so a retry downloads it again. If it fails "
@@ -188,6 +186,17 @@ class Zoo:
     def describe(self, name: str) -> dict[str, Any]:
         """Everything the catalogue says of an entry, as data."""
         return self.entry(name).to_dict()
+
+
+def _evict(path: Path) -> None:
+    """Remove a cached download: its snapshot link, and the blob it points to only where that blob lies
+    in the same repository's ``blobs/`` (a link out of the cache, to a shared or crafted place, is
+    unlinked and never followed)."""
+    snapshot, blobs = path, (path.parents[2] / "blobs").resolve()
+    blob = snapshot.resolve()
+    snapshot.unlink(missing_ok=True)
+    if blob.is_relative_to(blobs):
+        blob.unlink(missing_ok=True)
 
 
 @cache

@@ -1,14 +1,20 @@
-"""The command line: version and listing."""
+"""The command line: version, listing, and one-line errors for every failure a user can cause."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+import torch
+from safetensors.torch import save_file
+
 import occworlds
 from occworlds.cli import main
+from occworlds.data import OccupancyFileError, read_frame
 
 
 def test_version(capsys):
@@ -38,3 +44,67 @@ def test_console_script_is_installed():
     script = Path(sys.executable).parent / "occworlds"
     result = subprocess.run([str(script), "list", "vqvae*"], capture_output=True, text=True)
     assert result.returncode == 0 and "vqvae2" in result.stdout
+
+
+# ---- failures a user can cause: exit code 2 and one line naming the file, the problem and the fix ----
+def _error_of(capsys, args: list[str]) -> str:
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("error: ")
+    return err.strip()
+
+
+def test_an_unsafe_info_pickle_is_refused_in_one_line(tmp_path, capsys):
+    evil = tmp_path / "evil.pkl"
+    evil.write_bytes(b"cbuiltins\neval\n(S'1'\ntR.")
+    err = _error_of(capsys, ["data", "convert-infos", str(evil), str(tmp_path / "out")])
+    assert err.startswith(f"error: {evil}: refused to load builtins.eval: an info file may hold only builtin data")
+    assert err.endswith("Nothing was executed. If you trust the file, convert it to plain data in a sandbox.")
+    assert not (tmp_path / "out").exists()
+
+
+def test_damaged_checkpoint_metadata_is_named(tmp_path, capsys):
+    model = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [32, 32, 4], "base_channels": 32})
+    folder = occworlds.save_pretrained(model, tmp_path / "tok")
+    meta = json.loads((folder / "config.json").read_text())
+    (folder / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "kind"}))
+    err = _error_of(capsys, ["eval", "--checkpoint", str(folder), "--task", "recon", "--data", str(tmp_path)])
+    assert err == (
+        f"error: {folder / 'config.json'}: its occworlds metadata lacks ['kind']; the file is damaged or was "
+        "edited by hand: save it again with save_pretrained."
+    )
+    lone = tmp_path / "lone.safetensors"
+    save_file({"x": torch.zeros(1)}, str(lone), metadata={"occworlds.config": "{broken"})
+    err = _error_of(capsys, ["eval", "--checkpoint", str(lone), "--task", "recon", "--data", str(tmp_path)])
+    assert err.startswith(f"error: {lone}: the occworlds config in its metadata is not valid JSON (")
+    assert err.endswith("the file is damaged, save or download it again.")
+
+
+def test_a_malformed_index_and_a_looping_link_are_named(tmp_path, capsys):
+    (tmp_path / "index.json").write_text("[]")
+    err = _error_of(capsys, ["data", "check", str(tmp_path)])
+    assert err == f"error: {tmp_path / 'index.json'} is not an occworlds scene index (format 'list')."
+    loop = tmp_path / "loop.npz"
+    loop.symlink_to(loop)
+    with pytest.raises(OccupancyFileError) as caught:
+        read_frame(loop)
+    assert str(caught.value) == f"{loop}: a symbolic link that leads to no file (broken, or a loop of links); fix it."
+
+
+def test_debug_shows_the_traceback(tmp_path, capsys, monkeypatch):
+    (tmp_path / "index.json").write_text("[]")
+    with pytest.raises(ValueError, match="not an occworlds scene index"):
+        main(["--debug", "data", "check", str(tmp_path)])
+    monkeypatch.setenv("OCCWORLDS_DEBUG", "1")
+    with pytest.raises(ValueError, match="not an occworlds scene index"):
+        main(["data", "check", str(tmp_path)])
+
+
+def test_data_check_warns_about_scenes_too_short_to_evaluate(tmp_path, capsys):
+    from occworlds.data import SynthConfig, synthesize
+
+    synthesize(tmp_path, 1, config=SynthConfig(grid_size=(16, 16, 4), frames=8), progress=False)
+    assert main(["data", "check", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "1 scenes, 8 frames, 0 unreadable" in out
+    assert "warning: 1 scene(s) have fewer than 12 frames, too short for an evaluation window" in out

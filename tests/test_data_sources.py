@@ -124,6 +124,9 @@ def test_a_pickle_payload_is_refused_and_never_runs(tmp_path):
     evil.write_bytes(b"cbuiltins\neval\n(S'1'\ntR.")  # a hand-written GLOBAL + REDUCE: eval('1')
     with pytest.raises(UnsafePickleError, match="refused to load builtins.eval"):
         load_infos(evil)
+    evil.write_bytes(b"cbuiltins\nbytearray\n(J\x00\x00\x00\x20tR.")  # 23 bytes that allocate 512 MiB
+    with pytest.raises(UnsafePickleError, match="refused to load builtins.bytearray"):
+        load_infos(evil)
 
 
 def test_truncated_pickle(tmp_path):
@@ -273,3 +276,76 @@ def test_index_refuses_nan_and_absurd_poses(tmp_path):
     index.scenes[0].arrays["rel_poses"][1, 1] = 400.0
     with pytest.raises(SceneIndexError, match="ego step of 400.0 m in 0.5 s is absurd"):
         index.save()
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda m: [m], r"index\.json is not an occworlds scene index \(format 'list'\)"),
+        (lambda m: {k: v for k, v in m.items() if k != "grid"}, r"index\.json lacks \['grid'\]"),
+        (lambda m: {**m, "grid": {"size": [8, 8, 2]}}, r"'grid' must hold size, num_classes and free_class"),
+        (lambda m: {**m, "scenes": {"a": 1}}, r"'scenes' must be a list, got dict"),
+        (lambda m: {**m, "scenes": [{"name": "a"}]}, r"scene 0 must be an object with 'name' and a 'frames' list"),
+        (
+            lambda m: {**m, "scenes": [{"name": "a", "frames": [{"token": "f0"}]}]},
+            r"scene 'a', frame 0 must be an object with 'path' and 'token'",
+        ),
+    ],
+)
+def test_a_malformed_index_json_names_the_file_and_the_field(tmp_path, change, message):
+    _tiny_index(tmp_path).save()
+    meta = json.loads((tmp_path / "index.json").read_text())
+    (tmp_path / "index.json").write_text(json.dumps(change(meta)))
+    with pytest.raises(SceneIndexError, match=message):
+        SceneIndex.load(tmp_path)
+
+
+def test_index_arrays_that_do_not_fit_name_the_file_and_the_scene(tmp_path):
+    index = _tiny_index(tmp_path)
+    index.scenes[0].arrays["commands"][1] = [1.0, 1.0, 0.0]
+    with pytest.raises(SceneIndexError, match=r"scene 'a': commands must be one-hot .* frame 1 has \[1.0, 1.0, 0.0\]"):
+        index.save()
+    index = _tiny_index(tmp_path)
+    index.save()
+    arrays = dict(np.load(tmp_path / "index.npz"))
+    arrays["s0/rel_poses"] = arrays["s0/rel_poses"][:2]
+    np.savez(tmp_path / "index.npz", **arrays)
+    with pytest.raises(
+        SceneIndexError, match=r"index\.json: scene 'a': rel_poses must have shape \(3, 2\), got \(2, 2\)"
+    ):
+        SceneIndex.load(tmp_path)
+    index = _tiny_index(tmp_path)
+    index.scenes[0].arrays["box_offsets"][-1] = 5
+    with pytest.raises(SceneIndexError, match=r"box_offsets must rise from 0 to the number of boxes \(0\)"):
+        index.save()
+
+
+@pytest.mark.parametrize("name", ["../evil", "/tmp/evil", "a/b", "..", ""])
+def test_names_that_would_lead_out_of_an_output_folder_are_refused(tmp_path, name):
+    index = _tiny_index(tmp_path)
+    index.scenes[0].name = name
+    with pytest.raises(SceneIndexError, match="is not a plain file name"):
+        index.save()
+    index = _tiny_index(tmp_path)
+    index.save()
+    meta = json.loads((tmp_path / "index.json").read_text())
+    meta["scenes"][0]["frames"][1]["token"] = name
+    (tmp_path / "index.json").write_text(json.dumps(meta))
+    with pytest.raises(SceneIndexError, match=r"scene 'a': frame 1's token .* is not a plain file name"):
+        SceneIndex.load(tmp_path)
+
+
+def test_frame_paths_stay_inside_the_index_folder_unless_it_says_otherwise(tmp_path):
+    index = _tiny_index(tmp_path)
+    index.save()
+    meta = json.loads((tmp_path / "index.json").read_text())
+    meta["scenes"][0]["frames"][0]["path"] = "../../etc/passwd"
+    (tmp_path / "index.json").write_text(json.dumps(meta))
+    with pytest.raises(SceneIndexError, match=r"frame 0's path '\.\./\.\./etc/passwd' leads out of the index's folder"):
+        SceneIndex.load(tmp_path)
+    (tmp_path / "index.json").write_text(json.dumps({**meta, "external_frames": True}))
+    loaded = SceneIndex.load(tmp_path)
+    assert loaded.frame_path(loaded.scenes[0], 0) == tmp_path / "../../etc/passwd"
+    index.scenes[0].frames[1]["path"] = "gts/../gts/a/f1/labels.npz"  # stays inside: fine
+    index.save()
+    assert SceneIndex.load(tmp_path).external_frames is False

@@ -72,6 +72,16 @@ def test_window_starts_by_hand_on_scenes_of_40_and_41_frames():
     assert default.ego_future[0][1][28 + 5].all()
     with pytest.raises(ValueError, match="and the 1 frame"):
         OccupancyWindows(_straight_scenes(11), 11, mode="sequential")
+    # A scene too short for any window is left out, and said so (the reports list it).
+    windows = OccupancyWindows(_straight_scenes(40, 11), 11, mode="sequential")
+    assert windows.dropped == [("scene-1", "11 frames, a window needs 12")] and len(windows.starts) == 1
+    from occworlds.metrics import EvaluationReport
+
+    notes = {"windows": 29, "scenes": 1, "dropped_scenes": dict(windows.dropped)}
+    assert EvaluationReport(notes=notes)._protocol() == (
+        "Windows: 29 from 1 scenes (every window with its next frame); planning target: occworld (OccWorld's "
+        "unrotated sum of steps). Left out 1 scene(s) without a window: scene-1 (11 frames, a window needs 12)."
+    )
 
 
 def test_random_windows_are_reproducible_per_seed_and_epoch(synthetic):

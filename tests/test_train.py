@@ -399,3 +399,40 @@ def test_two_gloo_processes_match_one_process_with_the_same_global_batch(data, t
     a = torch.cat([v.flatten().double() for v in weights_a.values()])
     b = torch.cat([weights_b[k].flatten().double() for k in weights_a])
     assert (a - b).norm() / a.norm() < 1e-4, float((a - b).norm() / a.norm())
+
+
+# ---- failures a user can cause: one line, exit code 2 --------------------------------------------
+def test_a_file_size_limit_ends_training_with_one_line_naming_the_file(data, tmp_path):
+    path = tmp_path / "tok.yaml"
+    path.write_text(yaml.safe_dump(recipe(data, tmp_path / "run", max_steps=2, checkpoint_every=1)))
+    limited = (  # a 64 KiB file-size limit, as a full disk would stop the first checkpoint
+        "import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 16, 1 << 16)); "
+        "from occworlds.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    args = [sys.executable, "-c", limited, "train", "tokenizer", "--config", str(path), "--device", "cpu"]
+    run = subprocess.run(args, capture_output=True, text=True, timeout=600, check=False, cwd=REPO)
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    target = tmp_path / "run" / "checkpoints" / "step-00000001" / "model.safetensors"
+    assert last == (
+        f"error: cannot write {target}: File too large; a file-size limit stops the write (ulimit -f): raise it "
+        "or write somewhere else."
+    )
+    assert not list((tmp_path / "run" / "checkpoints").glob(".*"))  # nothing half-written left behind
+
+
+def test_resume_with_another_architecture_is_one_line(data, tmp_path, capsys):
+    path = tmp_path / "tok.yaml"
+    path.write_text(yaml.safe_dump(recipe(data, tmp_path / "run", max_steps=1, checkpoint_every=1)))
+    assert main(["train", "tokenizer", "--config", str(path), "--device", "cpu"]) == 0
+    capsys.readouterr()
+    other = json.dumps({**MODEL, "tokenizer": {"grid_size": GRID, "codebook_size": 64}})
+    args = ["train", "tokenizer", "--config", str(path), "--device", "cpu", "--resume", "--set", f"model={other}"]
+    args += ["--set", "max_steps=2"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    checkpoint = tmp_path / "run" / "checkpoints" / "step-00000001"
+    assert err.startswith(f"error: {checkpoint} was written by another architecture")
+    assert "start this one afresh without --resume" in err and len(err.strip().splitlines()) == 1

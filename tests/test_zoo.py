@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shlex
 import time
 from pathlib import Path
 
@@ -183,6 +184,21 @@ def test_fake_hub_sha256_mismatch_is_an_error_and_evicts_the_bad_copy(tmp_path, 
     assert sum(method == "GET" for method, _ in fake_hub.requests) == gets + 1  # downloaded again
 
 
+def test_eviction_never_follows_a_link_out_of_the_cache(tmp_path, monkeypatch, hf_offline, tokenizer):
+    data = saved_bytes(tokenizer, tmp_path)
+    build_cache(hf_offline, "occworlds/vqvae2-tiny-test", COMMIT, {"model.safetensors": data})
+    hub_zoo(monkeypatch, tmp_path, sha256="f" * 64)
+    outside = tmp_path / "shared" / "precious.safetensors"  # e.g. a file of a shared HF_HUB_CACHE
+    outside.parent.mkdir()
+    outside.write_bytes(data)
+    link = next(hf_offline.glob("models--*/snapshots/*/model.safetensors"))
+    link.unlink()
+    link.symlink_to(outside)
+    with pytest.raises(ZooError, match="the catalogue expects f{64}"):
+        from_pretrained("vqvae2-tiny.test")
+    assert not link.exists() and outside.read_bytes() == data  # the link dropped, its target untouched
+
+
 def test_fake_hub_missing_file_and_repo_are_named(fake_hub, tokenizer, tmp_path):
     fake_hub.files[("occworlds/other", COMMIT, "config.json")] = b"{}"
     with pytest.raises(CheckpointError, match="model.safetensors does not exist"):
@@ -270,6 +286,17 @@ def test_convert_occworld_vae_keeps_official_parity(tmp_path):
         tokens = tokenizer.encode(fixture["input.semantics"])[0][0]
     decisive = fixture["output.token_gap"] > 1e-5
     assert torch.equal(tokens[decisive], fixture["output.token_ids"][decisive])
+
+
+def test_convert_advice_quotes_the_file_name_for_the_shell(tmp_path):
+    path = tmp_path / "x'; touch pwned; echo '.pth"  # a crafted name: pasted unquoted, it would run
+    torch.save({"state_dict": {"a": torch.zeros(1)}, "extra": NotATensor()}, path)
+    with pytest.raises(CheckpointError) as caught:
+        import_occworld(path, tmp_path / "out")
+    command = next(line for line in str(caught.value).splitlines() if line.strip().startswith("python -c"))
+    words = shlex.split(command)
+    assert words[:2] == ["python", "-c"] and words[-1] == str(path) and len(words) == 4
+    assert "sys.argv[1]" in words[2] and str(path) not in words[2]
 
 
 class NotATensor:  # a class torch.load(weights_only=True) must refuse

@@ -88,11 +88,19 @@ class OccupancyWindows(Dataset):
         # need the next frame's pose (see the module docstring); OccWorld's traverse stops one earlier.
         spare = 0 if mode == "random" else 2 if occworld_windows else int(next_frame)
         self.starts: list[tuple[int, list[int]]] = []  # (scene, valid window starts)
+        self.dropped: list[tuple[str, str]] = []  # (scene, why it has no window)
         for s, scene in enumerate(self.index.scenes):
             last = len(scene) - window - spare
             starts = [t for t in range(last + 1) if not any((s, u) in bad for u in range(t, t + window))]
             if starts:
                 self.starts.append((s, starts))
+            elif last < 0:
+                self.dropped.append((scene.name, f"{len(scene)} frames, a window needs {window + spare}"))
+            else:
+                self.dropped.append((scene.name, "every window touches an unreadable frame"))
+        if self.dropped and self.starts:
+            name, why = self.dropped[0]
+            logger.warning("%d scene(s) have no window and are left out, e.g. %s (%s)", len(self.dropped), name, why)
         if not self.starts:
             after = f" (and the {spare} frame(s) an evaluation window needs after it)" if spare else ""
             raise ValueError(

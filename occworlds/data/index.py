@@ -27,6 +27,7 @@ leaves the previous index (or none), never half of one.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,24 @@ SCENE_ARRAYS = ("rel_poses", "commands", "ego2global", "lidar2ego", "box_offsets
 
 class SceneIndexError(ValueError):
     """A scene index that cannot be read or does not describe its files."""
+
+
+def check_file_name(value: object, what: str) -> str:
+    """`value` if it is one path component (no separator, not ``.`` or ``..``): scene names and frame
+    tokens are joined into output paths, and must never lead out of the output folder."""
+    if not isinstance(value, str) or not value or value in (".", "..") or any(c in value for c in "/\\\0"):
+        raise SceneIndexError(
+            f"{what} {value!r} is not a plain file name (one path component, no '/', '\\' or '..'): "
+            "occworlds writes files named after it. Rename it in the index."
+        )
+    return value
+
+
+def escapes(path: str) -> bool:
+    """Whether a frame path is absolute or leads out of the index's folder (judged on the text, so a
+    symlinked ``gts/`` inside the folder is fine)."""
+    normal = os.path.normpath(path)
+    return os.path.isabs(path) or normal == ".." or normal.startswith(".." + os.sep)
 
 
 def empty_boxes(frames: int) -> dict[str, np.ndarray]:
@@ -97,6 +116,9 @@ class SceneIndex:
     )
     frame_rate_hz: float = FRAME_RATE_HZ
     source: str = ""
+    # Frame paths may be absolute or lead out of the index's folder only when the index says so (the
+    # converters set it when given an occupancy root elsewhere); otherwise reading stays inside.
+    external_frames: bool = False
 
     @property
     def grid_size(self) -> tuple[int, int, int]:
@@ -106,7 +128,7 @@ class SceneIndex:
         for scene in self.scenes:
             if scene.name == name:
                 return scene
-        raise KeyError(
+        raise SceneIndexError(
             f"No scene {name!r} in the index at {self.root}; scenes: {[s.name for s in self.scenes][:10]}..."
         )
 
@@ -117,6 +139,7 @@ class SceneIndex:
         arrays = {}
         for s, scene in enumerate(self.scenes):
             self._check_scene(scene)
+            self._check_paths(scene)
             for key in SCENE_ARRAYS:
                 arrays[f"s{s}/{key}"] = scene.arrays[key]
         meta = {
@@ -125,6 +148,7 @@ class SceneIndex:
             "dataset": self.dataset,
             "source": self.source,
             "frame_rate_hz": self.frame_rate_hz,
+            "external_frames": self.external_frames,
             "grid": self.grid,
             "conventions": {
                 "voxel_grid": "ego frame: x forward, y left, z up (Occ3D)",
@@ -153,13 +177,15 @@ class SceneIndex:
             raise SceneIndexError(
                 f"{meta_path} is not valid JSON ({error}); the index is corrupt, regenerate it."
             ) from error
-        if meta.get("format") != INDEX_FORMAT:
-            raise SceneIndexError(f"{meta_path} is not an occworlds scene index (format {meta.get('format')!r}).")
+        if not isinstance(meta, dict) or meta.get("format") != INDEX_FORMAT:
+            found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+            raise SceneIndexError(f"{meta_path} is not an occworlds scene index (format {found!r}).")
         if meta.get("version", 0) > INDEX_VERSION:
             raise SceneIndexError(
                 f"{meta_path} has index version {meta['version']}, newer than this occworlds reads "
                 f"({INDEX_VERSION}). Upgrade occworlds."
             )
+        entries = _scene_entries(meta, meta_path)
         npz_path = root / "index.npz"
         try:
             with np.load(npz_path, allow_pickle=False) as npz:
@@ -170,8 +196,16 @@ class SceneIndex:
             raise SceneIndexError(
                 f"{npz_path} cannot be read ({error}); the index is corrupt, regenerate it."
             ) from error
-        scenes = []
-        for s, entry in enumerate(meta["scenes"]):
+        index = cls(
+            root=root,
+            scenes=[],
+            dataset=meta.get("dataset", ""),
+            grid=meta["grid"],
+            frame_rate_hz=meta.get("frame_rate_hz", FRAME_RATE_HZ),
+            source=meta.get("source", ""),
+            external_frames=bool(meta.get("external_frames", False)),
+        )
+        for s, entry in enumerate(entries):
             missing = [k for k in SCENE_ARRAYS if f"s{s}/{k}" not in arrays]
             if missing:
                 raise SceneIndexError(f"{npz_path} lacks {missing} for scene {entry['name']!r}.")
@@ -180,17 +214,11 @@ class SceneIndex:
             )
             try:
                 cls._check_scene(scene)
+                index._check_paths(scene)
             except SceneIndexError as error:
                 raise SceneIndexError(f"{meta_path}: {error}") from None
-            scenes.append(scene)
-        return cls(
-            root=root,
-            scenes=scenes,
-            dataset=meta.get("dataset", ""),
-            grid=meta["grid"],
-            frame_rate_hz=meta.get("frame_rate_hz", FRAME_RATE_HZ),
-            source=meta.get("source", ""),
-        )
+            index.scenes.append(scene)
+        return index
 
     def frame_path(self, scene: SceneRecord, t: int) -> Path:
         path = Path(scene.frames[t]["path"])
@@ -203,6 +231,18 @@ class SceneIndex:
         ]
 
     # ---- checks -----------------------------------------------------------------------------
+    def _check_paths(self, scene: SceneRecord) -> None:
+        """Names that become output paths are plain file names; frames stay inside the index's folder."""
+        check_file_name(scene.name, "scene name")
+        for t, frame in enumerate(scene.frames):
+            check_file_name(frame["token"], f"scene {scene.name!r}: frame {t}'s token")
+            if not self.external_frames and escapes(frame["path"]):
+                raise SceneIndexError(
+                    f"scene {scene.name!r}: frame {t}'s path {frame['path']!r} leads out of the index's folder. "
+                    'Link the occupancy folder into it, or set "external_frames": true in index.json if that '
+                    "is intended."
+                )
+
     @staticmethod
     def _check_scene(scene: SceneRecord) -> None:
         T = len(scene.frames)
@@ -218,6 +258,23 @@ class SceneIndex:
             if key not in a or tuple(a[key].shape) != shape:
                 got = None if key not in a else tuple(a[key].shape)
                 raise SceneIndexError(f"scene {scene.name!r}: {key} must have shape {shape}, got {got}.")
+        commands = a["commands"]
+        if not (np.isin(commands, (0, 1)).all() and (commands.sum(-1) == 1).all()):
+            t = int(np.nonzero(~(np.isin(commands, (0, 1)).all(-1) & (commands.sum(-1) == 1)))[0][0])
+            raise SceneIndexError(
+                f"scene {scene.name!r}: commands must be one-hot [right, left, straight] per frame; frame {t} "
+                f"has {commands[t].tolist()}."
+            )
+        offsets = a["box_offsets"]
+        boxes = len(a["boxes"]) if "boxes" in a else 0
+        if offsets[0] != 0 or (np.diff(offsets) < 0).any() or offsets[-1] != boxes:
+            raise SceneIndexError(
+                f"scene {scene.name!r}: box_offsets must rise from 0 to the number of boxes ({boxes}), "
+                f"got {offsets[0]} .. {offsets[-1]}."
+            )
+        for key in BOX_FIELDS:
+            if key in a and len(a[key]) != boxes:
+                raise SceneIndexError(f"scene {scene.name!r}: {key} has {len(a[key])} rows for {boxes} boxes.")
         poses = a["rel_poses"]
         if not np.isfinite(poses).all() or not np.isfinite(a["ego2global"]).all():
             raise SceneIndexError(f"scene {scene.name!r}: NaN or inf in its poses.")
@@ -226,6 +283,27 @@ class SceneIndex:
             raise SceneIndexError(
                 f"scene {scene.name!r}: an ego step of {step:.1f} m in 0.5 s is absurd; check the poses."
             )
+
+
+def _scene_entries(meta: dict[str, Any], meta_path: Path) -> list[dict[str, Any]]:
+    """The scene entries of an index.json, checked for the fields the loader reads."""
+    missing = [key for key in ("grid", "scenes") if key not in meta]
+    if missing:
+        raise SceneIndexError(f"{meta_path} lacks {missing}: the index is incomplete, regenerate it.")
+    grid = meta["grid"]
+    if not isinstance(grid, dict) or not {"size", "num_classes", "free_class"} <= set(grid):
+        raise SceneIndexError(f"{meta_path}: 'grid' must hold size, num_classes and free_class, got {grid!r:.80}.")
+    if not isinstance(meta["scenes"], list):
+        raise SceneIndexError(f"{meta_path}: 'scenes' must be a list, got {type(meta['scenes']).__name__}.")
+    for s, entry in enumerate(meta["scenes"]):
+        if not isinstance(entry, dict) or "name" not in entry or not isinstance(entry.get("frames"), list):
+            raise SceneIndexError(f"{meta_path}: scene {s} must be an object with 'name' and a 'frames' list.")
+        for t, frame in enumerate(entry["frames"]):
+            if not isinstance(frame, dict) or not {"path", "token"} <= set(frame):
+                raise SceneIndexError(
+                    f"{meta_path}: scene {entry['name']!r}, frame {t} must be an object with 'path' and 'token'."
+                )
+    return meta["scenes"]
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

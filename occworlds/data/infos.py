@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .geometry import FUTURE_STEPS, ego_motion, pose_matrix
-from .index import SceneIndex, SceneRecord, empty_boxes
+from .index import SceneIndex, SceneRecord, empty_boxes, escapes
 
 __all__ = [
     "ALLOWED_GLOBALS",
@@ -46,7 +46,6 @@ ALLOWED_GLOBALS = frozenset(
         ("builtins", "set"),
         ("builtins", "frozenset"),
         ("builtins", "complex"),
-        ("builtins", "bytearray"),
     }
 )
 
@@ -182,7 +181,7 @@ def index_from_infos(infos: Any, root: str | Path, *, occ_root: str = "gts", sou
             **_boxes(frames),
         }
         scenes.append(SceneRecord(name, records, arrays, token))
-    return SceneIndex(root=Path(root), scenes=scenes, source=source)
+    return SceneIndex(root=Path(root), scenes=scenes, source=source, external_frames=escapes(occ_root))
 
 
 def convert_infos(pkl: str | Path, out_dir: str | Path, *, occ_root: str = "gts") -> SceneIndex:

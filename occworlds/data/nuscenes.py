@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .geometry import FUTURE_STEPS, ego_motion, invert, pose_matrix, quaternion_matrix, yaw_of
-from .index import SceneIndex, SceneRecord, empty_boxes
+from .index import SceneIndex, SceneRecord, empty_boxes, escapes
 
 __all__ = ["NUSCENES_TO_OCC3D", "build_index", "occ3d_class"]
 
@@ -158,6 +158,7 @@ def build_index(
         for key in ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws"):
             arrays[key] = np.concatenate([b[key] for b in boxes])
         records.append(SceneRecord(scene["name"], frames, arrays, scene["token"]))
-    index = SceneIndex(root=Path(out_dir), scenes=records, source=f"nuScenes {version} at {dataroot}")
+    source = f"nuScenes {version} at {dataroot}"
+    index = SceneIndex(root=Path(out_dir), scenes=records, source=source, external_frames=escapes(occ_root))
     index.save()
     return index

@@ -35,6 +35,10 @@ def read_frame(
     with ``grid_size=None``), ids in range."""
     path = Path(path)
     if not path.is_file():
+        if path.is_symlink():
+            raise OccupancyFileError(
+                f"{path}: a symbolic link that leads to no file (broken, or a loop of links); fix it."
+            )
         raise OccupancyFileError(
             f"{path}: the occupancy file is missing (the index names it, the disk does not have it)."
         )

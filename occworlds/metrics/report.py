@@ -97,7 +97,13 @@ class EvaluationReport:
         notes = self.notes
         rule = "OccWorld's traverse" if notes.get("occworld_windows") else "every window with its next frame"
         target = TARGET_NAMES.get(notes.get("planning_target", "occworld"), notes.get("planning_target"))
-        return f"Windows: {notes.get('windows', '?')} ({rule}); planning target: {target}."
+        scenes = f" from {notes['scenes']} scenes" if "scenes" in notes else ""
+        line = f"Windows: {notes.get('windows', '?')}{scenes} ({rule}); planning target: {target}."
+        dropped = notes.get("dropped_scenes") or {}
+        if dropped:
+            listed = ", ".join(f"{name} ({why})" for name, why in list(dropped.items())[:5])
+            line += f" Left out {len(dropped)} scene(s) without a window: {listed}{' ...' if len(dropped) > 5 else ''}."
+        return line
 
     def _plan(self, key: str) -> float | None:
         return None if self.planning is None else self.planning.values.get(key)

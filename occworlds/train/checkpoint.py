@@ -20,13 +20,17 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
-from .._io import atomic_folder
+from .._io import atomic_folder, save_safetensors
 
-__all__ = ["latest_checkpoint", "load_checkpoint", "save_checkpoint"]
+__all__ = ["CheckpointMismatchError", "latest_checkpoint", "load_checkpoint", "save_checkpoint"]
 
 logger = logging.getLogger(__name__)
+
+
+class CheckpointMismatchError(ValueError):
+    """A training checkpoint that does not belong to the run resuming from it."""
 
 
 def _flatten_optimizer(state: dict[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -89,13 +93,13 @@ def save_checkpoint(
     final = folder / f"step-{step:08d}"
     with atomic_folder(final) as tmp:
         weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-        save_file(weights, str(tmp / "model.safetensors"))
+        save_safetensors(weights, tmp / "model.safetensors")
         tensors, optim_meta = _flatten_optimizer(optimizer.state_dict())
         rng_tensors, rng_meta = rng_state()
         tensors.update(rng_tensors)
         if ema is not None:
             tensors.update({f"ema.{k}": v.detach().cpu().contiguous() for k, v in ema.state_dict().items()})
-        save_file(tensors, str(tmp / "training.safetensors"))
+        save_safetensors(tensors, tmp / "training.safetensors")
         (tmp / "state.json").write_text(json.dumps({**state, "step": step, "optimizer": optim_meta, "rng": rng_meta}))
     for old in sorted(folder.glob("step-*"))[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
@@ -130,7 +134,13 @@ def load_checkpoint(
 ) -> dict[str, Any]:
     """Restore model, optimizer, EMA and RNG states in place; return the rest of the state."""
     state = json.loads((checkpoint / "state.json").read_text())
-    model.load_state_dict(load_file(str(checkpoint / "model.safetensors")), strict=True)
+    try:
+        model.load_state_dict(load_file(str(checkpoint / "model.safetensors")), strict=True)
+    except RuntimeError as error:  # missing, unexpected or reshaped keys
+        raise CheckpointMismatchError(
+            f"{checkpoint} was written by another architecture ({str(error).splitlines()[0].rstrip(':.')}); "
+            f"train into another output folder, or start this one afresh without --resume."
+        ) from error
     tensors = load_file(str(checkpoint / "training.safetensors"))
     optimizer.load_state_dict(_unflatten_optimizer(tensors, state["optimizer"]))
     if ema is not None:

@@ -333,7 +333,7 @@ class Trainer:
         last_loss: float | None = None
         checkpoint: Path | None = None
         validation: dict[str, float] = {}
-        with self._signals():
+        with self._signals(), bar:  # the bar ends its line before any error is printed
             while self.step < target and not self._stop:
                 self.windows.set_epoch(self.epoch)
                 self.sampler.set_epoch(self.epoch, self.position)
@@ -394,7 +394,6 @@ class Trainer:
                     self.epoch, self.position = self.epoch + 1, 0
                     if cfg.val_every and cfg.data.val_root and self.epoch % cfg.val_every == 0:
                         validation = self._validate(writer)
-        bar.close()
         checkpoint = self.save() or checkpoint
         exported = None
         if ctx.main and not self._stop:
