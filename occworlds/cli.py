@@ -132,7 +132,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
             f"{args.config} is a {config.stage!r} recipe, not a {args.stage!r} one: "
             f"run `occworlds train {config.stage}`."
         )
-    trainer = Trainer(config, tokenizer=getattr(args, "tokenizer", None), resume=args.resume, device=args.device)
+    trainer = Trainer(
+        config,
+        tokenizer=getattr(args, "tokenizer", None),
+        resume=args.resume,
+        allow_recipe_change=args.allow_recipe_change,
+        device=args.device,
+    )
     summary = trainer.fit()
     if trainer.ctx.main:
         print(summary.table())
@@ -348,6 +354,11 @@ def build_parser() -> argparse.ArgumentParser:
         )
         sub.add_argument("--out", help="run folder (overrides the recipe's `out`)")
         sub.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in the run folder")
+        sub.add_argument(
+            "--allow-recipe-change",
+            action="store_true",
+            help="resume even if the recipe now trains differently (the card records both values)",
+        )
         sub.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
         if stage == "world-model":
             sub.add_argument("--tokenizer", required=True, help="the trained tokenizer: <tokenizer run>/final")

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import re
 import subprocess
 import sys
@@ -108,3 +110,27 @@ def test_data_check_warns_about_scenes_too_short_to_evaluate(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "1 scenes, 8 frames, 0 unreadable" in out
     assert "warning: 1 scene(s) have fewer than 12 frames, too short for an evaluation window" in out
+
+
+@pytest.mark.parametrize(
+    ("code", "advice"),
+    [
+        (errno.ENOSPC, "No space left on device; the disk is full: free some space or write somewhere else."),
+        (errno.EROFS, "Read-only file system; the file system is read-only: write somewhere else."),
+        (errno.EACCES, "Permission denied; no permission to write there: write somewhere else or fix the permissions."),
+    ],
+)
+def test_a_write_the_system_refuses_is_one_line_with_the_fix(tmp_path, capsys, monkeypatch, code, advice):
+    from occworlds.data import SynthConfig, synthesize
+    from occworlds.metrics import EvaluationReport
+
+    synthesize(tmp_path / "data", 1, config=SynthConfig(grid_size=(16, 16, 4), frames=12), progress=False)
+    target = tmp_path / "report.json"
+
+    def refused(self, path):
+        raise OSError(code, os.strerror(code), str(path))
+
+    monkeypatch.setattr(EvaluationReport, "save", refused)
+    args = ["eval", "--baseline", "copy-last", "--data", str(tmp_path / "data"), "--json", str(target)]
+    assert main(args) == 2
+    assert capsys.readouterr().err.splitlines()[-1] == f"error: cannot write {target}: {advice}"  # after the bar

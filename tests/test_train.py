@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -314,12 +316,12 @@ def test_checkpoints_keep_the_newest_k_and_a_failed_save_leaves_no_trace(data, t
 
     import occworlds.train.checkpoint as checkpoint
 
-    def disk_full(*args, **kwargs):
-        raise OSError("No space left on device")
+    def disk_full(tensors, path, metadata=None):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
-    monkeypatch.setattr(checkpoint, "save_file", disk_full)
+    monkeypatch.setattr(checkpoint, "save_safetensors", disk_full)
     run.step = 5
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(OSError, match=r"No space left on device: '.*/checkpoints/step-00000005/model\.safetensors'"):
         run.save()
     assert [p.name for p in sorted(folder.iterdir())] == ["step-00000003", "step-00000004"]
 
@@ -436,3 +438,109 @@ def test_resume_with_another_architecture_is_one_line(data, tmp_path, capsys):
     checkpoint = tmp_path / "run" / "checkpoints" / "step-00000001"
     assert err.startswith(f"error: {checkpoint} was written by another architecture")
     assert "start this one afresh without --resume" in err and len(err.strip().splitlines()) == 1
+
+
+# ---- one writer per run, resumes that cannot lie, crashes that lose nothing --------------------
+def test_a_second_training_in_the_same_folder_fails_at_once_naming_the_holder(data, tmp_path):
+    first = trainer(data, tmp_path, max_steps=1)
+    with pytest.raises(TrainingError) as caught:
+        trainer(data, tmp_path, max_steps=1)
+    assert str(caught.value).startswith(f"{tmp_path} is being trained by PID {os.getpid()} on ")
+    assert "one training per run folder" in str(caught.value)
+    first.fit()  # finishing frees the folder
+    trainer(data, tmp_path, max_steps=2, resume=True).fit()
+
+
+def test_resume_refuses_a_recipe_that_trains_differently_unless_allowed(data, tmp_path):
+    trainer(data, tmp_path, max_steps=2, checkpoint_every=1).fit()
+    with pytest.raises(TrainingError) as caught:
+        trainer(data, tmp_path, max_steps=3, resume=True, seed=5, **{"optim.lr": 1e-3})
+    message = str(caught.value)
+    assert "was trained with another recipe (optim.lr: 0.002 -> 0.001; seed: 0 -> 5)" in message
+    assert "--allow-recipe-change" in message
+    trainer(data, tmp_path, max_steps=3, resume=True, log_every=2).fit()  # logging is not training: fine
+    config = TrainConfig.from_dict(recipe(data, tmp_path, max_steps=4, seed=5))
+    Trainer(config, resume=True, allow_recipe_change=True, device="cpu", progress=False).fit()
+    card = json.loads((tmp_path / "final" / "config.json").read_text())["card"]["training"]
+    assert card["recipe_changed_on_resume"] == {"seed": {"checkpoint": 0, "now": 5}}
+
+
+def test_crashes_at_any_moment_of_a_save_resume_from_the_newest_complete_checkpoint(data, tmp_path):
+    straight = trainer(data, tmp_path / "straight", max_steps=6, checkpoint_every=1)
+    straight.fit()
+    run = tmp_path / "split"
+    trainer(data, run, max_steps=4, checkpoint_every=1, keep_checkpoints=5).fit()
+    checkpoints = run / "checkpoints"
+    # A replacement of step 4 killed between its two renames: only the complete old copy is left,
+    # and a killed save of step 5 left its temporary folder.
+    (checkpoints / "step-00000004").rename(checkpoints / ".step-00000004.old")
+    (checkpoints / ".step-00000005.k1ll3d").mkdir()
+    (checkpoints / ".step-00000005.k1ll3d" / "model.safetensors").write_bytes(b"half")
+    resumed = trainer(data, run, max_steps=6, checkpoint_every=1, resume=True)
+    assert resumed.step == 4  # the restored copy, the newest complete checkpoint
+    assert sorted(p.name for p in checkpoints.iterdir() if p.name.startswith(".")) == []
+    resumed.fit()
+    _assert_same_state(straight, resumed)
+    steps = [r["step"] for r in metrics(run)]
+    assert steps == sorted(set(steps)) == [r["step"] for r in metrics(tmp_path / "straight")]
+
+
+def test_a_step_already_saved_is_not_written_again(data, tmp_path, monkeypatch):
+    trainer(data, tmp_path, max_steps=2, checkpoint_every=1).fit()  # the end re-saves step 2: skipped
+    import occworlds.train.checkpoint as checkpoint_module
+
+    writes = []
+    monkeypatch.setattr(checkpoint_module, "save_safetensors", lambda *a, **k: writes.append(a))
+    trainer(data, tmp_path, max_steps=2, checkpoint_every=1, resume=True).fit()  # nothing to train
+    assert writes == []  # no second copy of step 2 on a disk that may be nearly full
+
+
+KILLER = """
+import os, sys, torch
+from pathlib import Path
+import occworlds.train.checkpoint as checkpoint
+
+folder, stage, step = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+model = torch.nn.Linear(2, 2)
+optimizer = torch.optim.AdamW(model.parameters())
+real_save, real_rename = checkpoint.save_safetensors, Path.rename
+
+def save(tensors, path, metadata=None):
+    if path.name == stage:
+        os._exit(9)  # killed while writing this file: no cleanup runs
+    real_save(tensors, path, metadata)
+
+def rename(self, target):
+    if stage == "between renames" and self.name == f"step-{step:08d}":
+        real_rename(self, target)  # the old copy moved aside ...
+        os._exit(9)  # ... and killed before the new one takes its place
+    return real_rename(self, target)
+
+checkpoint.save_safetensors, Path.rename = save, rename
+checkpoint.save_checkpoint(folder, step, model, optimizer, {"epoch": 0}, keep=5)
+"""
+
+
+@pytest.mark.parametrize(
+    ("stage", "step"),
+    [("model.safetensors", 3), ("training.safetensors", 3), ("between renames", 2), ("model.safetensors", 2)],
+)
+def test_a_kill_at_any_stage_of_a_save_leaves_a_complete_checkpoint_found_by_resume(tmp_path, stage, step):
+    from occworlds.train import latest_checkpoint, recover, save_checkpoint
+
+    model = torch.nn.Linear(2, 2)
+    optimizer = torch.optim.AdamW(model.parameters())
+    folder = tmp_path / "checkpoints"
+    for s in (1, 2):
+        save_checkpoint(folder, s, model, optimizer, {"epoch": 0})
+    if step == 2:  # saving step 2 again replaces it: only a corrupt copy is replaced
+        (folder / "step-00000002" / "state.json").write_text("{trunc")
+    run = subprocess.run([sys.executable, "-c", KILLER, str(folder), stage, str(step)], check=False, cwd=REPO)
+    assert run.returncode == 9
+    assert [p for p in folder.iterdir() if p.name.startswith(".")]  # the kill left something behind
+    recover(folder)
+    assert not [p for p in folder.iterdir() if p.name.startswith(".")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the corrupt step 2 is skipped, with a warning
+        newest = latest_checkpoint(folder)
+    assert newest is not None and newest.name == ("step-00000001" if step == 2 else "step-00000002")

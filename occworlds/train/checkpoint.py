@@ -5,6 +5,11 @@ A checkpoint is a folder ``step-00001234/`` with ``model.safetensors`` (the trai
 epoch, position in the epoch, scheduler and scaler state, the optimizer's hyperparameters, the
 resolved config). No pickle: everything is tensors or JSON. The folder is written under a temporary
 name, fsynced and renamed, so a crash mid-save leaves the previous checkpoint as the newest.
+
+Whatever the moment of a crash, a complete checkpoint stays on disk and :func:`latest_checkpoint`
+finds it: a step that already has a complete folder is never written twice, and a folder replaced
+(a corrupt one saved again) survives as ``.step-N.old`` until its successor is in place, from which
+:func:`recover` restores it. ``recover`` also removes the temporary folders of killed saves.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from safetensors.torch import load_file
 
 from .._io import atomic_folder, save_safetensors
 
-__all__ = ["CheckpointMismatchError", "latest_checkpoint", "load_checkpoint", "save_checkpoint"]
+__all__ = ["CheckpointMismatchError", "latest_checkpoint", "load_checkpoint", "recover", "save_checkpoint"]
 
 logger = logging.getLogger(__name__)
 
@@ -89,8 +94,12 @@ def save_checkpoint(
     ema: torch.nn.Module | None = None,
     keep: int = 3,
 ) -> Path:
-    """Write ``folder/step-XXXXXXXX`` atomically and delete all but the newest `keep` checkpoints."""
+    """Write ``folder/step-XXXXXXXX`` atomically (unless that step is already there, complete) and delete
+    all but the newest `keep` checkpoints."""
     final = folder / f"step-{step:08d}"
+    if final.is_dir() and _readable(final):  # a resumed or finished run: the same state, already safe
+        _rotate(folder, keep)
+        return final
     with atomic_folder(final) as tmp:
         weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
         save_safetensors(weights, tmp / "model.safetensors")
@@ -101,9 +110,30 @@ def save_checkpoint(
             tensors.update({f"ema.{k}": v.detach().cpu().contiguous() for k, v in ema.state_dict().items()})
         save_safetensors(tensors, tmp / "training.safetensors")
         (tmp / "state.json").write_text(json.dumps({**state, "step": step, "optimizer": optim_meta, "rng": rng_meta}))
+    _rotate(folder, keep)
+    return final
+
+
+def _rotate(folder: Path, keep: int) -> None:
     for old in sorted(folder.glob("step-*"))[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
-    return final
+
+
+def recover(folder: Path) -> list[Path]:
+    """After a crash: restore each complete ``.step-N.old`` whose ``step-N`` is missing or incomplete
+    (a replacement that never finished), and remove every other leftover of a killed save (temporary
+    folders, superseded ``.old`` copies). Returns what was removed. Call it while holding the run."""
+    removed = []
+    for old in sorted(folder.glob(".step-*.old")):
+        final = folder / old.name[1 : -len(".old")]
+        if _readable(old) and not (final.is_dir() and _readable(final)):
+            shutil.rmtree(final, ignore_errors=True)
+            old.rename(final)
+            logger.warning("restored %s from the copy an interrupted save left (%s)", final, old.name)
+    for leftover in sorted(folder.glob(".step-*")):
+        shutil.rmtree(leftover, ignore_errors=True)
+        removed.append(leftover)
+    return removed
 
 
 def _readable(checkpoint: Path) -> bool:

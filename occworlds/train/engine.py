@@ -30,6 +30,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
+from .._io import atomic_write
 from ..config import build
 from ..data import OccupancyWindows, SceneIndexError, collate_windows
 from ..hub import CheckpointError, load_weights, read_config, save_pretrained
@@ -38,9 +39,10 @@ from ..models.factory import resolve_model_config
 from ..precision import autocast
 from ..tokenizers import Tokenizer
 from ..zoo import default_zoo
-from .checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from .checkpoint import latest_checkpoint, load_checkpoint, recover, save_checkpoint
 from .config import TrainConfig
 from .distributed import EpochSampler, setup_distributed
+from .lock import RunLock, RunLockedError
 
 __all__ = ["TrainSummary", "Trainer", "TrainingError"]
 
@@ -82,6 +84,25 @@ class TrainSummary:
         return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+# Recipe fields a resumed run may change: they do not alter what is trained.
+RESUMABLE_CHANGES = frozenset(
+    {"max_steps", "log_every", "checkpoint_every", "keep_checkpoints", "val_every", "out"}
+    | {"data.workers", "data.cache", "data.val_root", "data.val_limit"}
+)
+
+
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; the model spec stays whole."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and name != "model":
+            out.update(_flatten(value, f"{name}."))
+        else:
+            out[name] = value
+    return out
+
+
 def _seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
@@ -104,9 +125,14 @@ class Trainer:
         config: the validated recipe.
         tokenizer: the trained tokenizer for the world-model stage: a folder exported by the tokenizer
             stage (``<out>/final``) or any saved occworlds model whose tokenizer matches.
-        resume: continue from the newest readable checkpoint in ``<out>/checkpoints``.
+        resume: continue from the newest readable checkpoint in ``<out>/checkpoints``; a recipe that
+            differs from the checkpoint's in what trains is refused, listing the fields.
+        allow_recipe_change: resume even so; the exported card then records both values of each field.
         device: ``"cpu"``, ``"cuda"``...; default CUDA when available.
         progress: show a progress bar (rank 0 only).
+
+    The run folder has one writer: a second Trainer on it, in any process, fails at once naming the
+    holder (:mod:`occworlds.train.lock`) until this one finishes :meth:`fit`.
     """
 
     def __init__(
@@ -115,6 +141,7 @@ class Trainer:
         *,
         tokenizer: str | Path | None = None,
         resume: bool = False,
+        allow_recipe_change: bool = False,
         device: str | None = None,
         progress: bool = True,
     ) -> None:
@@ -122,6 +149,8 @@ class Trainer:
         self.ctx = setup_distributed(device)
         self.out = Path(config.out)
         self.progress = progress and self.ctx.main
+        self.allow_recipe_change = allow_recipe_change
+        self.recipe_changes: dict[str, dict[str, Any]] = {}
         _seed_everything(config.seed)
         if config.precision == "fp16" and self.ctx.device.type != "cuda":
             raise TrainingError("precision fp16 needs CUDA (it uses a gradient scaler); use bf16 on the CPU.")
@@ -188,8 +217,20 @@ class Trainer:
 
         self.step, self.epoch, self.position = 0, 0, 0  # optimizer steps; epoch; micro-batches into the epoch
         self.checkpoints = self.out / "checkpoints"
-        if resume:
-            self._resume()
+        try:  # from here on this run writes into its folder: alone
+            self._lock = RunLock(self.out) if self.ctx.main else None
+        except RunLockedError as error:
+            raise TrainingError(str(error)) from None
+        try:
+            if self.ctx.main and self.checkpoints.is_dir():
+                for leftover in recover(self.checkpoints):
+                    logger.info("removed %s, left by an interrupted save", leftover)
+            if resume:
+                self._resume()
+        except BaseException:
+            if self._lock is not None:
+                self._lock.release()
+            raise
         self._stop = False
 
     # ---- set-up ------------------------------------------------------------------------------
@@ -262,12 +303,42 @@ class Trainer:
             logger.info("no checkpoint in %s: starting from scratch", self.checkpoints)
             return
         state = load_checkpoint(checkpoint, self.module, self.optimizer, None if self.ema is None else self.ema.module)
+        self._check_recipe(state.get("config", {}), checkpoint)
         self.step, self.epoch, self.position = state["step"], state["epoch"], state["position"]
+        if self.ctx.main:
+            self._truncate_metrics(self.step)
         self.scheduler.load_state_dict(state["scheduler"])
         if self.scaler is not None and state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
         if self.ctx.main:
             logger.info("resumed from %s (step %d, epoch %d)", checkpoint, self.step, self.epoch)
+
+    def _check_recipe(self, saved: dict[str, Any], checkpoint: Path) -> None:
+        """Refuse to resume under a recipe that trains differently from the checkpoint's (or record the
+        change, with allow_recipe_change): the card must describe what was trained."""
+        before, after = _flatten(saved), _flatten(self.cfg.to_dict())
+        changed = {
+            key: {"checkpoint": before.get(key), "now": after.get(key)}
+            for key in sorted(set(before) | set(after))
+            if before.get(key) != after.get(key) and key not in RESUMABLE_CHANGES
+        }
+        if changed and not self.allow_recipe_change:
+            listed = "; ".join(f"{k}: {v['checkpoint']!r} -> {v['now']!r}" for k, v in list(changed.items())[:6])
+            raise TrainingError(
+                f"{checkpoint} was trained with another recipe ({listed}). Resume with the checkpoint's recipe, "
+                "train into another folder, or pass --allow-recipe-change (the card then records both)."
+            )
+        self.recipe_changes = changed
+
+    def _truncate_metrics(self, step: int) -> None:
+        """Drop the log lines of steps after `step`: they are redone, and each step appears once."""
+        path = self.out / "metrics.jsonl"
+        if not path.is_file():
+            return
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if line.strip() and json.loads(line).get("step", 0) <= step]
+        if len(kept) != len(lines):
+            atomic_write(path, lambda tmp: tmp.write_text("".join(kept)))
 
     # ---- the loop ----------------------------------------------------------------------------
     def _loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
@@ -323,6 +394,15 @@ class Trainer:
         )
 
     def fit(self) -> TrainSummary:
+        """Train to ``max_steps`` (or the schedule's end), checkpointing, then export ``<out>/final``;
+        the run folder is free for another writer afterwards."""
+        try:
+            return self._fit()
+        finally:
+            if self._lock is not None:
+                self._lock.release()
+
+    def _fit(self) -> TrainSummary:
         cfg, ctx = self.cfg, self.ctx
         target = min(self.total_steps, cfg.max_steps or self.total_steps)
         bar = tqdm(total=target, initial=self.step, desc=f"train {cfg.stage}", unit="step", disable=not self.progress)
@@ -504,6 +584,7 @@ class Trainer:
                 "steps": self.step,
                 "epochs": self.step / self.steps_per_epoch,
                 "recipe": self.cfg.to_dict(),
+                **({"recipe_changed_on_resume": self.recipe_changes} if self.recipe_changes else {}),
                 "ema": self.ema is not None,
             },
             "metrics": validation,
