@@ -1,7 +1,9 @@
 """Writing files and folders atomically: whole or not at all, with the permissions a plain write gives.
 
 A crash mid-write leaves the previous version in place (or nothing), never half a file. The temporary
-file or folder lives next to its target, so the final rename stays on one file system.
+file or folder lives next to its target, so the final rename stays on one file system. A write the
+system refuses (a full disk, a size limit, a read-only place) is raised as an OSError that names the
+final file, and :func:`storage_advice` says in one line what to do about it.
 """
 
 from __future__ import annotations
@@ -21,24 +23,26 @@ from safetensors.torch import save_file
 
 __all__ = ["atomic_folder", "atomic_write", "save_safetensors", "storage_advice"]
 
-# What to do when the operating system refuses a write, by errno.
+# What to do when the operating system refuses a file operation, by errno: (a write, for sure?, advice).
 _STORAGE_ADVICE = {
-    errno.ENOSPC: "the disk is full: free some space or write somewhere else",
-    errno.EDQUOT: "the disk quota is used up: free some space or write somewhere else",
-    errno.EFBIG: "a file-size limit stops the write (ulimit -f): raise it or write somewhere else",
-    errno.EROFS: "the file system is read-only: write somewhere else",
-    errno.EACCES: "no permission to write there: write somewhere else or fix the permissions",
-    errno.EPERM: "no permission to write there: write somewhere else or fix the permissions",
+    errno.ENOSPC: (True, "the disk is full: free some space or write somewhere else"),
+    errno.EDQUOT: (True, "the disk quota is used up: free some space or write somewhere else"),
+    errno.EFBIG: (True, "a file-size limit stops the write (ulimit -f): raise it or write somewhere else"),
+    errno.EROFS: (True, "the file system is read-only: write somewhere else"),
+    errno.EACCES: (False, "fix its permissions or use another place"),
+    errno.EPERM: (False, "fix its permissions or use another place"),
 }
 
 
 def storage_advice(error: OSError) -> str | None:
-    """One line for an OSError a user can fix (full disk, size limit, read-only or forbidden place), or None."""
-    advice = _STORAGE_ADVICE.get(error.errno)
-    if advice is None:
+    """One line for an OSError a user can fix (a full disk, a size limit, a read-only or forbidden
+    place), naming the file; None for any other."""
+    if error.errno not in _STORAGE_ADVICE:
         return None
+    write, advice = _STORAGE_ADVICE[error.errno]
     where = error.filename or "a file"
-    return f"cannot write {where}: {error.strerror or os.strerror(error.errno)}; {advice}."
+    problem = error.strerror or os.strerror(error.errno)
+    return f"{'cannot write ' if write else ''}{where}: {problem}; {advice}."
 
 
 def save_safetensors(tensors: Mapping[str, torch.Tensor], path: Path, metadata: dict[str, str] | None = None) -> None:

@@ -117,7 +117,7 @@ def test_data_check_warns_about_scenes_too_short_to_evaluate(tmp_path, capsys):
     [
         (errno.ENOSPC, "No space left on device; the disk is full: free some space or write somewhere else."),
         (errno.EROFS, "Read-only file system; the file system is read-only: write somewhere else."),
-        (errno.EACCES, "Permission denied; no permission to write there: write somewhere else or fix the permissions."),
+        (errno.EACCES, "Permission denied; fix its permissions or use another place."),
     ],
 )
 def test_a_write_the_system_refuses_is_one_line_with_the_fix(tmp_path, capsys, monkeypatch, code, advice):
@@ -133,4 +133,5 @@ def test_a_write_the_system_refuses_is_one_line_with_the_fix(tmp_path, capsys, m
     monkeypatch.setattr(EvaluationReport, "save", refused)
     args = ["eval", "--baseline", "copy-last", "--data", str(tmp_path / "data"), "--json", str(target)]
     assert main(args) == 2
-    assert capsys.readouterr().err.splitlines()[-1] == f"error: cannot write {target}: {advice}"  # after the bar
+    written = "" if code == errno.EACCES else "cannot write "  # a permission may be a read's as well
+    assert capsys.readouterr().err.splitlines()[-1] == f"error: {written}{target}: {advice}"  # after the bar
