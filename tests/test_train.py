@@ -476,6 +476,8 @@ def test_crashes_at_any_moment_of_a_save_resume_from_the_newest_complete_checkpo
     (checkpoints / "step-00000004").rename(checkpoints / ".step-00000004.old")
     (checkpoints / ".step-00000005.k1ll3d").mkdir()
     (checkpoints / ".step-00000005.k1ll3d" / "model.safetensors").write_bytes(b"half")
+    with open(run / "metrics.jsonl", "a") as log:
+        log.write('{"step": 5, "lo')  # a log line torn by the kill
     resumed = trainer(data, run, max_steps=6, checkpoint_every=1, resume=True)
     assert resumed.step == 4  # the restored copy, the newest complete checkpoint
     assert sorted(p.name for p in checkpoints.iterdir() if p.name.startswith(".")) == []
