@@ -265,11 +265,16 @@ class Oracle(torch.nn.Module):
 @pytest.mark.parametrize("target", ["occworld", "exact"])
 def test_the_protocol_scores_a_perfect_forecast_perfectly(synthetic, target):
     windows = OccupancyWindows(synthetic, 11, mode="sequential")
-    report = evaluate_forecasting(Oracle(windows, 5, target), windows, limit=8, planning_target=target, progress=False)
+    limit = 36  # scene 1's windows from 29 on turn, where the two targets part
+    protocol = dict(limit=limit, planning_target=target, progress=False)
+    report = evaluate_forecasting(Oracle(windows, 5, target), windows, **protocol)
     assert report.forecasting.miou == [100.0] * 6 and report.forecasting.iou == [100.0] * 6
     assert report.planning["l2_at_3s"] == 0 and report.planning["collision_avg_3s"] == 0
-    assert report.planning.samples == 8 and report.fps > 0
+    assert report.planning.samples == limit and report.fps > 0
     assert report.notes["planning_target"] == target
+    other = "exact" if target == "occworld" else "occworld"
+    crossed = evaluate_forecasting(Oracle(windows, 5, other), windows, **protocol)
+    assert crossed.planning["l2_at_3s"] > 0.01  # the target really is the one asked for
     table = report.to_markdown()
     assert f"planning target: {target}" in table and f"Planning (target: {target})" in table
 
