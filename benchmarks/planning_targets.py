@@ -34,12 +34,9 @@ def main() -> None:
     gaps, file_gaps = [], []
     for scene, (_, _, frames) in zip(index.scenes, scenes_of(infos)):
         positions, valid = future_positions(scene.arrays["ego2global"] @ scene.arrays["lidar2ego"])
-        batch = (torch.from_numpy(scene.arrays["rel_poses"])[None], torch.from_numpy(positions)[None])
+        window = [torch.from_numpy(a)[None] for a in (scene.arrays["rel_poses"], positions, valid)]  # one scene
         for t in np.nonzero(valid.all(1))[0]:
-            exact, approx = (
-                ground_truth_trajectory(*batch, torch.from_numpy(valid)[None], int(t), 6, target)[0]
-                for target in ("exact", "occworld")
-            )
+            exact, approx = (ground_truth_trajectory(*window, int(t), 6, target)[0] for target in ("exact", "occworld"))
             gaps.append((exact - approx).norm(dim=-1).numpy())
             if "gt_ego_fut_trajs" in frames[t]:
                 summed = np.cumsum(np.asarray(frames[t]["gt_ego_fut_trajs"], np.float64), 0)

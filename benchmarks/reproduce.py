@@ -291,13 +291,8 @@ def tables(report: dict) -> str:
     }
     everything = {**rows, **reference}
     notes = next(iter(results["forecasting"].values()))[0]["notes"] if results["forecasting"] else {}
-    rule = "OccWorld's traverse" if notes.get("occworld_windows") else "every window whose next frame exists"
     lines += ["", "## 4D occupancy forecasting and planning", ""]
-    lines += [
-        f"Windows: {notes.get('windows', '?')} of 11 frames ({rule}), 5 observed and 6 forecast; planning "
-        f"target: {notes.get('planning_target', 'occworld')} (docs/evaluation.md).",
-        "",
-    ]
+    lines += [EvaluationReport(notes=notes).protocol() + " See docs/evaluation.md.", ""]
     head = ["mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg.", "L2 1s", "2s", "3s", "Avg."]
     head += ["Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
     lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]

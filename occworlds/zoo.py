@@ -192,9 +192,8 @@ def _evict(path: Path) -> None:
     """Remove a cached download: its snapshot link, and the blob it points to only where that blob lies
     in the same repository's ``blobs/`` (a link out of the cache, to a shared or crafted place, is
     unlinked and never followed)."""
-    snapshot, blobs = path, (path.parents[2] / "blobs").resolve()
-    blob = snapshot.resolve()
-    snapshot.unlink(missing_ok=True)
+    blob, blobs = path.resolve(), (path.parents[2] / "blobs").resolve()  # snapshots/<rev>/<file> -> blobs/
+    path.unlink(missing_ok=True)
     if blob.is_relative_to(blobs):
         blob.unlink(missing_ok=True)
 

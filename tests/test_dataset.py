@@ -78,7 +78,7 @@ def test_window_starts_by_hand_on_scenes_of_40_and_41_frames():
     from occworlds.metrics import EvaluationReport
 
     notes = {"windows": 29, "scenes": 1, "dropped_scenes": dict(windows.dropped)}
-    assert EvaluationReport(notes=notes)._protocol() == (
+    assert EvaluationReport(notes=notes).protocol() == (
         "Windows: 29 from 1 scenes (every window with its next frame); planning target: occworld (OccWorld's "
         "unrotated sum of steps). Left out 1 scene(s) without a window: scene-1 (11 frames, a window needs 12)."
     )

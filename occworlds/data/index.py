@@ -259,8 +259,9 @@ class SceneIndex:
                 got = None if key not in a else tuple(a[key].shape)
                 raise SceneIndexError(f"scene {scene.name!r}: {key} must have shape {shape}, got {got}.")
         commands = a["commands"]
-        if not (np.isin(commands, (0, 1)).all() and (commands.sum(-1) == 1).all()):
-            t = int(np.nonzero(~(np.isin(commands, (0, 1)).all(-1) & (commands.sum(-1) == 1)))[0][0])
+        not_one_hot = ~(np.isin(commands, (0, 1)).all(-1) & (commands.sum(-1) == 1))  # (T,)
+        if not_one_hot.any():
+            t = int(np.argmax(not_one_hot))
             raise SceneIndexError(
                 f"scene {scene.name!r}: commands must be one-hot [right, left, straight] per frame; frame {t} "
                 f"has {commands[t].tolist()}."

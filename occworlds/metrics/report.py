@@ -64,7 +64,7 @@ class EvaluationReport:
             head += ["L2 1s", "2s", "3s", "Avg.", "Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
             lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
             lines += [_row(report._table_cells()) for report in (self, *self.references)]
-            lines += ["", self._protocol(), ""]
+            lines += ["", self.protocol(), ""]
         if self.planning is not None:
             target = self.notes.get("planning_target", "occworld")
             lines += [f"| Planning (target: {target}) | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
@@ -92,11 +92,12 @@ class EvaluationReport:
             cells.append(_fmt(self._plan(f"{metric}_mean"), scale))
         return [*cells, _fmt(self.fps), _fmt(self.memory_mb, digits=0)]
 
-    def _protocol(self) -> str:
+    def protocol(self) -> str:
         """The windows and the planning target the table was measured on, in one line."""
         notes = self.notes
         rule = "OccWorld's traverse" if notes.get("occworld_windows") else "every window with its next frame"
-        target = TARGET_NAMES.get(notes.get("planning_target", "occworld"), notes.get("planning_target"))
+        target = notes.get("planning_target", "occworld")
+        target = TARGET_NAMES.get(target, target)
         scenes = f" from {notes['scenes']} scenes" if "scenes" in notes else ""
         line = f"Windows: {notes.get('windows', '?')}{scenes} ({rule}); planning target: {target}."
         dropped = notes.get("dropped_scenes") or {}
