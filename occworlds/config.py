@@ -7,6 +7,9 @@ value and what was expected. A spec is either a registered name (``"vqvae2"``) o
 
 Fields without a default are *structural*: the enclosing component sets them when it builds the
 child (a forecaster gives its mixer the channel width), so they never appear in a user's config.
+
+A config is frozen once built, its nested specs included: what a module reports as its config is what
+it was built with. ``config.replace(field=value)`` gives a validated copy.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from typing import Any, ClassVar, Literal, TypeVar, Union
 from ._utils import deep_merge, did_you_mean
 from .registry import lookup
 
-__all__ = ["Config", "ConfigError", "build", "load_config_file", "resolve_spec", "split_spec"]
+__all__ = ["Config", "ConfigError", "build", "freeze", "load_config_file", "resolve_spec", "split_spec"]
 
 C = TypeVar("C", bound="Config")
 
@@ -41,6 +44,19 @@ class Config:
 
     nested_specs: ClassVar[dict[str, str]] = {}
 
+    # Frozen without asking every subclass (plugins included) for ``frozen=True``: the dataclass
+    # ``__init__`` sets each field once, and setting one again is refused.
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in self.__dict__:
+            raise dataclasses.FrozenInstanceError(
+                f"{type(self).__qualname__} is frozen: {name!r} cannot change once built, so that a module's "
+                f"config stays what it was built with. Use .replace({name}=...) and build a new one from the copy."
+            )
+        object.__setattr__(self, name, value)
+
+    def __delattr__(self, name: str) -> None:
+        raise dataclasses.FrozenInstanceError(f"{type(self).__qualname__} is frozen: {name!r} cannot be deleted.")
+
     @classmethod
     def from_dict(cls: type[C], data: Mapping[str, Any], *, owner: str = "") -> C:
         """Validate `data` (field -> value) and build the config. `owner` names it in errors."""
@@ -56,7 +72,7 @@ class Config:
         for key, kind in cls.nested_specs.items():
             spec = values.get(key, fields[key].default)
             if spec is not dataclasses.MISSING:
-                values[key] = resolve_spec(kind, spec)
+                values[key] = freeze(resolve_spec(kind, spec))
         missing = [
             name
             for name, f in fields.items()
@@ -84,6 +100,31 @@ class Config:
             elif f.default_factory is not dataclasses.MISSING:
                 out[f.name] = _to_data(f.default_factory())
         return out
+
+
+class FrozenDict(dict):
+    """A dict that refuses changes: a nested spec inside a frozen config. Still a dict for JSON and
+    ``isinstance``; copies and pickles rebuild it from its items."""
+
+    def _refuse(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError(
+            "This spec belongs to a frozen config and cannot change. Build from a changed copy instead, "
+            "e.g. {**spec, 'field': value}."
+        )
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = __ior__ = _refuse
+
+    def __reduce__(self) -> tuple[type, tuple[dict]]:
+        return FrozenDict, (dict(self),)
+
+
+def freeze(value: Any) -> Any:
+    """JSON-like data made read-only: dicts become :class:`FrozenDict`, lists tuples, all the way down."""
+    if isinstance(value, Mapping):
+        return FrozenDict({k: freeze(v) for k, v in value.items()})
+    if isinstance(value, (list, tuple)):
+        return tuple(freeze(v) for v in value)
+    return value
 
 
 def _to_data(value: Any) -> Any:
@@ -132,7 +173,7 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
                 return tuple(_coerce(v, a, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
     elif origin in (dict, Mapping) or annotation in (dict, Mapping):
         if isinstance(value, Mapping):
-            return dict(value)
+            return freeze(value)
     elif isinstance(annotation, type) and issubclass(annotation, Config):
         if isinstance(value, annotation):
             return value

@@ -5,7 +5,7 @@ that return a model config). Register with the decorator::
 
     import occworlds
 
-    @occworlds.register("tokenizer", "mypkg.fancy_vq")
+    @occworlds.register("tokenizer", "mypkg:fancy_vq")
     class FancyVQ(occworlds.Tokenizer):
         ...
 
@@ -14,6 +14,10 @@ pointing at a module or at a callable that registers their components::
 
     [project.entry-points."occworlds.plugins"]
     mypkg = "mypkg.occworlds_plugin:register"
+
+A plugin's names carry its namespace before a colon (``fsq:fsq``); the dot is the zoo's, between an
+architecture and a weight tag (``cascadeocc-tiny.synthetic``). Names spelt the old way, with a dot for
+the namespace, still register and resolve, with a ``DeprecationWarning``.
 
 Plugins load lazily, on the first lookup or listing, never at ``import occworlds``. A plugin that fails
 to import is reported (a warning, and in every unknown-name error) and never breaks the core. Set
@@ -40,6 +44,7 @@ __all__ = [
     "PluginFailure",
     "UnknownComponentError",
     "component_entry",
+    "entry_of",
     "list_components",
     "load_plugins",
     "lookup",
@@ -52,7 +57,9 @@ logger = logging.getLogger(__name__)
 KINDS = ("tokenizer", "mixer", "forecaster", "model")
 PLUGIN_GROUP = "occworlds.plugins"
 DISABLE_AUTOLOAD_ENV = "OCCWORLDS_DISABLE_PLUGIN_AUTOLOAD"
-_NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_\-]*(\.[a-z0-9][a-z0-9_\-]*)?$")
+_PART = r"[a-z0-9][a-z0-9_\-]*"
+_NAME_RE = re.compile(rf"^({_PART}:)?{_PART}$")
+_OLD_NAME_RE = re.compile(rf"^{_PART}\.{_PART}$")  # "fsq:fsq": the namespace spelt with a dot
 
 T = TypeVar("T")
 
@@ -105,14 +112,16 @@ def _check_kind(kind: str) -> None:
 def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T]:
     """Decorator that registers a class (or, for ``model``, a preset function) under `name`.
 
-    Names are lower case; a plugin's are namespaced by its package (``fsq.fsq``). Registering a
+    Names are lower case; a plugin's are namespaced by its package (``fsq:fsq``). Registering a
     taken name raises unless ``override=True``.
     """
     _check_kind(kind)
+    if _OLD_NAME_RE.match(name):
+        name = _renamed(name, f"register({kind!r}, {name!r})")
     if not _NAME_RE.match(name):
         raise ValueError(
             f"Invalid {kind} name {name!r}: use lower-case letters, digits, '-' and '_', "
-            "with at most one dot for a plugin namespace (e.g. 'fsq.fsq')."
+            "with a plugin's namespace before one colon (e.g. 'fsq:fsq')."
         )
 
     def decorator(obj: T) -> T:
@@ -131,6 +140,17 @@ def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T
         return obj
 
     return decorator
+
+
+def _renamed(name: str, where: str) -> str:
+    new = name.replace(".", ":", 1)
+    warnings.warn(
+        f"{where}: a plugin namespace is now written with a colon, {new!r}; the dot is the zoo's "
+        "(architecture.tag). The dotted spelling will stop working in a later release.",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    return new
 
 
 def load_plugins() -> dict[str, PluginFailure]:
@@ -175,6 +195,8 @@ def component_entry(kind: str, name: str) -> ComponentEntry:
     """The registry entry for `name`, or an :class:`UnknownComponentError` with suggestions."""
     _check_kind(kind)
     load_plugins()
+    if name not in _entries[kind] and _OLD_NAME_RE.match(name) and name.replace(".", ":", 1) in _entries[kind]:
+        name = _renamed(name, f"{kind} {name!r}")
     try:
         return _entries[kind][name]
     except KeyError:
@@ -185,6 +207,18 @@ def component_entry(kind: str, name: str) -> ComponentEntry:
         if _failures:
             message += " Plugins that failed to load: " + "; ".join(str(f) for f in _failures.values()) + "."
         raise UnknownComponentError(message) from None
+
+
+def entry_of(cls: type) -> ComponentEntry:
+    """The registry entry of a registered class (not of its unregistered subclasses)."""
+    for entries in _entries.values():
+        for entry in entries.values():
+            if entry.obj is cls:
+                return entry
+    raise UnknownComponentError(
+        f"{cls.__qualname__} is not registered, so it cannot be saved or named in a config. "
+        "Register it with @occworlds.register(kind, name)."
+    )
 
 
 def lookup(kind: str, name: str) -> Any:

@@ -72,26 +72,26 @@ def _register_mixer(registry, name: str, forward, *, dead_layer: bool = False):
 
 def test_a_mixer_that_looks_at_the_future_fails_causality(fresh_registry):
     # A cumulative sum from the end: every frame sees the frames after it.
-    _register_mixer(fresh_registry, "bad.peeking", lambda self, q, c: self.proj(c).flip(1).cumsum(1).flip(1))
-    with pytest.raises(ConformanceError, match=r"mixer 'bad.peeking' fails 'causality at 3 frames': .*frames > 0"):
-        check_mixer("bad.peeking")
+    _register_mixer(fresh_registry, "bad:peeking", lambda self, q, c: self.proj(c).flip(1).cumsum(1).flip(1))
+    with pytest.raises(ConformanceError, match=r"mixer 'bad:peeking' fails 'causality at 3 frames': .*frames > 0"):
+        check_mixer("bad:peeking")
 
 
 def test_a_mixer_with_a_dead_parameter_fails_gradients(fresh_registry):
-    _register_mixer(fresh_registry, "bad.dead", lambda self, q, c: self.proj(c), dead_layer=True)
+    _register_mixer(fresh_registry, "bad:dead", lambda self, q, c: self.proj(c), dead_layer=True)
     with pytest.raises(
         ConformanceError, match=r"'gradients': .*no gradient reached \['unused.weight', 'unused.bias'\]"
     ):
-        check_mixer("bad.dead")
+        check_mixer("bad:dead")
 
 
 def test_a_mixer_of_the_wrong_shape_fails_shapes(fresh_registry):
-    _register_mixer(fresh_registry, "bad.shape", lambda self, q, c: self.proj(c)[:, :1])
+    _register_mixer(fresh_registry, "bad:shape", lambda self, q, c: self.proj(c)[:, :1])
     with pytest.raises(ConformanceError, match=r"'shapes at dim 16, context 24, 3 frames': .*output \(3, 1, 16\)"):
-        check_mixer("bad.shape")
+        check_mixer("bad:shape")
 
 
 def test_a_mixer_that_draws_random_numbers_fails_determinism(fresh_registry):
-    _register_mixer(fresh_registry, "bad.noisy", lambda self, q, c: self.proj(c) + torch.randn_like(q))
+    _register_mixer(fresh_registry, "bad:noisy", lambda self, q, c: self.proj(c) + torch.randn_like(q))
     with pytest.raises(ConformanceError, match="causality|determinism"):
-        check_mixer("bad.noisy")
+        check_mixer("bad:noisy")

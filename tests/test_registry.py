@@ -46,6 +46,23 @@ def test_unknown_name_suggests_and_lists(fresh_registry):
     assert isinstance(info.value, KeyError)
 
 
+def test_a_plugin_namespace_takes_a_colon_and_the_old_dot_still_works_with_a_warning(fresh_registry):
+    occworlds.register("mixer", "mypkg:new")(Dummy)
+    assert registry.lookup("mixer", "mypkg:new") is Dummy
+
+    class Old:
+        pass
+
+    with pytest.warns(DeprecationWarning, match="'mypkg:old'"):
+        occworlds.register("mixer", "mypkg.old")(Old)
+    assert Old.registered_name == "mypkg:old" and "mypkg.old" not in occworlds.list_components("mixer")
+    with pytest.warns(DeprecationWarning, match="now written with a colon"):
+        assert registry.lookup("mixer", "mypkg.old") is Old
+    assert registry.entry_of(Old).kind == "mixer"
+    with pytest.raises(occworlds.UnknownComponentError, match="not registered"):
+        registry.entry_of(Dummy.__class__)
+
+
 def test_unknown_kind_and_bad_name():
     with pytest.raises(ValueError, match="Unknown component kind 'tokeniser'. Did you mean 'tokenizer'"):
         occworlds.list_components("tokeniser")
@@ -74,7 +91,7 @@ GOOD = """
 import occworlds
 
 def register():
-    @occworlds.register("tokenizer", "goodplug.tok")
+    @occworlds.register("tokenizer", "goodplug:tok")
     class GoodTok:
         pass
 """
@@ -84,8 +101,8 @@ def test_plugin_discovered_lazily_through_entry_point(plugin_path, monkeypatch):
     monkeypatch.delenv(registry.DISABLE_AUTOLOAD_ENV, raising=False)
     _fake_distribution(plugin_path, "occ-good-plugin", "occ_good_plugin", GOOD, "goodplug = occ_good_plugin:register")
     assert "occ_good_plugin" not in sys.modules  # nothing imported before the first lookup
-    assert "goodplug.tok" in occworlds.list_components("tokenizer")
-    entry = registry.component_entry("tokenizer", "goodplug.tok")
+    assert "goodplug:tok" in occworlds.list_components("tokenizer")
+    entry = registry.component_entry("tokenizer", "goodplug:tok")
     assert entry.plugin == "goodplug"
 
 
@@ -110,5 +127,5 @@ def test_failing_plugin_is_reported_and_core_survives(plugin_path, monkeypatch):
 def test_autoload_can_be_disabled(plugin_path, monkeypatch):
     monkeypatch.setenv(registry.DISABLE_AUTOLOAD_ENV, "1")
     _fake_distribution(plugin_path, "occ-good-plugin", "occ_good_plugin", GOOD, "goodplug = occ_good_plugin:register")
-    assert "goodplug.tok" not in occworlds.list_components("tokenizer")
+    assert "goodplug:tok" not in occworlds.list_components("tokenizer")
     assert "occ_good_plugin" not in sys.modules

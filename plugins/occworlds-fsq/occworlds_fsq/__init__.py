@@ -1,4 +1,4 @@
-"""occworlds-fsq: a finite-scalar-quantization tokenizer for occworlds (``fsq.fsq``).
+"""occworlds-fsq: a finite-scalar-quantization tokenizer for occworlds (``fsq:fsq``).
 
 Found through the ``occworlds.plugins`` entry point; importing this package registers it.
 """

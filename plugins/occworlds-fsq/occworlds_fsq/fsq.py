@@ -45,7 +45,7 @@ class FSQConfig(VoxelAutoencoderConfig):
         return (TokenScale(grid=self.base_grid, codebook_size=math.prod(self.levels), code_dim=len(self.levels)),)
 
 
-@occworlds.register("tokenizer", "fsq.fsq")
+@occworlds.register("tokenizer", "fsq:fsq")
 class FSQTokenizer(VoxelAutoencoder):
     """OccWorld's VQ-VAE with FSQ instead of a learned codebook: one scale, prod(levels) tokens.
 

@@ -11,15 +11,15 @@ from occworlds_fsq import finite_scalar_quantize
 import occworlds
 from occworlds.testing import check_model, check_tokenizer
 
-SMALL = {"type": "fsq.fsq", "base_channels": 16, "z_channels": 16, "levels": [5, 4, 3]}
+SMALL = {"type": "fsq:fsq", "base_channels": 16, "z_channels": 16, "levels": [5, 4, 3]}
 
 
 def test_discovered_through_the_entry_point_alone():
-    code = "import occworlds; e = occworlds.registry.component_entry('tokenizer', 'fsq.fsq'); print(e.plugin, e.module)"
+    code = "import occworlds; e = occworlds.registry.component_entry('tokenizer', 'fsq:fsq'); print(e.plugin, e.module)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["fsq", "occworlds_fsq.fsq"]  # registered while loading the entry point, not by an import here
     listing = subprocess.run([sys.executable, "-m", "occworlds.cli", "list", "fsq*"], capture_output=True, text=True)
-    assert "fsq.fsq" in listing.stdout
+    assert "fsq:fsq" in listing.stdout
 
 
 def test_conforms_to_the_tokenizer_contract():

@@ -1,4 +1,4 @@
-"""occworlds-wavenet: a gated causal convolution temporal mixer for occworlds (``wavenet.gated-conv``).
+"""occworlds-wavenet: a gated causal convolution temporal mixer for occworlds (``wavenet:gated-conv``).
 
 Found through the ``occworlds.plugins`` entry point; importing this package registers it.
 """

@@ -41,7 +41,7 @@ class GatedCausalConv(nn.Module):
         return h + self.out(torch.tanh(filtered) * torch.sigmoid(gate))
 
 
-@occworlds.register("mixer", "wavenet.gated-conv")
+@occworlds.register("mixer", "wavenet:gated-conv")
 class GatedConvMixer(TemporalMixer):
     """The context through causal gated convolutions, added to the projected query.
 
