@@ -23,7 +23,8 @@ import torch
 
 from occworlds.data import OccupancyWindows
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
-from occworlds.hub import from_pretrained, read_config, save_pretrained
+from occworlds.hub import from_pretrained, read_checkpoint, save_pretrained
+from occworlds.metrics import EvaluationReport
 from occworlds.zoo import ZOO_ROOT, ZooEntry, sha256_file
 
 NAME = "cascadeocc-tiny.synthetic"
@@ -37,7 +38,7 @@ def main() -> None:
     parser.add_argument("--val", required=True, help="held-out synthetic scenes")
     args = parser.parse_args()
 
-    training = read_config(args.model)["card"]["training"]
+    training = read_checkpoint(args.model).card["training"]
     source = from_pretrained(args.model)
     millions = sum(p.numel() for p in source.parameters()) / 1e6
     folder = ZOO_ROOT / "weights" / NAME
@@ -50,6 +51,7 @@ def main() -> None:
         ),
         "license": "apache-2.0",
         "training_data": "occworlds synthetic world, scenes 0-23 (seed 0), 40 frames each at 2 Hz",
+        "datasets": ["synthetic-v1"],
         "training": training,
     }
     with tempfile.TemporaryDirectory() as tmp:
@@ -63,17 +65,13 @@ def main() -> None:
             "data": f"{args.val}: every 11-frame window whose next frame exists",
             "reconstruction_miou_iou": [round(recon.reconstruction.miou[0], 2), round(recon.reconstruction.iou[0], 2)],
         }
-        # The model, and the reference rows (copy-last, copy-warped) on the same windows beside it.
-        reports = [("", evaluate_forecasting(model, windows, progress=False))]
-        reports += [
-            (f"{r.name.replace('-', '_')}_", r) for r in evaluate_references(windows, REFERENCES, progress=False)
-        ]
-        for prefix, report in reports:
-            row, plan = report.forecast_row(), report.planning
-            for metric in ("miou", "iou"):
-                metrics[f"{prefix}forecast_{metric}_1s_2s_3s_avg"] = [round(row[f"{metric}_{h}"], 2) for h in HORIZONS]
-            metrics[f"{prefix}plan_l2_at_1s_2s_3s_avg"] = [round(plan[f"l2_at_{h}"], 2) for h in HORIZONS]
-        save_pretrained(model, folder, card={**card, "metrics": metrics}, dtype=torch.float16)
+        # The model, and the reference rows (copy-last, copy-warped) on the same windows beside it: those
+        # go under "references", so that the card's model-index holds the model's own results only.
+        metrics.update(_forecast_metrics(evaluate_forecasting(model, windows, progress=False)))
+        metrics["references"] = {
+            r.name: _forecast_metrics(r) for r in evaluate_references(windows, REFERENCES, progress=False)
+        }
+        save_pretrained(model, folder, card={**card, "metrics": metrics}, dtype=torch.float16, overwrite_card=True)
     weights = folder / "model.safetensors"
     entry = ZooEntry(
         name=NAME,
@@ -85,6 +83,7 @@ def main() -> None:
         default=True,
         recipe=RECIPES,
         metrics=metrics,
+        occupancy=model.occupancy.to_dict(),
         metrics_command=f"occworlds eval --checkpoint {NAME} --data {args.val} --task forecast",
         **{k: card[k] for k in ("description", "license", "training_data")},
     )
@@ -93,6 +92,13 @@ def main() -> None:
     catalogue["entries"] = [e for e in catalogue["entries"] if e["name"] != NAME] + [entry.to_dict()]
     catalogue_path.write_text(json.dumps(catalogue, indent=2) + "\n")
     print(json.dumps(entry.to_dict(), indent=2))
+
+
+def _forecast_metrics(report: EvaluationReport) -> dict[str, list[float]]:
+    row, plan = report.forecast_row(), report.planning
+    out = {f"forecast_{m}_1s_2s_3s_avg": [round(row[f"{m}_{h}"], 2) for h in HORIZONS] for m in ("miou", "iou")}
+    out["plan_l2_at_1s_2s_3s_avg"] = [round(plan[f"l2_at_{h}"], 2) for h in HORIZONS]
+    return out
 
 
 if __name__ == "__main__":

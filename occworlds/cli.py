@@ -228,10 +228,10 @@ def _cmd_zoo_list(args: argparse.Namespace) -> int:
     from .zoo import default_zoo
 
     zoo = default_zoo()
-    rows = [("name", "kind", "architecture", "weights")]
+    rows = [("name", "kind", "architecture", "grid", "weights")]
     for name in zoo.names():
         e = zoo.entry(name)
-        rows.append((name, e.kind, e.preset or "custom", e.where))
+        rows.append((name, e.kind, e.preset or "custom", e.grid, e.where))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for row in rows:
         print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
@@ -248,9 +248,9 @@ def _cmd_zoo_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_zoo_download(args: argparse.Namespace) -> int:
-    from .zoo import default_zoo
+    from .hub import resolve
 
-    path = default_zoo().locate(args.name, cache_dir=args.cache_dir, force_download=args.force)
+    path = resolve(args.name, cache_dir=args.cache_dir, force_download=args.force)  # weights and config.json
     print(f"{args.name}: {path} (sha256 verified)")
     return 0
 

@@ -7,17 +7,19 @@ from typing import Any, ClassVar
 from torch import nn
 
 from .config import Config
+from .hub import HubMixin
 
 __all__ = ["Component"]
 
 
-class Component(nn.Module):
+class Component(nn.Module, HubMixin):
     """An ``nn.Module`` built from a validated :class:`~occworlds.config.Config`.
 
     Subclasses declare ``Config`` and read their hyperparameters from ``self.cfg``. Build one from a
     config object or from fields: ``VQVAE(VQVAE.Config(codebook_size=1024))`` or
     ``VQVAE(codebook_size=1024)``. :attr:`config` gives the spec back as data, so that
-    ``occworlds.build(kind, module.config)`` rebuilds the same architecture.
+    ``occworlds.build(kind, module.config)`` rebuilds the same architecture, and
+    ``save_pretrained`` / ``from_pretrained`` / ``push_to_hub`` (:class:`~occworlds.hub.HubMixin`) store it.
     """
 
     Config: ClassVar[type[Config]] = Config

@@ -18,7 +18,9 @@ Axis glossary (used in shape comments across the package)::
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import warnings
+from dataclasses import dataclass, fields, replace
 
 import torch
 
@@ -85,24 +87,105 @@ COMMAND_NAMES: tuple[str, ...] = ("turn_right", "turn_left", "go_straight")
 
 @dataclass(frozen=True)
 class OccupancySpec:
-    """A voxel grid: its size, extent and label set."""
+    """A voxel grid: its size, extent and label set, and the layer its road lies in.
+
+    Every checkpoint records the spec of the occupancy it was trained on (``model.occupancy``), so
+    that data of another grid, voxel size or label set is refused with what to change.
+    """
 
     grid_size: tuple[int, int, int] = (200, 200, 16)
     num_classes: int = 18
     free_class: int = 17
     voxel_size: float = 0.4
     point_cloud_range: tuple[float, float, float, float, float, float] = (-40.0, -40.0, -1.0, 40.0, 40.0, 5.4)
+    class_names: tuple[str, ...] = OCC3D_CLASS_NAMES
+    ground_layer: int | None = None  # the z layer holding most road voxels; None: not measured
+
+    def __post_init__(self) -> None:
+        if len(self.class_names) != self.num_classes or not 0 <= self.free_class < self.num_classes:
+            raise ValueError(
+                f"An occupancy spec of {self.num_classes} classes needs as many class names (got "
+                f"{len(self.class_names)}) and a free class in [0, {self.num_classes - 1}] (got {self.free_class})."
+            )
+
+    @classmethod
+    def for_grid(cls, grid_size: tuple[int, int, int], num_classes: int = 18, free_class: int = 17) -> OccupancySpec:
+        """Occ3D's conventions at another grid size: 0.4 m voxels, the ego at the centre of x and y, z
+        from -1 m; Occ3D's class names for 18 classes. What a model built from a preset expects."""
+        X, Y, Z = grid_size
+        v = OCC3D_NUSCENES.voxel_size
+        names = (
+            OCC3D_CLASS_NAMES
+            if num_classes == len(OCC3D_CLASS_NAMES)
+            else tuple(f"class_{i}" for i in range(num_classes))
+        )
+        return cls(
+            grid_size=tuple(grid_size),
+            num_classes=num_classes,
+            free_class=free_class,
+            voxel_size=v,
+            point_cloud_range=(-X * v / 2, -Y * v / 2, -1.0, X * v / 2, Y * v / 2, -1.0 + Z * v),
+            class_names=names,
+        )
 
     @classmethod
     def from_grid(cls, grid: dict) -> OccupancySpec:
-        """The spec of a scene index's ``grid`` entry (size, voxel_size, range, num_classes, free_class)."""
-        return cls(
-            grid_size=tuple(grid["size"]),
-            num_classes=grid["num_classes"],
-            free_class=grid["free_class"],
-            voxel_size=grid["voxel_size"],
-            point_cloud_range=tuple(grid["range"]),
+        """The spec of a scene index's ``grid`` entry (size, voxel_size, range, num_classes, free_class,
+        and class_names and ground_layer where it has them)."""
+        base = cls.for_grid(tuple(grid["size"]), grid["num_classes"], grid["free_class"])
+        return replace(
+            base,
+            voxel_size=grid.get("voxel_size", base.voxel_size),
+            point_cloud_range=tuple(grid.get("range", base.point_cloud_range)),
+            class_names=tuple(grid.get("class_names", base.class_names)),
+            ground_layer=grid.get("ground_layer"),
         )
+
+    def to_dict(self) -> dict:
+        return {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> OccupancySpec:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    def differences(self, data: OccupancySpec) -> list[str]:
+        """What `data` has that differs from this spec (the model's), each with how to adapt it."""
+        out = []
+        if data.grid_size != self.grid_size:
+            out.append(
+                f"grid {data.grid_size} instead of {self.grid_size}: crop (or pad) the data to the model's range "
+                f"{self.point_cloud_range}, or use a model of the data's grid"
+            )
+        lengths = (data.voxel_size, *data.point_cloud_range), (self.voxel_size, *self.point_cloud_range)
+        if not all(math.isclose(a, b, abs_tol=1e-6) for a, b in zip(*lengths)):
+            out.append(
+                f"voxels of {data.voxel_size} m over {data.point_cloud_range} instead of {self.voxel_size} m over "
+                f"{self.point_cloud_range}: resample the data to the model's voxels"
+            )
+        if (data.num_classes, data.free_class, data.class_names) != (
+            self.num_classes,
+            self.free_class,
+            self.class_names,
+        ):
+            out.append(
+                f"{data.num_classes} classes (free {data.free_class}) instead of {self.num_classes} (free "
+                f"{self.free_class}: {', '.join(self.class_names)}): remap the labels to the model's"
+            )
+        return out
+
+    def check_fits(self, data: OccupancySpec, source: str) -> None:
+        """Raise a ``ValueError`` naming every difference of `data` (read from `source`) from this spec,
+        the model's, with how to adapt it; warn when only the road's layer differs."""
+        problems = self.differences(data)
+        if problems:
+            raise ValueError(f"{source} does not fit this model: it has " + "; ".join(problems) + ".")
+        if None not in (data.ground_layer, self.ground_layer) and data.ground_layer != self.ground_layer:
+            warnings.warn(
+                f"{source} has its road at layer {data.ground_layer}, the model's training data at layer "
+                f"{self.ground_layer}: shift the data by {self.ground_layer - data.ground_layer} layers along z, "
+                "or expect a poor reconstruction.",
+                stacklevel=2,
+            )
 
 
 OCC3D_NUSCENES = OccupancySpec()
@@ -113,9 +196,11 @@ def check_occupancy(
     *,
     num_classes: int,
     grid_size: tuple[int, int, int] | None = None,
+    expected: OccupancySpec | None = None,
     name: str = "occ",
 ) -> None:
-    """Raise a ``ValueError`` unless `occ` is an integer ``(B, T, X, Y, Z)`` tensor of ids < num_classes."""
+    """Raise a ``ValueError`` unless `occ` is an integer ``(B, T, X, Y, Z)`` tensor of ids < num_classes,
+    on `grid_size` (or `expected`'s grid, whose voxels and range the error then names)."""
     if not isinstance(occ, torch.Tensor):
         raise ValueError(f"{name} must be a torch.Tensor of class ids, got {type(occ).__name__}.")
     if occ.dtype.is_floating_point or occ.dtype.is_complex or occ.dtype == torch.bool:
@@ -128,8 +213,16 @@ def check_occupancy(
             f"{name} must have shape (B, T, X, Y, Z), got {tuple(occ.shape)} ({occ.dim()} dims). "
             "Add the missing axes, e.g. occ[None, None] for one frame."
         )
+    grid_size = expected.grid_size if grid_size is None and expected is not None else grid_size
     if grid_size is not None and tuple(occ.shape[2:]) != tuple(grid_size):
-        raise ValueError(f"{name} has grid {tuple(occ.shape[2:])}, but this model expects {tuple(grid_size)}.")
+        message = f"{name} has grid {tuple(occ.shape[2:])}, but this model expects {tuple(grid_size)}"
+        if expected is not None:
+            low, high = expected.point_cloud_range[:3], expected.point_cloud_range[3:]
+            message += (
+                f": voxels of {expected.voxel_size} m over x, y, z from {low} to {high} m. Crop (or pad) the data "
+                "to that range at that voxel size, or use a model trained on the data's grid"
+            )
+        raise ValueError(message + ".")
     if occ.numel():
         low, high = int(occ.min()), int(occ.max())
         if low < 0 or high >= num_classes:

@@ -179,5 +179,6 @@ def import_occworld(checkpoint: str | Path, out: str | Path) -> Path:
         "training": {"source": f"OccWorld's checkpoint {Path(checkpoint).name} (sha256 {sha256_file(checkpoint)})"},
         "license": "OccWorld's terms (the weights' licence is not stated with them: ask its authors)",
         "training_data": "Occ3D-nuScenes train (OccWorld's training)",
+        "datasets": ["occ3d-nuscenes"],
     }
     return save_pretrained(model, out, card=card)

@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from .contract import OccupancySpec
-from .data import OccupancyWindows, collate_windows
+from .data import OccupancyWindows, collate_windows, data_occupancy
 from .metrics import (
     EvaluationReport,
     OccupancyIoU,
@@ -36,6 +36,13 @@ __all__ = ["REFERENCES", "evaluate_forecasting", "evaluate_reconstruction", "eva
 REFERENCES = ("copy-last", "copy-warped")  # the rows every forecasting table reads a model against
 
 AGENT_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws")
+
+
+def _check_fits(model: torch.nn.Module, windows: OccupancyWindows) -> None:
+    """Score a model only on data of the occupancy it expects; otherwise say what differs and how to adapt."""
+    expected = getattr(model, "occupancy", None)
+    if isinstance(expected, OccupancySpec):
+        expected.check_fits(data_occupancy(windows.index), f"The data at {windows.index.root}")
 
 
 def _device_of(module: torch.nn.Module) -> torch.device:
@@ -65,6 +72,7 @@ def evaluate_forecasting(
         raise ValueError(
             f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
         )
+    _check_fits(model, windows)
     model.eval()
     device = _device_of(model)
     grid = windows.index.grid  # the dataset's classes, which a world model's must match
@@ -158,6 +166,7 @@ def evaluate_reconstruction(
 ) -> EvaluationReport:
     """Reconstruction IoU / mIoU (the papers' "0 s") of ``decode(encode(x))`` over every frame of
     `windows`, all frames pooled into one dataset-level confusion matrix."""
+    _check_fits(tokenizer, windows)
     tokenizer.eval()
     device = _device_of(tokenizer)
     metric = OccupancyIoU(1, tokenizer.num_classes, tokenizer.cfg.free_class)

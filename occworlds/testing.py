@@ -5,10 +5,10 @@ Call it from any pytest suite::
     from occworlds.testing import check_forecaster, check_mixer, check_model, check_tokenizer
 
     def test_my_mixer_conforms():
-        check_mixer("mypkg.wavenet")                  # a registered name, or a spec dict
+        check_mixer("mypkg:wavenet")                  # a registered name, or a spec dict
 
     def test_a_world_model_with_it_trains():
-        check_model("cascadeocc-tiny", forecaster={"mixer": {"type": "mypkg.wavenet"}})
+        check_model("cascadeocc-tiny", forecaster={"mixer": {"type": "mypkg:wavenet"}})
 
 Each function builds the component through the registry at two sizes and runs every check; the first
 failure raises :class:`ConformanceError` naming the check and why. The checks: the component is a
@@ -16,8 +16,9 @@ subclass of its kind's base class; output shapes and dtypes at two sizes and two
 gradients reach every trainable parameter; the same seed builds the same weights and the same input
 gives the same output; causality (perturbing a later frame never changes an earlier output; for a
 tokenizer, frames are encoded independently); incremental computation (a mixer's ``step``, a caching
-forecaster's ``RolloutCache``) equals the full pass; a safetensors save and load gives the same
-outputs; the config rebuilds the same architecture; bf16 autocast runs and stays finite.
+forecaster's ``RolloutCache``) equals the full pass; ``save_pretrained`` and ``from_pretrained``
+record the registry's kind and give the same outputs; the config rebuilds the same architecture;
+bf16 autocast runs and stays finite.
 """
 
 from __future__ import annotations
@@ -25,14 +26,15 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load, save
 from torch import nn
 
 from .config import build, split_spec
 from .forecasters.base import Forecaster, ForecastOutput, RolloutCache
+from .hub import from_pretrained, read_checkpoint
 from .mixers.base import TemporalMixer
 from .tokenizers.base import Tokenizer, TokenizerOutput, TokenScale
 
@@ -65,11 +67,14 @@ def _seeded(make: Callable[[], nn.Module], seed: int) -> nn.Module:
     return make()
 
 
-def _roundtrip(module: nn.Module, fresh: nn.Module) -> nn.Module:
-    """Load `module`'s weights into `fresh` through safetensors bytes, strictly."""
-    state = {k: v.detach().contiguous().clone() for k, v in module.state_dict().items()}
-    fresh.load_state_dict(load(save(state)), strict=True)
-    return fresh
+def _roundtrip(module: nn.Module, kind: str) -> nn.Module:
+    """`module` saved with ``save_pretrained`` and loaded back with ``occworlds.from_pretrained``, as a
+    user would: config.json, the safetensors, the kind its registry entry gives."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = module.save_pretrained(Path(tmp) / "saved")
+        saved_as = read_checkpoint(folder).kind
+        _require(saved_as == kind, f"save_pretrained recorded kind {saved_as!r}, its registry says {kind!r}")
+        return from_pretrained(folder)
 
 
 def _common(component: str, kind: str, make: Callable[[], nn.Module], run: Callable[[nn.Module], Any]) -> None:
@@ -89,9 +94,9 @@ def _common(component: str, kind: str, make: Callable[[], nn.Module], run: Calla
             _require(same(run(a), run(a)), "the same input gave different outputs in eval mode")
             _require(same(run(a), run(b)), "two modules built with the same seed compute different outputs")
     with _check(component, "save/load roundtrip"):
-        loaded = _roundtrip(a, _seeded(make, 1).eval())
+        loaded = _roundtrip(a, kind)
         with torch.no_grad():
-            _require(same(run(a), run(loaded)), "outputs changed after a safetensors save and load")
+            _require(same(run(a), run(loaded)), "outputs changed after save_pretrained and from_pretrained")
     with _check(component, "config roundtrip"):
         rebuilt = build(kind, a.config)
         _require(rebuilt.config == a.config, f"build({kind!r}, module.config) has config {rebuilt.config}")

@@ -7,8 +7,9 @@ another format: the entry says where and which ``occworlds convert`` command imp
 bundled or hub file is checked against the catalogue's sha256 before it is loaded.
 
 Names follow timm's ``architecture.tag``: ``cascadeocc-tiny.synthetic`` is the ``cascadeocc-tiny``
-architecture trained on the synthetic world, and ``build_model("cascadeocc-tiny", pretrained=True)``
-loads the entry marked as that architecture's default.
+architecture trained on the synthetic world; ``build_model("cascadeocc-tiny.synthetic")`` builds it
+with those weights, and ``build_model("cascadeocc-tiny", pretrained=True)`` loads the entry marked as
+that architecture's default. The dot is the zoo's alone: plugin namespaces use a colon (``fsq:fsq``).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class ZooEntry(Config):
     recipe: tuple[str, ...] = ()  # the committed recipes that trained it
     metrics: dict = field(default_factory=dict)  # as measured by `metrics_command`
     metrics_command: str | None = None
+    occupancy: dict | None = None  # the OccupancySpec the weights expect, as their checkpoint records it
 
     def __post_init__(self) -> None:
         where = f"zoo entry {self.name!r}"
@@ -80,6 +82,14 @@ class ZooEntry(Config):
         if isinstance(self.architecture, str):
             return self.architecture
         return self.architecture.get("type")
+
+    @property
+    def grid(self) -> str:
+        """The voxel grid the weights expect, in a few words."""
+        if not self.occupancy:
+            return "-"
+        spec = self.occupancy
+        return f"{' x '.join(map(str, spec['grid_size']))} x {spec['voxel_size']} m"
 
     @property
     def where(self) -> str:

@@ -90,10 +90,18 @@ class FakeHub:
 
 
 class FakeApi:
-    """Records what ``push_to_hub`` asks of ``huggingface_hub.HfApi``."""
+    """Records what ``push_to_hub`` asks of ``huggingface_hub.HfApi``; ``existing`` holds the
+    (repo_id, revision, filename) the Hub already has."""
 
     created: ClassVar[list[dict]] = []
     uploads: ClassVar[list[dict]] = []
+    existing: ClassVar[set[tuple[str, str | None, str]]] = set()
+
+    @classmethod
+    def reset(cls, existing: set[tuple[str, str | None, str]] = frozenset()) -> None:
+        cls.created.clear()
+        cls.uploads.clear()
+        cls.existing = set(existing)
 
     def __init__(self, token: str | None = None) -> None:
         self.token = token
@@ -101,6 +109,9 @@ class FakeApi:
     def create_repo(self, repo_id: str, **kwargs: object) -> object:
         FakeApi.created.append({"repo_id": repo_id, **kwargs})
         return repo_id
+
+    def file_exists(self, repo_id: str, filename: str, *, revision: str | None = None) -> bool:
+        return (repo_id, revision, filename) in FakeApi.existing
 
     def upload_folder(self, *, repo_id: str, folder_path: str | Path, **kwargs: object) -> object:
         files = {p.name: p.read_bytes() for p in Path(folder_path).iterdir()}

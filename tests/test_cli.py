@@ -69,11 +69,12 @@ def test_damaged_checkpoint_metadata_is_named(tmp_path, capsys):
     model = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [32, 32, 4], "base_channels": 32})
     folder = occworlds.save_pretrained(model, tmp_path / "tok")
     meta = json.loads((folder / "config.json").read_text())
-    (folder / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "kind"}))
+    (folder / "model.safetensors").unlink()  # config.json alone: no header to disagree with
+    (folder / "config.json").write_text(json.dumps({**meta, "occworlds": {"format_version": 2}}))
     err = _error_of(capsys, ["eval", "--checkpoint", str(folder), "--task", "recon", "--data", str(tmp_path)])
     assert err == (
-        f"error: {folder / 'config.json'}: its occworlds metadata lacks ['kind']; the file is damaged or was "
-        "edited by hand: save it again with save_pretrained."
+        f"error: {folder / 'config.json'}: its occworlds metadata lacks a kind or a config with a 'type'; the file "
+        "is damaged or was edited by hand: save it again with save_pretrained."
     )
     lone = tmp_path / "lone.safetensors"
     save_file({"x": torch.zeros(1)}, str(lone), metadata={"occworlds.config": "{broken"})

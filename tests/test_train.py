@@ -15,11 +15,12 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from huggingface_hub import ModelCard
 
 from occworlds.cli import main
 from occworlds.config import ConfigError
-from occworlds.data import SynthConfig, synthesize
-from occworlds.hub import from_pretrained, save_pretrained
+from occworlds.data import SynthConfig, data_occupancy, synthesize
+from occworlds.hub import from_pretrained, read_checkpoint, save_pretrained
 from occworlds.models import build_model
 from occworlds.train import (
     EpochSampler,
@@ -138,8 +139,11 @@ def test_tokenizer_stage_learns_and_logs_codebook_statistics(data, tmp_path):
     assert last["loss"] < 0.8 * first["loss"], (first["loss"], last["loss"])
     assert {"recon", "lovasz", "vq", "perplexity/0", "usage/0", "lr", "grad_norm", "samples_per_s"} <= set(last)
     assert summary.steps == 12 and summary.exported == str(tmp_path / "final")
-    card = json.loads((tmp_path / "final" / "config.json").read_text())
-    assert card["kind"] == "tokenizer" and card["card"]["training"]["steps"] == 12
+    info = read_checkpoint(tmp_path / "final")
+    assert info.kind == "tokenizer" and info.card["training"]["steps"] == 12
+    assert info.occupancy == data_occupancy(data)  # the data it learnt, recorded with it
+    card = ModelCard.load(tmp_path / "final" / "README.md")  # a valid Hub card
+    assert card.data.library_name == "occworlds" and yaml.safe_load(card.content.split("---")[1])
     assert "optimizer steps" in summary.table()
 
 
@@ -238,8 +242,7 @@ def test_bf16_autocast_with_accumulation_and_ema_trains_and_keeps_the_codebooks_
     assert summary.steps == 2 and all(r["loss"] == r["loss"] for r in metrics(tmp_path))
     assert all(p.dtype == torch.float32 for p in run.module.parameters())
     assert all(b.dtype == torch.float32 for b in run.module.buffers() if b.is_floating_point())
-    card = json.loads((tmp_path / "final" / "config.json").read_text())["card"]
-    assert card["training"]["ema"] is True
+    assert read_checkpoint(tmp_path / "final").card["training"]["ema"] is True
     exported = from_pretrained(tmp_path / "final")  # the EMA weights, not the raw ones
     ema = run.ema.module.state_dict()
     assert all(torch.equal(v, ema[k]) for k, v in exported.state_dict().items())
@@ -461,7 +464,7 @@ def test_resume_refuses_a_recipe_that_trains_differently_unless_allowed(data, tm
     trainer(data, tmp_path, max_steps=3, resume=True, log_every=2).fit()  # logging is not training: fine
     config = TrainConfig.from_dict(recipe(data, tmp_path, max_steps=4, seed=5))
     Trainer(config, resume=True, allow_recipe_change=True, device="cpu", progress=False).fit()
-    card = json.loads((tmp_path / "final" / "config.json").read_text())["card"]["training"]
+    card = read_checkpoint(tmp_path / "final").card["training"]
     assert card["recipe_changed_on_resume"] == {"seed": {"checkpoint": 0, "now": 5}}
 
 

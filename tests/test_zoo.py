@@ -13,14 +13,16 @@ import pytest
 import torch
 from conftest import shared_path
 from fake_hub import FakeApi, FakeHub, build_cache
+from huggingface_hub import ModelCard
 from safetensors.torch import load_file
 
 import occworlds
 from occworlds import zoo as zoo_module
 from occworlds.cli import main
 from occworlds.config import ConfigError
+from occworlds.contract import OccupancySpec
 from occworlds.convert import convert_occworld, convert_occworld_vae, import_occworld, strip_prefix
-from occworlds.hub import CheckpointError, from_pretrained, save_pretrained
+from occworlds.hub import FORMAT_VERSION, CheckpointError, from_pretrained, read_checkpoint, save_pretrained
 from occworlds.zoo import Zoo, ZooEntry, ZooError, default_zoo, sha256_file
 
 REPO = Path(__file__).resolve().parents[1]
@@ -91,8 +93,13 @@ def test_the_bundled_model_loads_offline_and_matches_its_catalogue_entry(hf_offl
     assert isinstance(model, occworlds.WorldModel) and not model.training
     same = occworlds.build_model("cascadeocc-tiny", pretrained=True)
     assert all(torch.equal(v, same.state_dict()[k]) for k, v in model.state_dict().items())
-    card = json.loads((path.parent / "config.json").read_text())["card"]
-    assert card["training"]["steps"] > 0 and entry.metrics and entry.metrics_command
+    info = read_checkpoint(path.parent)
+    assert info.card["training"]["steps"] > 0 and entry.metrics and entry.metrics_command
+    assert info.format_version == FORMAT_VERSION and OccupancySpec.from_dict(entry.occupancy) == info.occupancy
+    assert info.occupancy.ground_layer == 0 and model.occupancy == info.occupancy
+    card = ModelCard.load(path.parent / "README.md")
+    assert card.data.datasets == ["synthetic-v1"] and card.data.eval_results
+    assert f'occworlds.from_pretrained("{BUNDLED}")' in card.text
     assert set(entry.recipe) == {"recipes/synthetic-v1/tokenizer.yaml", "recipes/synthetic-v1/world-model.yaml"}
     assert all((REPO / r).is_file() for r in entry.recipe)
 
@@ -106,7 +113,7 @@ def test_the_zoo_documentation_lists_every_entry():
 def test_zoo_cli_lists_describes_and_locates(capsys, hf_offline):
     assert main(["zoo", "list"]) == 0
     out = capsys.readouterr().out
-    assert BUNDLED in out and "bundled in the package" in out
+    assert BUNDLED in out and "bundled in the package" in out and "64 x 64 x 8 x 0.4 m" in out
     assert main(["zoo", "info", BUNDLED]) == 0
     assert json.loads(capsys.readouterr().out)["sha256"] == default_zoo().entry(BUNDLED).sha256
     assert main(["zoo", "download", BUNDLED]) == 0
@@ -122,7 +129,7 @@ def test_no_pretrained_weights_is_said_plainly():
     assert external, "the catalogue lists OccWorld's released weights as external"
     with pytest.raises(ZooError, match="occworlds convert occworld"):
         default_zoo().locate(external[0].name)
-    with pytest.raises(ZooError, match="neither a local path, a zoo name"):
+    with pytest.raises(FileNotFoundError, match="No such file or folder: no-such-model. Nor is it a zoo name"):
         from_pretrained("no-such-model")
 
 
@@ -142,8 +149,9 @@ def test_offline_cache_serves_a_pinned_zoo_entry_and_a_repo_id(tmp_path, monkeyp
     hub_zoo(monkeypatch, tmp_path, sha256=hashlib.sha256(data).hexdigest())
     loaded = from_pretrained("vqvae2-tiny.test")
     assert all(torch.equal(v, tokenizer.state_dict()[k]) for k, v in loaded.state_dict().items())
-    by_repo = from_pretrained("occworlds/vqvae2-tiny-test", revision=COMMIT)
+    by_repo = from_pretrained(f"hf-hub:occworlds/vqvae2-tiny-test@{COMMIT}")
     assert by_repo.config == tokenizer.config
+    assert from_pretrained("hf-hub:occworlds/vqvae2-tiny-test", revision=COMMIT).config == tokenizer.config
 
 
 def test_offline_and_not_cached_fails_fast_with_what_to_download(tmp_path, monkeypatch, hf_offline):
@@ -159,6 +167,8 @@ def test_offline_and_not_cached_fails_fast_with_what_to_download(tmp_path, monke
 def test_fake_hub_download_is_pinned_verified_and_cached(tmp_path, monkeypatch, fake_hub, tokenizer):
     data = saved_bytes(tokenizer, tmp_path)
     fake_hub.files[("occworlds/vqvae2-tiny-test", COMMIT, "model.safetensors")] = data
+    config = (tmp_path / "saved" / "config.json").read_bytes()
+    fake_hub.files[("occworlds/vqvae2-tiny-test", COMMIT, "config.json")] = config
     zoo = hub_zoo(monkeypatch, tmp_path, sha256=hashlib.sha256(data).hexdigest())
     assert main(["zoo", "download", "vqvae2-tiny.test"]) == 0
     assert any(method == "GET" for method, _ in fake_hub.requests)
@@ -202,21 +212,49 @@ def test_eviction_never_follows_a_link_out_of_the_cache(tmp_path, monkeypatch, h
 def test_fake_hub_missing_file_and_repo_are_named(fake_hub, tokenizer, tmp_path):
     fake_hub.files[("occworlds/other", COMMIT, "config.json")] = b"{}"
     with pytest.raises(CheckpointError, match="model.safetensors does not exist"):
-        from_pretrained("occworlds/other", revision=COMMIT)
+        from_pretrained(f"hf-hub:occworlds/other@{COMMIT}")
     with pytest.raises(CheckpointError, match="does not exist or needs access"):
-        from_pretrained("occworlds/nothing-here", revision=COMMIT)
+        from_pretrained(f"hf-hub:occworlds/nothing-here@{COMMIT}")
+
+
+def test_a_hub_load_fetches_config_json_with_the_weights_and_checks_them_together(fake_hub, tokenizer, tmp_path):
+    folder = save_pretrained(tokenizer, tmp_path / "saved")
+    for name in ("model.safetensors", "config.json"):
+        fake_hub.files[("occworlds/tok", COMMIT, name)] = (folder / name).read_bytes()
+    loaded = occworlds.tokenizers.Tokenizer.from_pretrained(f"hf-hub:occworlds/tok@{COMMIT}")
+    assert loaded.config == tokenizer.config
+    assert {path.split("?")[0].rsplit("/", 1)[-1] for _, path in fake_hub.requests} == {
+        "model.safetensors",
+        "config.json",
+    }
+    edited = json.loads((folder / "config.json").read_text())
+    fake_hub.files[("occworlds/tok2", COMMIT, "model.safetensors")] = (folder / "model.safetensors").read_bytes()
+    fake_hub.files[("occworlds/tok2", COMMIT, "config.json")] = json.dumps({**edited, "vq_weight": 5.0}).encode()
+    with pytest.raises(CheckpointError, match="describe different models"):
+        from_pretrained(f"hf-hub:occworlds/tok2@{COMMIT}")
 
 
 def test_push_to_hub_uploads_the_saved_folder_and_returns_the_commit(monkeypatch, tokenizer):
     monkeypatch.setattr(occworlds.hub, "HfApi", FakeApi)
-    FakeApi.created.clear()
-    FakeApi.uploads.clear()
+    FakeApi.reset()
     commit = tokenizer.push_to_hub("me/my-tokenizer", private=True, card={"name": "mine"})
     assert commit == "c" * 40
     assert FakeApi.created == [{"repo_id": "me/my-tokenizer", "private": True, "exist_ok": True}]
     (upload,) = FakeApi.uploads
-    assert sorted(upload["files"]) == ["README.md", "config.json", "model.safetensors"]
-    assert json.loads(upload["files"]["config.json"])["card"] == {"name": "mine"}
+    assert sorted(upload["files"]) == ["README.md", "card.json", "config.json", "model.safetensors"]
+    assert json.loads(upload["files"]["card.json"]) == {"name": "mine"}
+    assert 'occworlds.from_pretrained("hf-hub:me/my-tokenizer")' in upload["files"]["README.md"].decode()
+    assert upload["revision"] is None and upload["create_pr"] is False and upload["ignore_patterns"] is None
+
+
+def test_push_to_hub_keeps_the_hubs_readme_unless_asked_and_takes_a_branch_or_a_pr(monkeypatch, tokenizer):
+    monkeypatch.setattr(occworlds.hub, "HfApi", FakeApi)
+    FakeApi.reset(existing={("me/tok", "dev", "README.md")})
+    tokenizer.push_to_hub("me/tok", revision="dev", create_pr=True)
+    tokenizer.push_to_hub("me/tok", revision="dev", overwrite_card=True)
+    kept, replaced = FakeApi.uploads
+    assert kept["ignore_patterns"] == ["README.md"] and kept["revision"] == "dev" and kept["create_pr"] is True
+    assert replaced["ignore_patterns"] is None
 
 
 # ---- save / load of every preset -----------------------------------------------------------------
@@ -267,8 +305,10 @@ def test_convert_occworld_training_checkpoint_to_the_occworld_preset(tmp_path, c
     assert model.name == "occworld"
     expected = convert_occworld(state)
     assert all(torch.equal(model.state_dict()[k], v) for k, v in expected.items())
-    card = json.loads((tmp_path / "occworld" / "config.json").read_text())["card"]
+    card = read_checkpoint(tmp_path / "occworld").card
     assert sha256_file(path) in card["training"]["source"]
+    hub_card = ModelCard.load(tmp_path / "occworld" / "README.md")  # the licence's colon once broke it
+    assert hub_card.data.license == "other" and "OccWorld's terms" in hub_card.text
     # A bare DDP state dict works as well.
     torch.save({f"module.{k}": v for k, v in state.items()}, tmp_path / "bare.pth")
     import_occworld(tmp_path / "bare.pth", tmp_path / "bare")

@@ -15,7 +15,7 @@ from .index import SceneIndex, SceneIndexError, SceneRecord
 from .infos import RestrictedUnpickler, UnsafePickleError, convert_infos, load_infos
 from .nuscenes import build_index
 from .occ3d import OccupancyFileError, read_frame, write_frame
-from .stats import balanced_class_weights, class_frequencies
+from .stats import balanced_class_weights, class_frequencies, data_occupancy
 from .synthetic import SynthConfig, synthesize
 
 __all__ = [
@@ -36,6 +36,7 @@ __all__ = [
     "class_frequencies",
     "collate_windows",
     "convert_infos",
+    "data_occupancy",
     "get_benchmark",
     "load_infos",
     "read_frame",

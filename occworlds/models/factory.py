@@ -1,52 +1,73 @@
-"""Building models from presets and configs: ``build_model``, ``get_config``, ``list_models``."""
+"""Building models from presets, configs and zoo names: ``build_model``, ``get_config``, ``list_models``.
+
+Names, as in timm: ``cascadeocc-tiny`` is a preset (an architecture), ``cascadeocc-tiny.synthetic`` a
+zoo entry (that architecture with a weight tag), ``hf-hub:org/name[@revision]`` a Hub repository.
+"""
 
 from __future__ import annotations
 
+import fnmatch
 from collections.abc import Mapping
 from typing import Any
 
+from .. import zoo
 from .._utils import deep_merge
 from ..config import split_spec
+from ..hub import HUB_PREFIX, read_checkpoint, resolve
 from ..registry import component_entry, list_components
-from .world_model import WorldModel, WorldModelConfig
+from .world_model import WORLD_MODEL_TYPE, WorldModel, WorldModelConfig
 
 __all__ = ["build_model", "get_config", "list_models", "resolve_model_config"]
 
 
 def resolve_model_config(spec: str | Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
     """The full config of a model: the preset named by ``type``, the spec's fields and `overrides`
-    merged in that order, every default filled in and validated. Data only: nothing is built."""
+    merged in that order, every default filled in and validated. Data only: nothing is built.
+
+    The result's ``type`` is ``world-model`` (every part given, no preset under it) and its ``preset``
+    names the preset it was merged over, so a config says what was built and where it came from.
+    """
     name, fields = split_spec("model", spec)
-    preset = component_entry("model", name).obj()
-    merged = deep_merge(deep_merge(preset, fields), overrides)
+    merged = deep_merge(fields, overrides)
+    if name != WORLD_MODEL_TYPE:
+        merged = {**deep_merge(component_entry("model", name).obj(), merged), "preset": name}
     config = WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
-    return {"type": name, **config.to_dict()}
+    return {"type": WORLD_MODEL_TYPE, **config.to_dict()}
 
 
-def build_model(spec: str | Mapping[str, Any], *, pretrained: bool = False, **overrides: Any) -> WorldModel:
-    """Build a world model from a preset name or a config dict, with overrides merged in.
+def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None, **overrides: Any) -> WorldModel:
+    """Build a world model from a preset name, a config dict, a zoo name or a Hub name.
 
-    With ``pretrained=True`` `spec` is a preset or a zoo name, and the model comes with the zoo's
-    weights for it, in eval mode (``occworlds zoo list``); `overrides` may then only change fields
-    that leave the weights' shapes alone.
+    A zoo name (``cascadeocc-tiny.synthetic``) or ``hf-hub:org/name[@revision]`` comes with its
+    weights, in eval mode; ``pretrained=False`` builds a zoo name's architecture untrained instead. A
+    preset with ``pretrained=True`` loads the zoo entry marked as its default. With weights, `overrides`
+    may only change fields that leave the weights' shapes alone.
 
     >>> model = build_model("cascadeocc-tiny", tokenizer={"codebook_size": 128})
     >>> same = build_model(model.config)  # the identical architecture
-    >>> trained = build_model("cascadeocc-tiny", pretrained=True)  # doctest: +SKIP
+    >>> trained = build_model("cascadeocc-tiny.synthetic")  # doctest: +SKIP
     """
+    catalogue = zoo.default_zoo()
+    if isinstance(spec, str) and spec.startswith(HUB_PREFIX):
+        if pretrained is False:
+            raise ValueError(f"{spec} names weights on the Hub; to build an architecture, name its preset.")
+        return WorldModel.from_pretrained(spec, **overrides)
+    if isinstance(spec, str) and spec in catalogue:
+        entry = catalogue.entry(spec)
+        if entry.kind != "model":
+            raise ValueError(f"{spec} holds a tokenizer: load it with occworlds.from_pretrained({spec!r}).")
+        if pretrained is False:  # the architecture the weights were trained as, untrained
+            return build_model(read_checkpoint(resolve(spec)).config, **overrides)
+        return WorldModel.from_pretrained(spec, **overrides)
     if pretrained:
-        from ..hub import from_pretrained
-        from ..zoo import default_zoo
-
         if not isinstance(spec, str):
             raise ValueError("build_model(..., pretrained=True) takes a preset or zoo name, not a config.")
-        entry = default_zoo().default_for(spec)
-        if entry.kind != "model":
-            raise ValueError(f"{entry.name} holds a tokenizer: load it with occworlds.from_pretrained({entry.name!r}).")
-        return from_pretrained(entry.name, **overrides)
-    config = resolve_model_config(spec, **overrides)
-    name = config.pop("type")
-    return WorldModel(WorldModelConfig.from_dict(config, owner=f"model {name!r}"), name)
+        return build_model(catalogue.default_for(spec).name, **overrides)
+    return WorldModel(WorldModelConfig.from_dict(_fields(resolve_model_config(spec, **overrides)), owner=str(spec)))
+
+
+def _fields(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in config.items() if k != "type"}
 
 
 def get_config(name: str) -> dict[str, Any]:
@@ -54,6 +75,18 @@ def get_config(name: str) -> dict[str, Any]:
     return resolve_model_config(name)
 
 
-def list_models(pattern: str = "*") -> list[str]:
-    """Registered model presets matching the shell-style `pattern`, e.g. ``list_models("cascade*")``."""
-    return list_components("model", pattern)
+def list_models(pattern: str = "*", *, pretrained: bool = False) -> list[str]:
+    """Registered model presets matching the shell-style `pattern`, e.g. ``list_models("cascade*")``.
+
+    With ``pretrained=True``, the zoo's loadable model names instead (``architecture.tag``), those whose
+    name or architecture matches: ``list_models("cascadeocc-tiny", pretrained=True)``.
+    """
+    if not pretrained:
+        return list_components("model", pattern)
+    return sorted(
+        entry.name
+        for entry in zoo.default_zoo().entries.values()
+        if entry.kind == "model"
+        and entry.status != "external"
+        and (fnmatch.fnmatchcase(entry.name, pattern) or fnmatch.fnmatchcase(entry.preset or "", pattern))
+    )

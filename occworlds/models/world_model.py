@@ -18,20 +18,24 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import Config, ConfigError, build
-from ..contract import check_commands, check_ego, check_occupancy
+from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
 from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
-from ..hub_mixin import HubMixin
+from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
 from .losses import plan_regression_loss, token_cross_entropy
 
-__all__ = ["Forecast", "WorldModel", "WorldModelConfig", "WorldModelOutput", "sample_tokens"]
+__all__ = ["WORLD_MODEL_TYPE", "Forecast", "WorldModel", "WorldModelConfig", "WorldModelOutput", "sample_tokens"]
+
+
+WORLD_MODEL_TYPE = "world-model"  # the registered "preset" of a full composition: every part given
 
 
 @dataclass(kw_only=True)
 class WorldModelConfig(Config):
     tokenizer: str | dict  # tokenizer spec
     forecaster: str | dict  # forecaster spec (its token scales come from the tokenizer)
+    preset: str | None = None  # provenance, not architecture: the preset these fields were merged over
     pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
     token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
     soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
@@ -99,9 +103,9 @@ class WorldModel(nn.Module, HubMixin):
     train it alone first (``model.tokenizer``), then the forecaster.
     """
 
-    def __init__(self, config: WorldModelConfig, name: str) -> None:
+    def __init__(self, config: WorldModelConfig) -> None:
         super().__init__()
-        self.cfg, self.name = config, name
+        self.cfg = config
         self.tokenizer: Tokenizer = build("tokenizer", config.tokenizer)
         scales = self.tokenizer.scales
         given = config.forecaster.get("scales")
@@ -122,8 +126,27 @@ class WorldModel(nn.Module, HubMixin):
 
     @property
     def config(self) -> dict[str, Any]:
-        """The full resolved config: ``build_model(model.config)`` rebuilds this architecture."""
-        return {"type": self.name, **self.cfg.to_dict()}
+        """The full resolved config: ``build_model(model.config)`` rebuilds this architecture. Its
+        ``type`` is ``world-model`` (the composition, every part given); ``preset`` records what it was
+        merged over, as provenance."""
+        return {"type": WORLD_MODEL_TYPE, **self.cfg.to_dict()}
+
+    @property
+    def name(self) -> str:
+        """The preset it was built from, or ``world-model`` for a composition of parts."""
+        return self.cfg.preset or WORLD_MODEL_TYPE
+
+    @property
+    def occupancy(self) -> OccupancySpec:
+        """The occupancy this model expects (its tokenizer's; see :attr:`Tokenizer.occupancy`)."""
+        return self.tokenizer.occupancy
+
+    @occupancy.setter
+    def occupancy(self, spec: OccupancySpec) -> None:
+        self.tokenizer.occupancy = spec
+
+    def hub_kind(self) -> str:
+        return "model"
 
     def train(self, mode: bool = True) -> WorldModel:
         super().train(mode)
@@ -317,7 +340,7 @@ class WorldModel(nn.Module, HubMixin):
 
     # ---- input checks -----------------------------------------------------------------------
     def _check_window(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, minimum: int) -> None:
-        check_occupancy(occ, num_classes=self.tokenizer.num_classes, grid_size=self.tokenizer.grid_size)
+        check_occupancy(occ, num_classes=self.tokenizer.num_classes, expected=self.tokenizer.occupancy)
         if rel_poses.shape[:2] != occ.shape[:2]:
             raise ValueError(
                 f"occ has (B, T) = {tuple(occ.shape[:2])} but rel_poses has {tuple(rel_poses.shape[:2])}: "
@@ -338,7 +361,7 @@ class WorldModel(nn.Module, HubMixin):
     def _check_history(
         self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, future_commands: str
     ) -> None:
-        check_occupancy(occ, num_classes=self.tokenizer.num_classes, grid_size=self.tokenizer.grid_size)
+        check_occupancy(occ, num_classes=self.tokenizer.num_classes, expected=self.tokenizer.occupancy)
         B, H = occ.shape[:2]
         if H < 1 or steps < 1:
             raise ValueError(f"forecast needs an observed frame and a step at least, got history {H}, steps {steps}.")

@@ -22,8 +22,7 @@ from einops import rearrange
 
 from ..component import Component
 from ..config import Config, ConfigError
-from ..contract import check_occupancy
-from ..hub_mixin import HubMixin
+from ..contract import OccupancySpec, check_occupancy
 from .losses import lovasz_softmax, voxel_cross_entropy
 from .quantizer import QuantizerConfig, squared_distances
 
@@ -92,7 +91,7 @@ class TokenizerConfig(Config):
         raise NotImplementedError(f"{type(self).__qualname__} must define token_scales().")
 
 
-class Tokenizer(Component, HubMixin, abc.ABC):
+class Tokenizer(Component, abc.ABC):
     """Base class of scene tokenizers. See the module docstring for the protocol."""
 
     Config = TokenizerConfig
@@ -111,6 +110,23 @@ class Tokenizer(Component, HubMixin, abc.ABC):
     def grid_size(self) -> tuple[int, int, int]:
         return self.cfg.grid_size
 
+    @property
+    def occupancy(self) -> OccupancySpec:
+        """The occupancy this tokenizer expects: that of its training data, recorded in its checkpoint,
+        or (untrained) Occ3D's conventions at its grid (:meth:`OccupancySpec.for_grid`)."""
+        spec = self.__dict__.get("_occupancy")
+        return spec or OccupancySpec.for_grid(self.grid_size, self.num_classes, self.cfg.free_class)
+
+    @occupancy.setter
+    def occupancy(self, spec: OccupancySpec) -> None:
+        built = (self.grid_size, self.num_classes, self.cfg.free_class)
+        if (spec.grid_size, spec.num_classes, spec.free_class) != built:
+            raise ValueError(
+                f"An occupancy spec of grid {spec.grid_size}, {spec.num_classes} classes (free {spec.free_class}) "
+                f"does not fit a tokenizer built for {built[0]}, {built[1]} classes (free {built[2]})."
+            )
+        self._occupancy = spec
+
     # ---- to implement ----------------------------------------------------------------------
     @abc.abstractmethod
     def quantize(self, occ: torch.Tensor) -> list[QuantizedScale]:
@@ -126,7 +142,7 @@ class Tokenizer(Component, HubMixin, abc.ABC):
 
     # ---- provided --------------------------------------------------------------------------
     def check_input(self, occ: torch.Tensor) -> None:
-        check_occupancy(occ, num_classes=self.num_classes, grid_size=self.grid_size)
+        check_occupancy(occ, num_classes=self.num_classes, expected=self.occupancy)
 
     def encode(self, occ: torch.Tensor) -> list[torch.Tensor]:
         """(B, T, X, Y, Z) ids -> [LongTensor (B, T, h_k, w_k)], coarse first."""

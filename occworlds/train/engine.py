@@ -32,8 +32,8 @@ from tqdm.auto import tqdm
 
 from .._io import atomic_write
 from ..config import build
-from ..data import OccupancyWindows, SceneIndexError, collate_windows
-from ..hub import CheckpointError, load_weights, read_config, save_pretrained
+from ..data import OccupancyWindows, SceneIndexError, collate_windows, data_occupancy
+from ..hub import CheckpointError, load_weights, read_checkpoint, save_pretrained
 from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
 from ..precision import autocast
@@ -254,6 +254,10 @@ class Trainer:
                 f"The data at {self.cfg.data.root} has a {data_grid} grid but the model expects {model_grid}: "
                 f"set model.tokenizer.grid_size={list(data_grid)} or use a dataset of the model's grid."
             )
+        try:  # what the tokenizer learns is this data's occupancy; its checkpoints record it
+            self.tokenizer.occupancy = data_occupancy(self.windows.index)
+        except ValueError as error:
+            raise TrainingError(f"The data at {self.cfg.data.root} does not fit the model: {error}") from None
 
     def _load_tokenizer(self, path: str | Path | None) -> None:
         if path is None:
@@ -269,8 +273,10 @@ class Trainer:
                 f"The tokenizer {path} does not exist: pass the `final` folder of a tokenizer run "
                 "(e.g. runs/synthetic-v1/tokenizer/final), a saved occworlds model or a zoo name (occworlds zoo list)."
             )
-        meta = read_config(path)
-        config = meta["config"] if meta["kind"] == "tokenizer" else meta["config"]["tokenizer"]
+        info = read_checkpoint(path)
+        if info.kind not in ("tokenizer", "model"):
+            raise TrainingError(f"{path} holds a {info.kind}, not a tokenizer or a world model with one.")
+        config = info.config if info.kind == "tokenizer" else info.config["tokenizer"]
         ours = self.tokenizer.config
         if config.get("type") == ours["type"]:  # fields added since it was saved take their defaults
             config = {"type": config["type"], **self.tokenizer.Config.from_dict(_fields(config)).to_dict()}
@@ -282,17 +288,22 @@ class Trainer:
                 f"The tokenizer at {path} does not match this model's: they differ in {diff}. "
                 "Train the world model with the recipe the tokenizer was trained with, or retrain the tokenizer."
             )
-        training = meta.get("card", {}).get("training", {})
+        training = info.card.get("training", {})
         if not (training.get("steps", 0) > 0 or training.get("source")):
             raise TrainingError(
                 f"The tokenizer at {path} was never trained (its card records no training). Train it first."
             )
         self._adopt_tokenizer_config(config)
         weights = Path(path) / "model.safetensors" if Path(path).is_dir() else Path(path)
-        if meta["kind"] == "tokenizer":
+        if info.occupancy is not None:  # the data it was trained on must be the data of this run
+            try:
+                info.occupancy.check_fits(self.tokenizer.occupancy, f"The data at {self.cfg.data.root}")
+            except ValueError as error:
+                raise TrainingError(f"{error} (the tokenizer at {path} was trained on other occupancy)") from None
+        if info.kind == "tokenizer":
             load_weights(self.tokenizer, weights)
         else:
-            donor = build_model(meta["config"])
+            donor = build_model(info.config)
             load_weights(donor, weights)
             self.tokenizer.load_state_dict(donor.tokenizer.state_dict())
         self.tokenizer.requires_grad_(False)
@@ -587,6 +598,7 @@ class Trainer:
             "name": f"{self.model_config['type']} {self.cfg.stage}",
             "description": f"Trained by occworlds ({self.cfg.stage} stage) on {self.cfg.data.root}.",
             "training_data": self.cfg.data.root,
+            "datasets": [self.windows.index.dataset or Path(self.cfg.data.root).name],
             "training": {
                 "stage": self.cfg.stage,
                 "steps": self.step,
@@ -598,6 +610,6 @@ class Trainer:
             "metrics": validation,
         }
         try:
-            return save_pretrained(module, self.out / "final", card=card)
+            return save_pretrained(module, self.out / "final", card=card, overwrite_card=True)
         except CheckpointError as error:  # pragma: no cover - a save error is already explicit
             raise TrainingError(str(error)) from error
