@@ -566,22 +566,19 @@ def _load(
     return module.to(device=map_location, dtype=dtype).eval()
 
 
+DOWNLOAD_OPTIONS = ("revision", "cache_dir", "force_download", "local_files_only", "token")  # resolve()'s
+
+
 def _load_named(
     name_or_path: str | Path,
     cls: type | None,
     *,
-    revision: str | None = None,
-    cache_dir: str | Path | None = None,
-    force_download: bool = False,
-    local_files_only: bool = False,
-    token: str | bool | None = None,
     map_location: str | torch.device = "cpu",
     dtype: torch.dtype | None = None,
-    **overrides: Any,
+    **kwargs: Any,
 ) -> Any:
-    download = {"cache_dir": cache_dir, "force_download": force_download, "local_files_only": local_files_only}
-    path = resolve(name_or_path, revision=revision, token=token, **download)
-    return _load(path, cls, map_location=map_location, dtype=dtype, **overrides)
+    download = {k: kwargs.pop(k) for k in DOWNLOAD_OPTIONS if k in kwargs}
+    return _load(resolve(name_or_path, **download), cls, map_location=map_location, dtype=dtype, **kwargs)
 
 
 def from_pretrained(name_or_path: str | Path, **kwargs: Any) -> Any:
