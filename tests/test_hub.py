@@ -258,3 +258,17 @@ def test_a_checkpoint_says_what_occupancy_it_expects_and_a_mismatch_says_how_to_
         spec.check_fits(dataclasses.replace(spec, ground_layer=2), "The data")
     with pytest.raises(ValueError, match="does not fit a tokenizer built for"):
         tokenizer.occupancy = OccupancySpec()
+
+
+def test_evaluation_refuses_data_of_other_voxels_with_what_differs(tmp_path):
+    from occworlds.data import OccupancyWindows, SynthConfig, synthesize
+    from occworlds.evaluation import evaluate_reconstruction
+
+    index = synthesize(tmp_path / "data", 1, config=SynthConfig(grid_size=(32, 32, 4), frames=2), progress=False)
+    tokenizer = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [32, 32, 4], "base_channels": 16})
+    tokenizer.occupancy = dataclasses.replace(tokenizer.occupancy, voxel_size=0.5)
+    frames = OccupancyWindows(index, 1, mode="sequential", next_frame=False)
+    with pytest.raises(
+        ValueError, match=r"data .* does not fit this model: it has voxels of 0.4 m .* instead of 0.5 m"
+    ):
+        evaluate_reconstruction(tokenizer, frames, progress=False)
