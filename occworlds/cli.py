@@ -83,7 +83,7 @@ EVAL_WINDOW = 11  # 5 observed + 6 forecast frames (OccWorld's protocol)
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from .data import OccupancyFileError, SceneIndex, read_frame
+    from .data import OccupancyFileError, SceneIndex, data_occupancy, read_frame
 
     index = SceneIndex.load(args.index)
     frames = [(s, t) for s in index.scenes for t in range(len(s))]
@@ -96,6 +96,23 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for problem in problems[:20]:
         print(problem)
     print(f"{len(index.scenes)} scenes, {len(frames)} frames, {len(problems)} unreadable")
+    spec = data_occupancy(index)
+    ground = "not measurable (no road voxels)" if spec.ground_layer is None else f"layer {spec.ground_layer}"
+    print(f"grid {' x '.join(map(str, spec.grid_size))} of {spec.voxel_size} m, road (ground) at {ground}")
+    if args.model:
+        from .hub import from_pretrained
+
+        expected = from_pretrained(args.model).occupancy
+        differences = expected.differences(spec)
+        if None not in (spec.ground_layer, expected.ground_layer) and spec.ground_layer != expected.ground_layer:
+            differences.append(
+                f"the road at layer {spec.ground_layer} instead of {expected.ground_layer}: crop with "
+                f"`occworlds data crop {args.index} OUT --like {args.model}`, which shifts it"
+            )
+        for difference in differences:
+            print(f"warning: against {args.model}: {difference}")
+        if not differences:
+            print(f"fits {args.model}")
     needed = EVAL_WINDOW + 1  # an evaluation window and its next frame (docs/evaluation.md)
     short = [f"{s.name} ({len(s)} frames)" for s in index.scenes if len(s) < needed]
     if short:
@@ -105,6 +122,23 @@ def _cmd_check(args: argparse.Namespace) -> int:
             f"{' ...' if len(short) > 10 else ''}"
         )
     return 1 if problems else 0
+
+
+def _cmd_crop(args: argparse.Namespace) -> int:
+    from .data.crop import crop_dataset
+
+    size, ground = args.size, args.ground_layer
+    if args.like:
+        from .hub import from_pretrained
+
+        spec = from_pretrained(args.like).occupancy
+        size = size or list(spec.grid_size)
+        ground = spec.ground_layer if ground is None and args.z_offset is None else ground
+    if size is None:
+        raise ValueError("Give the window's --size X Y Z, or --like MODEL to take a model's grid.")
+    index = crop_dataset(args.index, args.out, tuple(size), z_offset=args.z_offset, ground_layer=ground)
+    print(f"wrote {args.out}: {len(index.scenes)} scenes at {' x '.join(map(str, size))}; {index.source}")
+    return 0
 
 
 def _cmd_stats(args: argparse.Namespace) -> int:
@@ -153,6 +187,27 @@ def _load_for_inference(args: argparse.Namespace) -> torch.nn.Module:
     return from_pretrained(args.checkpoint).to(device).eval()
 
 
+def _fitted(path: str, model: torch.nn.Module) -> str:
+    """`path`'s dataset cropped to `model`'s grid (centred; its road moved to the model's layer where both
+    are known) in a temporary folder, removed at exit; `path` itself for a scene folder, mapped there."""
+    import atexit
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from .data.crop import crop_dataset
+    from .data.stats import ground_layer
+    from .forecast import locate_scene
+
+    index, scene = locate_scene(path)
+    spec = model.occupancy
+    out = Path(tempfile.mkdtemp(prefix="occworlds-crop-"))
+    atexit.register(shutil.rmtree, out, ignore_errors=True)
+    movable = spec.ground_layer is not None and ground_layer(index) is not None
+    crop_dataset(index, out, spec.grid_size, ground_layer=spec.ground_layer if movable else None)
+    return str(out if (Path(path) / "index.json").is_file() else out / "gts" / index.scenes[scene].name)
+
+
 def _inference_precision(args: argparse.Namespace, model: torch.nn.Module | None) -> Any:
     device = "cpu" if model is None else next(model.parameters()).device
     stack = contextlib.ExitStack()
@@ -179,15 +234,18 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.baseline and args.task == "recon":
         raise ValueError(f"--baseline {args.baseline} forecasts; it has no reconstruction (use --task forecast).")
     model = None if args.baseline else _load_for_inference(args)
+    if args.crop and model is None:
+        raise ValueError("--crop fits the data to a model's grid: give --checkpoint (a reference row needs no crop).")
+    data = _fitted(args.data, model) if args.crop else args.data
     if args.task == "recon":
         tokenizer = model.tokenizer if isinstance(model, WorldModel) else model
-        windows = OccupancyWindows(args.data, 1, mode="sequential", next_frame=False)
+        windows = OccupancyWindows(data, 1, mode="sequential", next_frame=False)
         with _inference_precision(args, model):
             report = evaluate_reconstruction(tokenizer, windows, mask=args.mask, limit=args.limit, name=args.name)
     else:
         if model is not None and not isinstance(model, WorldModel):
             raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
-        windows = OccupancyWindows(args.data, EVAL_WINDOW, mode="sequential", occworld_windows=args.occworld_windows)
+        windows = OccupancyWindows(data, EVAL_WINDOW, mode="sequential", occworld_windows=args.occworld_windows)
         protocol = dict(
             mask=args.mask, limit=args.limit, future_commands=args.future_commands, planning_target=args.planning_target
         )
@@ -213,7 +271,7 @@ def _cmd_forecast(args: argparse.Namespace) -> int:
     with _inference_precision(args, model):
         written = forecast_scene(
             model,
-            args.scene,
+            _fitted(args.scene, model) if args.crop else args.scene,
             args.out,
             start=args.start,
             steps=args.steps,
@@ -329,9 +387,22 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--occ-root", default="gts", help="the Occ3D gts folder, relative to OUT or absolute")
     build.set_defaults(func=_cmd_build_index)
 
-    check = data.add_parser("check", help="read every frame of an index and report the unreadable ones")
+    check = data.add_parser(
+        "check", help="read every frame of an index, report the unreadable ones, the grid and the ground layer"
+    )
     check.add_argument("index", help="the dataset folder or its index.json")
+    check.add_argument("--model", help="also say whether the data fits this model (a zoo name or a saved folder)")
     check.set_defaults(func=_cmd_check)
+
+    crop = data.add_parser("crop", help="a dataset cropped to another grid, centred on the ego (docs/data.md)")
+    crop.add_argument("index", help="the source dataset folder or its index.json")
+    crop.add_argument("out", help="folder for the cropped frames and their index")
+    crop.add_argument("--size", type=int, nargs=3, metavar=("X", "Y", "Z"), help="the window in voxels")
+    crop.add_argument("--like", help="take the size and the ground layer from this model (zoo name or folder)")
+    where = crop.add_mutually_exclusive_group()
+    where.add_argument("--z-offset", type=int, help="the first source layer kept (default 0)")
+    where.add_argument("--ground-layer", type=int, help="the layer the source's road should land on")
+    crop.set_defaults(func=_cmd_crop)
 
     stats = data.add_parser("stats", help="class frequencies of a dataset and balanced cross-entropy weights")
     stats.add_argument("index", help="the dataset folder or its index.json")
@@ -403,6 +474,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-references", action="store_true", help="skip the copy-last and copy-warped rows under the model's"
     )
     evaluate.add_argument("--name", default="model", help="the row label")
+    evaluate.add_argument(
+        "--crop", action="store_true", help="crop the data to the model's grid first (as `occworlds data crop --like`)"
+    )
     evaluate.add_argument("--json", help="also write the report here (and its tables as .md)")
     _add_inference_options(evaluate)
     evaluate.set_defaults(func=_cmd_eval)
@@ -415,6 +489,9 @@ def build_parser() -> argparse.ArgumentParser:
     forecast.add_argument("--history", type=int, default=5)
     forecast.add_argument("--steps", type=int, default=6)
     forecast.add_argument("--future-commands", choices=["ground_truth", "hold"], default="hold")
+    forecast.add_argument(
+        "--crop", action="store_true", help="crop the scene's dataset to the model's grid first (`occworlds data crop`)"
+    )
     _add_inference_options(forecast)
     forecast.set_defaults(func=_cmd_forecast)
     demo = commands.add_parser("demo", help="forecast synthetic scenes with the bundled model: a table and pictures")

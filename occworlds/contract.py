@@ -152,9 +152,11 @@ class OccupancySpec:
         """What `data` has that differs from this spec (the model's), each with how to adapt it."""
         out = []
         if data.grid_size != self.grid_size:
+            size = " ".join(map(str, self.grid_size))
             out.append(
                 f"grid {data.grid_size} instead of {self.grid_size}: crop (or pad) the data to the model's range "
-                f"{self.point_cloud_range}, or use a model of the data's grid"
+                f"{self.point_cloud_range} (`occworlds data crop DATA OUT --size {size}`, or --crop on `occworlds "
+                "eval` and `forecast`), or use a model of the data's grid"
             )
         lengths = (data.voxel_size, *data.point_cloud_range), (self.voxel_size, *self.point_cloud_range)
         if not all(math.isclose(a, b, abs_tol=1e-6) for a, b in zip(*lengths)):
@@ -220,7 +222,8 @@ def check_occupancy(
             low, high = expected.point_cloud_range[:3], expected.point_cloud_range[3:]
             message += (
                 f": voxels of {expected.voxel_size} m over x, y, z from {low} to {high} m. Crop (or pad) the data "
-                "to that range at that voxel size, or use a model trained on the data's grid"
+                "to that range at that voxel size (`occworlds data crop`, or --crop on `occworlds eval` and "
+                "`forecast`), or use a model trained on the data's grid"
             )
         raise ValueError(message + ".")
     if occ.numel():

@@ -151,6 +151,15 @@ class Zoo:
         for entry in self.entries.values():
             if entry.default and entry.preset == preset:
                 return entry
+        external = [e for e in self.entries.values() if e.preset == preset and e.status == "external"]
+        if external:
+            raise ZooError(
+                f"occworlds hosts no weights for {preset!r}; "
+                + "; ".join(
+                    f"{e.name} is published elsewhere: download it from {e.url}, then `{e.convert}`" for e in external
+                )
+                + ", and load that folder with from_pretrained."
+            )
         available = [f"{e.name} ({e.where})" for e in self.entries.values() if e.status != "external"]
         raise ZooError(
             f"No pretrained weights exist for {preset!r} yet. The zoo has: {', '.join(available) or 'nothing'}. "

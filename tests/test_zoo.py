@@ -129,6 +129,8 @@ def test_no_pretrained_weights_is_said_plainly():
     assert external, "the catalogue lists OccWorld's released weights as external"
     with pytest.raises(ZooError, match="occworlds convert occworld"):
         default_zoo().locate(external[0].name)
+    with pytest.raises(ZooError, match=r"hosts no weights for 'occworld'; occworld.nuscenes is published elsewhere"):
+        occworlds.build_model("occworld", pretrained=True)  # names the entry and its import command
     with pytest.raises(FileNotFoundError, match="No such file or folder: no-such-model. Nor is it a zoo name"):
         from_pretrained("no-such-model")
 

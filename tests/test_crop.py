@@ -1,0 +1,69 @@
+"""Fitting data to a model's grid: centred crops and pads, the road moved to the model's layer, from the CLI too."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import occworlds
+from occworlds.cli import main
+from occworlds.data import OccupancyWindows, SceneIndex, SynthConfig, data_occupancy, read_frame, synthesize
+from occworlds.data.crop import crop_dataset, crop_frame
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("crop") / "src"
+    return synthesize(root, 1, config=SynthConfig(grid_size=(40, 40, 8), frames=3), progress=False)
+
+
+def frame(index: SceneIndex, t: int = 0) -> dict[str, np.ndarray]:
+    return read_frame(index.frame_path(index.scenes[0], t), grid_size=index.grid_size)
+
+
+def test_a_crop_is_the_centre_of_every_array_and_a_pad_is_free_and_unobserved():
+    arrays = {k: np.arange(6 * 4 * 2, dtype=np.uint8).reshape(6, 4, 2) % 17 for k in ("semantics", "mask_lidar")}
+    cropped = crop_frame(arrays, (2, 2, 1), z_offset=1)
+    assert np.array_equal(cropped["semantics"], arrays["semantics"][2:4, 1:3, 1:2])
+    padded = crop_frame(arrays, (8, 4, 3), z_offset=-1)
+    assert np.array_equal(padded["semantics"][1:7, :, 1:3], arrays["semantics"])
+    assert (padded["semantics"][0] == 17).all() and (padded["semantics"][:, :, 0] == 17).all()
+    assert (padded["mask_lidar"][0] == 0).all()
+
+
+def test_crop_dataset_keeps_poses_and_records_the_new_grid_and_ground(data, tmp_path):
+    out = crop_dataset(data, tmp_path / "small", (32, 32, 4), progress=False)
+    assert out.grid_size == (32, 32, 4) and out.grid["range"] == pytest.approx([-6.4, -6.4, -1.0, 6.4, 6.4, 0.6])
+    for key in ("semantics", "mask_lidar", "mask_camera"):
+        assert np.array_equal(frame(out)[key], frame(data)[key][4:36, 4:36, :4])
+    assert np.array_equal(out.scenes[0].arrays["rel_poses"], data.scenes[0].arrays["rel_poses"])
+    assert data_occupancy(out).ground_layer == data_occupancy(data).ground_layer == 0
+    assert len(OccupancyWindows(out, 1, mode="sequential", next_frame=False)) == 3
+
+
+def test_the_road_moves_to_the_layer_asked_for(data, tmp_path):
+    raised = crop_dataset(data, tmp_path / "raised", (40, 40, 8), z_offset=-2, progress=False)  # road at 2
+    assert data_occupancy(raised).ground_layer == 2
+    back = crop_dataset(raised, tmp_path / "back", (40, 40, 8), ground_layer=0, progress=False)
+    assert np.array_equal(frame(back)["semantics"][..., :6], frame(data)["semantics"][..., :6])
+    with pytest.raises(ValueError, match="z_offset or ground_layer, not both"):
+        crop_dataset(data, tmp_path / "x", (8, 8, 2), z_offset=1, ground_layer=0)
+
+
+def test_cli_crops_like_a_model_checks_the_ground_and_evaluates_cropped(data, tmp_path, capsys):
+    raised = crop_dataset(data, tmp_path / "raised", (72, 72, 10), z_offset=-2, progress=False)
+    assert main(["data", "check", str(raised.root), "--model", "cascadeocc-tiny.synthetic"]) == 0
+    out = capsys.readouterr().out
+    assert "road (ground) at layer 2" in out and "grid (72, 72, 10) instead of (64, 64, 8)" in out
+    assert "the road at layer 2 instead of 0" in out and "--like cascadeocc-tiny.synthetic" in out
+    assert main(["data", "crop", str(raised.root), str(tmp_path / "fit"), "--like", "cascadeocc-tiny.synthetic"]) == 0
+    fitted = SceneIndex.load(tmp_path / "fit")
+    assert fitted.grid_size == (64, 64, 8) and data_occupancy(fitted).ground_layer == 0
+    model = occworlds.from_pretrained("cascadeocc-tiny.synthetic")
+    model.occupancy.check_fits(data_occupancy(fitted), "the cropped data")  # fits: no error, no warning
+    capsys.readouterr()
+    args = ["eval", "--checkpoint", "cascadeocc-tiny.synthetic", "--task", "recon", "--data", str(raised.root)]
+    assert main(args) == 2
+    assert "does not fit this model" in capsys.readouterr().err
+    assert main([*args, "--crop"]) == 0
+    assert "IoU" in capsys.readouterr().out
