@@ -82,9 +82,27 @@ def _cmd_build_index(args: argparse.Namespace) -> int:
 EVAL_WINDOW = 11  # 5 observed + 6 forecast frames (OccWorld's protocol)
 
 
+def _check_frame(path: str) -> int:
+    import numpy as np
+
+    from .contract import OCC3D_CLASS_NAMES
+    from .data import read_frame
+
+    semantics = read_frame(path, grid_size=None)["semantics"]  # raises, naming the problem, if it is not valid
+    counts = np.bincount(semantics.reshape(-1), minlength=len(OCC3D_CLASS_NAMES))
+    road = (semantics == OCC3D_CLASS_NAMES.index("driveable_surface")).sum((0, 1))
+    present = [f"{OCC3D_CLASS_NAMES[c]} ({100 * n / semantics.size:.2f} %)" for c, n in enumerate(counts) if n]
+    print(f"{path}: a valid Occ3D frame, grid {' x '.join(map(str, semantics.shape))}")
+    print(f"road (ground) at layer {int(road.argmax())}" if road.any() else "no road voxels")
+    print(f"classes: {', '.join(present)}")
+    return 0
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
     from .data import OccupancyFileError, SceneIndex, data_occupancy, read_frame
 
+    if args.index.endswith(".npz"):  # one frame, not an index
+        return _check_frame(args.index)
     index = SceneIndex.load(args.index)
     frames = [(s, t) for s in index.scenes for t in range(len(s))]
     problems = []
@@ -390,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     check = data.add_parser(
         "check", help="read every frame of an index, report the unreadable ones, the grid and the ground layer"
     )
-    check.add_argument("index", help="the dataset folder or its index.json")
+    check.add_argument("index", help="the dataset folder or its index.json, or one labels.npz")
     check.add_argument("--model", help="also say whether the data fits this model (a zoo name or a saved folder)")
     check.set_defaults(func=_cmd_check)
 
@@ -504,7 +522,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     viz = commands.add_parser("viz", help="pictures of a labels.npz, a forecast folder or a dataset scene")
     viz.add_argument("path", help="labels.npz, the folder `occworlds forecast` wrote, or a dataset / scene folder")
-    viz.add_argument("--out", help="where to write (default: next to PATH)")
+    viz.add_argument(
+        "--out",
+        help="a folder (always), or a .png file for a labels.npz; default: PATH.png beside a labels.npz, the "
+        "forecast folder itself, ./<scene>-viz for a dataset or scene",
+    )
     viz.set_defaults(func=_cmd_viz)
 
     zoo = commands.add_parser("zoo", help="the catalogue of pretrained models").add_subparsers(

@@ -67,3 +67,11 @@ def test_cli_crops_like_a_model_checks_the_ground_and_evaluates_cropped(data, tm
     assert "does not fit this model" in capsys.readouterr().err
     assert main([*args, "--crop"]) == 0
     assert "IoU" in capsys.readouterr().out
+
+
+def test_data_check_validates_a_single_frame(data, capsys):
+    path = data.frame_path(data.scenes[0], 0)
+    assert main(["data", "check", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "a valid Occ3D frame, grid 40 x 40 x 8" in out and "road (ground) at layer 0" in out
+    assert "driveable_surface" in out and "not valid JSON" not in out

@@ -46,6 +46,21 @@ def test_known_confusion_counts():
     assert scores.iou[0] == pytest.approx(100.0)  # occupied 3 of 3 in both
 
 
+def test_absent_classes_are_counted_and_a_present_class_mean_sits_beside_occworlds(tmp_path):
+    metric = OccupancyIoU(6, num_classes=4, free_class=3)
+    pred = grid([0, 1, 1, 3]).repeat(1, 6, 1, 1, 1)
+    metric.update(pred, grid([0, 0, 1, 3]).repeat(1, 6, 1, 1, 1))
+    scores = metric.compute()
+    assert scores.absent == [1] * 6  # class 2: no voxel in the truth, scored 100 by OccWorld's rule
+    assert scores.miou_present[0] == pytest.approx(50.0) and scores.miou[0] == pytest.approx(200 / 3)
+    text = EvaluationReport(name="m", forecasting=scores).to_markdown()
+    assert "ground truth at 1 / 2 / 3 s: 1 / 1 / 1 of 3" in text and "| m | 50.00 | 50.00 | 50.00 | 50.00 |" in text
+    everything = OccupancyIoU(6, num_classes=4, free_class=3)
+    full = grid([0, 1, 2, 3]).repeat(1, 6, 1, 1, 1)
+    everything.update(full, full)
+    assert "present" not in EvaluationReport(forecasting=everything.compute()).to_markdown()  # no such table
+
+
 def test_absent_class_scores_one_even_when_predicted():
     metric = OccupancyIoU(1, num_classes=4, free_class=3)
     metric.update(grid([2, 2, 3, 3]), grid([3, 3, 3, 3]))

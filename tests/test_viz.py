@@ -159,6 +159,12 @@ def test_viz_command_draws_a_frame_a_forecast_and_a_scene(tmp_path):
     assert main(["viz", str(tmp_path / "labels.npz")]) == 0
     with Image.open(tmp_path / "labels.png") as image:
         assert image.width > 200
+    # One --out rule: a folder always (named after the frame's folder), or a .png for a labels.npz.
+    assert main(["viz", str(tmp_path / "labels.npz"), "--out", str(tmp_path / "pictures")]) == 0
+    assert (tmp_path / "pictures" / f"{tmp_path.name}.png").is_file()
+    assert main(["viz", str(tmp_path / "labels.npz"), "--out", str(tmp_path / "one.png")]) == 0
+    assert (tmp_path / "one.png").is_file()
+    assert main(["viz", str(tmp_path / "labels.npz"), "--out", str(tmp_path / "one.gif")]) == 2
     data = synthesize(tmp_path / "data", 1, config=SynthConfig(grid_size=(32, 32, 4), frames=6), progress=False)
     written = render_path(data.root, tmp_path / "scene")
     with Image.open(written[0]) as gif:

@@ -4,7 +4,9 @@
   into IoU only at the end (dataset-level, not a mean of per-sample IoUs).
 - mIoU is the mean over the semantic classes 0..16; the free class (17) is never averaged, but a voxel
   predicted free where the ground truth is class c is a false negative of c.
-- A class with no ground-truth voxel at a step scores IoU 1 at that step, as OccWorld does.
+- A class with no ground-truth voxel at a step scores IoU 1 at that step, as OccWorld does. On a small
+  set many classes are absent and inflate mIoU, so the scores also count them (``absent``) and give the
+  mean over the classes present in the ground truth (``miou_present``).
 - IoU is the binary IoU of "occupied" (any class but free) against free.
 - Nothing is ignored by default: every voxel counts. ``mask`` (e.g. Occ3D's ``mask_camera``) restricts
   the evaluation to visible voxels, Occ3D's convention, when asked for.
@@ -12,7 +14,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 import torch.distributed as dist
@@ -27,6 +29,8 @@ class OccupancyScores:
     miou: list[float]  # mean over semantic classes, per step
     iou: list[float]  # binary occupied-vs-free IoU, per step
     per_class: list[list[float]]  # [step][class] IoU of each semantic class (free excluded)
+    absent: list[int] = field(default_factory=list)  # semantic classes without a ground-truth voxel, per step
+    miou_present: list[float] = field(default_factory=list)  # mean over the classes present, per step
 
 
 def iou_from_confusion(confusion: torch.Tensor, classes: list[int]) -> torch.Tensor:
@@ -87,7 +91,7 @@ class OccupancyIoU:
             confusion = confusion.to(device)
             dist.all_reduce(confusion)
             confusion = confusion.cpu()
-        miou, iou, per_class = [], [], []
+        miou, iou, per_class, absent, miou_present = [], [], [], [], []
         free = self.free_class
         for conf in confusion:
             class_iou = iou_from_confusion(conf, self.semantic)
@@ -101,4 +105,7 @@ class OccupancyIoU:
             iou.append(100 * float(iou_from_confusion(binary, [1])[0]))
             miou.append(100 * float(class_iou.mean()))
             per_class.append([100 * float(v) for v in class_iou])
-        return OccupancyScores(miou=miou, iou=iou, per_class=per_class)
+            present = conf.sum(1)[self.semantic] > 0
+            absent.append(int((~present).sum()))
+            miou_present.append(100 * float(class_iou[present].mean()) if present.any() else float("nan"))
+        return OccupancyScores(miou=miou, iou=iou, per_class=per_class, absent=absent, miou_present=miou_present)

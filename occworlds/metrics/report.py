@@ -65,6 +65,7 @@ class EvaluationReport:
             lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
             lines += [_row(report._table_cells()) for report in (self, *self.references)]
             lines += ["", self.protocol(), ""]
+            lines += self._present_classes_table()
         if self.planning is not None:
             target = self.notes.get("planning_target", "occworld")
             lines += [f"| Planning (target: {target}) | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
@@ -79,7 +80,35 @@ class EvaluationReport:
             lines += [_row(["Method", "IoU", "mIoU", *names]), _row(["---"] + ["---:"] * (len(names) + 2))]
             rec = self.reconstruction
             lines += [_row([self.name, _fmt(rec.iou[0]), _fmt(rec.miou[0]), *[_fmt(v) for v in rec.per_class[0]]]), ""]
+            if rec.absent and rec.absent[0]:
+                lines += [
+                    f"{rec.absent[0]} of {len(names)} classes have no voxel in the ground truth and score 100 by "
+                    f"OccWorld's rule; mIoU over the present classes: {_fmt(rec.miou_present[0])}.",
+                    "",
+                ]
         return "\n".join(lines)
+
+    def _present_classes_table(self) -> list[str]:
+        """Where classes are absent from the ground truth (OccWorld scores each 100), how many, and every
+        row's mIoU over the present classes beside it."""
+        scores = self.forecasting
+        steps = [STEP_OF_SECOND[s] for s in HORIZONS]
+        if scores is None or not scores.absent or not any(scores.absent[t] for t in steps if t < len(scores.absent)):
+            return []
+        absent = " / ".join(str(scores.absent[t]) for t in steps if t < len(scores.absent))
+        lines = [
+            f"Classes without a voxel in the ground truth at 1 / 2 / 3 s: {absent} of {len(scores.per_class[0])}; "
+            "OccWorld's mIoU above scores each 100. Over the present classes only:",
+            "",
+            _row(["Method", "mIoU (present) 1s", "2s", "3s", "Avg."]),
+            _row(["---", "---:", "---:", "---:", "---:"]),
+        ]
+        for report in (self, *self.references):
+            values = report.forecasting.miou_present if report.forecasting is not None else []
+            picked = [values[t] for t in steps if t < len(values)]
+            mean = sum(picked) / len(picked) if len(picked) == len(steps) else None
+            lines.append(_row([report.name, *[_fmt(v) for v in picked], _fmt(mean)]))
+        return [*lines, ""]
 
     def _table_cells(self) -> list[str]:
         """This report's row of the forecasting-and-planning table."""

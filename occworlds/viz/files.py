@@ -19,7 +19,8 @@ __all__ = ["render_path"]
 def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     """Draw `path` and return the files written:
 
-    - a ``labels.npz``: its bird's-eye view, 3D view, side and front cuts (``<out or path>.png``);
+    - a ``labels.npz``: its bird's-eye view, 3D view, side and front cuts, into `out` when it names a
+      ``.png`` file, else into the folder `out` as ``<name>.png`` (default: ``PATH.png`` beside it);
     - a folder written by ``occworlds forecast``: its panel, GIF and 3D views, again (into `out`, default
       the folder itself), with the ground truth when the dataset it names is still there;
     - a dataset folder (its first scene) or a scene folder inside one: a GIF of the scene and the sheet of
@@ -28,8 +29,17 @@ def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     from ..forecast import draw_forecast, locate_scene  # forecast imports this package
 
     path = Path(path)
+    if out is not None and Path(out).suffix and not (path.suffix == ".npz" and Path(out).suffix == ".png"):
+        raise ValueError(
+            f"--out {out}: a labels.npz is drawn into one .png file or a folder; a forecast or a scene into a "
+            "folder (it writes several files). Give a folder, or a .png for a labels.npz."
+        )
     if path.suffix == ".npz":
-        target = Path(out) if out else path.with_suffix(".png")
+        if out is None:
+            target = path.with_suffix(".png")
+        else:
+            name = path.parent.name if path.stem == "labels" and path.parent.name else path.stem  # <token>/labels.npz
+            target = Path(out) if Path(out).suffix == ".png" else Path(out) / f"{name}.png"
         target.parent.mkdir(parents=True, exist_ok=True)
         scene_sheet(read_frame(path, grid_size=None)["semantics"]).save(target)
         return [target]
