@@ -295,6 +295,7 @@ def _cmd_forecast(args: argparse.Namespace) -> int:
             steps=args.steps,
             history=args.history,
             future_commands=args.future_commands,
+            progress=True,
         )
     print(f"wrote {len(written['frames'])} forecast frames and {written['trajectory']} to {args.out}")
     return 0
@@ -379,13 +380,15 @@ def build_parser() -> argparse.ArgumentParser:
         dest="data_command", metavar="DATA_COMMAND", required=True
     )
     synth = data.add_parser("synth", help="generate a synthetic driving dataset in the Occ3D layout")
-    synth.add_argument("--scenes", type=int, default=10)
+    synth.add_argument("--scenes", type=int, default=10, help="how many scenes (default 10)")
     synth.add_argument("--out", required=True, help="output folder (gts/ and index.json are written there)")
-    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--seed", type=int, default=0, help="the world's random seed (default 0)")
     synth.add_argument("--first-scene", type=int, default=0, help="number of the first scene (for splits)")
     synth.add_argument("--frames", type=int, default=40, help="frames per scene at 2 Hz")
-    synth.add_argument("--grid", type=int, nargs=3, default=[200, 200, 16], metavar=("X", "Y", "Z"))
-    synth.add_argument("--voxel-size", type=float, default=0.4)
+    synth.add_argument(
+        "--grid", type=int, nargs=3, default=[200, 200, 16], metavar=("X", "Y", "Z"), help="voxels (default Occ3D's)"
+    )
+    synth.add_argument("--voxel-size", type=float, default=0.4, help="metres per voxel (default 0.4)")
     synth.set_defaults(func=_cmd_synth)
     bench = data.add_parser("benchmark", help="generate a named, versioned synthetic benchmark (train/ and val/)")
     bench.add_argument("name", help="e.g. synthetic-v1 (see docs/results.md)")
@@ -399,9 +402,9 @@ def build_parser() -> argparse.ArgumentParser:
     convert.set_defaults(func=_cmd_convert_infos)
 
     build = data.add_parser("build-index", help="a nuScenes dataroot's tables -> a scene index")
-    build.add_argument("--dataroot", required=True)
-    build.add_argument("--version", default="v1.0-trainval")
-    build.add_argument("--out", required=True)
+    build.add_argument("--dataroot", required=True, help="the nuScenes folder holding the version's tables")
+    build.add_argument("--version", default="v1.0-trainval", help="the tables' folder (default v1.0-trainval)")
+    build.add_argument("--out", required=True, help="folder for index.json and index.npz")
     build.add_argument("--occ-root", default="gts", help="the Occ3D gts folder, relative to OUT or absolute")
     build.set_defaults(func=_cmd_build_index)
 
@@ -457,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
         "eval", help="the papers' tables for a trained model (or a reference row), read against the references"
     )
     what = evaluate.add_mutually_exclusive_group(required=True)
-    what.add_argument("--checkpoint", help="a saved model folder (e.g. <run>/final), a zoo name or a repo id")
+    what.add_argument("--checkpoint", help="a saved model folder (e.g. <run>/final), a zoo name or hf-hub:org/name")
     what.add_argument(
         "--baseline",
         choices=["copy-last", "copy-warped"],
@@ -500,13 +503,18 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.set_defaults(func=_cmd_eval)
 
     forecast = commands.add_parser("forecast", help="forecast one scene and write occupancy and the trajectory")
-    forecast.add_argument("--checkpoint", required=True)
+    forecast.add_argument("--checkpoint", required=True, help="a saved world model folder or a zoo name")
     forecast.add_argument("--scene", required=True, help="a dataset folder (its first scene) or <dataset>/gts/<scene>")
-    forecast.add_argument("--out", required=True)
+    forecast.add_argument("--out", required=True, help="folder for the forecast frames, trajectory.json and pictures")
     forecast.add_argument("--start", type=int, default=0, help="first observed frame")
-    forecast.add_argument("--history", type=int, default=5)
-    forecast.add_argument("--steps", type=int, default=6)
-    forecast.add_argument("--future-commands", choices=["ground_truth", "hold"], default="hold")
+    forecast.add_argument("--history", type=int, default=5, help="observed frames, the current one last (default 5)")
+    forecast.add_argument("--steps", type=int, default=6, help="future frames at 2 Hz (default 6: 3 s)")
+    forecast.add_argument(
+        "--future-commands",
+        choices=["ground_truth", "hold"],
+        default="hold",
+        help="the command of each future step: the current one held (default) or the true one",
+    )
     forecast.add_argument(
         "--crop", action="store_true", help="crop the scene's dataset to the model's grid first (`occworlds data crop`)"
     )
@@ -514,7 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
     forecast.set_defaults(func=_cmd_forecast)
     demo = commands.add_parser("demo", help="forecast synthetic scenes with the bundled model: a table and pictures")
     demo.add_argument("--out", default="demo", help="folder for the pictures and the generated scenes")
-    demo.add_argument("--model", default="cascadeocc-tiny.synthetic", help="a zoo name, a saved folder or a repo id")
+    demo.add_argument(
+        "--model", default="cascadeocc-tiny.synthetic", help="a zoo name, a saved folder or hf-hub:org/name"
+    )
     demo.add_argument("--scenes", type=int, default=3, help="synthetic scenes to generate (and to draw)")
     demo.add_argument("--frames", type=int, default=16, help="frames per synthetic scene (at least 11)")
     demo.add_argument("--scene", help="use this dataset folder (Occ3D layout) instead of synthetic scenes")
@@ -534,10 +544,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     zoo.add_parser("list", help="every entry and where its weights are").set_defaults(func=_cmd_zoo_list)
     info = zoo.add_parser("info", help="all the catalogue says of one entry: source, sha256, metrics")
-    info.add_argument("name")
+    info.add_argument("name", help="a zoo name (occworlds zoo list)")
     info.set_defaults(func=_cmd_zoo_info)
     download = zoo.add_parser("download", help="fetch (pinned, sha256-checked) into the Hugging Face cache")
-    download.add_argument("name")
+    download.add_argument("name", help="a zoo name (occworlds zoo list)")
     download.add_argument("--cache-dir", help="the cache folder (default: HF_HUB_CACHE)")
     download.add_argument("--force", action="store_true", help="download again even if cached")
     download.set_defaults(func=_cmd_zoo_download)

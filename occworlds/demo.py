@@ -63,7 +63,11 @@ def run_demo(
     pictures = []
     for record in index.scenes[:scenes]:
         written = forecast_scene(
-            world_model, index.root / "gts" / record.name, out / record.name, future_commands="ground_truth"
+            world_model,
+            index.root / "gts" / record.name,
+            out / record.name,
+            future_commands="ground_truth",
+            progress=progress,
         )
         pictures += [Path(p) for p in written["pictures"]]
     return DemoResult(report, pictures, out, time.perf_counter() - started)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import torch
 
-from .data import SceneIndex, read_frame, write_frame
+from .data import SceneIndex, data_occupancy, read_frame, write_frame
 from .hub import from_pretrained
 from .models import WorldModel
 from .viz import NUSCENES_LIDAR2EGO, forecast_animation, forecast_panel, render_voxels, save_gif, tile, titled
@@ -35,6 +36,11 @@ def locate_scene(path: str | Path) -> tuple[SceneIndex, int]:
     )
 
 
+def _status(progress: bool, line: str) -> None:
+    if progress:
+        print(line, file=sys.stderr, flush=True)
+
+
 @torch.no_grad()
 def forecast_scene(
     checkpoint: str | Path | WorldModel,
@@ -46,6 +52,7 @@ def forecast_scene(
     steps: int = 6,
     future_commands: Literal["ground_truth", "hold"] = "hold",
     pictures: bool = True,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Observe frames ``start .. start + history - 1`` of a scene and forecast `steps` more.
 
@@ -53,7 +60,8 @@ def forecast_scene(
     ones, since a forecast has no sensor), ``out/trajectory.json`` (planned positions, per-mode motions,
     the commands used and, where the scene has those frames, the ground truth) and, with `pictures`,
     ``panel.png`` (truth, forecast and errors at 1, 2, 3 s), ``forecast.gif`` and ``voxels.png`` (3D
-    views of the last forecast frame and its truth). Returns what it wrote.
+    views of the last forecast frame and its truth). Returns what it wrote. With `progress`, each phase
+    says what it does on stderr.
     """
     model = checkpoint if isinstance(checkpoint, WorldModel) else from_pretrained(checkpoint)
     if not isinstance(model, WorldModel):
@@ -63,11 +71,7 @@ def forecast_scene(
     if start < 0 or start + history > len(record):
         raise ValueError(f"Scene {record.name} has {len(record)} frames: cannot observe {history} from frame {start}.")
     grid = tuple(index.grid_size)
-    if grid != tuple(model.tokenizer.grid_size):
-        raise ValueError(
-            f"Scene {record.name} has a {grid} grid but the model expects {tuple(model.tokenizer.grid_size)}: "
-            "use a model trained on this grid, or data made for the model (occworlds data synth --grid ...)."
-        )
+    model.occupancy.check_fits(data_occupancy(index), f"Scene {record.name} of {index.root}")
     device = next(model.parameters()).device
 
     def frame(t: int) -> np.ndarray:
@@ -82,6 +86,7 @@ def forecast_scene(
         raise ValueError(
             f"The scene ends before {steps} future frames: use future_commands='hold' to forecast past it."
         )
+    _status(progress, f"forecasting {steps} frames of {record.name} from {history} observed ...")
     result = model.eval().forecast(
         torch.from_numpy(observed)[None].to(device), rel_poses, commands, steps, future_commands=future_commands
     )
@@ -112,6 +117,7 @@ def forecast_scene(
     (out / "trajectory.json").write_text(json.dumps(trajectory, indent=1))
     written = {"frames": frames, "trajectory": str(out / "trajectory.json"), "result": result, "scene": record.name}
     if pictures:
+        _status(progress, f"drawing {record.name}'s panel, GIF and 3D views ...")
         truth = [frame(t) for t in range(start + history, known)] if known == start + history + steps else None
         written["pictures"] = draw_forecast(
             out,

@@ -136,3 +136,21 @@ def test_a_write_the_system_refuses_is_one_line_with_the_fix(tmp_path, capsys, m
     assert main(args) == 2
     written = "" if code == errno.EACCES else "cannot write "  # a permission may be a read's as well
     assert capsys.readouterr().err.splitlines()[-1] == f"error: {written}{target}: {advice}"  # after the bar
+
+
+def test_every_option_of_every_command_has_a_help_text():
+    import argparse
+
+    from occworlds.cli import build_parser
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> list[str]:
+        missing = []
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    missing += walk(sub, f"{path} {name}")
+            elif not isinstance(action, argparse._HelpAction) and not action.help:
+                missing.append(f"{path} {'/'.join(action.option_strings) or action.dest}")
+        return missing
+
+    assert walk(build_parser(), "occworlds") == []
