@@ -187,3 +187,18 @@ def test_viz_command_draws_a_frame_a_forecast_and_a_scene(tmp_path):
     assert sorted(p.name for p in render_path(folder)) == ["forecast.gif", "panel.png", "voxels.png"]
     with Image.open(folder / "forecast.gif") as gif:
         assert gif.n_frames == 6  # the 3 observed frames, read back from the dataset, then the forecast
+
+
+def test_every_class_is_visible_on_white_and_full_size_sheets_read_at_a_glance():
+    from occworlds.contract import OCC3D_PALETTE
+    from occworlds.viz.panels import scene_sheet
+
+    luma = COLOURS.astype(float) @ np.array([0.299, 0.587, 0.114]) / 255
+    assert (luma[:17] <= 0.751).all()  # manmade was (230, 230, 250) on white: luma 0.91
+    assert tuple(COLOURS[4]) == OCC3D_PALETTE[4]  # dark enough colours keep OccWorld's values
+    occ = np.full((200, 200, 16), 17, np.uint8)
+    occ[:, :, 0] = 11  # road
+    occ[90:110, 90:110, 1:5] = 15  # a building of manmade
+    assert section(occ, "side", scale=2, z_scale=4).size == (400, 64)
+    sheet = scene_sheet(occ)
+    assert sheet.width >= 800 and sheet.height >= 400  # was 822 x 325 px at this grid

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import numpy as np
 from PIL import Image, ImageDraw
 
-from ..contract import OCC3D_PALETTE
+from ..contract import OCC3D_CLASS_NAMES, OCC3D_PALETTE
 
 __all__ = [
     "EGO_SIZE",
@@ -28,9 +28,20 @@ EGO_SIZE = (4.084, 1.85)  # length, width in metres (ST-P3's ego box, as the pla
 TRAJECTORY_COLOURS = {"ground truth": (0, 160, 0), "planned": (0, 0, 0)}
 
 
+# The darkest a class colour may be kept at against the white background: luma 0.75 keeps OccWorld's
+# hues recognisable while manmade (230, 230, 250), luma 0.91, was nearly invisible on white.
+MAX_LUMA = 0.75
+
+
 def palette() -> np.ndarray:
-    """(18, 3) uint8 RGB colours of the Occ3D classes (the nuScenes-occupancy palette)."""
-    return np.array(OCC3D_PALETTE, np.uint8)
+    """(18, 3) uint8 RGB colours of the Occ3D classes: the nuScenes-occupancy palette (OccWorld's), each
+    colour too light to see on the white background (luma above ``MAX_LUMA``) darkened to it. The free
+    class keeps its white, which every view paints as background anyway."""
+    colours = np.array(OCC3D_PALETTE, np.float64)
+    luma = colours @ np.array([0.299, 0.587, 0.114]) / 255
+    dim = np.minimum(1.0, MAX_LUMA / np.maximum(luma, 1e-6))
+    dim[OCC3D_CLASS_NAMES.index("free")] = 1.0
+    return np.round(colours * dim[:, None]).astype(np.uint8)
 
 
 def bev_classes(semantics: np.ndarray, free_class: int = 17) -> np.ndarray:

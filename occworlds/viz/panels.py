@@ -22,6 +22,8 @@ ERROR_COLOURS = {
     "false alarm": (30, 90, 255),
 }
 _PAD = 6
+SHEET_PANEL = 400  # pixels across a scene sheet's bird's-eye view
+SHEET_CUT_HEIGHT = 64  # pixels up a scene sheet's side and front cuts
 
 
 def titled(image: Image.Image, text: str, height: int = 14) -> Image.Image:
@@ -149,10 +151,13 @@ def _upscale(image: np.ndarray, scale: int) -> Image.Image:
 
 def scene_sheet(semantics: np.ndarray, *, voxel_size: float = 0.4, free_class: int = 17) -> Image.Image:
     """One frame four ways: bird's-eye view, isometric 3D, side and front cuts through the ego, a legend."""
-    scale = max(1, 256 // max(semantics.shape[:2]))
+    X, Y, Z = semantics.shape
+    scale = max(1, round(SHEET_PANEL / max(X, Y)))  # a bird's-eye view of about SHEET_PANEL pixels at any grid
+    z_scale = max(scale, -(-SHEET_CUT_HEIGHT // Z))  # cuts at least SHEET_CUT_HEIGHT pixels tall
     top = titled(draw_bev(semantics, voxel_size=voxel_size, scale=scale, free_class=free_class), "bird's-eye view")
-    iso = titled(render_voxels(semantics, cube=max(1, scale), free_class=free_class), "3D (isometric)")
-    side = titled(section(semantics, "side", scale=scale, free_class=free_class), "side cut through the ego")
-    front = titled(section(semantics, "front", scale=scale, free_class=free_class), "front cut through the ego")
+    iso = titled(render_voxels(semantics, cube=max(1, scale // 2), free_class=free_class), "3D (isometric)")
+    cuts = {"scale": scale, "z_scale": z_scale, "free_class": free_class}
+    side = titled(section(semantics, "side", **cuts), "side cut through the ego")
+    front = titled(section(semantics, "front", **cuts), "front cut through the ego")
     present = [c for c in np.unique(semantics) if c != free_class]
     return stack([tile([[top, iso], [side, front]]), legend(present)])

@@ -18,10 +18,12 @@ def section(
     *,
     index: int | None = None,
     scale: int = 4,
+    z_scale: int | None = None,
     free_class: int = 17,
     background: tuple[int, int, int] = (255, 255, 255),
 ) -> Image.Image:
-    """A cut through (X, Y, Z) ids, z up, `scale` pixels per voxel.
+    """A cut through (X, Y, Z) ids, z up, `scale` pixels per voxel across and `z_scale` (default
+    `scale`) up: a grid of 16 layers needs the stretch to be seen.
 
     ``"side"`` is the x-z plane at column y = `index` (default: through the ego), forward to the right;
     ``"front"`` is the y-z plane at row x = `index`, seen from behind: the ego's left on the left.
@@ -36,4 +38,4 @@ def section(
     else:
         raise ValueError(f"axis must be 'side' or 'front', got {axis!r}.")
     image = Image.fromarray(colours[cut])
-    return image.resize((image.width * scale, image.height * scale), Image.NEAREST)
+    return image.resize((image.width * scale, image.height * (z_scale or scale)), Image.NEAREST)
