@@ -142,6 +142,18 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
+def _cmd_index_frames(args: argparse.Namespace) -> int:
+    from .data import index_frames
+
+    index = index_frames(args.folder, args.out, voxel_size=args.voxel_size)
+    frames = sum(len(s) for s in index.scenes)
+    print(
+        f"wrote {index.root / 'index.json'}: {len(index.scenes)} scenes, {frames} frames of "
+        f"{' x '.join(map(str, index.grid_size))}, without ego poses (reconstruction and pictures only)"
+    )
+    return 0
+
+
 def _cmd_crop(args: argparse.Namespace) -> int:
     from .data.crop import crop_dataset
 
@@ -414,6 +426,12 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("index", help="the dataset folder or its index.json, or one labels.npz")
     check.add_argument("--model", help="also say whether the data fits this model (a zoo name or a saved folder)")
     check.set_defaults(func=_cmd_check)
+
+    frames = data.add_parser("index-frames", help="index a folder of bare labels.npz frames (no poses needed)")
+    frames.add_argument("folder", help="a folder of <scene>/<token>/labels.npz or of loose .npz frames")
+    frames.add_argument("--out", help="folder for index.json and index.npz (default: FOLDER)")
+    frames.add_argument("--voxel-size", type=float, default=0.4, help="metres per voxel (default 0.4)")
+    frames.set_defaults(func=_cmd_index_frames)
 
     crop = data.add_parser("crop", help="a dataset cropped to another grid, centred on the ego (docs/data.md)")
     crop.add_argument("index", help="the source dataset folder or its index.json")

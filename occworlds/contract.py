@@ -109,11 +109,14 @@ class OccupancySpec:
             )
 
     @classmethod
-    def for_grid(cls, grid_size: tuple[int, int, int], num_classes: int = 18, free_class: int = 17) -> OccupancySpec:
-        """Occ3D's conventions at another grid size: 0.4 m voxels, the ego at the centre of x and y, z
-        from -1 m; Occ3D's class names for 18 classes. What a model built from a preset expects."""
+    def for_grid(
+        cls, grid_size: tuple[int, int, int], num_classes: int = 18, free_class: int = 17, voxel_size: float = 0.4
+    ) -> OccupancySpec:
+        """Occ3D's conventions at another grid size: voxels of 0.4 m (or `voxel_size`), the ego at the
+        centre of x and y, z from -1 m; Occ3D's class names for 18 classes. What a model built from a
+        preset expects."""
         X, Y, Z = grid_size
-        v = OCC3D_NUSCENES.voxel_size
+        v = voxel_size
         names = (
             OCC3D_CLASS_NAMES
             if num_classes == len(OCC3D_CLASS_NAMES)
@@ -158,11 +161,16 @@ class OccupancySpec:
                 f"{self.point_cloud_range} (`occworlds data crop DATA OUT --size {size}`, or --crop on `occworlds "
                 "eval` and `forecast`), or use a model of the data's grid"
             )
-        lengths = (data.voxel_size, *data.point_cloud_range), (self.voxel_size, *self.point_cloud_range)
-        if not all(math.isclose(a, b, abs_tol=1e-6) for a, b in zip(*lengths)):
+        if not math.isclose(data.voxel_size, self.voxel_size, abs_tol=1e-6):
             out.append(
-                f"voxels of {data.voxel_size} m over {data.point_cloud_range} instead of {self.voxel_size} m over "
-                f"{self.point_cloud_range}: resample the data to the model's voxels"
+                f"voxels of {data.voxel_size} m instead of {self.voxel_size} m: resample the data to the model's voxels"
+            )
+        elif data.grid_size == self.grid_size and not all(
+            math.isclose(a, b, abs_tol=1e-6) for a, b in zip(data.point_cloud_range, self.point_cloud_range)
+        ):
+            out.append(
+                f"the range {data.point_cloud_range} instead of {self.point_cloud_range}: the grid sits elsewhere "
+                "around the ego; shift the data to the model's range"
             )
         if (data.num_classes, data.free_class, data.class_names) != (
             self.num_classes,

@@ -72,6 +72,7 @@ def evaluate_forecasting(
         raise ValueError(
             f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
         )
+    windows.index.require_poses("forecasting and planning")
     _check_fits(model, windows)
     model.eval()
     device = _device_of(model)

@@ -67,6 +67,7 @@ def forecast_scene(
     if not isinstance(model, WorldModel):
         raise ValueError(f"{checkpoint} is a tokenizer; forecasting needs a world model.")
     index, s = locate_scene(scene)
+    index.require_poses("forecasting")
     record = index.scenes[s]
     if start < 0 or start + history > len(record):
         raise ValueError(f"Scene {record.name} has {len(record)} frames: cannot observe {history} from frame {start}.")

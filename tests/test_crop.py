@@ -75,3 +75,28 @@ def test_data_check_validates_a_single_frame(data, capsys):
     out = capsys.readouterr().out
     assert "a valid Occ3D frame, grid 40 x 40 x 8" in out and "road (ground) at layer 0" in out
     assert "driveable_surface" in out and "not valid JSON" not in out
+
+
+def test_bare_frames_index_for_reconstruction_and_refuse_forecasting(data, tmp_path, capsys):
+    import shutil
+
+    import torch
+
+    from occworlds.evaluation import evaluate_forecasting, evaluate_reconstruction
+
+    loose = tmp_path / "frames"
+    for t in range(3):  # bare frames, as a user copies them out of Occ3D: <scene>/<token>/labels.npz
+        target = loose / "drive" / f"token{t}" / "labels.npz"
+        target.parent.mkdir(parents=True)
+        shutil.copy(data.frame_path(data.scenes[0], t), target)
+    assert main(["data", "index-frames", str(loose)]) == 0
+    assert "1 scenes, 3 frames of 40 x 40 x 8, without ego poses" in capsys.readouterr().out
+    index = SceneIndex.load(loose)
+    assert not index.poses and [f["token"] for f in index.scenes[0].frames] == ["token0", "token1", "token2"]
+    tokenizer = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [40, 40, 8], "base_channels": 16})
+    with torch.no_grad():
+        report = evaluate_reconstruction(tokenizer, OccupancyWindows(index, 1, next_frame=False), progress=False)
+    assert report.reconstruction.iou[0] >= 0
+    model = occworlds.build_model("occworld-tiny", tokenizer={"grid_size": [40, 40, 8]})
+    with pytest.raises(ValueError, match="indexed without ego poses .* forecasting and planning needs them"):
+        evaluate_forecasting(model, OccupancyWindows(index, 1, next_frame=False), history=1, steps=0)

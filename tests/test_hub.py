@@ -269,6 +269,6 @@ def test_evaluation_refuses_data_of_other_voxels_with_what_differs(tmp_path):
     tokenizer.occupancy = dataclasses.replace(tokenizer.occupancy, voxel_size=0.5)
     frames = OccupancyWindows(index, 1, mode="sequential", next_frame=False)
     with pytest.raises(
-        ValueError, match=r"data .* does not fit this model: it has voxels of 0.4 m .* instead of 0.5 m"
+        ValueError, match=r"data .* does not fit this model: it has voxels of 0.4 m instead of 0.5 m: resample"
     ):
         evaluate_reconstruction(tokenizer, frames, progress=False)

@@ -6,11 +6,15 @@ Three ways to get a scene index (JSON + npz, never pickle):
 - ``build_index``: from a nuScenes dataroot's JSON tables;
 - ``synthesize``: a procedural driving world written in the same layout, and named benchmarks of it
   (``get_benchmark("synthetic-v1")``) with fixed splits and a fingerprint of their frames.
+
+``index_frames`` indexes bare frames without poses (for reconstruction and pictures), and
+``crop.crop_dataset`` fits a dataset to another grid.
 """
 
 from .benchmarks import BENCHMARKS, BenchmarkError, SyntheticBenchmark, get_benchmark
 from .cache import FrameCache
 from .dataset import OccupancyWindows, collate_windows
+from .frames import index_frames
 from .index import SceneIndex, SceneIndexError, SceneRecord
 from .infos import RestrictedUnpickler, UnsafePickleError, convert_infos, load_infos
 from .nuscenes import build_index
@@ -38,6 +42,7 @@ __all__ = [
     "convert_infos",
     "data_occupancy",
     "get_benchmark",
+    "index_frames",
     "load_infos",
     "read_frame",
     "synthesize",

@@ -119,6 +119,18 @@ class SceneIndex:
     # Frame paths may be absolute or lead out of the index's folder only when the index says so (the
     # converters set it when given an occupancy root elsewhere); otherwise reading stays inside.
     external_frames: bool = False
+    # False for frames indexed without their ego poses (``occworlds data index-frames``): good for
+    # reconstruction and pictures; forecasting and world-model training refuse them.
+    poses: bool = True
+
+    def require_poses(self, what: str) -> None:
+        """Raise unless the frames carry their ego poses, which `what` needs."""
+        if not self.poses:
+            raise SceneIndexError(
+                f"The frames at {self.root} were indexed without ego poses (occworlds data index-frames), and "
+                f"{what} needs them: index them from their source instead (occworlds data convert-infos or "
+                "build-index)."
+            )
 
     @property
     def grid_size(self) -> tuple[int, int, int]:
@@ -149,6 +161,7 @@ class SceneIndex:
             "source": self.source,
             "frame_rate_hz": self.frame_rate_hz,
             "external_frames": self.external_frames,
+            "poses": self.poses,
             "grid": self.grid,
             "conventions": {
                 "voxel_grid": "ego frame: x forward, y left, z up (Occ3D)",
@@ -204,6 +217,7 @@ class SceneIndex:
             frame_rate_hz=meta.get("frame_rate_hz", FRAME_RATE_HZ),
             source=meta.get("source", ""),
             external_frames=bool(meta.get("external_frames", False)),
+            poses=bool(meta.get("poses", True)),
         )
         for s, entry in enumerate(entries):
             missing = [k for k in SCENE_ARRAYS if f"s{s}/{k}" not in arrays]

@@ -248,6 +248,8 @@ class Trainer:
         return self.module.tokenizer if isinstance(self.module, WorldModel) else self.module
 
     def _check_grid(self) -> None:
+        if self.cfg.stage == "world-model":
+            self.windows.index.require_poses("training a world model")
         data_grid, model_grid = tuple(self.windows.index.grid_size), tuple(self.tokenizer.grid_size)
         if data_grid != model_grid:
             raise TrainingError(
