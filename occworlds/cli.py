@@ -225,16 +225,13 @@ def _fitted(path: str, model: torch.nn.Module) -> str:
     import tempfile
     from pathlib import Path
 
-    from .data.crop import crop_dataset
-    from .data.stats import ground_layer
+    from .data.crop import crop_like
     from .forecast import locate_scene
 
     index, scene = locate_scene(path)
-    spec = model.occupancy
     out = Path(tempfile.mkdtemp(prefix="occworlds-crop-"))
     atexit.register(shutil.rmtree, out, ignore_errors=True)
-    movable = spec.ground_layer is not None and ground_layer(index) is not None
-    crop_dataset(index, out, spec.grid_size, ground_layer=spec.ground_layer if movable else None)
+    crop_like(index, out, model.occupancy)
     return str(out if (Path(path) / "index.json").is_file() else out / "gts" / index.scenes[scene].name)
 
 
@@ -355,7 +352,9 @@ def _cmd_convert_occworld(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    result = run_demo(args.out, model=args.model, scenes=args.scenes, scene=args.scene, frames=args.frames)
+    result = run_demo(
+        args.out, model=args.model, scenes=args.scenes, scene=args.scene, crop=args.crop, frames=args.frames
+    )
     print(result.report.to_markdown())
     print(f"pictures: {len(result.pictures)} files under {result.out}/, e.g.")
     for path in result.pictures[:3]:
@@ -546,6 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenes", type=int, default=3, help="synthetic scenes to generate (and to draw)")
     demo.add_argument("--frames", type=int, default=16, help="frames per synthetic scene (at least 11)")
     demo.add_argument("--scene", help="use this dataset folder (Occ3D layout) instead of synthetic scenes")
+    demo.add_argument("--crop", action="store_true", help="crop --scene's frames to the model's grid first")
     demo.set_defaults(func=_cmd_demo)
 
     viz = commands.add_parser("viz", help="pictures of a labels.npz, a forecast folder or a dataset scene")

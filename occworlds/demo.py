@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data import OccupancyWindows, SceneIndex, SynthConfig, synthesize
+from .data.crop import crop_like
 from .evaluation import REFERENCES, evaluate_forecasting, evaluate_references
 from .forecast import forecast_scene
 from .hub import from_pretrained
@@ -37,13 +38,14 @@ def run_demo(
     model: str | Path = DEFAULT_MODEL,
     scenes: int = 3,
     scene: str | Path | None = None,
+    crop: bool = False,
     frames: int = 16,
     seed: int = 0,
     progress: bool = True,
 ) -> DemoResult:
     """Forecast 3 s from 2 s of history (5 observed frames, 6 forecast) on every window of `scenes`
-    synthetic scenes of `frames` frames (or of the dataset at `scene`), print-ready, with pictures of the
-    first window of each scene under ``out/<scene>/``."""
+    synthetic scenes of `frames` frames (or of the dataset at `scene`, cropped to the model's grid with
+    `crop`), print-ready, with pictures of the first window of each scene under ``out/<scene>/``."""
     started = time.perf_counter()
     out = Path(out)
     world_model = from_pretrained(model)
@@ -55,6 +57,8 @@ def run_demo(
         index = synthesize(
             out / "data", scenes, seed=seed, config=config, first_scene=FIRST_DEMO_SCENE, progress=progress
         )
+    elif crop:
+        index = crop_like(scene, out / "data", world_model.occupancy, progress=progress)
     else:
         index = SceneIndex.load(scene)
     windows = OccupancyWindows(index, 11, mode="sequential")

@@ -100,3 +100,12 @@ def test_bare_frames_index_for_reconstruction_and_refuse_forecasting(data, tmp_p
     model = occworlds.build_model("occworld-tiny", tokenizer={"grid_size": [40, 40, 8]})
     with pytest.raises(ValueError, match="indexed without ego poses .* forecasting and planning needs them"):
         evaluate_forecasting(model, OccupancyWindows(index, 1, next_frame=False), history=1, steps=0)
+
+
+def test_the_demo_runs_on_a_dataset_of_another_grid_with_crop(tmp_path, capsys):
+    big = synthesize(tmp_path / "big", 1, config=SynthConfig(grid_size=(72, 72, 8), frames=12), progress=False)
+    assert main(["demo", "--scene", str(big.root), "--out", str(tmp_path / "demo")]) == 2
+    assert "does not fit this model" in capsys.readouterr().err
+    assert main(["demo", "--scene", str(big.root), "--crop", "--out", str(tmp_path / "demo")]) == 0
+    out = capsys.readouterr().out
+    assert "copy-warped" in out and (tmp_path / "demo" / big.scenes[0].name / "panel.png").is_file()

@@ -17,11 +17,12 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..contract import OccupancySpec
 from .index import SceneIndex, SceneRecord
 from .occ3d import FRAME_KEYS, read_frame, write_frame
 from .stats import ground_layer as measure_ground_layer
 
-__all__ = ["crop_dataset", "crop_frame"]
+__all__ = ["crop_dataset", "crop_frame", "crop_like"]
 
 
 def _window(source: int, size: int, start: int) -> tuple[slice, slice]:
@@ -107,3 +108,14 @@ def crop_dataset(
     )
     cropped_index.save(out)
     return cropped_index
+
+
+def crop_like(
+    source: SceneIndex | str | Path, out: str | Path, spec: OccupancySpec, *, progress: bool = True
+) -> SceneIndex:
+    """`source` cropped to the grid of `spec` (a model's ``occupancy``), its road moved onto the spec's
+    ground layer where both are known, else kept from layer 0."""
+    index = source if isinstance(source, SceneIndex) else SceneIndex.load(source)
+    movable = spec.ground_layer is not None and measure_ground_layer(index) is not None
+    ground = spec.ground_layer if movable else None
+    return crop_dataset(index, out, spec.grid_size, ground_layer=ground, progress=progress)
