@@ -157,16 +157,18 @@ def _cmd_index_frames(args: argparse.Namespace) -> int:
 def _cmd_crop(args: argparse.Namespace) -> int:
     from .data.crop import crop_dataset
 
-    size, ground = args.size, args.ground_layer
+    size, ground, voxel = args.size, args.ground_layer, args.voxel_size
     if args.like:
         from .hub import from_pretrained
 
         spec = from_pretrained(args.like).occupancy
-        size = size or list(spec.grid_size)
+        size, voxel = size or list(spec.grid_size), voxel or spec.voxel_size
         ground = spec.ground_layer if ground is None and args.z_offset is None else ground
     if size is None:
         raise ValueError("Give the window's --size X Y Z, or --like MODEL to take a model's grid.")
-    index = crop_dataset(args.index, args.out, tuple(size), z_offset=args.z_offset, ground_layer=ground)
+    index = crop_dataset(
+        args.index, args.out, tuple(size), z_offset=args.z_offset, ground_layer=ground, voxel_size=voxel
+    )
     print(f"wrote {args.out}: {len(index.scenes)} scenes at {' x '.join(map(str, size))}; {index.source}")
     return 0
 
@@ -436,7 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     crop.add_argument("index", help="the source dataset folder or its index.json")
     crop.add_argument("out", help="folder for the cropped frames and their index")
     crop.add_argument("--size", type=int, nargs=3, metavar=("X", "Y", "Z"), help="the window in voxels")
-    crop.add_argument("--like", help="take the size and the ground layer from this model (zoo name or folder)")
+    crop.add_argument("--like", help="take the size, voxels and ground layer from this model (zoo name or folder)")
+    crop.add_argument("--voxel-size", type=float, help="resample to voxels of this size first (a whole factor)")
     where = crop.add_mutually_exclusive_group()
     where.add_argument("--z-offset", type=int, help="the first source layer kept (default 0)")
     where.add_argument("--ground-layer", type=int, help="the layer the source's road should land on")

@@ -109,3 +109,22 @@ def test_the_demo_runs_on_a_dataset_of_another_grid_with_crop(tmp_path, capsys):
     assert main(["demo", "--scene", str(big.root), "--crop", "--out", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
     assert "copy-warped" in out and (tmp_path / "demo" / big.scenes[0].name / "panel.png").is_file()
+
+
+def test_resampling_by_a_whole_factor_keeps_occupied_blocks_and_the_road(data, tmp_path):
+    from occworlds.data.crop import resample_frame
+
+    semantics = np.full((4, 4, 2), 17, np.uint8)
+    semantics[0, 0, 0] = 4  # one car voxel in an otherwise free block: the block is a car
+    semantics[2:4, 2:4, :] = 11
+    masks = np.zeros_like(semantics)
+    masks[0, 0, 0] = 1
+    coarse = resample_frame({"semantics": semantics, "mask_camera": masks}, 2.0)
+    assert coarse["semantics"][:, :, 0].tolist() == [[4, 17], [17, 11]] and coarse["mask_camera"][0, 0, 0] == 1
+    fine = resample_frame({"semantics": coarse["semantics"]}, 0.5)["semantics"]
+    assert fine.shape == (4, 4, 2) and (fine[2:, 2:] == 11).all()
+    with pytest.raises(ValueError, match="whole factor"):
+        resample_frame({"semantics": semantics}, 1.5)
+    out = crop_dataset(data, tmp_path / "coarse", (20, 20, 4), voxel_size=0.8, progress=False)
+    assert out.grid["voxel_size"] == pytest.approx(0.8) and out.grid["range"] == pytest.approx([-8, -8, -1, 8, 8, 2.2])
+    assert data_occupancy(out).ground_layer == 0
