@@ -563,7 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
     zoo = commands.add_parser("zoo", help="the catalogue of pretrained models").add_subparsers(
         dest="zoo_command", metavar="ZOO_COMMAND", required=True
     )
-    zoo.add_parser("list", help="every entry, the grid it expects and where its weights are").set_defaults(func=_cmd_zoo_list)
+    zoo.add_parser("list", help="every entry, the grid it expects and where its weights are").set_defaults(
+        func=_cmd_zoo_list
+    )
     info = zoo.add_parser("info", help="all the catalogue says of one entry: source, sha256, occupancy, metrics")
     info.add_argument("name", help="a zoo name (occworlds zoo list)")
     info.set_defaults(func=_cmd_zoo_info)

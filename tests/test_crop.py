@@ -107,8 +107,9 @@ def test_the_demo_runs_on_a_dataset_of_another_grid_with_crop(tmp_path, capsys):
     assert main(["demo", "--scene", str(big.root), "--out", str(tmp_path / "demo")]) == 2
     assert "does not fit this model" in capsys.readouterr().err
     assert main(["demo", "--scene", str(big.root), "--crop", "--out", str(tmp_path / "demo")]) == 0
-    out = capsys.readouterr().out
-    assert "copy-warped" in out and (tmp_path / "demo" / big.scenes[0].name / "panel.png").is_file()
+    captured = capsys.readouterr()
+    assert "copy-warped" in captured.out and (tmp_path / "demo" / big.scenes[0].name / "panel.png").is_file()
+    assert "forecasting 6 frames of" in captured.err and "drawing" in captured.err  # no silent phase
 
 
 def test_resampling_by_a_whole_factor_keeps_occupied_blocks_and_the_road(data, tmp_path):
