@@ -88,6 +88,8 @@ def _common(component: str, kind: str, make: Callable[[], nn.Module], run: Calla
     with _check(component, "determinism"):
         a, b = _seeded(make, 0).eval(), _seeded(make, 0).eval()
         other = b.state_dict()
+        differ = sorted(set(a.state_dict()) ^ set(other))
+        _require(not differ, f"two builds from the same config have different parameters: {differ[:6]}")
         for key, value in a.state_dict().items():
             _require(torch.equal(value, other[key]), f"the same seed built different values of {key!r}")
         with torch.no_grad():
@@ -115,6 +117,25 @@ def _gradients(component: str, module: nn.Module, loss: torch.Tensor) -> None:
         _require(total > 0, "every gradient is zero")
 
 
+def _repeatable(what: str, run: Callable[..., Any], *args: Any) -> Any:
+    """`run(*args)` twice: the same result, or a failure that says the component draws random numbers."""
+    first, second = run(*args), run(*args)
+    pairs = zip(first, second) if isinstance(first, (list, tuple)) else [(first, second)]
+    _require(
+        all(torch.equal(x, y) for x, y in pairs),
+        f"{what}: the same input gave different outputs in eval mode (random numbers in forward?)",
+    )
+    return first
+
+
+def _batch_independent(alone: Any, together: Any, atol: float, what: str) -> None:
+    """Sample 0's outputs computed alone and computed within a batch of others agree."""
+    pairs = zip(alone, together) if isinstance(alone, (list, tuple)) else [(alone, together)]
+    for x, y in pairs:
+        diff = (x[:1].float() - y[:1].float()).abs().max()
+        _require(diff <= atol, f"{what}: sample 0's output changed by {diff:.3g} with the other samples of its batch")
+
+
 def _finite(x: torch.Tensor, what: str) -> None:
     _require(bool(torch.isfinite(x.float()).all()), f"{what} is not finite")
 
@@ -140,6 +161,15 @@ def check_tokenizer(
             _require(isinstance(model, Tokenizer), f"{type(model).__name__} is not an occworlds Tokenizer")
             _require(len(model.scales) >= 1 and all(isinstance(s, TokenScale) for s in model.scales), "no scales")
         K, scales = model.num_classes, model.scales
+        with _check(component, "codebooks() match the scales"):
+            books = model.codebooks()
+            _require(len(books) == len(scales), f"{len(books)} codebooks for {len(scales)} scales")
+            for k, (book, s) in enumerate(zip(books, scales)):
+                _require(
+                    tuple(book.shape) == (s.codebook_size, s.code_dim),
+                    f"the codebook of scale {k} is {tuple(book.shape)}, its scale promises "
+                    f"({s.codebook_size}, {s.code_dim}) (codebook_size, code_dim)",
+                )
         g = torch.Generator().manual_seed(0)
         for T in frames:
             occ = torch.randint(0, K, (batch, T, *grid), generator=g)
@@ -155,9 +185,21 @@ def check_tokenizer(
                     codes = model.embed(tokens)
                     for k, (c, s) in enumerate(zip(codes, scales)):
                         _require(tuple(c.shape) == (batch, T, s.code_dim, *s.grid), f"codes of scale {k}: {c.shape}")
-                    logits = model.decode(tokens)
-                    _require(tuple(logits.shape) == (batch, T, *grid, K), f"decoded logits: {tuple(logits.shape)}")
-                    _finite(logits, "the decoded logits")
+            with _check(component, f"quantize() and embed(encode()) agree at grid {grid}, {T} frames"):
+                with torch.no_grad():
+                    quantized = model.quantize(occ)
+                for k, (q, c) in enumerate(zip(quantized, codes)):
+                    _require(torch.equal(q.indices, tokens[k]), f"quantize().indices of scale {k} are not encode()'s")
+                    diff = (q.codes.float() - c.float()).abs().max()
+                    _require(
+                        diff <= 1e-5,
+                        f"quantize().codes of scale {k} differ from embed(encode()) by {diff:.3g}: training and "
+                        "inference would see different codes",
+                    )
+            with _check(component, f"decode at grid {grid}, {T} frames"), torch.no_grad():
+                logits = model.decode(tokens)
+                _require(tuple(logits.shape) == (batch, T, *grid, K), f"decoded logits: {tuple(logits.shape)}")
+                _finite(logits, "the decoded logits")
             with _check(component, f"training forward at grid {grid}, {T} frames"):
                 model.train()
                 out = model(occ)
@@ -189,11 +231,13 @@ def check_mixer(
     spec: Spec,
     *,
     sizes: Sequence[tuple[int, int, int]] = ((16, 24, 2), (8, 8, 1)),
-    lengths: Sequence[int] = (3, 6),
+    lengths: Sequence[int] = (3, 6, 16),
     batch: int = 3,
     atol: float = 1e-5,
 ) -> None:
-    """Run the kit on a mixer at each ``(dim, context_dim, num_heads)`` of `sizes` and each length."""
+    """Run the kit on a mixer at each ``(dim, context_dim, num_heads)`` of `sizes` and each length (the
+    longest, 16, covers the forecasters' 15 input frames: a mixer that looks ahead only on long
+    sequences fails there)."""
     name, fields = split_spec("mixer", spec)
     component = f"mixer {name!r}"
     for dim, context_dim, heads in sizes:
@@ -213,6 +257,10 @@ def check_mixer(
                 _require(tuple(out.shape) == (batch, T, dim), f"output {tuple(out.shape)}")
                 _require(out.dtype == query.dtype, f"output dtype {out.dtype}")
                 _finite(out, "the output")
+            with _check(component, f"determinism at {T} frames"), torch.no_grad():
+                _repeatable("mixer(query, context)", mixer, query, context)
+            with _check(component, f"batch independence at {T} frames"), torch.no_grad():
+                _batch_independent(mixer(query[:1], context[:1]), out, atol, "mixer(query, context)")
             with _check(component, f"causality at {T} frames"), torch.no_grad():
                 for t in range(T - 1):
                     q, c = query.clone(), context.clone()
@@ -305,6 +353,12 @@ def check_forecaster(
                 M = forecaster.cfg.num_modes
                 _require(tuple(out.poses.shape) == (batch, T, M, 2), f"poses {tuple(out.poses.shape)}")
                 _require(all(p.shape == out.poses.shape for p in out.scale_poses), "scale_poses of another shape")
+            with _check(component, f"determinism at {T} frames"), torch.no_grad():
+                _repeatable("the forecast", lambda *a: _forecast(*a).logits, forecaster, codes, guides, poses, commands)
+            with _check(component, f"batch independence at {T} frames"), torch.no_grad():
+                first = [x[:1] for x in codes], [x[:1] for x in guides], poses[:1], commands[:1]
+                alone = _forecast(forecaster, *first)
+                _batch_independent([*alone.logits, alone.poses], [*out.logits, out.poses], atol, "the forecast")
             with _check(component, f"causality at {T} frames"), torch.no_grad():
                 for t in range(T - 1):
                     changed = [[x.clone() for x in xs] for xs in (codes, guides)]
@@ -321,6 +375,18 @@ def check_forecaster(
                         )
                     diff = (out.poses[:, : t + 1] - other.poses[:, : t + 1]).abs().max()
                     _require(diff <= atol, f"changing frames > {t} changed the poses at <= {t} by {diff:.3g}")
+        longest = forecaster.cfg.max_frames
+        codes, guides, poses, commands = _forecaster_inputs(layout, 1, longest, g)
+        with _check(component, f"causality at its max_frames, {longest}"), torch.no_grad():
+            out = _forecast(forecaster, codes, guides, poses, commands)
+            for t in sorted({longest // 2, longest - 2} - {-1}):  # a few cuts: each costs a full pass
+                changed = [[x.clone() for x in xs] for xs in (codes, guides)]
+                for x in changed[0] + changed[1]:
+                    x[:, t + 1 :] += torch.randn(x[:, t + 1 :].shape, generator=g)
+                other = _forecast(forecaster, changed[0], changed[1], poses, commands)
+                for k, (a, b) in enumerate(zip(out.logits, other.logits)):
+                    diff = (a[:, : t + 1] - b[:, : t + 1]).abs().max()
+                    _require(diff <= atol, f"changing frames > {t} changed scale {k}'s logits at <= {t} by {diff:.3g}")
         if forecaster.supports_cache:
             codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
             with _check(component, "incremental forward with a RolloutCache"), torch.no_grad():

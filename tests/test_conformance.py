@@ -93,5 +93,47 @@ def test_a_mixer_of_the_wrong_shape_fails_shapes(fresh_registry):
 
 def test_a_mixer_that_draws_random_numbers_fails_determinism(fresh_registry):
     _register_mixer(fresh_registry, "bad:noisy", lambda self, q, c: self.proj(c) + torch.randn_like(q))
-    with pytest.raises(ConformanceError, match="causality|determinism"):
-        check_mixer("bad:noisy")
+    with pytest.raises(ConformanceError, match=r"'determinism at 3 frames': .*random numbers in forward"):
+        check_mixer("bad:noisy")  # said as it is, not as a causality failure
+
+
+def test_a_mixer_that_mixes_the_batch_fails_batch_independence(fresh_registry):
+    # Subtracting a mean over the batch: a sample's output depends on what else is in its batch.
+    _register_mixer(fresh_registry, "bad:batchy", lambda self, q, c: self.proj(c) - self.proj(c).mean(0, keepdim=True))
+    with pytest.raises(ConformanceError, match=r"'batch independence at 3 frames': .*sample 0's output changed by"):
+        check_mixer("bad:batchy")
+
+
+def test_a_mixer_that_looks_ahead_only_on_long_sequences_fails_at_16_frames(fresh_registry):
+    def forward(self, q, c):
+        out = self.proj(c)
+        return out.flip(1).cumsum(1).flip(1) if q.shape[1] > 6 else out
+
+    _register_mixer(fresh_registry, "bad:late-peek", forward)
+    with pytest.raises(ConformanceError, match=r"'causality at 16 frames'"):
+        check_mixer("bad:late-peek")
+
+
+def _register_tokenizer(registry, name: str, **methods):
+    from occworlds.tokenizers import VQVAE
+
+    return registry.register("tokenizer", name)(type("Broken", (VQVAE,), methods))
+
+
+def test_a_tokenizer_whose_quantize_codes_are_not_its_codebooks_fails(fresh_registry):
+    from occworlds.tokenizers import VQVAE
+
+    def quantize(self, occ):
+        return [q._replace(codes=q.codes + 0.5) for q in VQVAE.quantize(self, occ)]
+
+    _register_tokenizer(fresh_registry, "bad:codes", quantize=quantize)
+    with pytest.raises(ConformanceError, match=r"quantize\(\).codes of scale 0 differ from embed\(encode\(\)\) by 0.5"):
+        check_tokenizer({"type": "bad:codes", **SMALL_VQVAE}, grids=[(16, 16, 4)], frames=[1])
+
+
+def test_a_tokenizer_whose_codebooks_break_its_scales_fails(fresh_registry):
+    from occworlds.tokenizers import VQVAE
+
+    _register_tokenizer(fresh_registry, "bad:books", codebooks=lambda self: [b[:16] for b in VQVAE.codebooks(self)])
+    with pytest.raises(ConformanceError, match=r"the codebook of scale 0 is \(16, 8\), its scale promises \(32, 8\)"):
+        check_tokenizer({"type": "bad:books", **SMALL_VQVAE}, grids=[(16, 16, 4)], frames=[1])
