@@ -122,7 +122,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
         expected = from_pretrained(args.model).occupancy
         differences = expected.differences(spec)
-        if None not in (spec.ground_layer, expected.ground_layer) and spec.ground_layer != expected.ground_layer:
+        if expected.ground_shift(spec):
             differences.append(
                 f"the road at layer {spec.ground_layer} instead of {expected.ground_layer}: crop with "
                 f"`occworlds data crop {args.index} OUT --like {args.model}`, which shifts it"
@@ -243,6 +243,15 @@ def _inference_precision(args: argparse.Namespace, model: torch.nn.Module | None
     stack.enter_context(autocast(device, args.precision))
     stack.enter_context(exact_arithmetic(args.exact_arithmetic))
     return stack
+
+
+def _add_future_commands(parser: argparse.ArgumentParser, default: str) -> None:
+    parser.add_argument(
+        "--future-commands",
+        choices=["ground_truth", "hold"],
+        default=default,
+        help=f"the command of each future step: the true one (OccWorld) or the current one held (default: {default})",
+    )
 
 
 def _add_inference_options(parser: argparse.ArgumentParser) -> None:
@@ -492,12 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--data", required=True, help="the evaluation dataset folder")
     evaluate.add_argument("--limit", type=int, help="evaluate only the first N windows")
     evaluate.add_argument("--mask", choices=["none", "camera"], default="none", help="score only mask_camera voxels")
-    evaluate.add_argument(
-        "--future-commands",
-        choices=["ground_truth", "hold"],
-        default="ground_truth",
-        help="the command of each future step: the true one (OccWorld) or the current one held",
-    )
+    _add_future_commands(evaluate, default="ground_truth")  # OccWorld's protocol
     evaluate.add_argument(
         "--occworld-windows",
         action="store_true",
@@ -529,12 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     forecast.add_argument("--start", type=int, default=0, help="first observed frame")
     forecast.add_argument("--history", type=int, default=5, help="observed frames, the current one last (default 5)")
     forecast.add_argument("--steps", type=int, default=6, help="future frames at 2 Hz (default 6: 3 s)")
-    forecast.add_argument(
-        "--future-commands",
-        choices=["ground_truth", "hold"],
-        default="hold",
-        help="the command of each future step: the current one held (default) or the true one",
-    )
+    _add_future_commands(forecast, default="hold")  # a forecast of the unknown future
     forecast.add_argument(
         "--crop", action="store_true", help="crop the scene's dataset to the model's grid first (`occworlds data crop`)"
     )

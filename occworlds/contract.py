@@ -183,16 +183,23 @@ class OccupancySpec:
             )
         return out
 
+    def ground_shift(self, data: OccupancySpec) -> int | None:
+        """The layers to move `data` up by so that its road lies on this spec's; None when either is unknown."""
+        if None in (data.ground_layer, self.ground_layer):
+            return None
+        return self.ground_layer - data.ground_layer
+
     def check_fits(self, data: OccupancySpec, source: str) -> None:
         """Raise a ``ValueError`` naming every difference of `data` (read from `source`) from this spec,
         the model's, with how to adapt it; warn when only the road's layer differs."""
         problems = self.differences(data)
         if problems:
             raise ValueError(f"{source} does not fit this model: it has " + "; ".join(problems) + ".")
-        if None not in (data.ground_layer, self.ground_layer) and data.ground_layer != self.ground_layer:
+        shift = self.ground_shift(data)
+        if shift:
             warnings.warn(
                 f"{source} has its road at layer {data.ground_layer}, the model's training data at layer "
-                f"{self.ground_layer}: shift the data by {self.ground_layer - data.ground_layer} layers along z, "
+                f"{self.ground_layer}: shift the data by {shift} layers along z, "
                 "or expect a poor reconstruction.",
                 stacklevel=2,
             )

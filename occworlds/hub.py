@@ -29,7 +29,7 @@ import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 from huggingface_hub import HfApi, ModelCard, ModelCardData, ModelHubMixin, hf_hub_download
@@ -273,8 +273,6 @@ def _hub_snapshot(repo_id: str, revision: str | None, weights: Path | None = Non
     try:
         hub_download(repo_id, "config.json", revision=revision, **download)
     except CheckpointError:
-        if (weights.parent / "config.json").exists():  # pragma: no cover - a cache that lost a blob
-            raise
         return weights
     return weights.parent
 
@@ -421,8 +419,6 @@ class HubMixin(
     ``Model.from_pretrained(name)`` loads a saved module of that class (a subclass of it is fine);
     :func:`occworlds.from_pretrained` loads whatever was saved.
     """
-
-    saved_files: ClassVar[tuple[str, ...]] = ("config.json", "model.safetensors", "card.json", "README.md")
 
     def hub_kind(self) -> str:
         """The registry kind this module is saved as: that of its class's registry entry."""

@@ -315,6 +315,32 @@ def _forecast(
     return module(codes, poses, commands, guide=lambda scale, _logits: guides[scale], **cached)
 
 
+def _forecaster_causal(
+    forecaster: Forecaster,
+    inputs: tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor, torch.Tensor],
+    out: ForecastOutput,
+    cuts: Sequence[int],
+    g: torch.Generator,
+    atol: float,
+) -> None:
+    """For each cut t, perturb every input of frames > t and require the logits and poses of frames <= t
+    unchanged."""
+    codes, guides, poses, commands = inputs
+    for t in cuts:
+        changed = [[x.clone() for x in xs] for xs in (codes, guides)]
+        for x in changed[0] + changed[1]:
+            x[:, t + 1 :] += torch.randn(x[:, t + 1 :].shape, generator=g)
+        p, c = poses.clone(), commands.clone()
+        p[:, t + 1 :] += 1.0
+        c[:, t + 1 :] = c[:, t + 1 :].roll(1, -1)
+        other = _forecast(forecaster, changed[0], changed[1], p, c)
+        for k, (a, b) in enumerate(zip(out.logits, other.logits)):
+            diff = (a[:, : t + 1] - b[:, : t + 1]).abs().max()
+            _require(diff <= atol, f"changing frames > {t} changed scale {k}'s logits at <= {t} by {diff:.3g}")
+        diff = (out.poses[:, : t + 1] - other.poses[:, : t + 1]).abs().max()
+        _require(diff <= atol, f"changing frames > {t} changed the poses at <= {t} by {diff:.3g}")
+
+
 def check_forecaster(
     spec: Spec,
     *,
@@ -360,33 +386,12 @@ def check_forecaster(
                 alone = _forecast(forecaster, *first)
                 _batch_independent([*alone.logits, alone.poses], [*out.logits, out.poses], atol, "the forecast")
             with _check(component, f"causality at {T} frames"), torch.no_grad():
-                for t in range(T - 1):
-                    changed = [[x.clone() for x in xs] for xs in (codes, guides)]
-                    for x in changed[0] + changed[1]:
-                        x[:, t + 1 :] += torch.randn(x[:, t + 1 :].shape, generator=g)
-                    p, c = poses.clone(), commands.clone()
-                    p[:, t + 1 :] += 1.0
-                    c[:, t + 1 :] = c[:, t + 1 :].roll(1, -1)
-                    other = _forecast(forecaster, changed[0], changed[1], p, c)
-                    for k, (a, b) in enumerate(zip(out.logits, other.logits)):
-                        diff = (a[:, : t + 1] - b[:, : t + 1]).abs().max()
-                        _require(
-                            diff <= atol, f"changing frames > {t} changed scale {k}'s logits at <= {t} by {diff:.3g}"
-                        )
-                    diff = (out.poses[:, : t + 1] - other.poses[:, : t + 1]).abs().max()
-                    _require(diff <= atol, f"changing frames > {t} changed the poses at <= {t} by {diff:.3g}")
+                _forecaster_causal(forecaster, (codes, guides, poses, commands), out, range(T - 1), g, atol)
         longest = forecaster.cfg.max_frames
-        codes, guides, poses, commands = _forecaster_inputs(layout, 1, longest, g)
+        inputs = _forecaster_inputs(layout, 1, longest, g)
         with _check(component, f"causality at its max_frames, {longest}"), torch.no_grad():
-            out = _forecast(forecaster, codes, guides, poses, commands)
-            for t in sorted({longest // 2, longest - 2} - {-1}):  # a few cuts: each costs a full pass
-                changed = [[x.clone() for x in xs] for xs in (codes, guides)]
-                for x in changed[0] + changed[1]:
-                    x[:, t + 1 :] += torch.randn(x[:, t + 1 :].shape, generator=g)
-                other = _forecast(forecaster, changed[0], changed[1], poses, commands)
-                for k, (a, b) in enumerate(zip(out.logits, other.logits)):
-                    diff = (a[:, : t + 1] - b[:, : t + 1]).abs().max()
-                    _require(diff <= atol, f"changing frames > {t} changed scale {k}'s logits at <= {t} by {diff:.3g}")
+            cuts = sorted({longest // 2, longest - 2} - {-1})  # a few cuts: each costs a full pass
+            _forecaster_causal(forecaster, inputs, _forecast(forecaster, *inputs), cuts, g, atol)
         if forecaster.supports_cache:
             codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
             with _check(component, "incremental forward with a RolloutCache"), torch.no_grad():

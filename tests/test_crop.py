@@ -96,7 +96,9 @@ def test_bare_frames_index_for_reconstruction_and_refuse_forecasting(data, tmp_p
     tokenizer = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [40, 40, 8], "base_channels": 16})
     with torch.no_grad():
         report = evaluate_reconstruction(tokenizer, OccupancyWindows(index, 1, next_frame=False), progress=False)
-    assert report.reconstruction.iou[0] >= 0
+        source = OccupancyWindows(data, 1, next_frame=False)
+        same = evaluate_reconstruction(tokenizer, source, progress=False)
+    assert report.reconstruction == same.reconstruction  # the same frames, read through the poseless index
     model = occworlds.build_model("occworld-tiny", tokenizer={"grid_size": [40, 40, 8]})
     with pytest.raises(ValueError, match="indexed without ego poses .* forecasting and planning needs them"):
         evaluate_forecasting(model, OccupancyWindows(index, 1, next_frame=False), history=1, steps=0)

@@ -27,12 +27,16 @@ def resolve_model_config(spec: str | Mapping[str, Any], **overrides: Any) -> dic
     The result's ``type`` is ``world-model`` (every part given, no preset under it) and its ``preset``
     names the preset it was merged over, so a config says what was built and where it came from.
     """
+    return {"type": WORLD_MODEL_TYPE, **_model_config(spec, overrides).to_dict()}
+
+
+def _model_config(spec: str | Mapping[str, Any], overrides: Mapping[str, Any]) -> WorldModelConfig:
+    """The validated config of :func:`resolve_model_config`, as the object a ``WorldModel`` is built from."""
     name, fields = split_spec("model", spec)
     merged = deep_merge(fields, overrides)
     if name != WORLD_MODEL_TYPE:
         merged = {**deep_merge(component_entry("model", name).obj(), merged), "preset": name}
-    config = WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
-    return {"type": WORLD_MODEL_TYPE, **config.to_dict()}
+    return WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
 
 
 def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None, **overrides: Any) -> WorldModel:
@@ -63,11 +67,7 @@ def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None
         if not isinstance(spec, str):
             raise ValueError("build_model(..., pretrained=True) takes a preset or zoo name, not a config.")
         return build_model(catalogue.default_for(spec).name, **overrides)
-    return WorldModel(WorldModelConfig.from_dict(_fields(resolve_model_config(spec, **overrides)), owner=str(spec)))
-
-
-def _fields(config: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in config.items() if k != "type"}
+    return WorldModel(_model_config(spec, overrides))
 
 
 def get_config(name: str) -> dict[str, Any]:
