@@ -5,9 +5,8 @@
 ['vqvae', 'vqvae2']
 """
 
-__version__ = "0.1.0"
-
-from . import forecasters, mixers, models, tokenizers  # registers the built-in components
+from . import forecasters, mixers, models, tokenizers, zoo  # registers the built-in parts and services
+from ._version import __version__
 from .config import Config, ConfigError, build, load_config_file
 from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
 from .hub import from_pretrained, save_pretrained
@@ -47,4 +46,5 @@ __all__ = [
     "register",
     "save_pretrained",
     "tokenizers",
+    "zoo",
 ]

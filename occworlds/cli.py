@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from . import __version__
+from ._version import __version__
 from .metrics.planning import PLANNING_TARGETS
 from .precision import PRECISIONS, autocast, exact_arithmetic
 from .registry import KINDS, component_entry, list_components, plugin_failures
@@ -227,8 +227,8 @@ def _fitted(path: str, model: torch.nn.Module) -> str:
     import tempfile
     from pathlib import Path
 
+    from .data import locate_scene
     from .data.crop import crop_like
-    from .forecast import locate_scene
 
     index, scene = locate_scene(path)
     out = Path(tempfile.mkdtemp(prefix="occworlds-crop-"))

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, Union
 
 from ._utils import deep_merge, did_you_mean
-from .registry import lookup
+from .registry import lookup, service
 
 __all__ = ["Config", "ConfigError", "build", "freeze", "load_config_file", "resolve_spec", "split_spec"]
 
@@ -249,10 +249,8 @@ def build(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> Any:
 
     >>> mixer = build("mixer", {"type": "timemixer", "gate_init": 1.0}, dim=64, context_dim=64, num_heads=4)
     """
-    if kind == "model":
-        from .models import build_model  # models compose the other kinds, so they import this module
-
-        return build_model(spec, **overrides)
+    if kind == "model":  # models compose the other kinds, one layer up: their builder is a service
+        return service("build-model")(spec, **overrides)
     name, fields = split_spec(kind, spec)
     cls = lookup(kind, name)
     config = cls.Config.from_dict(deep_merge(fields, overrides), owner=f"{kind} {name!r}")

@@ -10,30 +10,12 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from .data import SceneIndex, data_occupancy, read_frame, write_frame
+from .data import data_occupancy, locate_scene, read_frame, write_frame
 from .hub import from_pretrained
 from .models import WorldModel
-from .viz import NUSCENES_LIDAR2EGO, forecast_animation, forecast_panel, render_voxels, save_gif, tile, titled
+from .viz.files import draw_forecast
 
-__all__ = ["draw_forecast", "forecast_scene", "locate_scene"]
-
-
-def locate_scene(path: str | Path) -> tuple[SceneIndex, int]:
-    """(index, scene number) for a dataset folder (its first scene) or a ``<dataset>/gts/<scene>`` folder."""
-    path = Path(path)
-    if (path / "index.json").is_file():
-        return SceneIndex.load(path), 0
-    for root in path.parents:
-        if (root / "index.json").is_file():
-            index = SceneIndex.load(root)
-            names = [s.name for s in index.scenes]
-            if path.name not in names:
-                raise ValueError(f"{path}: the index at {root} has no scene {path.name!r} (it has {names[:5]}...).")
-            return index, names.index(path.name)
-    raise FileNotFoundError(
-        f"{path} is neither a dataset folder (with index.json) nor a scene folder inside one. "
-        "Make one with `occworlds data synth` or `occworlds data convert-infos`."
-    )
+__all__ = ["forecast_scene"]
 
 
 def _status(progress: bool, line: str) -> None:
@@ -131,49 +113,3 @@ def forecast_scene(
             lidar2ego=arrays["lidar2ego"][start + history - 1],
         )
     return written
-
-
-def draw_forecast(
-    out: Path,
-    observed: np.ndarray,
-    forecast: np.ndarray,
-    truth: list[np.ndarray] | None,
-    *,
-    planned: np.ndarray,
-    true_path: np.ndarray | None,
-    voxel_size: float = 0.4,
-    lidar2ego: np.ndarray = NUSCENES_LIDAR2EGO,
-) -> list[str]:
-    """The pictures of one forecast (see :func:`forecast_scene`); returns their paths."""
-    steps = [s for s in (2, 4, 6) if s <= len(forecast)] or list(range(1, len(forecast) + 1))
-    pick = [forecast[s - 1] for s in steps]
-    scale = max(1, 192 // max(forecast.shape[1:3]))
-    panel = forecast_panel(
-        pick,
-        None if truth is None else [truth[s - 1] for s in steps],
-        observed=observed[-1],
-        steps=steps,
-        planned=planned,
-        true_path=true_path,
-        voxel_size=voxel_size,
-        scale=scale,
-        lidar2ego=lidar2ego,
-    )
-    panel.save(out / "panel.png")
-    animation = forecast_animation(
-        list(observed),
-        list(forecast),
-        truth,
-        planned=planned,
-        true_path=true_path,
-        voxel_size=voxel_size,
-        scale=scale,
-        lidar2ego=lidar2ego,
-    )
-    save_gif(animation, out / "forecast.gif")
-    cube = max(1, 256 // max(forecast.shape[1:3]))
-    views = [titled(render_voxels(forecast[-1], cube=cube), f"forecast +{len(forecast) / 2:g} s")]
-    if truth is not None:
-        views.insert(0, titled(render_voxels(truth[-1], cube=cube), f"truth +{len(forecast) / 2:g} s"))
-    tile([views]).save(out / "voxels.png")
-    return [str(out / name) for name in ("panel.png", "forecast.gif", "voxels.png")]

@@ -44,12 +44,12 @@ from huggingface_hub.repocard_data import EvalResult
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
-from . import __version__, zoo
 from ._io import atomic_write, save_safetensors
 from ._utils import did_you_mean
+from ._version import __version__
 from .config import build
 from .contract import OccupancySpec
-from .registry import entry_of
+from .registry import entry_of, service
 
 __all__ = [
     "FORMAT_VERSION",
@@ -266,7 +266,7 @@ def hub_download(
     return Path(path)
 
 
-def _hub_snapshot(repo_id: str, revision: str | None, weights: Path | None = None, **download: Any) -> Path:
+def hub_snapshot(repo_id: str, revision: str | None, weights: Path | None = None, **download: Any) -> Path:
     """The cached snapshot folder of an occworlds repository: its weights (unless already fetched and
     verified) and its config.json. A repository of weights alone loads from their header."""
     weights = weights or hub_download(repo_id, "model.safetensors", revision=revision, **download)
@@ -307,16 +307,12 @@ def resolve(
         repo_id, pinned = parse_hub_name(name)
         if pinned and revision and pinned != revision:
             raise ValueError(f"{name!r} pins revision {pinned!r} but revision={revision!r} was passed: give one.")
-        return _hub_snapshot(repo_id, pinned or revision, token=token, **download)
-    catalogue = zoo.default_zoo()
+        return hub_snapshot(repo_id, pinned or revision, token=token, **download)
+    catalogue = service("zoo")()  # one layer up: the zoo's names
     if isinstance(name_or_path, str) and name in catalogue:
         if revision is not None:
             raise ValueError(f"The zoo pins {name}'s revision; to load another, name it as hf-hub:org/name@revision.")
-        entry = catalogue.entry(name)
-        weights = catalogue.locate(name, cache_dir=cache_dir, force_download=force_download)
-        if entry.status == "bundled":
-            return weights.parent
-        return _hub_snapshot(entry.repo_id, entry.revision, weights, token=token, **download)
+        return catalogue.resolve(name, token=token, **download)
     path = Path(name_or_path).expanduser()
     if path.exists():
         return path
@@ -488,7 +484,7 @@ class HubMixin(
         path = Path(model_id)
         if not path.is_dir():
             download = {"cache_dir": cache_dir, "force_download": force_download, "local_files_only": local_files_only}
-            path = _hub_snapshot(model_id, revision, token=token, **download)
+            path = hub_snapshot(model_id, revision, token=token, **download)
         saved = config or {}
         download_only = ("proxies", "resume_download")  # what older huggingface_hub versions also pass
         overrides = {
@@ -533,7 +529,7 @@ class HubMixin(
 
 def card_name(folder: Path) -> str:
     """How a card's usage snippet names a saved folder: its zoo name when it is a bundled entry."""
-    catalogue = zoo.default_zoo()
+    catalogue = service("zoo")()
     for entry in catalogue.entries.values():
         if entry.status == "bundled" and (catalogue.root / entry.path).resolve() == folder.resolve():
             return entry.name

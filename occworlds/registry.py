@@ -49,12 +49,14 @@ __all__ = [
     "load_plugins",
     "lookup",
     "plugin_failures",
+    "provide",
     "register",
+    "service",
 ]
 
 logger = logging.getLogger(__name__)
 
-KINDS = ("tokenizer", "mixer", "forecaster", "model")
+KINDS = ("quantizer", "tokenizer", "mixer", "forecaster", "model")
 PLUGIN_GROUP = "occworlds.plugins"
 DISABLE_AUTOLOAD_ENV = "OCCWORLDS_DISABLE_PLUGIN_AUTOLOAD"
 _PART = r"[a-z0-9][a-z0-9_\-]*"
@@ -231,3 +233,34 @@ def list_components(kind: str, pattern: str = "*") -> list[str]:
     _check_kind(kind)
     load_plugins()
     return sorted(name for name in _entries[kind] if fnmatch.fnmatchcase(name, pattern))
+
+
+# ---- services -----------------------------------------------------------------------------------
+# A function that a lower layer needs from a higher one: the core builds a ``model`` spec with the
+# models' ``build_model``, and the hub resolves zoo names with the zoo's catalogue. The higher layer
+# provides it when it is imported (``import occworlds`` imports them all), so that no module imports
+# upward (docs/architecture.md, "Layers"). Each service names the module that provides it.
+SERVICES = {"build-model": "occworlds.models.factory", "zoo": "occworlds.zoo"}
+_services: dict[str, Callable[..., Any]] = {}
+
+
+def provide(name: str) -> Callable[[T], T]:
+    """Decorator that makes a function the provider of the service `name` (one of :data:`SERVICES`)."""
+    if name not in SERVICES:
+        raise ValueError(f"Unknown service {name!r}.{did_you_mean(name, SERVICES)} Services: {', '.join(SERVICES)}.")
+
+    def decorator(fn: T) -> T:
+        _services[name] = fn  # type: ignore[assignment]
+        return fn
+
+    return decorator
+
+
+def service(name: str) -> Callable[..., Any]:
+    """The function that provides `name`; an error names the module to import when none does."""
+    try:
+        return _services[name]
+    except KeyError:
+        raise LookupError(
+            f"No module has provided the {name!r} service yet: import {SERVICES[name]} (import occworlds does)."
+        ) from None

@@ -14,6 +14,7 @@ that architecture's default. The dot is the zoo's alone: plugin namespaces use a
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import re
@@ -26,6 +27,8 @@ import model_zoo  # the catalogue's package, installed next to occworlds (see py
 
 from ._utils import did_you_mean
 from .config import Config, ConfigError
+from .hub import hub_download, hub_snapshot
+from .registry import provide
 
 __all__ = ["ZOO_ROOT", "Zoo", "ZooEntry", "ZooError", "default_zoo", "sha256_file"]
 
@@ -179,8 +182,6 @@ class Zoo:
             if not path.is_file():
                 raise ZooError(f"{name}: the bundled {path} is missing; reinstall occworlds.")
         else:
-            from .hub import hub_download
-
             path = hub_download(
                 entry.repo_id,
                 entry.filename,
@@ -202,6 +203,33 @@ class Zoo:
             )
         return path
 
+    def resolve(
+        self,
+        name: str,
+        *,
+        cache_dir: str | Path | None = None,
+        force_download: bool = False,
+        local_files_only: bool = False,
+        token: str | bool | None = None,
+    ) -> Path:
+        """The local folder of an entry (its verified weights and, for a hub entry, its config.json)."""
+        entry = self.entry(name)
+        weights = self.locate(name, cache_dir=cache_dir, force_download=force_download)
+        if entry.status == "bundled":
+            return weights.parent
+        download = {"cache_dir": cache_dir, "force_download": force_download, "local_files_only": local_files_only}
+        return hub_snapshot(entry.repo_id, entry.revision, weights, token=token, **download)
+
+    def loadable(self, pattern: str = "*", kind: str = "model") -> list[str]:
+        """The names of hosted entries of `kind` whose name or architecture matches the shell-style `pattern`."""
+        return sorted(
+            entry.name
+            for entry in self.entries.values()
+            if entry.kind == kind
+            and entry.status != "external"
+            and (fnmatch.fnmatchcase(entry.name, pattern) or fnmatch.fnmatchcase(entry.preset or "", pattern))
+        )
+
     def describe(self, name: str) -> dict[str, Any]:
         """Everything the catalogue says of an entry, as data."""
         return self.entry(name).to_dict()
@@ -221,3 +249,10 @@ def _evict(path: Path) -> None:
 def default_zoo() -> Zoo:
     """The catalogue installed with occworlds."""
     return Zoo.load(ZOO_ROOT / "catalogue.json")
+
+
+@provide("zoo")
+def _installed_zoo() -> Zoo:
+    """The hub resolves zoo names through this service, one layer below the zoo (looked up by name at
+    each call, so a test may swap the default zoo)."""
+    return default_zoo()

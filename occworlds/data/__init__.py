@@ -15,7 +15,7 @@ from .benchmarks import BENCHMARKS, BenchmarkError, SyntheticBenchmark, get_benc
 from .cache import FrameCache
 from .dataset import OccupancyWindows, collate_windows
 from .frames import index_frames
-from .index import SceneIndex, SceneIndexError, SceneRecord
+from .index import SceneIndex, SceneIndexError, SceneRecord, locate_scene
 from .infos import RestrictedUnpickler, UnsafePickleError, convert_infos, load_infos
 from .nuscenes import build_index
 from .occ3d import OccupancyFileError, read_frame, write_frame
@@ -44,6 +44,7 @@ __all__ = [
     "get_benchmark",
     "index_frames",
     "load_infos",
+    "locate_scene",
     "read_frame",
     "synthesize",
     "write_frame",

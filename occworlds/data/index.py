@@ -37,7 +37,7 @@ import numpy as np
 from .._io import atomic_write
 from ..contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES, OCC3D_NUSCENES
 
-__all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "empty_boxes"]
+__all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "empty_boxes", "locate_scene"]
 
 INDEX_FORMAT = "occworlds-scene-index"
 INDEX_VERSION = 1
@@ -324,3 +324,21 @@ def _scene_entries(meta: dict[str, Any], meta_path: Path) -> list[dict[str, Any]
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     with open(path, "wb") as f:
         np.savez(f, **arrays)
+
+
+def locate_scene(path: str | Path) -> tuple[SceneIndex, int]:
+    """(index, scene number) for a dataset folder (its first scene) or a ``<dataset>/gts/<scene>`` folder."""
+    path = Path(path)
+    if (path / "index.json").is_file():
+        return SceneIndex.load(path), 0
+    for root in path.parents:
+        if (root / "index.json").is_file():
+            index = SceneIndex.load(root)
+            names = [s.name for s in index.scenes]
+            if path.name not in names:
+                raise ValueError(f"{path}: the index at {root} has no scene {path.name!r} (it has {names[:5]}...).")
+            return index, names.index(path.name)
+    raise FileNotFoundError(
+        f"{path} is neither a dataset folder (with index.json) nor a scene folder inside one. "
+        "Make one with `occworlds data synth` or `occworlds data convert-infos`."
+    )

@@ -6,15 +6,13 @@ zoo entry (that architecture with a weight tag), ``hf-hub:org/name[@revision]`` 
 
 from __future__ import annotations
 
-import fnmatch
 from collections.abc import Mapping
 from typing import Any
 
-from .. import zoo
 from .._utils import deep_merge
 from ..config import split_spec
 from ..hub import HUB_PREFIX, read_checkpoint, resolve
-from ..registry import component_entry, list_components
+from ..registry import component_entry, list_components, provide, service
 from .world_model import WORLD_MODEL_TYPE, WorldModel, WorldModelConfig
 
 __all__ = ["build_model", "get_config", "list_models", "resolve_model_config"]
@@ -39,6 +37,7 @@ def _model_config(spec: str | Mapping[str, Any], overrides: Mapping[str, Any]) -
     return WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
 
 
+@provide("build-model")  # for occworlds.build("model", spec), which the core cannot import from here
 def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None, **overrides: Any) -> WorldModel:
     """Build a world model from a preset name, a config dict, a zoo name or a Hub name.
 
@@ -51,23 +50,22 @@ def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None
     >>> same = build_model(model.config)  # the identical architecture
     >>> trained = build_model("cascadeocc-tiny.synthetic")  # doctest: +SKIP
     """
-    catalogue = zoo.default_zoo()
-    if isinstance(spec, str) and spec.startswith(HUB_PREFIX):
+    if isinstance(spec, str) and _names_weights(spec):
         if pretrained is False:
-            raise ValueError(f"{spec} names weights on the Hub; to build an architecture, name its preset.")
-        return WorldModel.from_pretrained(spec, **overrides)
-    if isinstance(spec, str) and spec in catalogue:
-        entry = catalogue.entry(spec)
-        if entry.kind != "model":
-            raise ValueError(f"{spec} holds a tokenizer: load it with occworlds.from_pretrained({spec!r}).")
-        if pretrained is False:  # the architecture the weights were trained as, untrained
-            return build_model(read_checkpoint(resolve(spec)).config, **overrides)
+            if spec.startswith(HUB_PREFIX):
+                raise ValueError(f"{spec} names weights on the Hub; to build an architecture, name its preset.")
+            return build_model(read_checkpoint(resolve(spec)).config, **overrides)  # the weights' architecture
         return WorldModel.from_pretrained(spec, **overrides)
     if pretrained:
         if not isinstance(spec, str):
             raise ValueError("build_model(..., pretrained=True) takes a preset or zoo name, not a config.")
-        return build_model(catalogue.default_for(spec).name, **overrides)
+        return build_model(service("zoo")().default_for(spec).name, **overrides)
     return WorldModel(_model_config(spec, overrides))
+
+
+def _names_weights(name: str) -> bool:
+    """A Hub name or a zoo name (``architecture.tag``): presets have neither a prefix nor a dot."""
+    return name.startswith(HUB_PREFIX) or "." in name
 
 
 def get_config(name: str) -> dict[str, Any]:
@@ -83,10 +81,4 @@ def list_models(pattern: str = "*", *, pretrained: bool = False) -> list[str]:
     """
     if not pretrained:
         return list_components("model", pattern)
-    return sorted(
-        entry.name
-        for entry in zoo.default_zoo().entries.values()
-        if entry.kind == "model"
-        and entry.status != "external"
-        and (fnmatch.fnmatchcase(entry.name, pattern) or fnmatch.fnmatchcase(entry.preset or "", pattern))
-    )
+    return service("zoo")().loadable(pattern, kind="model")

@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from ..contract import FRAME_RATE_HZ
-from ..data import SceneIndex, read_frame
-from .animation import save_gif
-from .bev import draw_bev
-from .panels import scene_sheet, titled
+from ..data import SceneIndex, locate_scene, read_frame
+from .animation import forecast_animation, save_gif
+from .bev import NUSCENES_LIDAR2EGO, draw_bev
+from .panels import forecast_panel, scene_sheet, tile, titled
+from .voxels import render_voxels
 
-__all__ = ["render_path"]
+__all__ = ["draw_forecast", "render_path"]
 
 
 def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
@@ -26,8 +27,6 @@ def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     - a dataset folder (its first scene) or a scene folder inside one: a GIF of the scene and the sheet of
       its first frame (into `out`, default ``./<scene>-viz``).
     """
-    from ..forecast import draw_forecast, locate_scene  # forecast imports this package
-
     path = Path(path)
     if out is not None and Path(out).suffix and not (path.suffix == ".npz" and Path(out).suffix == ".png"):
         raise ValueError(
@@ -84,3 +83,49 @@ def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     sheet = target / f"{scene.name}-frame0.png"
     scene_sheet(frames[0], voxel_size=voxel_size).save(sheet)
     return [gif, sheet]
+
+
+def draw_forecast(
+    out: Path,
+    observed: np.ndarray,
+    forecast: np.ndarray,
+    truth: list[np.ndarray] | None,
+    *,
+    planned: np.ndarray,
+    true_path: np.ndarray | None,
+    voxel_size: float = 0.4,
+    lidar2ego: np.ndarray = NUSCENES_LIDAR2EGO,
+) -> list[str]:
+    """The pictures of one forecast (:func:`occworlds.forecast.forecast_scene`); returns their paths."""
+    steps = [s for s in (2, 4, 6) if s <= len(forecast)] or list(range(1, len(forecast) + 1))
+    pick = [forecast[s - 1] for s in steps]
+    scale = max(1, 192 // max(forecast.shape[1:3]))
+    panel = forecast_panel(
+        pick,
+        None if truth is None else [truth[s - 1] for s in steps],
+        observed=observed[-1],
+        steps=steps,
+        planned=planned,
+        true_path=true_path,
+        voxel_size=voxel_size,
+        scale=scale,
+        lidar2ego=lidar2ego,
+    )
+    panel.save(out / "panel.png")
+    animation = forecast_animation(
+        list(observed),
+        list(forecast),
+        truth,
+        planned=planned,
+        true_path=true_path,
+        voxel_size=voxel_size,
+        scale=scale,
+        lidar2ego=lidar2ego,
+    )
+    save_gif(animation, out / "forecast.gif")
+    cube = max(1, 256 // max(forecast.shape[1:3]))
+    views = [titled(render_voxels(forecast[-1], cube=cube), f"forecast +{len(forecast) / 2:g} s")]
+    if truth is not None:
+        views.insert(0, titled(render_voxels(truth[-1], cube=cube), f"truth +{len(forecast) / 2:g} s"))
+    tile([views]).save(out / "voxels.png")
+    return [str(out / name) for name in ("panel.png", "forecast.gif", "voxels.png")]
