@@ -5,7 +5,7 @@
 ['vqvae', 'vqvae2']
 """
 
-from . import forecasters, mixers, models, tokenizers, zoo  # registers the built-in parts and services
+from . import forecasters, mixers, models, quantizers, tokenizers, zoo  # registers the built-in parts and services
 from ._version import __version__
 from .config import Config, ConfigError, build, load_config_file
 from .contract import OCC3D_CLASS_NAMES, OCC3D_NUSCENES, OCC3D_PALETTE, OccupancySpec
@@ -43,6 +43,7 @@ __all__ = [
     "mixers",
     "models",
     "plugin_failures",
+    "quantizers",
     "register",
     "save_pretrained",
     "tokenizers",

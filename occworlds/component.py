@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 from torch import nn
@@ -24,6 +25,18 @@ class Component(nn.Module, HubMixin):
 
     Config: ClassVar[type[Config]] = Config
     registered_name: ClassVar[str]
+    # Named sizes of this family, as field overrides of its config: ``{"tiny": {...}}``. A model preset
+    # such as ``cascadeocc-tiny`` asks each of its parts for its own "tiny", so that a family's sizes
+    # live with its class and the presets only compose them.
+    sizes: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+
+    @classmethod
+    def size(cls, name: str) -> dict[str, Any]:
+        """The config fields of the named size, e.g. ``VQVAE2.size("tiny")``; an error lists the sizes."""
+        if name not in cls.sizes:
+            known = ", ".join(cls.sizes) or "none"
+            raise KeyError(f"{cls.__name__} has no size {name!r} (its sizes: {known}).")
+        return dict(cls.sizes[name])
 
     def __init__(self, config: Config | None = None, /, **fields: Any) -> None:
         super().__init__()

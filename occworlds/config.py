@@ -61,18 +61,11 @@ class Config:
     def from_dict(cls: type[C], data: Mapping[str, Any], *, owner: str = "") -> C:
         """Validate `data` (field -> value) and build the config. `owner` names it in errors."""
         owner = owner or cls.__qualname__
+        values = _validated(cls, data, owner)
         fields = {f.name: f for f in dataclasses.fields(cls)}
-        for key in data:
-            if key not in fields:
-                raise ConfigError(
-                    f"{owner} has no field {key!r}.{did_you_mean(key, fields)} Fields: {', '.join(fields)}."
-                )
-        hints = typing.get_type_hints(cls)
-        values = {key: _coerce(value, hints[key], f"{owner}.{key}") for key, value in data.items()}
-        for key, kind in cls.nested_specs.items():
-            spec = values.get(key, fields[key].default)
-            if spec is not dataclasses.MISSING:
-                values[key] = freeze(resolve_spec(kind, spec))
+        nested = {k: values.get(k, fields[k].default) for k in cls.nested_specs}
+        nested = {k: spec for k, spec in nested.items() if spec is not dataclasses.MISSING}
+        values.update({k: freeze(spec) for k, spec in _resolved_nested(cls, nested).items()})
         missing = [
             name
             for name, f in fields.items()
@@ -81,6 +74,12 @@ class Config:
         if missing:
             raise ConfigError(f"{owner} needs {', '.join(repr(m) for m in missing)}, which was not given.")
         return cls(**values)
+
+    @classmethod
+    def upgrade(cls, data: dict[str, Any]) -> dict[str, Any]:
+        """Older spellings of this config's fields, rewritten to today's before validation (saved
+        checkpoints keep loading). Nothing to rewrite by default."""
+        return data
 
     def to_dict(self) -> dict[str, Any]:
         """The config as JSON-able data (tuples become lists)."""
@@ -226,22 +225,36 @@ def resolve_spec(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> 
     Structural fields (no default) stay absent unless given. The result builds the same component.
     """
     name, fields = split_spec(kind, spec)
-    cls = lookup(kind, name)
-    fields = deep_merge(fields, overrides)
-    owner = f"{kind} {name!r}"
-    known = {f.name for f in dataclasses.fields(cls.Config)}
-    for key in fields:
+    config = lookup(kind, name).Config
+    checked = _validated(config, deep_merge(fields, overrides), f"{kind} {name!r}")
+    resolved = {**config.defaults(), **{key: _to_data(value) for key, value in checked.items()}}
+    resolved.update(_to_data(_resolved_nested(config, resolved)))
+    return {"type": name, **resolved}
+
+
+def _validated(cls: type[Config], data: Mapping[str, Any], owner: str) -> dict[str, Any]:
+    """The one check of a config's fields, for building and for resolving alike: older spellings
+    upgraded, unknown fields refused with a did-you-mean, every value checked against its annotation."""
+    data = cls.upgrade(dict(data))
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
         if key not in known:
             raise ConfigError(
                 f"{owner} has no field {key!r}.{did_you_mean(key, known)} Fields: {', '.join(sorted(known))}."
             )
-    hints = typing.get_type_hints(cls.Config)
-    checked = {key: _to_data(_coerce(value, hints[key], f"{owner}.{key}")) for key, value in fields.items()}
-    resolved = {**cls.Config.defaults(), **checked}
-    for key, kind in cls.Config.nested_specs.items():
-        if key in resolved:
-            resolved[key] = resolve_spec(kind, resolved[key])
-    return {"type": name, **resolved}
+    hints = typing.get_type_hints(cls)
+    return {key: _coerce(value, hints[key], f"{owner}.{key}") for key, value in data.items()}
+
+
+def _resolved_nested(cls: type[Config], values: Mapping[str, Any]) -> dict[str, Any]:
+    """The nested specs among `values` resolved: one spec, or a tuple of them (one per scale, say)."""
+    out = {}
+    for key, kind in cls.nested_specs.items():
+        if key in values:
+            spec = values[key]
+            many = isinstance(spec, (list, tuple))
+            out[key] = tuple(resolve_spec(kind, s) for s in spec) if many else resolve_spec(kind, spec)
+    return out
 
 
 def build(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> Any:

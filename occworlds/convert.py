@@ -15,9 +15,10 @@ from pathlib import Path
 
 import torch
 
+from .forecasters import occworld
 from .hub import CheckpointError, load_weights, save_pretrained
 from .models import build_model
-from .tokenizers import VQVAE
+from .tokenizers import VQVAE, vqvae
 from .zoo import sha256_file
 
 __all__ = [
@@ -34,33 +35,21 @@ __all__ = [
 
 Rules = list[tuple[str, str]]
 
-# OccWorld VAERes2D -> occworlds `vqvae`: only the quantizer's parts move.
-OCCWORLD_VAE_RULES: Rules = [
-    (r"^vqvae\.embedding\.", "quantizer.embedding."),
-    (r"^vqvae\.(quant_conv|post_quant_conv)\.", r"\1."),
-]
+
+def under(prefix: str, target: str, rules: Rules) -> Rules:
+    """A family's rules for its own keys, applied to the keys under `prefix` of a bigger state dict and
+    moved under `target`: ``under("vae.", "tokenizer.", VQVAE rules)``."""
+    return [(rf"^{re.escape(prefix)}{pattern.removeprefix('^')}", target + repl) for pattern, repl in rules]
 
 
-# OccWorld TransVQVAE (vae, transformer, pose_encoder, pose_decoder) -> occworlds `occworld` preset.
-# The attention layers are ModuleLists upstream ([attn, norm, ffn, norm] and [attn_t, norm, attn_s,
-# norm, ffn, norm]); here they are named modules.
+# OccWorld VAERes2D -> occworlds `vqvae`: the tokenizer family's own rules (occworlds.tokenizers.vqvae).
+OCCWORLD_VAE_RULES: Rules = vqvae.OFFICIAL_KEY_RULES
+
+# OccWorld TransVQVAE (vae, transformer, pose_encoder, pose_decoder) -> occworlds `occworld` preset: the
+# VAE's rules under `vae.`, the forecaster's (occworlds.forecasters.occworld) for the rest.
 OCCWORLD_RULES: Rules = [
-    (r"^vae\.vqvae\.embedding\.", "tokenizer.quantizer.embedding."),
-    (r"^vae\.vqvae\.(quant_conv|post_quant_conv)\.", r"tokenizer.\1."),
-    (r"^vae\.", "tokenizer."),
-    (r"^pose_encoder\.pose_encoder\.", "forecaster.pose_encoder."),
-    (r"^pose_decoder\.pose_decoder\.", "forecaster.pose_decoder."),
-    (r"^transformer\.(temporal_attentions_(?:en|de)\.\d+\.\d+)\.0\.", r"forecaster.\1.mixer.attn."),
-    (r"^transformer\.(temporal_attentions_(?:en|de)\.\d+\.\d+)\.1\.", r"forecaster.\1.norm1."),
-    (r"^transformer\.(temporal_attentions_(?:en|de)\.\d+\.\d+)\.2\.", r"forecaster.\1.ffn."),
-    (r"^transformer\.(temporal_attentions_(?:en|de)\.\d+\.\d+)\.3\.", r"forecaster.\1.norm2."),
-    (r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)\.0\.", r"forecaster.\1.mixer.attn."),
-    (r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)\.1\.", r"forecaster.\1.norm1."),
-    (r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)\.2\.", r"forecaster.\1.spatial_attn."),
-    (r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)\.3\.", r"forecaster.\1.norm2."),
-    (r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)\.4\.", r"forecaster.\1.ffn."),
-    (r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)\.5\.", r"forecaster.\1.norm3."),
-    (r"^transformer\.", "forecaster."),
+    *under("vae.", "tokenizer.", vqvae.OFFICIAL_KEY_RULES),
+    *under("", "forecaster.", occworld.OFFICIAL_KEY_RULES),
 ]
 
 

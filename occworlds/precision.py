@@ -19,7 +19,7 @@ DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16,
 
 def autocast(device: torch.device | str, precision: Precision) -> contextlib.AbstractContextManager:
     """fp32: no autocast. bf16 / fp16: ``torch.autocast`` on `device`'s type (fp16 needs CUDA). The
-    quantizers' distances stay in float32 either way (see ``occworlds.tokenizers.quantizer``)."""
+    quantizers' distances stay in float32 either way (see ``occworlds.quantizers``)."""
     if precision not in PRECISIONS:
         raise ValueError(f"Unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}.")
     device = torch.device(device)

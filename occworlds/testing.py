@@ -1,8 +1,8 @@
-"""The conformance kit: the contract every tokenizer, mixer and forecaster meets, built-in or plugin.
+"""The conformance kit: the contract every quantizer, tokenizer, mixer and forecaster meets, built-in or plugin.
 
 Call it from any pytest suite::
 
-    from occworlds.testing import check_forecaster, check_mixer, check_model, check_tokenizer
+    from occworlds.testing import check_forecaster, check_mixer, check_model, check_quantizer, check_tokenizer
 
     def test_my_mixer_conforms():
         check_mixer("mypkg:wavenet")                  # a registered name, or a spec dict
@@ -36,9 +36,10 @@ from .config import build, split_spec
 from .forecasters.base import Forecaster, ForecastOutput, RolloutCache
 from .hub import from_pretrained, read_checkpoint
 from .mixers.base import TemporalMixer
+from .quantizers import Quantizer, QuantizerOutput
 from .tokenizers.base import Tokenizer, TokenizerOutput, TokenScale
 
-__all__ = ["ConformanceError", "check_forecaster", "check_mixer", "check_model", "check_tokenizer"]
+__all__ = ["ConformanceError", "check_forecaster", "check_mixer", "check_model", "check_quantizer", "check_tokenizer"]
 
 Spec = str | Mapping[str, Any]
 
@@ -138,6 +139,64 @@ def _batch_independent(alone: Any, together: Any, atol: float, what: str) -> Non
 
 def _finite(x: torch.Tensor, what: str) -> None:
     _require(bool(torch.isfinite(x.float()).all()), f"{what} is not finite")
+
+
+# ---- quantizers ----------------------------------------------------------------------------------
+def check_quantizer(
+    spec: Spec, *, shapes: Sequence[tuple[int, int]] = ((16, 8), (64, 4)), batch: int = 3, grid: tuple = (5, 4)
+) -> None:
+    """Run the kit on a quantizer at each (codebook_size, dim) of `shapes`, given as a tokenizer gives them."""
+    name, fields = split_spec("quantizer", spec)
+    component = f"quantizer {name!r}"
+    for V, D in shapes:
+
+        def make(V: int = V, D: int = D) -> Quantizer:
+            return build("quantizer", {"type": name, **fields}, codebook_size=V, dim=D)
+
+        with _check(component, "protocol"):
+            model = _seeded(make, 0)
+            _require(isinstance(model, Quantizer), f"{type(model).__name__} is not an occworlds Quantizer")
+            _require(model.codebook_size == V, f"codebook_size is {model.codebook_size}, it was built with {V}")
+            _require(
+                tuple(model.codebook.shape) == (V, D), f"the codebook is {tuple(model.codebook.shape)}, not {(V, D)}"
+            )
+        g = torch.Generator().manual_seed(0)
+        z = torch.randn(batch, D, *grid, generator=g)
+        with _check(component, f"shapes with {V} codes of dim {D}"), torch.no_grad():
+            out = model.eval()(z)
+            _require(isinstance(out, QuantizerOutput), f"forward returned {type(out).__name__}")
+            _require(out.quantized.shape == z.shape and out.quantized.dtype == z.dtype, "quantized is not z's shape")
+            _require(out.indices.dtype == torch.long and tuple(out.indices.shape) == (batch, *grid), "indices' shape")
+            _require(int(out.indices.min()) >= 0 and int(out.indices.max()) < V, "ids out of [0, codebook_size)")
+            _require(out.loss.dim() == 0, "the loss is not a scalar")
+            _finite(out.loss, "the loss")
+            _require({"perplexity", "usage"} <= set(out.stats), f"stats {sorted(out.stats)} lack perplexity, usage")
+        with _check(component, "quantized == embed(indices)"), torch.no_grad():
+            diff = (out.quantized - model.embed(out.indices).movedim(-1, 1)).abs().max()
+            _require(
+                diff <= 1e-5,
+                f"the quantized vectors differ from embed(indices) by {diff:.3g}: the decoder would train on other "
+                "codes than a forecast's tokens give it",
+            )
+        with _check(component, "batch independence"), torch.no_grad():
+            alone = model(z[:1])
+            _require(torch.equal(alone.indices, out.indices[:1]), "sample 0's ids changed with the rest of its batch")
+        with _check(component, "gradients reach the input (straight through)"):
+            model.train()
+            x = z.clone().requires_grad_()
+            trained = model(x)
+            (trained.quantized.square().sum() + trained.loss).backward()
+            _require(x.grad is not None and float(x.grad.abs().sum()) > 0, "no gradient reached the input vectors")
+            _finite(trained.loss, "the training loss")
+        if any(p.requires_grad for p in model.parameters()):
+            model.zero_grad(set_to_none=True)
+            trained = model(z)
+            _gradients(component, model, trained.quantized.square().sum() + trained.loss)
+        _common(component, "quantizer", make, lambda m, z=z: list(m(z)[:2]))
+        with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            low = model.eval()(z.bfloat16())
+            _require(low.quantized.dtype == torch.bfloat16, f"bf16 input came back as {low.quantized.dtype}")
+            _require(torch.equal(low.indices, model(z.bfloat16().float()).indices), "bf16 changed the ids")
 
 
 # ---- tokenizers ----------------------------------------------------------------------------------

@@ -8,7 +8,15 @@ import pytest
 import torch
 
 from occworlds.mixers import MixerConfig, TemporalMixer
-from occworlds.testing import ConformanceError, check_forecaster, check_mixer, check_model, check_tokenizer
+from occworlds.quantizers import VectorQuantizer
+from occworlds.testing import (
+    ConformanceError,
+    check_forecaster,
+    check_mixer,
+    check_model,
+    check_quantizer,
+    check_tokenizer,
+)
 
 SMALL_VQVAE = {"base_channels": 16, "z_channels": 16, "code_dim": 8, "codebook_size": 32}
 
@@ -18,12 +26,17 @@ SMALL_VQVAE = {"base_channels": 16, "z_channels": 16, "code_dim": 8, "codebook_s
     [
         {"type": "vqvae", **SMALL_VQVAE},
         {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16},
-        {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16, "quantizer": {"ema": True, "kmeans_init": True}},
+        {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16, "quantizer": ["lfq", "ema-vq", "vq"]},
     ],
-    ids=["vqvae", "vqvae2", "vqvae2-ema"],
+    ids=["vqvae", "vqvae2", "vqvae2-per-level"],
 )
 def test_builtin_tokenizers_conform(spec):
     check_tokenizer(spec)
+
+
+@pytest.mark.parametrize("spec", ["vq", "ema-vq", "lfq", {"type": "vq", "legacy": False, "dead_code_threshold": 1.0}])
+def test_builtin_quantizers_conform(spec):
+    check_quantizer(spec)
 
 
 @pytest.mark.parametrize("spec", ["plain", "timemixer", {"type": "timemixer", "coarse_padding": "valid"}])
@@ -112,6 +125,32 @@ def test_a_mixer_that_looks_ahead_only_on_long_sequences_fails_at_16_frames(fres
     _register_mixer(fresh_registry, "bad:late-peek", forward)
     with pytest.raises(ConformanceError, match=r"'causality at 16 frames'"):
         check_mixer("bad:late-peek")
+
+
+def _register_quantizer(registry, name: str, quantize_vectors):
+    return registry.register("quantizer", name)(
+        type("Broken", (VectorQuantizer,), {"quantize_vectors": quantize_vectors})
+    )
+
+
+def test_a_quantizer_whose_output_is_not_its_codes_fails(fresh_registry):
+    def unquantized(self, flat):  # forgets to replace the vectors by their codes
+        _, ids, loss, stats = VectorQuantizer.quantize_vectors(self, flat)
+        return flat, ids, loss, stats
+
+    _register_quantizer(fresh_registry, "bad:passthrough", unquantized)
+    with pytest.raises(ConformanceError, match=r"'quantized == embed\(indices\)'.*differ from embed\(indices\)"):
+        check_quantizer("bad:passthrough")
+
+
+def test_a_quantizer_with_ids_beyond_its_codebook_fails(fresh_registry):
+    def off_by_one(self, flat):
+        quantized, ids, loss, stats = VectorQuantizer.quantize_vectors(self, flat)
+        return quantized, ids + 1, loss, stats
+
+    _register_quantizer(fresh_registry, "bad:ids", off_by_one)
+    with pytest.raises(ConformanceError, match=r"ids out of \[0, codebook_size\)"):
+        check_quantizer("bad:ids")
 
 
 def _register_tokenizer(registry, name: str, **methods):

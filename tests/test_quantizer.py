@@ -1,13 +1,17 @@
-"""The vector quantizer: OccWorld's default behaviour and the EMA / k-means / dead-code options."""
+"""Quantizers: OccWorld's VQ exactly, the EMA codebook and its hygiene, lookup-free quantization, and the
+quantizer as a kind that every tokenizer builds per scale."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 import torch.nn.functional as F
 
-from occworlds.tokenizers import QuantizerConfig, VectorQuantizer
+import occworlds
+from occworlds.config import ConfigError
+from occworlds.quantizers import EMAVectorQuantizer, LookupFreeQuantizer, VectorQuantizer, squared_distances
 from occworlds.tokenizers.losses import lovasz_softmax
 
 
@@ -20,13 +24,13 @@ def clusters(n_per: int = 64, centers: int = 4, dim: int = 3, seed: int = 0) -> 
 
 
 def test_default_is_occworld_with_exact_state_dict():
-    vq = VectorQuantizer(512, 128)
+    vq = VectorQuantizer(codebook_size=512, dim=128)
     assert list(vq.state_dict()) == ["embedding.weight"]
     assert vq.codebook.abs().max() <= 1 / 512
 
 
 def test_nearest_code_loss_and_straight_through():
-    vq = VectorQuantizer(4, 2)
+    vq = VectorQuantizer(codebook_size=4, dim=2)
     with torch.no_grad():
         vq.embedding.weight.copy_(torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
     z = torch.tensor([[0.9, 0.1], [0.2, 0.8]]).t()[None, :, :, None].requires_grad_()  # (1, 2, 2, 1)
@@ -42,8 +46,8 @@ def test_nearest_code_loss_and_straight_through():
 
 def test_legacy_flag_moves_beta():
     z = torch.randn(2, 2, 3, 1)
-    vq = VectorQuantizer(8, 2, QuantizerConfig(beta=0.25, legacy=False))
-    legacy = VectorQuantizer(8, 2, QuantizerConfig(beta=0.25))
+    vq = VectorQuantizer(codebook_size=8, dim=2, beta=0.25, legacy=False)
+    legacy = VectorQuantizer(codebook_size=8, dim=2, beta=0.25)
     legacy.load_state_dict(vq.state_dict())
     # the two terms have equal values in the forward pass; only their gradients differ
     torch.testing.assert_close(vq(z).loss, legacy(z).loss)
@@ -56,7 +60,7 @@ def test_legacy_flag_moves_beta():
 
 def test_quantizes_in_fp32_under_autocast():
     torch.manual_seed(0)
-    vq = VectorQuantizer(16, 8)
+    vq = VectorQuantizer(codebook_size=16, dim=8)
     z = torch.randn(2, 8, 4, 4)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = vq(z.bfloat16())
@@ -68,7 +72,7 @@ def test_quantizes_in_fp32_under_autocast():
 def test_ema_moves_codes_to_cluster_means():
     torch.manual_seed(0)
     points, means = clusters()
-    vq = VectorQuantizer(4, 3, QuantizerConfig(ema=True, decay=0.5)).train()
+    vq = EMAVectorQuantizer(codebook_size=4, dim=3, decay=0.5, kmeans_init=False, dead_code_threshold=0.0).train()
     with torch.no_grad():  # one code near each cluster, a unit away from its mean
         vq.embedding.weight.copy_(means + 1.0)
         vq.embed_avg.copy_(vq.embedding.weight)
@@ -82,7 +86,7 @@ def test_ema_moves_codes_to_cluster_means():
 def test_kmeans_init_finds_the_clusters_once():
     torch.manual_seed(0)
     points, means = clusters()
-    vq = VectorQuantizer(4, 3, QuantizerConfig(kmeans_init=True)).train()
+    vq = VectorQuantizer(codebook_size=4, dim=3, kmeans_init=True).train()
     assert not bool(vq.initialized)
     vq(points)
     assert bool(vq.initialized)
@@ -93,7 +97,7 @@ def test_kmeans_init_finds_the_clusters_once():
 def test_dead_code_restart_revives_unused_codes():
     torch.manual_seed(0)
     points, _ = clusters(centers=4)
-    vq = VectorQuantizer(16, 3, QuantizerConfig(dead_code_threshold=1.0)).train()
+    vq = VectorQuantizer(codebook_size=16, dim=3, dead_code_threshold=1.0).train()
     with torch.no_grad():  # all codes far away from the data in one corner: only one can ever win
         vq.embedding.weight.copy_(torch.full((16, 3), -50.0) + 0.01 * torch.randn(16, 3))
     before = vq(points).stats["usage"]
@@ -106,7 +110,7 @@ def test_dead_code_restart_revives_unused_codes():
 def _ddp_worker(rank: int, world: int, path: str, points: torch.Tensor, out: dict) -> None:
     dist.init_process_group("gloo", init_method=f"file://{path}", rank=rank, world_size=world)
     torch.manual_seed(0)
-    vq = VectorQuantizer(4, 3, QuantizerConfig(ema=True, decay=0.5)).train()
+    vq = EMAVectorQuantizer(codebook_size=4, dim=3, decay=0.5, kmeans_init=False, dead_code_threshold=0.0).train()
     vq(points.chunk(world)[rank])
     out[rank] = vq.codebook.clone()
     dist.destroy_process_group()
@@ -116,13 +120,103 @@ def test_ema_statistics_are_summed_across_processes(tmp_path):
     points, _ = clusters()
     points = points[torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(1))]
     torch.manual_seed(0)
-    single = VectorQuantizer(4, 3, QuantizerConfig(ema=True, decay=0.5)).train()
+    single = EMAVectorQuantizer(codebook_size=4, dim=3, decay=0.5, kmeans_init=False, dead_code_threshold=0.0).train()
     single(points)
     manager = mp.Manager()
     out = manager.dict()
     mp.spawn(_ddp_worker, args=(2, str(tmp_path / "rendezvous"), points, out), nprocs=2, join=True)
     torch.testing.assert_close(out[0], out[1])
     torch.testing.assert_close(out[0], single.codebook, atol=1e-5, rtol=1e-5)
+
+
+def _kmeans_worker(rank: int, world: int, path: str, points: torch.Tensor, out: dict) -> None:
+    dist.init_process_group("gloo", init_method=f"file://{path}", rank=rank, world_size=world)
+    torch.manual_seed(rank)  # different draws on each process: the result must still agree
+    vq = VectorQuantizer(codebook_size=4, dim=3, kmeans_init=True).train()
+    vq(points.chunk(world)[rank])
+    out[rank] = vq.codebook.detach().clone()
+    dist.destroy_process_group()
+
+
+def test_kmeans_samples_every_process(tmp_path):
+    """Each process holds two of the four clusters; k-means seeded from all of them finds all four."""
+    points, means = clusters()
+    manager = mp.Manager()
+    out = manager.dict()
+    mp.spawn(_kmeans_worker, args=(2, str(tmp_path / "rendezvous"), points, out), nprocs=2, join=True)
+    torch.testing.assert_close(out[0], out[1])
+    assert torch.cdist(out[0], means).min(0).values.max() < 0.05
+
+
+def test_distances_match_the_direct_formula():
+    a, b = torch.randn(50, 8), torch.randn(12, 8)
+    torch.testing.assert_close(squared_distances(a, b), torch.cdist(a, b).pow(2), atol=1e-4, rtol=1e-4)
+
+
+# ---- lookup-free quantization ---------------------------------------------------------------------
+def test_lfq_ids_spell_the_signs_and_embed_gives_the_codes():
+    torch.manual_seed(0)
+    lfq = LookupFreeQuantizer(codebook_size=8, dim=3)  # b = D = 3: no projection
+    z = torch.tensor([[0.5, -0.2, 0.1], [-1.0, -1.0, -1.0]])[:, :, None, None]  # (2, 3, 1, 1)
+    out = lfq(z)
+    assert out.indices.flatten().tolist() == [0b101, 0]
+    torch.testing.assert_close(lfq.embed(out.indices.flatten()), torch.tensor([[1.0, -1.0, 1.0], [-1.0] * 3]))
+    assert lfq.codebook.shape == (8, 3)
+
+
+def test_lfq_entropy_term_spreads_the_codes():
+    """Vectors bunched near one corner, moved by the loss alone: the entropy term spreads them over more
+    codes; commitment alone keeps them where they are."""
+
+    def perplexity_after_training(entropy_weight: float) -> float:
+        torch.manual_seed(0)
+        lfq = LookupFreeQuantizer(codebook_size=16, dim=4, entropy_weight=entropy_weight, entropy_temperature=1.0)
+        z = (torch.randn(256, 4) * 0.3 + 0.5).requires_grad_()  # perplexity 2.0 of 16
+        optimizer = torch.optim.SGD([z], lr=0.5)
+        for _ in range(100):
+            optimizer.zero_grad()
+            lfq(z[:, :, None]).loss.backward()
+            optimizer.step()
+        return float(lfq(z[:, :, None]).stats["perplexity"])
+
+    assert perplexity_after_training(0.0) < 2.1
+    assert perplexity_after_training(1.0) > 4.0
+
+
+def test_lfq_needs_a_power_of_two():
+    with pytest.raises(ConfigError, match="not a power of two: use 512"):
+        LookupFreeQuantizer(codebook_size=500, dim=8)
+
+
+# ---- the kind (test_conformance.py runs the kit on the built-in ones) ---------------------------------
+def test_format2_options_become_a_typed_spec():
+    """Checkpoints of occworlds 0.1 held one class's options; they load as the quantizer they described."""
+    old = {"beta": 1.0, "legacy": True, "ema": True, "decay": 0.9, "eps": 1e-5, "kmeans_init": True}
+    tokenizer = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [16, 16, 4], "quantizer": old})
+    assert isinstance(tokenizer.quantizer, EMAVectorQuantizer)
+    spec = tokenizer.config["quantizer"]
+    assert (spec["type"], spec["decay"], spec["kmeans_init"], spec["dead_code_threshold"]) == ("ema-vq", 0.9, True, 0.0)
+    plain = occworlds.build("tokenizer", {"type": "vqvae", "grid_size": [16, 16, 4], "quantizer": {"beta": 0.5}})
+    assert type(plain.quantizer) is VectorQuantizer and plain.config["quantizer"]["beta"] == 0.5
+
+
+def test_vqvae2_takes_a_quantizer_per_level():
+    spec = {
+        "type": "vqvae2",
+        "grid_size": [16, 16, 4],
+        "base_channels": 16,
+        "z_channels": 8,
+        "level_channels": 16,
+        "num_levels": 3,
+        "codebook_size": [16, 32, 64],
+        "quantizer": ["lfq", "ema-vq", "vq"],  # coarse first
+    }
+    tokenizer = occworlds.build("tokenizer", spec)
+    kinds = [type(q) for q in reversed(tokenizer.quantizers)]  # the module list goes finest first
+    assert kinds == [LookupFreeQuantizer, EMAVectorQuantizer, VectorQuantizer]
+    assert [q.codebook_size for q in reversed(tokenizer.quantizers)] == [16, 32, 64]
+    with pytest.raises(ConfigError, match="one for all scales or one per scale"):
+        occworlds.build("tokenizer", {**spec, "quantizer": ["vq", "vq"]})
 
 
 def _reference_lovasz(probs: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

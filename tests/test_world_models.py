@@ -349,7 +349,7 @@ def test_bad_input_errors():
         model.forecast(occ, poses, commands, steps=2)
     with pytest.raises(ValueError, match=r"an observed frame and a step"):
         model.forecast(occ[:, :0], poses[:, :0], commands, steps=2)
-    with pytest.raises(ValueError, match=r"over the forecaster's max_frames = 15"):
+    with pytest.raises(ValueError, match=r"exceed the forecaster's max_frames = 15"):
         model.forecast(occ, poses, torch.cat([commands] * 5, 1), steps=16)
     with pytest.raises(ValueError, match=r"class ids in"):
         model(occ + 18, poses, commands)

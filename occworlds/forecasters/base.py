@@ -78,6 +78,8 @@ class RolloutCache:
 
 
 class ForecastOutput(NamedTuple):
+    """A forecaster's predictions of the next frame at every input frame: code logits per scale and ego motion."""
+
     logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)], coarse first
     poses: torch.Tensor  # (B, T, M, 2) next-frame ego motion per driving mode
     scale_poses: list[torch.Tensor]  # [(B, T, M, 2)] the estimate of every scale, coarse first
@@ -85,6 +87,8 @@ class ForecastOutput(NamedTuple):
 
 @dataclass(kw_only=True)
 class ForecasterConfig(Config):
+    """Fields every forecaster has: its token scales (structural), its temporal mixer, heads and frame count."""
+
     scales: tuple[TokenScale, ...]  # structural: the tokenizer's scales, coarse first
     mixer: str | dict = "plain"  # temporal mixer spec, used for every temporal attention
     num_modes: int = 3  # driving modes, one trajectory each (OccWorld / VAD: right, left, straight)
@@ -141,6 +145,15 @@ class Forecaster(Component, abc.ABC):
         """Teacher-forced pass over a whole sequence, or over the frames after ``cache.frames`` when
         a cache is given (``supports_cache``); see the module docstring."""
 
+    def check_frames(self, frames: int, what: str) -> None:
+        """The one check of a sequence's length: `frames` input frames (`what` says where they come from)
+        must fit the temporal embeddings, ``max_frames`` of them."""
+        if frames > self.cfg.max_frames:
+            raise ValueError(
+                f"{what} exceed the forecaster's max_frames = {self.cfg.max_frames} (its temporal embeddings). "
+                "Use a shorter window or fewer steps, or train a forecaster with a larger max_frames."
+            )
+
     def check_inputs(
         self, codes: list[torch.Tensor], rel_poses: torch.Tensor, commands: torch.Tensor, earlier: int = 0
     ) -> None:
@@ -155,11 +168,7 @@ class Forecaster(Component, abc.ABC):
             expected = (B, T, scale.code_dim, *scale.grid)
             if tuple(c.shape) != expected:
                 raise ValueError(f"codes of scale {k} must be {expected} (B, T, D, h, w), got {tuple(c.shape)}.")
-        if self.cfg.max_frames < earlier + T:
-            raise ValueError(
-                f"{earlier + T} input frames exceed max_frames = {self.cfg.max_frames} of this forecaster's "
-                "temporal embeddings."
-            )
+        self.check_frames(earlier + T, f"{earlier + T} input frames")
         check_ego(rel_poses, commands, frames=T)
         if rel_poses.shape[0] != B:
             raise ValueError(f"rel_poses has batch {rel_poses.shape[0]}, codes have batch {B}.")

@@ -7,7 +7,7 @@ through a pluggable mixer built from a spec.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import torch
@@ -19,7 +19,48 @@ from ..config import build
 from ..layers import Attention, FeedForward
 from .base import RolloutCache
 
-__all__ = ["PoseDecoder", "PoseEncoder", "PoseLayer", "TemporalLayer", "UnetBlock", "mlp", "pad_to"]
+__all__ = [
+    "PoseDecoder",
+    "PoseEncoder",
+    "PoseLayer",
+    "TemporalLayer",
+    "UnetBlock",
+    "frame_rows",
+    "mlp",
+    "pad_to",
+    "per_frame",
+    "per_pixel",
+]
+
+
+def per_frame(module: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """Apply a 2D module to every frame: (B, T, C, H, W) -> (B, T, C', H', W')."""
+    B = x.shape[0]
+    y = module(rearrange(x, "b t c h w -> (b t) c h w"))
+    return rearrange(y, "(b t) c h w -> b t c h w", b=B)
+
+
+def per_pixel(
+    layers: Iterable[TemporalLayer],
+    q: torch.Tensor,
+    context: torch.Tensor,
+    extra: torch.Tensor | None = None,
+    cache: RolloutCache | None = None,
+) -> torch.Tensor:
+    """Temporal layers over every pixel's sequence: (B, T, C, H, W) queries and context."""
+    B, _, _, H, W = q.shape
+    to_seq = "b t c h w -> (b h w) t c"
+    q, context = rearrange(q, to_seq), rearrange(context, to_seq)
+    extra = None if extra is None else rearrange(extra, to_seq)
+    for layer in layers:
+        q = layer(q, context, extra, cache)
+    return rearrange(q, "(b h w) t c -> b t c h w", b=B, h=H, w=W)
+
+
+def frame_rows(table: nn.Embedding, first: int, frames: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A temporal embedding's rows (frames, C) for frames first .. first+frames-1, and for the frames
+    they predict, one later: tokens carry their own frame's, queries the next one's (OccWorld)."""
+    return table.weight[first : first + frames], table.weight[first + 1 : first + frames + 1]
 
 
 def mlp(in_dim: int, out_dim: int) -> nn.Sequential:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
 import torch
 import torch.nn.functional as F
@@ -34,8 +34,7 @@ from torch import nn
 from ..registry import register
 from ..tokenizers.base import TokenScale
 from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide, RolloutCache
-from .blocks import PoseDecoder, PoseEncoder, PoseLayer, TemporalLayer, UnetBlock
-from .occworld import per_frame, per_pixel
+from .blocks import PoseDecoder, PoseEncoder, PoseLayer, TemporalLayer, UnetBlock, frame_rows, per_frame, per_pixel
 
 __all__ = ["CascadeForecaster", "ScaleTransformer"]
 
@@ -91,9 +90,9 @@ class ScaleTransformer(nn.Module):
         first, T = (cache.frames if cache is not None else 0), codes.shape[1]
         x = per_frame(self.in_proj, codes)
         xq = x if query_codes is codes else per_frame(self.in_proj, query_codes)
-        te, pte = self.temporal_embeddings.weight, self.pose_temporal_embeddings.weight
-        now, nxt = slice(first, first + T), slice(first + 1, first + T + 1)
-        q, t = xq + te[nxt, :, None, None], x + te[now, :, None, None]
+        te_now, te_next = frame_rows(self.temporal_embeddings, first, T)
+        pte_now, pte_next = frame_rows(self.pose_temporal_embeddings, first, T)
+        q, t = xq + te_next[:, :, None, None], x + te_now[:, :, None, None]
         if self.ego_proj is not None:  # ForecasterConfig.ego_conditioning
             ego = self.ego_proj(pose_tokens)[..., None, None]  # (B, T, C, 1, 1)
             q, t = q + ego, t + ego
@@ -103,7 +102,7 @@ class ScaleTransformer(nn.Module):
             q = per_pixel([temporal], q, context, extra, cache)
             q, t = per_frame(spatial, q), per_frame(spatial, t)
         pose = self.pose_in(pose_tokens)
-        pq, pt = pose + pte[nxt], pose + pte[now]
+        pq, pt = pose + pte_next, pose + pte_now
         for layer in self.pose_layers:
             pq = layer(pq, pt, q, cache)
         return per_frame(self.conv_out, q), self.pose_out(pq)
@@ -116,6 +115,9 @@ class CascadeForecaster(Forecaster):
     Config = CascadeForecasterConfig
     cfg: CascadeForecasterConfig
     supports_cache = True
+    sizes: ClassVar[dict[str, dict[str, Any]]] = {
+        "tiny": {"base_width": 16, "pose_dim": 32, "num_heads": 4}
+    }  # ~1 M parameters
 
     def __init__(self, config: CascadeForecasterConfig | None = None, /, **fields: object) -> None:
         super().__init__(config, **fields)

@@ -17,43 +17,48 @@ checkpoint (the attention layers' ModuleList indices become named modules, ``in_
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
-from einops import rearrange
 from torch import nn
 
 from ..config import ConfigError
 from ..registry import register
 from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide, RolloutCache
-from .blocks import PoseDecoder, PoseEncoder, PoseLayer, TemporalLayer, UnetBlock, mlp, pad_to
+from .blocks import (
+    PoseDecoder,
+    PoseEncoder,
+    PoseLayer,
+    TemporalLayer,
+    UnetBlock,
+    frame_rows,
+    mlp,
+    pad_to,
+    per_frame,
+    per_pixel,
+)
 
-__all__ = ["OccWorldForecaster", "per_frame", "per_pixel"]
+__all__ = ["OFFICIAL_KEY_RULES", "OccWorldForecaster"]
 
-
-def per_frame(module: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """Apply a 2D module to every frame: (B, T, C, H, W) -> (B, T, C', H', W')."""
-    B = x.shape[0]
-    y = module(rearrange(x, "b t c h w -> (b t) c h w"))
-    return rearrange(y, "(b t) c h w -> b t c h w", b=B)
-
-
-def per_pixel(
-    layers: Iterable[TemporalLayer],
-    q: torch.Tensor,
-    context: torch.Tensor,
-    extra: torch.Tensor | None = None,
-    cache: RolloutCache | None = None,
-) -> torch.Tensor:
-    """Temporal layers over every pixel's sequence: (B, T, C, H, W) queries and context."""
-    B, _, _, H, W = q.shape
-    to_seq = "b t c h w -> (b h w) t c"
-    q, context = rearrange(q, to_seq), rearrange(context, to_seq)
-    extra = None if extra is None else rearrange(extra, to_seq)
-    for layer in layers:
-        q = layer(q, context, extra, cache)
-    return rearrange(q, "(b h w) t c -> b t c h w", b=B, h=H, w=W)
+# OccWorld's TransVQVAE state dict, less its VAE (``transformer``, ``pose_encoder``, ``pose_decoder``) ->
+# this class's, first match only (occworlds.convert). Upstream's attention layers are ModuleLists
+# ([attn, norm, ffn, norm] and [attn_t, norm, attn_s, norm, ffn, norm]); here they are named modules.
+# nn.MultiheadAttention's packed in_proj is split afterwards (occworlds.convert.split_in_proj).
+_TEMPORAL, _POSE = (
+    r"^transformer\.(temporal_attentions_(?:en|de)\.\d+\.\d+)",
+    r"^transformer\.(pose_attn_(?:en|de)\.\d+\.\d+)",
+)
+OFFICIAL_KEY_RULES: list[tuple[str, str]] = [
+    (r"^pose_encoder\.pose_encoder\.", "pose_encoder."),
+    (r"^pose_decoder\.pose_decoder\.", "pose_decoder."),
+    *[(rf"{_TEMPORAL}\.{i}\.", rf"\1.{name}.") for i, name in enumerate(["mixer.attn", "norm1", "ffn", "norm2"])],
+    *[
+        (rf"{_POSE}\.{i}\.", rf"\1.{name}.")
+        for i, name in enumerate(["mixer.attn", "norm1", "spatial_attn", "norm2", "ffn", "norm3"])
+    ],
+    (r"^transformer\.", ""),
+]
 
 
 @dataclass(kw_only=True)
@@ -82,6 +87,9 @@ class OccWorldForecaster(Forecaster):
     Config = OccWorldForecasterConfig
     cfg: OccWorldForecasterConfig
     supports_cache = True
+    sizes: ClassVar[dict[str, dict[str, Any]]] = {
+        "tiny": {"channels": [16, 32, 64], "temporal_layers": 2, "pose_layers": 1, "num_heads": 4}
+    }  # ~1 M
 
     def __init__(self, config: OccWorldForecasterConfig | None = None, /, **fields: object) -> None:
         super().__init__(config, **fields)
@@ -148,15 +156,15 @@ class OccWorldForecaster(Forecaster):
         self.check_inputs(codes, rel_poses, commands, earlier=first)
         (x,) = codes  # (B, T, C, H, W)
         T = x.shape[1]
-        te, pte = self.temporal_embeddings.weight, self.pose_temporal_embeddings.weight
         # Queries carry the embedding of the frame they predict (t + 1), tokens that of their own frame.
-        now, nxt = slice(first, first + T), slice(first + 1, first + T + 1)
-        q, t = self.query_codes(x, rel_poses) + te[nxt, :, None, None], x + te[now, :, None, None]
+        te_now, te_next = frame_rows(self.temporal_embeddings, first, T)
+        pte_now, pte_next = frame_rows(self.pose_temporal_embeddings, first, T)
+        q, t = self.query_codes(x, rel_poses) + te_next[:, :, None, None], x + te_now[:, :, None, None]
         pose_tokens = self.pose_encoder(rel_poses, commands)  # (B, T, C)
         if self.ego_proj is not None:  # ForecasterConfig.ego_conditioning
             ego = self.ego_proj(pose_tokens)[..., None, None]  # (B, T, C, 1, 1)
             q, t = q + ego, t + ego
-        pq, pt = pose_tokens + pte[nxt], pose_tokens + pte[now]
+        pq, pt = pose_tokens + pte_next, pose_tokens + pte_now
 
         skips = []
         for level, encoder in enumerate(self.encoders):

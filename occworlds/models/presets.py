@@ -17,9 +17,9 @@ from collections.abc import Callable
 from typing import Any
 
 from .._utils import deep_merge
-from ..registry import register
+from ..registry import lookup, register
 
-__all__ = ["TINY"]
+__all__ = ["TINY_GRID", "sized"]
 
 
 @register("model", "occworld")
@@ -54,45 +54,21 @@ def cascadeocc() -> dict[str, Any]:
     }
 
 
-# CPU-sized variants: a 64 x 64 x 8 grid (32 x 32 finest tokens, one per 2 x 2 columns), a few M
-# parameters, small enough to train in minutes on a laptop CPU and to ship inside the package (the
-# zoo's bundled model). Their token grid is finer than the full-size 4 x 4 columns per token because
-# at 64 x 64 x 8 a 4 x 4 x 8 token cannot hold the small classes: 512 codes cover 6.5 % of the
-# synthetic world's 4 x 4 patches that hold one, 84 % of the 2 x 2 ones (docs/tokenizers.md).
-TINY: dict[str, Any] = {
-    "tokenizer": {
-        "grid_size": [64, 64, 8],
-        # 2 x 2 columns folded into channels and one ResNet level on the token grid: the same tokens as
-        # two levels, learnt several times faster per step on a CPU (docs/tokenizers.md, "Patches").
-        "patch_size": 2,
-        "channel_mult": [1],
-        "attn_levels": [],
-        "base_channels": 32,
-        "z_channels": 32,
-        "code_dim": 32,
-        "codebook_size": 512,
-        # OccWorld's learned codebook collapses to a handful of codes at this size (perplexity < 5 of
-        # 256 after 200 steps); EMA updates, k-means seeding and dead-code restarts keep it in use.
-        "quantizer": {"ema": True, "kmeans_init": True, "dead_code_threshold": 0.02},
-    },
-    "forecaster": {"num_heads": 4, "grid_extent": [25.6, 25.6]},  # 64 voxels x 0.4 m
-}
-_TINY_TOKENIZER = {"vqvae2": {"level_channels": 32}}
-_TINY_FORECASTER = {
-    "occworld": {"channels": [16, 32, 64], "temporal_layers": 2, "pose_layers": 1},
-    "cascade": {"base_width": 16, "pose_dim": 32},
-}
+# CPU-sized variants: each part takes its family's "tiny" size (its class's ``sizes``), on a 64 x 64 x 8
+# grid of 0.4 m voxels: a few M parameters, small enough to train in minutes on a laptop CPU and to ship
+# inside the package (the zoo's bundled model).
+TINY_GRID: dict[str, Any] = {"tokenizer": {"grid_size": [64, 64, 8]}, "forecaster": {"grid_extent": [25.6, 25.6]}}
+
+
+def sized(config: dict[str, Any], size: str) -> dict[str, Any]:
+    """A model config with each part at its family's named size; the families know what it means."""
+    parts = {part: lookup(part, config[part]["type"]).size(size) for part in ("tokenizer", "forecaster")}
+    return deep_merge(config, parts)
 
 
 def _register_tiny(name: str, full: Callable[[], dict[str, Any]]) -> None:
     def preset() -> dict[str, Any]:
-        config = full()
-        tokenizer, forecaster = config["tokenizer"]["type"], config["forecaster"]["type"]
-        tiny = deep_merge(
-            TINY,
-            {"tokenizer": _TINY_TOKENIZER.get(tokenizer, {}), "forecaster": _TINY_FORECASTER.get(forecaster, {})},
-        )
-        return deep_merge(config, tiny)
+        return deep_merge(sized(full(), "tiny"), TINY_GRID)
 
     preset.__doc__ = f"{name} at CPU size: 64 x 64 x 8 grid, about 2 M parameters."
     register("model", f"{name}-tiny")(preset)

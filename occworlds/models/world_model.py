@@ -33,6 +33,8 @@ WORLD_MODEL_TYPE = "world-model"  # the registered "preset" of a full compositio
 
 @dataclass(kw_only=True)
 class WorldModelConfig(Config):
+    """A world model: its tokenizer and forecaster specs, the stage-2 loss, and the options of ours and the paper's."""
+
     tokenizer: str | dict  # tokenizer spec
     forecaster: str | dict  # forecaster spec (its token scales come from the tokenizer)
     preset: str | None = None  # provenance, not architecture: the preset these fields were merged over
@@ -65,6 +67,8 @@ class WorldModelConfig(Config):
 
 
 class WorldModelOutput(NamedTuple):
+    """The teacher-forced pass of :meth:`WorldModel.forward`: the stage-2 loss and what it was computed from."""
+
     loss: torch.Tensor  # () weighted stage-2 loss
     losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first), "pose"
     logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)] predictions of frames 1..T
@@ -73,6 +77,8 @@ class WorldModelOutput(NamedTuple):
 
 
 class Forecast(NamedTuple):
+    """The result of :meth:`WorldModel.forecast`: future occupancy, the planned trajectory and the tokens."""
+
     occupancy: torch.Tensor  # (B, S, X, Y, Z) predicted class ids of the S future frames
     trajectory: torch.Tensor  # (B, S, 2) planned ego positions: cumulative sum of the chosen modes
     poses: torch.Tensor  # (B, S, M, 2) predicted motion of every step for every mode
@@ -352,11 +358,9 @@ class WorldModel(nn.Module, HubMixin):
                 f"A training window needs at least {minimum} frames (inputs and next-frame targets), "
                 f"got {occ.shape[1]}."
             )
-        if occ.shape[1] - 1 > self.forecaster.cfg.max_frames:
-            raise ValueError(
-                f"A window of {occ.shape[1]} frames gives {occ.shape[1] - 1} inputs, over the forecaster's "
-                f"max_frames = {self.forecaster.cfg.max_frames}."
-            )
+        self.forecaster.check_frames(
+            occ.shape[1] - 1, f"A window of {occ.shape[1]} frames gives {occ.shape[1] - 1} inputs, which"
+        )
 
     def _check_history(
         self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, future_commands: str
@@ -375,8 +379,6 @@ class WorldModel(nn.Module, HubMixin):
             raise ValueError(f"commands must be (B, {need}, 3){hint}, got {tuple(commands.shape)}.")
         check_ego(rel_poses, commands[:, :H])
         check_commands(commands[:, :need])
-        if H + steps - 1 > self.forecaster.cfg.max_frames:
-            raise ValueError(
-                f"A history of {H} plus {steps} steps needs {H + steps - 1} input frames, over the forecaster's "
-                f"max_frames = {self.forecaster.cfg.max_frames}."
-            )
+        self.forecaster.check_frames(
+            H + steps - 1, f"A history of {H} plus {steps} steps needs {H + steps - 1} inputs, which"
+        )

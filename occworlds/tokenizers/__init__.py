@@ -2,7 +2,6 @@
 
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, Tokenizer, TokenizerConfig, TokenizerOutput, TokenScale
-from .quantizer import QuantizerConfig, QuantizerOutput, VectorQuantizer
 from .vqvae import VQVAE
 from .vqvae2 import VQVAE2
 
@@ -10,13 +9,10 @@ __all__ = [
     "VQVAE",
     "VQVAE2",
     "QuantizedScale",
-    "QuantizerConfig",
-    "QuantizerOutput",
     "TokenScale",
     "Tokenizer",
     "TokenizerConfig",
     "TokenizerOutput",
-    "VectorQuantizer",
     "VoxelAutoencoder",
     "VoxelAutoencoderConfig",
 ]

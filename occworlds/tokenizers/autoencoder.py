@@ -14,6 +14,7 @@ per step than full-resolution levels of the same cost (docs/tokenizers.md, "Patc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -73,6 +74,26 @@ class VoxelAutoencoder(Tokenizer):
 
     Config = VoxelAutoencoderConfig
     cfg: VoxelAutoencoderConfig
+    sizes: ClassVar[dict[str, dict[str, Any]]] = {
+        # CPU size, for a 64 x 64 x 8 grid: 32 x 32 finest tokens, one per 2 x 2 columns. Finer than the
+        # full size's 4 x 4 columns per token because at 64 x 64 x 8 a 4 x 4 x 8 token cannot hold the
+        # small classes: 512 codes cover 6.5 % of the synthetic world's 4 x 4 patches that hold one, 84 %
+        # of the 2 x 2 ones (docs/tokenizers.md).
+        "tiny": {
+            # 2 x 2 columns folded into channels and one ResNet level on the token grid: the same tokens as
+            # two levels, learnt several times faster per step on a CPU (docs/tokenizers.md, "Patches").
+            "patch_size": 2,
+            "channel_mult": [1],
+            "attn_levels": [],
+            "base_channels": 32,
+            "z_channels": 32,
+            "code_dim": 32,
+            "codebook_size": 512,
+            # OccWorld's learned codebook collapses to a handful of codes at this size (perplexity < 5 of
+            # 256 after 200 steps); EMA updates, k-means seeding and dead-code restarts keep it in use.
+            "quantizer": {"type": "ema-vq", "kmeans_init": True, "dead_code_threshold": 0.02},
+        }
+    }
 
     def __init__(self, config: VoxelAutoencoderConfig | None = None, /, **fields: object) -> None:
         super().__init__(config, **fields)

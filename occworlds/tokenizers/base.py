@@ -14,17 +14,18 @@ the :attr:`Tokenizer.scales` property; everything else is provided. Frames are t
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
-from typing import ClassVar, NamedTuple
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 from einops import rearrange
 
 from ..component import Component
-from ..config import Config, ConfigError
+from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_occupancy
+from ..quantizers import Quantizer, QuantizerOutput, squared_distances
 from .losses import lovasz_softmax, voxel_cross_entropy
-from .quantizer import QuantizerConfig, squared_distances
 
 __all__ = ["QuantizedScale", "TokenScale", "Tokenizer", "TokenizerConfig", "TokenizerOutput", "lookup_codes"]
 
@@ -52,8 +53,22 @@ class QuantizedScale(NamedTuple):
     loss: torch.Tensor  # () VQ loss
     stats: dict[str, torch.Tensor]  # perplexity, usage, ...
 
+    @classmethod
+    def of(cls, q: QuantizerOutput, features: torch.Tensor, batch: int) -> QuantizedScale:
+        """A quantizer's output on (B*T, D, h, w) `features`, as the tokenizer gives it: (B, T, ...)."""
+        per_frame = "(b t) d h w -> b t d h w"
+        return cls(
+            indices=rearrange(q.indices, "(b t) h w -> b t h w", b=batch),
+            codes=rearrange(q.quantized, per_frame, b=batch),
+            features=rearrange(features, per_frame, b=batch),
+            loss=q.loss,
+            stats=q.stats,
+        )
+
 
 class TokenizerOutput(NamedTuple):
+    """A tokenizer's reconstruction pass: logits, tokens, the stage-1 loss and its terms, codebook statistics."""
+
     logits: torch.Tensor  # (B, T, X, Y, Z, K) reconstruction logits
     tokens: list[torch.Tensor]  # [(B, T, h_k, w_k)], coarse first
     loss: torch.Tensor  # () weighted stage-1 loss
@@ -72,7 +87,10 @@ class TokenizerConfig(Config):
     lovasz_weight: float = 1.0
     vq_weight: float = 1.0
     class_weights: tuple[float, ...] | None = None  # per-class cross-entropy weights; None = uniform
-    quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
+    # The quantizer spec of every scale, or a tuple of one per scale, coarse first ("vq": OccWorld's).
+    quantizer: str | dict | tuple[str | dict, ...] = "vq"
+
+    nested_specs: ClassVar[dict[str, str]] = {"quantizer": "quantizer"}
 
     # How stage 1 weighs its losses: a world model takes them from its trained tokenizer, whatever its
     # recipe says, since they do not change the architecture.
@@ -89,6 +107,41 @@ class TokenizerConfig(Config):
     def token_scales(self) -> tuple[TokenScale, ...]:
         """The token scales this config produces, coarse first, computed without building the model."""
         raise NotImplementedError(f"{type(self).__qualname__} must define token_scales().")
+
+    def quantizer_specs(self) -> list[Mapping[str, Any]]:
+        """The quantizer spec of each scale, coarse first."""
+        n = len(self.token_scales())
+        if not isinstance(self.quantizer, tuple):
+            return [self.quantizer] * n
+        if len(self.quantizer) != n:
+            raise ConfigError(
+                f"quantizer has {len(self.quantizer)} specs; expected one for all scales or one per scale ({n})."
+            )
+        return list(self.quantizer)
+
+    @classmethod
+    def upgrade(cls, data: dict[str, Any]) -> dict[str, Any]:
+        quantizer = data.get("quantizer")
+        if isinstance(quantizer, Mapping) and "type" not in quantizer:
+            data["quantizer"] = _format2_quantizer(quantizer)
+        return data
+
+
+# Checkpoints of format 2 (occworlds 0.1) hold one quantizer class's options, without a type.
+_FORMAT2_QUANTIZER = dict(
+    beta=1.0, legacy=True, ema=False, decay=0.99, eps=1e-5, kmeans_init=False, kmeans_iters=10,
+    dead_code_threshold=0.0, usage_decay=0.99,
+)  # fmt: skip
+
+
+def _format2_quantizer(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The spec of the quantizer that a format-2 tokenizer's options described: ``ema-vq`` or ``vq``."""
+    spec = {**_FORMAT2_QUANTIZER, **options}
+    if spec.pop("ema"):
+        del spec["legacy"]
+        return {"type": "ema-vq", **spec}
+    del spec["decay"], spec["eps"]
+    return {"type": "vq", **spec}
 
 
 class Tokenizer(Component, abc.ABC):
@@ -141,6 +194,12 @@ class Tokenizer(Component, abc.ABC):
         """[(V_k, D_k)] code vectors of every scale, coarse first."""
 
     # ---- provided --------------------------------------------------------------------------
+    def build_quantizer(self, k: int) -> Quantizer:
+        """The quantizer of scale `k` (coarse first), built from its spec with the scale's codebook shape."""
+        scale = self.scales[k]
+        spec = self.cfg.quantizer_specs()[k]
+        return build("quantizer", spec, codebook_size=scale.codebook_size, dim=scale.code_dim)
+
     def check_input(self, occ: torch.Tensor) -> None:
         check_occupancy(occ, num_classes=self.num_classes, expected=self.occupancy)
 

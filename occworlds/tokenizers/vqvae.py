@@ -19,9 +19,16 @@ from torch import nn
 from ..registry import register
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, TokenScale
-from .quantizer import VectorQuantizer
 
-__all__ = ["VQVAE"]
+__all__ = ["OFFICIAL_KEY_RULES", "VQVAE"]
+
+# OccWorld's VAERes2D state dict -> this class's, as (pattern, replacement) rules applied first match
+# only (occworlds.convert): only the quantizer's parts move; every other key keeps its name.
+OFFICIAL_KEY_RULES: list[tuple[str, str]] = [
+    (r"^vqvae\.embedding\.", "quantizer.embedding."),
+    (r"^vqvae\.(quant_conv|post_quant_conv)\.", r"\1."),
+    (r"^", ""),
+]
 
 
 @dataclass(kw_only=True)
@@ -49,23 +56,12 @@ class VQVAE(VoxelAutoencoder):
         super().__init__(config, **fields)
         cfg = self.cfg
         self.quant_conv = nn.Conv2d(cfg.z_channels, cfg.code_dim, 1)
-        self.quantizer = VectorQuantizer(cfg.codebook_size, cfg.code_dim, cfg.quantizer)
+        self.quantizer = self.build_quantizer(0)
         self.post_quant_conv = nn.Conv2d(cfg.code_dim, cfg.z_channels, 1)
 
     def quantize(self, occ: torch.Tensor) -> list[QuantizedScale]:
-        batch = occ.shape[0]
         z = self.quant_conv(self.encode_voxels(occ))  # (B*T, D, h, w)
-        q = self.quantizer(z)
-        per_frame = "(b t) d h w -> b t d h w"
-        return [
-            QuantizedScale(
-                indices=rearrange(q.indices, "(b t) h w -> b t h w", b=batch),
-                codes=rearrange(q.quantized, per_frame, b=batch),
-                features=rearrange(z, per_frame, b=batch),
-                loss=q.loss,
-                stats=q.stats,
-            )
-        ]
+        return [QuantizedScale.of(self.quantizer(z), z, batch=occ.shape[0])]
 
     def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
         (codes_btdhw,) = codes

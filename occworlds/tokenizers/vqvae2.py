@@ -18,6 +18,7 @@ Default: three levels with 50 x 50, 25 x 25 and 13 x 13 tokens, 512 codes of dim
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -29,7 +30,6 @@ from ..registry import register
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, TokenScale
 from .blocks import AttnBlock, Downsample, ResnetBlock, Upsample, group_norm, level_sizes, swish
-from .quantizer import VectorQuantizer
 
 __all__ = ["VQVAE2"]
 
@@ -109,17 +109,18 @@ class VQVAE2(VoxelAutoencoder):
 
     Config = VQVAE2Config
     cfg: VQVAE2Config
+    sizes: ClassVar[dict[str, dict[str, Any]]] = {"tiny": {**VoxelAutoencoder.sizes["tiny"], "level_channels": 32}}
 
     def __init__(self, config: VQVAE2Config | None = None, /, **fields: object) -> None:
         super().__init__(config, **fields)
         cfg = self.cfg
         L, z_ch, width = cfg.num_levels, cfg.z_channels, cfg.level_channels
-        sizes, dims = cfg.per_level("codebook_size"), cfg.per_level("code_dim")
+        dims = cfg.per_level("code_dim")
         self.grids = level_sizes(cfg.base_grid, L)  # finest first
         self.coarse_encoders = nn.ModuleList(CoarseEncoder(z_ch, width, cfg.dropout) for _ in range(L - 1))
         # The coarsest level quantizes e_L alone; finer ones see concat(e_k, h_{k+1}).
         self.quant_convs = nn.ModuleList(nn.Conv2d(z_ch if k == L - 1 else 2 * z_ch, dims[k], 1) for k in range(L))
-        self.quantizers = nn.ModuleList(VectorQuantizer(sizes[k], dims[k], cfg.quantizer) for k in range(L))
+        self.quantizers = nn.ModuleList(self.build_quantizer(L - 1 - k) for k in range(L))  # scales go coarse first
         self.cond_decoders = nn.ModuleList(  # cond_decoders[k - 1] is D_{k+1}
             ConditionDecoder(dims[k], width, z_ch, cfg.dropout) for k in range(1, L)
         )
@@ -131,7 +132,6 @@ class VQVAE2(VoxelAutoencoder):
         features = [self.encode_voxels(occ)]  # e_1: (B*T, z, h_1, w_1)
         for encoder in self.coarse_encoders:  # eq. 1, fine to coarse
             features.append(encoder(features[-1]))
-        per_frame = "(b t) d h w -> b t d h w"
         out: list[QuantizedScale] = []
         h = None
         for k in reversed(range(self.cfg.num_levels)):  # eq. 2, coarse to fine
@@ -140,15 +140,7 @@ class VQVAE2(VoxelAutoencoder):
             q = self.quantizers[k](z)
             if k > 0:
                 h = self.cond_decoders[k - 1](q.quantized, self.grids[k - 1])
-            out.append(
-                QuantizedScale(
-                    indices=rearrange(q.indices, "(b t) h w -> b t h w", b=batch),
-                    codes=rearrange(q.quantized, per_frame, b=batch),
-                    features=rearrange(z, per_frame, b=batch),
-                    loss=q.loss,
-                    stats=q.stats,
-                )
-            )
+            out.append(QuantizedScale.of(q, z, batch))
         return out  # coarse first
 
     def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
