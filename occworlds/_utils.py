@@ -2,32 +2,20 @@
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 
-def edit_distance(a: str, b: str) -> int:
-    """Levenshtein distance between two strings."""
-    previous = list(range(len(b) + 1))
-    for i, ca in enumerate(a, 1):
-        current = [i]
-        for j, cb in enumerate(b, 1):
-            current.append(min(previous[j] + 1, current[j - 1] + 1, previous[j - 1] + (ca != cb)))
-        previous = current
-    return previous[-1]
-
-
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
-    """' Did you mean 'x'?' for the closest of `choices`, or '' when nothing is close.
-
-    Closest is the fewest edits; among equals, the one whose length is nearest (so 'vqvae3'
-    suggests 'vqvae2' rather than 'vqvae').
-    """
-    scored = [(edit_distance(name.lower(), c.lower()), abs(len(c) - len(name)), c) for c in choices]
-    if not scored:
+    """' Did you mean 'x'?' for the closest of `choices` (``difflib``'s close matches), or '' when none is
+    close. Among close matches the one of the nearest length wins, so 'vqvae3' suggests 'vqvae2'."""
+    by_lower = {c.lower(): c for c in choices}
+    matches = difflib.get_close_matches(name.lower(), by_lower, n=3, cutoff=0.6)
+    if not matches:
         return ""
-    distance, _, best = min(scored)
-    return f" Did you mean {best!r}?" if distance <= max(2, len(name) // 3) else ""
+    best = min(matches, key=lambda c: abs(len(c) - len(name)))  # stable: difflib's order among equals
+    return f" Did you mean {by_lower[best]!r}?"
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:

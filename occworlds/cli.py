@@ -603,6 +603,8 @@ def _user_message(error: BaseException) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``occworlds`` command line with `argv` (default: ``sys.argv[1:]``); returns the exit status."""
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

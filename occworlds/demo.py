@@ -26,6 +26,8 @@ FIRST_DEMO_SCENE = 1000
 
 @dataclass
 class DemoResult:
+    """What ``occworlds demo`` produced: the evaluation report and the pictures it wrote."""
+
     report: EvaluationReport
     pictures: list[Path]
     out: Path

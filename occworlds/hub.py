@@ -29,7 +29,7 @@ import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from huggingface_hub import HfApi, ModelCard, ModelCardData, ModelHubMixin, hf_hub_download
@@ -71,6 +71,9 @@ CONFIG_KEY = "occworlds.config"  # the safetensors header entry that repeats con
 RESERVED = ("occworlds", "occupancy")  # config.json's keys beside the config's own fields
 SPDX = re.compile(r"^[a-z0-9][a-z0-9.\-]*$")  # a licence id the Hub knows (apache-2.0, mit, cc-by-4.0, ...)
 CARD_TEMPLATE = (Path(__file__).parent / "model_card.md").read_text(encoding="utf-8")
+
+
+M = TypeVar("M", bound="HubMixin")
 
 
 class CheckpointError(ValueError):
@@ -458,7 +461,7 @@ class HubMixin(
 
     # -- load
     @classmethod
-    def from_pretrained(cls, pretrained_model_name_or_path: str | Path, **kwargs: Any) -> Any:
+    def from_pretrained(cls: type[M], pretrained_model_name_or_path: str | Path, **kwargs: Any) -> M:
         """Load a saved module of this class (a subclass of it is fine), in eval mode; the arguments of
         :func:`occworlds.from_pretrained`. A checkpoint of another kind or class is refused."""
         return _load_named(pretrained_model_name_or_path, cls, **kwargs)

@@ -43,6 +43,8 @@ class ZooError(ValueError):
 
 @dataclass(kw_only=True)
 class ZooEntry(Config):
+    """One catalogue entry: a name, the architecture, where the weights are and how they were made and measured."""
+
     name: str  # "<architecture>.<tag>"
     architecture: str | dict  # a model preset, or a full model or tokenizer config
     kind: Literal["model", "tokenizer"] = "model"
@@ -105,6 +107,8 @@ class ZooEntry(Config):
 
 
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    """The sha256 hex digest of a file, read in chunks."""
+
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         while block := f.read(chunk):

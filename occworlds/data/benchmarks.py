@@ -32,6 +32,8 @@ class BenchmarkError(ValueError):
 
 @dataclass(frozen=True)
 class SyntheticBenchmark:
+    """A frozen synthetic benchmark: the world's settings, its seeds and sizes, and how to build it again."""
+
     name: str
     grid_size: tuple[int, int, int]
     train_scenes: int  # scenes 0 .. train_scenes - 1
@@ -110,6 +112,8 @@ BENCHMARKS: dict[str, SyntheticBenchmark] = {
 
 
 def get_benchmark(name: str) -> SyntheticBenchmark:
+    """The registered benchmark `name` (``synthetic-v1``); an unknown name lists the known ones."""
+
     if name not in BENCHMARKS:
         raise BenchmarkError(
             f"Unknown benchmark {name!r}.{did_you_mean(name, BENCHMARKS)} Available: {', '.join(BENCHMARKS)}."

@@ -24,6 +24,8 @@ __all__ = ["ForecastTiming", "Timing", "device_name", "peak_memory_mb", "time_ca
 
 @dataclass(frozen=True)
 class Timing:
+    """Wall-clock statistics of repeated runs of one function, in milliseconds."""
+
     median_ms: float
     min_ms: float
     repeats: int

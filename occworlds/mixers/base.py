@@ -27,6 +27,8 @@ __all__ = ["MixerConfig", "TemporalMixer"]
 
 @dataclass(kw_only=True)
 class MixerConfig(Config):
+    """Fields every temporal mixer has; the forecaster sets the structural widths."""
+
     dim: int  # query channels, set by the forecaster
     context_dim: int  # key/value channels, set by the forecaster
     num_heads: int  # attention heads, set by the forecaster (OccWorld: 8)

@@ -17,6 +17,8 @@ __all__ = ["DataConfig", "OptimConfig", "TrainConfig", "apply_overrides", "load_
 
 @dataclass(kw_only=True)
 class DataConfig(Config):
+    """Where a recipe's data comes from and how it is windowed, split and loaded."""
+
     root: str  # dataset folder holding index.json (see docs/data.md)
     window: int = 10  # frames per training sample (OccWorld: 10 for the tokenizer, 16 for the world model)
     draws_per_scene: int = 5  # random windows per scene per epoch (OccWorld: 5)
@@ -41,6 +43,8 @@ class OptimConfig(Config):
 
 @dataclass(kw_only=True)
 class TrainConfig(Config):
+    """A training recipe: the stage, the model, the data, the optimizer and schedule, checkpoints and logging."""
+
     stage: Literal["tokenizer", "world-model"]
     model: str | dict  # a model preset or config; the tokenizer stage trains its tokenizer
     data: DataConfig

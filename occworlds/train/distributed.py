@@ -15,6 +15,8 @@ __all__ = ["DistributedContext", "EpochSampler", "setup_distributed"]
 
 @dataclass(frozen=True)
 class DistributedContext:
+    """This process's place in a ``torch.distributed`` run (rank 0 of 1 when it runs alone)."""
+
     rank: int
     world_size: int
     local_rank: int

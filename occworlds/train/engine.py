@@ -55,6 +55,8 @@ class TrainingError(RuntimeError):
 
 @dataclass
 class TrainSummary:
+    """What a finished (or resumed and finished) run reports: steps, losses, time and the saved model."""
+
     stage: str
     steps: int
     epochs_done: float

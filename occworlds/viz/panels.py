@@ -53,6 +53,8 @@ def tile(rows: Sequence[Sequence[Image.Image]], row_titles: Sequence[str] = ()) 
 
 
 def stack(images: Sequence[Image.Image]) -> Image.Image:
+    """Images one above the other on white, left-aligned."""
+
     out = Image.new("RGB", (max(im.width for im in images), sum(im.height for im in images)), (255, 255, 255))
     y = 0
     for im in images:

@@ -32,6 +32,8 @@ CAMERA_HEIGHT = 1.5
 
 @dataclass(frozen=True)
 class SynthConfig:
+    """Settings of a synthetic dataset: grid, voxels, scene count and length, traffic and the random seed."""
+
     grid_size: tuple[int, int, int] = (200, 200, 16)  # Occ3D-nuScenes; e.g. (100, 100, 8) for CPU work
     voxel_size: float = 0.4
     frames: int = 40  # per scene: 20 s at 2 Hz, as a nuScenes scene

@@ -34,6 +34,8 @@ OTHERS, BARRIER, CONSTRUCTION, CONE, ROAD, OTHER_FLAT, SIDEWALK, TERRAIN, MANMAD
 
 @dataclass(frozen=True)
 class Street:
+    """One straight street of the synthetic town: its axis, centre line, width and lanes."""
+
     axis: int  # 0: runs along x (at constant y = coord); 1: runs along y (at constant x = coord)
     coord: float  # position of the centre line, metres
     lanes: int  # lanes per direction
