@@ -30,9 +30,11 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for kind in KINDS:
         names = list_components(kind, pattern)
         print(f"{kind}s ({len(names)}):")
+        providers = {name: component_entry(kind, name).provider for name in names}
         width = max((len(n) for n in names), default=0)
+        provider_width = max((len(p) for p in providers.values()), default=0)
         for name in names:
-            print(f"  {name:<{width}}  {_summary(kind, name)}".rstrip())
+            print(f"  {name:<{width}}  {providers[name]:<{provider_width}}  {_summary(kind, name)}".rstrip())
     for failure in plugin_failures().values():
         print(f"warning: {failure}", file=sys.stderr)
     return 0
@@ -394,7 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    listing = commands.add_parser("list", help="list registered components and model presets")
+    listing = commands.add_parser(
+        "list", help="list registered components and model presets, with the package that provides each"
+    )
     listing.add_argument("pattern", nargs="?", help="shell-style filter, e.g. 'cascade*'")
     listing.set_defaults(func=_cmd_list)
 

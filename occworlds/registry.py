@@ -15,9 +15,22 @@ pointing at a module or at a callable that registers their components::
     [project.entry-points."occworlds.plugins"]
     mypkg = "mypkg.occworlds_plugin:register"
 
-A plugin's names carry its namespace before a colon (``fsq:fsq``); the dot is the zoo's, between an
-architecture and a weight tag (``cascadeocc-tiny.synthetic``). Names spelt the old way, with a dot for
-the namespace, still register and resolve, with a ``DeprecationWarning``.
+Registration rules, enforced when a component registers:
+
+- a class registers under the kind whose base class it subclasses (a mixer is a ``TemporalMixer``, a
+  quantizer a ``Quantizer``, ...); a ``model`` preset is a function;
+- names without a namespace are occworlds' own: an installed plugin's names carry its namespace before
+  a colon (``fsq:fsq``);
+- a namespace belongs to the distribution that registered into it first; another cannot register into
+  it (unless ``override=True``, on purpose). Code that is not an installed distribution (a script, a
+  notebook, a test) may use any free name.
+
+The dot is the zoo's, between an architecture and a weight tag (``cascadeocc-tiny.synthetic``). Names
+spelt the old way, with a dot for the namespace, still register and resolve, with a ``DeprecationWarning``.
+
+Every entry records its provider: the distribution and version that registered it (``occworlds`` for the
+core, ``None`` for local code). Saved models list the providers of their parts, so that loading one
+without its plugin names the package to install.
 
 Plugins load lazily, on the first lookup or listing, never at ``import occworlds``. A plugin that fails
 to import is reported (a warning, and in every unknown-name error) and never breaks the core. Set
@@ -27,12 +40,14 @@ to import is reported (a warning, and in every unknown-name error) and never bre
 from __future__ import annotations
 
 import fnmatch
+import importlib.metadata
 import logging
 import os
 import re
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 from typing import Any, TypeVar
 
 from ._utils import did_you_mean
@@ -42,7 +57,9 @@ __all__ = [
     "ComponentEntry",
     "DuplicateComponentError",
     "PluginFailure",
+    "RegistrationError",
     "UnknownComponentError",
+    "base_of",
     "component_entry",
     "entry_of",
     "list_components",
@@ -51,6 +68,7 @@ __all__ = [
     "plugin_failures",
     "provide",
     "register",
+    "register_base",
     "service",
 ]
 
@@ -77,6 +95,10 @@ class DuplicateComponentError(ValueError):
     """A second registration under a name that is taken, without ``override=True``."""
 
 
+class RegistrationError(ValueError):
+    """A registration that breaks the rules: the wrong base class, or a plugin outside its own namespace."""
+
+
 @dataclass(frozen=True)
 class ComponentEntry:
     """One registered component: what it is and who registered it."""
@@ -86,6 +108,13 @@ class ComponentEntry:
     obj: Any
     module: str
     plugin: str | None  # the entry point that registered it, None for the core
+    distribution: str | None = None  # the installed distribution that provides it; None: local code
+    version: str | None = None  # that distribution's version
+
+    @property
+    def provider(self) -> str:
+        """Who provides it, in a few words: ``occworlds-fsq 0.1.0``, or the module of local code."""
+        return f"{self.distribution} {self.version}" if self.distribution else f"local code ({self.module})"
 
 
 @dataclass(frozen=True)
@@ -101,9 +130,11 @@ class PluginFailure:
 
 
 _entries: dict[str, dict[str, ComponentEntry]] = {kind: {} for kind in KINDS}
+_bases: dict[str, type] = {}  # kind -> the base class its components subclass (register_base)
+_namespaces: dict[str, str] = {}  # namespace -> the distribution that owns it
 _failures: dict[str, PluginFailure] = {}
 _plugins_loaded = False
-_loading_plugin: str | None = None
+_loading_plugin: tuple[str, str | None, str | None] | None = None  # (entry point, distribution, version)
 
 
 def _check_kind(kind: str) -> None:
@@ -111,11 +142,31 @@ def _check_kind(kind: str) -> None:
         raise ValueError(f"Unknown component kind {kind!r}.{did_you_mean(kind, KINDS)} Kinds: {', '.join(KINDS)}.")
 
 
+def register_base(kind: str) -> Callable[[T], T]:
+    """Decorator that declares a class the base of `kind`: every component registered as `kind` must
+    subclass it. The parts declare theirs (``Quantizer``, ``Tokenizer``, ``TemporalMixer``, ``Forecaster``)."""
+    _check_kind(kind)
+
+    def decorator(cls: T) -> T:
+        _bases[kind] = cls  # type: ignore[assignment]
+        return cls
+
+    return decorator
+
+
+def base_of(kind: str) -> type:
+    """The base class that every component of `kind` subclasses."""
+    _check_kind(kind)
+    if kind not in _bases:
+        raise UnknownComponentError(f"The {kind} kind has no base class (a model preset is a function).")
+    return _bases[kind]
+
+
 def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T]:
     """Decorator that registers a class (or, for ``model``, a preset function) under `name`.
 
     Names are lower case; a plugin's are namespaced by its package (``fsq:fsq``). Registering a
-    taken name raises unless ``override=True``.
+    taken name raises unless ``override=True``. See the module docstring for the rules.
     """
     _check_kind(kind)
     if _OLD_NAME_RE.match(name):
@@ -127,6 +178,9 @@ def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T
         )
 
     def decorator(obj: T) -> T:
+        _check_base(kind, name, obj)
+        plugin, distribution, version = _provider(obj)
+        _check_namespace(kind, name, distribution, override)
         old = _entries[kind].get(name)
         if old is not None and not override:
             raise DuplicateComponentError(
@@ -135,13 +189,84 @@ def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T
                 "Pick another name, or pass override=True to replace it on purpose."
             )
         _entries[kind][name] = ComponentEntry(
-            kind=kind, name=name, obj=obj, module=getattr(obj, "__module__", "?"), plugin=_loading_plugin
+            kind=kind,
+            name=name,
+            obj=obj,
+            module=getattr(obj, "__module__", "?"),
+            plugin=plugin,
+            distribution=distribution,
+            version=version,
         )
+        if ":" in name and distribution not in (None, "occworlds"):
+            _namespaces.setdefault(name.partition(":")[0], distribution)
         if isinstance(obj, type):
             obj.registered_name = name  # type: ignore[attr-defined]
         return obj
 
     return decorator
+
+
+def _check_base(kind: str, name: str, obj: Any) -> None:
+    if kind == "model":
+        if isinstance(obj, type) or not callable(obj):
+            raise RegistrationError(f"model {name!r}: a model preset is a function returning a config, got {obj!r}.")
+        return
+    base = _bases.get(kind)
+    if base is not None and not (isinstance(obj, type) and issubclass(obj, base)):
+        what = obj.__qualname__ if isinstance(obj, type) else repr(obj)
+        raise RegistrationError(
+            f"{kind} {name!r}: {what} is not a {base.__module__}.{base.__qualname__}. Subclass it, so that it "
+            f"meets the {kind} protocol (docs/plugins.md)."
+        )
+
+
+def _provider(obj: Any) -> tuple[str | None, str | None, str | None]:
+    """(entry point, distribution, version) of the code registering `obj`: the plugin being loaded, or the
+    installed distribution its module belongs to, or (None, None, None) for local code."""
+    if _loading_plugin is not None:
+        return _loading_plugin
+    top = getattr(obj, "__module__", "").partition(".")[0]
+    distributions = _distributions().get(top)
+    if not distributions:
+        return None, None, None
+    distribution = distributions[0]
+    try:
+        version = importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - a broken installation
+        version = None
+    return None, distribution, version
+
+
+@cache
+def _distributions() -> dict[str, list[str]]:
+    return importlib.metadata.packages_distributions()
+
+
+def _check_namespace(kind: str, name: str, distribution: str | None, override: bool) -> None:
+    if distribution in (None, "occworlds"):  # the core, or local code
+        owner = _namespaces.get(name.partition(":")[0]) if ":" in name else None
+        if owner is not None and distribution is None and not override:
+            raise RegistrationError(
+                f"{kind} {name!r}: the namespace {name.partition(':')[0]!r} belongs to {owner}. Use a namespace "
+                "of your own, or override=True to replace its component on purpose."
+            )
+        return
+    namespace = name.partition(":")[0] if ":" in name else None
+    if namespace is None:
+        raise RegistrationError(
+            f"{kind} {name!r} from {distribution}: a plugin's names carry its namespace (names without one are "
+            f"occworlds' own). Register it as '{_suggested_namespace(distribution)}:{name}'."
+        )
+    owner = _namespaces.get(namespace)
+    if owner is not None and owner != distribution and not override:
+        raise RegistrationError(
+            f"{kind} {name!r} from {distribution}: the namespace {namespace!r} belongs to {owner}. "
+            f"Register it in your own, e.g. '{_suggested_namespace(distribution)}:{name.partition(':')[2]}'."
+        )
+
+
+def _suggested_namespace(distribution: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", distribution.lower().removeprefix("occworlds-")).strip("-") or "mypkg"
 
 
 def _renamed(name: str, where: str) -> str:
@@ -169,7 +294,7 @@ def load_plugins() -> dict[str, PluginFailure]:
 
     for ep in entry_points(group=PLUGIN_GROUP):
         dist = ep.dist.name if ep.dist is not None else "?"
-        _loading_plugin = ep.name
+        _loading_plugin = (ep.name, dist, ep.dist.version if ep.dist is not None else None)
         try:
             loaded = ep.load()
             if callable(loaded):

@@ -25,6 +25,7 @@ def pytest_configure(config: pytest.Config) -> None:
 def fresh_registry(monkeypatch: pytest.MonkeyPatch):
     """Registrations and plugin state made in a test vanish after it."""
     monkeypatch.setattr(registry, "_entries", copy.copy({k: dict(v) for k, v in registry._entries.items()}))
+    monkeypatch.setattr(registry, "_namespaces", dict(registry._namespaces))
     monkeypatch.setattr(registry, "_failures", {})
     monkeypatch.setattr(registry, "_plugins_loaded", False)
     return registry

@@ -8,14 +8,14 @@ from dataclasses import dataclass
 import pytest
 
 import occworlds
-from occworlds.component import Component
+from occworlds.mixers import TemporalMixer
 from occworlds.config import Config, ConfigError, build, load_config_file, resolve_spec
 
 
 @pytest.fixture
 def toy(fresh_registry):
     @occworlds.register("mixer", "toy")
-    class Toy(Component):
+    class Toy(TemporalMixer):
         @dataclass(kw_only=True)
         class Config(Config):
             dim: int
@@ -27,6 +27,9 @@ def toy(fresh_registry):
 
         def __init__(self, config=None, /, **fields):
             super().__init__(config, **fields)
+
+        def forward(self, query, context):
+            return query
 
     return Toy
 

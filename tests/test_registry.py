@@ -1,4 +1,5 @@
-"""Registries: registration, duplicates, unknown names, and plugin discovery through real entry points."""
+"""Registries: registration and its rules, duplicates, unknown names, providers, and plugin discovery
+through real entry points."""
 
 from __future__ import annotations
 
@@ -7,27 +8,50 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import torch
 
 import occworlds
 from occworlds import registry
+from occworlds.mixers import TemporalMixer
+from occworlds.tokenizers import VQVAE
 
 
-class Dummy:
+class Dummy(TemporalMixer):
+    pass
+
+
+class DummyTokenizer(VQVAE):
     pass
 
 
 def test_register_and_lookup(fresh_registry):
-    occworlds.register("tokenizer", "test-tok")(Dummy)
-    assert registry.lookup("tokenizer", "test-tok") is Dummy
+    occworlds.register("tokenizer", "test-tok")(DummyTokenizer)
+    assert registry.lookup("tokenizer", "test-tok") is DummyTokenizer
     assert "test-tok" in occworlds.list_components("tokenizer")
     assert occworlds.list_components("tokenizer", "test-*") == ["test-tok"]
-    assert Dummy.registered_name == "test-tok"
+    assert DummyTokenizer.registered_name == "test-tok"
+    entry = registry.component_entry("tokenizer", "test-tok")
+    assert (entry.distribution, entry.provider) == (None, f"local code ({__name__})")  # a test is no distribution
+    core = registry.component_entry("tokenizer", "vqvae")
+    assert (core.distribution, core.version) == ("occworlds", occworlds.__version__)
+
+
+def test_a_class_must_subclass_its_kinds_base(fresh_registry):
+    class Module(torch.nn.Module):  # a plain module is not a mixer
+        pass
+
+    with pytest.raises(registry.RegistrationError, match=r"is not a occworlds.mixers.base.TemporalMixer. Subclass"):
+        occworlds.register("mixer", "plain-module")(Module)
+    with pytest.raises(registry.RegistrationError, match="is not a occworlds.tokenizers.base.Tokenizer"):
+        occworlds.register("tokenizer", "mixer-as-tokenizer")(Dummy)
+    with pytest.raises(registry.RegistrationError, match="a model preset is a function"):
+        occworlds.register("model", "a-class")(Dummy)
 
 
 def test_duplicate_raises_naming_both_and_override_replaces(fresh_registry):
     occworlds.register("mixer", "dup")(Dummy)
 
-    class Other:
+    class Other(TemporalMixer):
         pass
 
     with pytest.raises(occworlds.DuplicateComponentError, match=r"already registered by .*Dummy.*override=True"):
@@ -37,7 +61,7 @@ def test_duplicate_raises_naming_both_and_override_replaces(fresh_registry):
 
 
 def test_unknown_name_suggests_and_lists(fresh_registry):
-    occworlds.register("tokenizer", "vqvae2", override=True)(Dummy)
+    occworlds.register("tokenizer", "vqvae2", override=True)(DummyTokenizer)
     with pytest.raises(occworlds.UnknownComponentError) as info:
         registry.lookup("tokenizer", "vqvae3")
     message = str(info.value)
@@ -50,7 +74,7 @@ def test_a_plugin_namespace_takes_a_colon_and_the_old_dot_still_works_with_a_war
     occworlds.register("mixer", "mypkg:new")(Dummy)
     assert registry.lookup("mixer", "mypkg:new") is Dummy
 
-    class Old:
+    class Old(TemporalMixer):
         pass
 
     with pytest.warns(DeprecationWarning, match="'mypkg:old'"):
@@ -83,16 +107,17 @@ def _fake_distribution(root: Path, dist: str, module: str, body: str, entry: str
 def plugin_path(tmp_path, monkeypatch, fresh_registry):
     monkeypatch.syspath_prepend(str(tmp_path))
     yield tmp_path
-    for name in ("occ_good_plugin", "occ_bad_plugin"):
+    for name in ("occ_good_plugin", "occ_bad_plugin", "occ_gru_plugin"):
         sys.modules.pop(name, None)
 
 
 GOOD = """
 import occworlds
+from occworlds.tokenizers import VQVAE
 
 def register():
     @occworlds.register("tokenizer", "goodplug:tok")
-    class GoodTok:
+    class GoodTok(VQVAE):
         pass
 """
 
@@ -103,7 +128,41 @@ def test_plugin_discovered_lazily_through_entry_point(plugin_path, monkeypatch):
     assert "occ_good_plugin" not in sys.modules  # nothing imported before the first lookup
     assert "goodplug:tok" in occworlds.list_components("tokenizer")
     entry = registry.component_entry("tokenizer", "goodplug:tok")
-    assert entry.plugin == "goodplug"
+    assert (entry.plugin, entry.distribution, entry.version) == ("goodplug", "occ-good-plugin", "0.1")
+    assert entry.provider == "occ-good-plugin 0.1"
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        (
+            "gru",
+            r"'gru' from occ-gru-plugin: a plugin's names carry its namespace .* Register it as 'occ-gru-plugin:gru'",
+        ),
+        ("wavenet:gru", r"'wavenet:gru' from occ-gru-plugin: the namespace 'wavenet' belongs to occworlds-wavenet"),
+    ],
+)
+def test_a_plugin_registers_in_its_own_namespace_only(plugin_path, monkeypatch, name, message):
+    monkeypatch.delenv(registry.DISABLE_AUTOLOAD_ENV, raising=False)
+    registry._namespaces["wavenet"] = "occworlds-wavenet"  # as the installed example plugin has it
+    body = f"""
+    import occworlds
+    from occworlds.mixers.plain import PlainMixer
+
+    occworlds.register("mixer", {name!r})(type("GRU", (PlainMixer,), {{}}))
+    """
+    _fake_distribution(plugin_path, "occ-gru-plugin", "occ_gru_plugin", body, "gru = occ_gru_plugin")
+    with pytest.warns(RuntimeWarning, match=message):  # a broken plugin is reported, the core goes on
+        occworlds.list_components("mixer")
+    assert name not in occworlds.list_components("mixer")
+
+
+def test_local_code_may_use_a_free_namespace_but_not_a_plugins(fresh_registry):
+    occworlds.register("mixer", "scratch:mine")(Dummy)
+    fresh_registry._namespaces["taken"] = "occworlds-wavenet"
+    with pytest.raises(registry.RegistrationError, match="the namespace 'taken' belongs to occworlds-wavenet"):
+        occworlds.register("mixer", "taken:mine")(Dummy)
+    occworlds.register("mixer", "taken:mine", override=True)(Dummy)  # on purpose
 
 
 def test_failing_plugin_is_reported_and_core_survives(plugin_path, monkeypatch):

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from ..component import Component
 from ..config import Config, ConfigError
 from ..contract import check_ego
+from ..registry import register_base
 from ..tokenizers.base import TokenScale
 
 __all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache", "to_next_frame"]
@@ -116,6 +117,7 @@ class ForecasterConfig(Config):
             raise ConfigError(f"grid_extent is the grid's (X, Y) size in metres, both > 0; got {self.grid_extent}.")
 
 
+@register_base("forecaster")
 class Forecaster(Component, abc.ABC):
     """Base class of forecasters; see the module docstring for the protocol."""
 

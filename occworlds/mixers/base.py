@@ -21,6 +21,7 @@ import torch
 from ..component import Component
 from ..config import Config
 from ..layers import extend_cache
+from ..registry import register_base
 
 __all__ = ["MixerConfig", "TemporalMixer"]
 
@@ -34,6 +35,7 @@ class MixerConfig(Config):
     num_heads: int  # attention heads, set by the forecaster (OccWorld: 8)
 
 
+@register_base("mixer")
 class TemporalMixer(Component, abc.ABC):
     """Base class of temporal mixers; see the module docstring."""
 

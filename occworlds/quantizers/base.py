@@ -24,6 +24,7 @@ from einops import rearrange
 
 from ..component import Component
 from ..config import Config, ConfigError
+from ..registry import register_base
 
 __all__ = [
     "Quantizer",
@@ -95,6 +96,7 @@ def broadcast(tensor: torch.Tensor) -> torch.Tensor:
     return tensor
 
 
+@register_base("quantizer")
 class Quantizer(Component, abc.ABC):
     """Base class of quantizers. See the module docstring for the protocol."""
 

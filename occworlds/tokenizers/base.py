@@ -8,7 +8,9 @@ A tokenizer turns occupancy ``(B, T, X, Y, Z)`` into one token grid per scale an
     out = tokenizer(occ)                    # TokenizerOutput: logits, tokens, loss, losses, stats
 
 Implement :meth:`Tokenizer.quantize`, :meth:`Tokenizer.decode_codes`, :meth:`Tokenizer.codebooks` and
-the :attr:`Tokenizer.scales` property; everything else is provided. Frames are tokenized independently.
+the config's :meth:`TokenizerConfig.token_scales` (which :attr:`Tokenizer.scales` reads); everything else
+is provided, and :meth:`Tokenizer.build_quantizer` builds each scale's quantizer from the config. Frames
+are tokenized independently.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from ..component import Component
 from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_occupancy
 from ..quantizers import Quantizer, QuantizerOutput, squared_distances
+from ..registry import register_base
 from .losses import lovasz_softmax, voxel_cross_entropy
 
 __all__ = ["QuantizedScale", "TokenScale", "Tokenizer", "TokenizerConfig", "TokenizerOutput", "lookup_codes"]
@@ -144,6 +147,7 @@ def _format2_quantizer(options: Mapping[str, Any]) -> dict[str, Any]:
     return {"type": "vq", **spec}
 
 
+@register_base("tokenizer")
 class Tokenizer(Component, abc.ABC):
     """Base class of scene tokenizers. See the module docstring for the protocol."""
 
