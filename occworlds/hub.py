@@ -49,7 +49,7 @@ from ._utils import did_you_mean
 from ._version import __version__
 from .config import build
 from .contract import OccupancySpec
-from .registry import entry_of, service
+from .registry import UnknownComponentError, entry_of, list_components, service
 
 __all__ = [
     "FORMAT_VERSION",
@@ -65,7 +65,7 @@ __all__ = [
     "save_pretrained",
 ]
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3  # 3: typed quantizer specs and the providers of the parts
 HUB_PREFIX = "hf-hub:"
 CONFIG_KEY = "occworlds.config"  # the safetensors header entry that repeats config.json
 RESERVED = ("occworlds", "occupancy")  # config.json's keys beside the config's own fields
@@ -90,11 +90,36 @@ class CheckpointInfo:
     card: dict[str, Any]  # card.json's facts ({} when there are none)
     format_version: int
     library_version: str
+    components: tuple[dict[str, Any], ...] = ()  # each registered part: kind, type, distribution, version
+
+    @property
+    def plugins(self) -> list[dict[str, Any]]:
+        """The installed distributions besides occworlds that provided parts, one entry each."""
+        seen: dict[str, dict[str, Any]] = {}
+        for part in self.components:
+            if part.get("distribution") not in (None, "occworlds"):
+                seen.setdefault(part["distribution"], part)
+        return list(seen.values())
 
 
 # ---- files --------------------------------------------------------------------------------------
+def _components(module: torch.nn.Module) -> list[dict[str, Any]]:
+    """Every registered part of `module` (itself included), once each, with the package that provides it."""
+    parts: dict[tuple[str, str], dict[str, Any]] = {}
+    for sub in module.modules():
+        try:
+            entry = entry_of(type(sub))
+        except UnknownComponentError:  # containers and layers, or a world model: not registered parts
+            continue
+        parts.setdefault(
+            (entry.kind, entry.name),
+            {"kind": entry.kind, "type": entry.name, "distribution": entry.distribution, "version": entry.version},
+        )
+    return list(parts.values())
+
+
 def _config_document(module: HubMixin) -> dict[str, Any]:
-    """config.json's content for `module`: its config, occupancy spec and format."""
+    """config.json's content for `module`: its config, occupancy spec, format and the providers of its parts."""
     kind, config = module.hub_kind(), module.config
     clash = sorted(set(config) & set(RESERVED))
     if clash:  # pragma: no cover - a component with such a field is a bug in the component
@@ -103,7 +128,12 @@ def _config_document(module: HubMixin) -> dict[str, Any]:
     return {
         **config,
         "occupancy": None if occupancy is None else occupancy.to_dict(),
-        "occworlds": {"kind": kind, "format_version": FORMAT_VERSION, "library_version": __version__},
+        "occworlds": {
+            "kind": kind,
+            "format_version": FORMAT_VERSION,
+            "library_version": __version__,
+            "components": _components(module),
+        },
     }
 
 
@@ -174,6 +204,7 @@ def _info(document: dict[str, Any], source: Path, card: dict[str, Any]) -> Check
         card=card,
         format_version=meta.get("format_version", 1),
         library_version=meta.get("library_version", "?"),
+        components=tuple(meta.get("components", ())),
     )
 
 
@@ -400,6 +431,8 @@ def model_card(info: CheckpointInfo, load_name: str) -> ModelCard:
         training_data=card.get("training_data"),
         training=card.get("training"),
         metrics={k: v for k, v in metrics.items() if not isinstance(v, (dict, bool))},
+        components=info.components,
+        plugins=info.plugins,
         references=metrics.get("references", {}),
     )
 
@@ -549,6 +582,7 @@ def _load(
 ) -> Any:
     """Build the module a resolved folder or file describes, check it is a `cls`, load its weights."""
     info = read_checkpoint(path)
+    _check_plugins(info, path)
     module = build(info.kind, info.config, **overrides)
     if cls is not None and not isinstance(module, cls):
         raise CheckpointError(
@@ -559,6 +593,17 @@ def _load(
         module.occupancy = info.occupancy
     load_weights(module, path / "model.safetensors" if path.is_dir() else path)
     return module.to(device=map_location, dtype=dtype).eval()
+
+
+def _check_plugins(info: CheckpointInfo, path: Path) -> None:
+    """Name the packages to install when a checkpoint's parts come from plugins that are not here."""
+    missing = [p for p in info.components if p["type"] not in list_components(p["kind"])]
+    if not missing:
+        return
+    parts = ", ".join(f"{p['kind']} {p['type']!r} ({p.get('distribution') or 'local code'})" for p in missing)
+    packages = sorted({f'"{p["distribution"]}>={p["version"]}"' for p in missing if p.get("distribution")})
+    advice = f"Install them: pip install {' '.join(packages)}" if packages else "Register them before loading"
+    raise CheckpointError(f"{path} needs parts that are not registered here: {parts}. {advice}, then load it again.")
 
 
 DOWNLOAD_OPTIONS = ("revision", "cache_dir", "force_download", "local_files_only", "token")  # resolve()'s

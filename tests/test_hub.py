@@ -200,6 +200,20 @@ def test_the_first_format_still_loads(model, tmp_path):
     assert loaded.config == model.config  # the same architecture, now typed as what it is
 
 
+def test_a_saved_model_names_the_plugins_it_needs(tmp_path, fresh_registry):
+    model = occworlds.build_model("occworld-tiny", forecaster={"mixer": {"type": "wavenet:gated-conv"}})
+    folder = model.save_pretrained(tmp_path / "with-plugin")
+    info = read_checkpoint(folder)
+    parts = {(p["kind"], p["type"]): p["distribution"] for p in info.components}
+    assert parts[("mixer", "wavenet:gated-conv")] == "occworlds-wavenet"
+    assert parts[("tokenizer", "vqvae")] == parts[("quantizer", "ema-vq")] == "occworlds"
+    assert [p["distribution"] for p in info.plugins] == ["occworlds-wavenet"]
+    assert 'pip install "occworlds-wavenet>=0.1.0"' in (folder / "README.md").read_text()
+    del fresh_registry._entries["mixer"]["wavenet:gated-conv"]  # as where the plugin is not installed
+    with pytest.raises(CheckpointError, match=r"mixer 'wavenet:gated-conv' \(occworlds-wavenet\)\. Install them: pip"):
+        from_pretrained(folder)
+
+
 def test_names_are_never_guessed(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(FileNotFoundError, match=r"No such file or folder: runs/final\. .* hf-hub:runs/final"):
