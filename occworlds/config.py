@@ -90,6 +90,15 @@ class Config:
         return type(self).from_dict({**self.to_dict(), **changes}, owner=type(self).__qualname__)
 
     @classmethod
+    def structural_fields(cls) -> list[str]:
+        """Fields without a default: the enclosing component sets them (a mixer's ``dim``)."""
+        return [
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        ]
+
+    @classmethod
     def defaults(cls) -> dict[str, Any]:
         """Fields that have defaults, as data. Structural fields (no default) are left out."""
         out = {}
@@ -227,6 +236,12 @@ def resolve_spec(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> 
     name, fields = split_spec(kind, spec)
     config = lookup(kind, name).Config
     checked = _validated(config, deep_merge(fields, overrides), f"{kind} {name!r}")
+    structural = sorted(set(checked) & set(config.structural_fields()))
+    if structural:  # the enclosing component sets them when it builds this one, whatever the spec says
+        raise ConfigError(
+            f"{kind} {name!r}: {', '.join(structural)} {'is' if len(structural) == 1 else 'are'} set by the component "
+            "that builds it (structural fields); leave them out of the spec."
+        )
     resolved = {**config.defaults(), **{key: _to_data(value) for key, value in checked.items()}}
     resolved.update(_to_data(_resolved_nested(config, resolved)))
     return {"type": name, **resolved}

@@ -85,6 +85,26 @@ def test_resolve_spec_fills_defaults_but_not_structural(toy):
     assert spec == {"type": "toy", "num_heads": 2, "dropout": 0.0, "sizes": [1, 2], "mode": "a", "extra": None}
 
 
+def test_a_spec_may_not_set_structural_fields(toy):
+    """The enclosing component sets them; a value in the spec would be ignored yet kept in the config."""
+    with pytest.raises(ConfigError, match="mixer 'toy': dim is set by the component that builds it"):
+        resolve_spec("mixer", {"type": "toy", "dim": 7})
+    with pytest.raises(ConfigError, match="mixer 'plain': dim is set by the component that builds it"):
+        occworlds.build_model("occworld-tiny", forecaster={"mixer": {"type": "plain", "dim": 7}})
+    assert build("mixer", "toy", dim=7).cfg.dim == 7  # as its enclosing component builds it
+
+
+def test_a_part_of_another_type_keeps_the_presets_kind_wide_fields_and_takes_its_own_size():
+    tiny = occworlds.get_config("occworld-tiny")
+    swapped = occworlds.get_config({"type": "occworld-tiny", "tokenizer": "vqvae2"})["tokenizer"]
+    assert swapped["type"] == "vqvae2"
+    assert swapped["grid_size"] == tiny["tokenizer"]["grid_size"] == [64, 64, 8]  # every tokenizer has a grid
+    assert swapped["quantizer"] == tiny["tokenizer"]["quantizer"]  # ... and a quantizer
+    assert swapped["level_channels"] == 32  # VQ-VAE-2's own tiny size (VQVAE2.sizes)
+    same = occworlds.get_config({"type": "cascadeocc-tiny", "tokenizer": "vqvae2"})["tokenizer"]
+    assert same == occworlds.get_config("cascadeocc-tiny")["tokenizer"]  # the preset's own type: merged, not replaced
+
+
 def test_component_kwargs_and_replace(toy):
     module = toy(dim=5)
     assert module.cfg.replace(num_heads=1).num_heads == 1

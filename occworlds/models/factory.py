@@ -6,13 +6,14 @@ zoo entry (that architecture with a weight tag), ``hf-hub:org/name[@revision]`` 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
 from .._utils import deep_merge
 from ..config import split_spec
 from ..hub import HUB_PREFIX, read_checkpoint, resolve
-from ..registry import component_entry, list_components, provide, service
+from ..registry import base_of, component_entry, list_components, lookup, provide, service
 from .world_model import WORLD_MODEL_TYPE, WorldModel, WorldModelConfig
 
 __all__ = ["build_model", "get_config", "list_models", "resolve_model_config"]
@@ -33,8 +34,33 @@ def _model_config(spec: str | Mapping[str, Any], overrides: Mapping[str, Any]) -
     name, fields = split_spec("model", spec)
     merged = deep_merge(fields, overrides)
     if name != WORLD_MODEL_TYPE:
-        merged = {**deep_merge(component_entry("model", name).obj(), merged), "preset": name}
+        preset = component_entry("model", name).obj
+        merged = {**over_preset(preset(), merged, size=getattr(preset, "size", None)), "preset": name}
     return WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
+
+
+def over_preset(preset: Mapping[str, Any], fields: Mapping[str, Any], size: str | None = None) -> dict[str, Any]:
+    """`fields` merged over a preset's config (a part named by its type alone is that part, merged too).
+
+    A part given another ``type`` replaces the preset's but keeps the preset's values of the fields that
+    every part of its kind has (its base config: a tokenizer's ``grid_size`` and ``quantizer``, a
+    forecaster's ``grid_extent`` and ``mixer``, ...), which mean the same in every family; at a sized
+    preset (``-tiny``), the new family's own size of that name comes too, when it declares one
+    (``Component.sizes``). So ``build_model("occworld-tiny", tokenizer="mypkg:tok")`` builds mypkg's
+    tokenizer at its tiny size on the 64 x 64 x 8 grid.
+    """
+    fields = {k: {"type": v} if k in PARTS and isinstance(v, str) else v for k, v in fields.items()}
+    merged = deep_merge(preset, fields)
+    for part in PARTS:
+        old, new = preset.get(part), fields.get(part)
+        if isinstance(old, Mapping) and isinstance(new, Mapping) and new.get("type", old["type"]) != old["type"]:
+            shared = {f.name for f in dataclasses.fields(base_of(part).Config)}
+            family = lookup(part, new["type"]).sizes.get(size, {}) if size else {}
+            merged[part] = deep_merge(deep_merge({k: v for k, v in old.items() if k in shared}, family), new)
+    return merged
+
+
+PARTS = ("tokenizer", "forecaster")  # the parts of a model config, each named by its registry kind
 
 
 @provide("build-model")  # for occworlds.build("model", spec), which the core cannot import from here
