@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # The torch pair that works with torchvision (needed by timm) on the reference machines.
 TORCH := torch==2.14.1 torchvision==0.29.1
 
-.PHONY: demo test lint install reproduce clean
+.PHONY: demo test lint install reproduce release-check clean
 
 $(BIN)/.installed: pyproject.toml plugins/*/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,5 +32,12 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# An sdist and a wheel into dist/, checked as a package index would (docs/releasing.md).
+release-check: $(BIN)/.installed
+	$(BIN)/python -m pip install -q ".[release]"
+	rm -rf dist
+	$(BIN)/python -m build --outdir dist .
+	$(BIN)/twine check --strict dist/*
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache dist
