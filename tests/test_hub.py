@@ -51,7 +51,7 @@ def test_a_world_model_roundtrips_with_its_config_card_and_occupancy(model, tmp_
     assert loaded.config == model.config and loaded.occupancy == model.occupancy
     assert all(torch.equal(loaded.state_dict()[k], v) for k, v in model.state_dict().items())
     info = read_checkpoint(folder)
-    assert info.kind == "model" and info.card == CARD and info.format_version == 2
+    assert info.kind == "model" and info.card == CARD and info.format_version == 3
     # config.json is the config, flat: the Hub and a reader see the architecture at the top.
     config = json.loads((folder / "config.json").read_text())
     assert config["type"] == "world-model" and config["preset"] == "cascadeocc-tiny"
