@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import pytest
 
 import occworlds
-from occworlds.mixers import TemporalMixer
 from occworlds.config import Config, ConfigError, build, load_config_file, resolve_spec
+from occworlds.mixers import TemporalMixer
 
 
 @pytest.fixture
