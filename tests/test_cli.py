@@ -30,9 +30,10 @@ def test_version(capsys):
 def test_list_shows_every_kind_with_descriptions(capsys):
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    for heading in ("tokenizers", "mixers", "forecasters", "models"):
+    for heading in ("quantizers", "tokenizers", "mixers", "forecasters", "models"):
         assert f"{heading} (" in out
-    assert re.search(r"vqvae2 +Multi-scale VQ-VAE-2", out)
+    assert re.search(rf"vqvae2 +occworlds {re.escape(occworlds.__version__)} +Multi-scale VQ-VAE-2", out)
+    assert re.search(r"wavenet:gated-conv +occworlds-wavenet \S+ +The context", out)  # each part's provider
     assert "cascadeocc-tiny" in out
 
 

@@ -361,8 +361,8 @@ def test_tokenizer_scales_must_match_the_forecaster():
     ):
         occworlds.build_model("occworld-tiny", tokenizer={"type": "vqvae2"})
     wrong = [{"grid": [4, 4], "codebook_size": 9, "code_dim": 64}]
-    with pytest.raises(ValueError, match=r"do not match tokenizer 'vqvae'"):
-        occworlds.build_model("occworld-tiny", forecaster={"scales": wrong})
+    with pytest.raises(occworlds.ConfigError, match=r"scales is set by the component that builds it"):
+        occworlds.build_model("occworld-tiny", forecaster={"scales": wrong})  # the tokenizer gives them
     with pytest.raises(ValueError, match=r"needs guide"):
         model = small("cascadeocc")
         codes = [torch.zeros(1, 2, s.code_dim, *s.grid) for s in model.tokenizer.scales]

@@ -22,7 +22,7 @@ from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
 from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
-from ..tokenizers.base import Tokenizer, TokenScale, lookup_codes
+from ..tokenizers.base import Tokenizer, lookup_codes
 from .losses import plan_regression_loss, token_cross_entropy
 
 __all__ = ["WORLD_MODEL_TYPE", "Forecast", "WorldModel", "WorldModelConfig", "WorldModelOutput", "sample_tokens"]
@@ -114,13 +114,7 @@ class WorldModel(nn.Module, HubMixin):
         self.cfg = config
         self.tokenizer: Tokenizer = build("tokenizer", config.tokenizer)
         scales = self.tokenizer.scales
-        given = config.forecaster.get("scales")
-        if given is not None and tuple(TokenScale.from_dict(s) for s in given) != scales:
-            raise ValueError(
-                f"The forecaster's scales {given} do not match tokenizer {config.tokenizer['type']!r}'s "
-                f"{[s.to_dict() for s in scales]}. Leave 'scales' out of the forecaster config: "
-                "it is set from the tokenizer."
-            )
+        # The scales are structural: a spec that gives them is refused (config.resolve_spec).
         forecaster = {**config.forecaster, "scales": [s.to_dict() for s in scales]}
         self.forecaster: Forecaster = build("forecaster", forecaster)
         weights = config.token_loss_weights
