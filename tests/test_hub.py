@@ -180,13 +180,17 @@ def test_newer_formats_and_foreign_files_are_refused_with_the_fix(model, tmp_pat
 
 
 def test_the_first_format_still_loads(model, tmp_path):
-    """Folders saved before format 2: config.json wrapped the config and the card, the type named the preset."""
+    """Folders saved before format 2: config.json wrapped the config and the card, the type named the preset,
+    and (before format 3) the tokenizer's quantizer was one class's options, without a type."""
+    options = {"beta": 1.0, "dead_code_threshold": 0.02, "decay": 0.99, "ema": True, "eps": 1e-05}
+    options |= {"kmeans_init": True, "kmeans_iters": 10, "legacy": True, "usage_decay": 0.99}
+    tokenizer = {**model.config["tokenizer"], "quantizer": options}
     legacy = {
         "format": "occworlds",
         "format_version": 1,
         "kind": "model",
         "library_version": "0.1.0",
-        "config": {**model.config, "type": "cascadeocc-tiny"},
+        "config": {**model.config, "type": "cascadeocc-tiny", "tokenizer": tokenizer},
         "card": {"training": {"steps": 5}},
     }
     folder = tmp_path / "old"
@@ -197,7 +201,7 @@ def test_the_first_format_still_loads(model, tmp_path):
     info = read_checkpoint(folder)
     assert info.format_version == 1 and info.card == {"training": {"steps": 5}} and info.occupancy is None
     loaded = from_pretrained(folder)
-    assert loaded.config == model.config  # the same architecture, now typed as what it is
+    assert loaded.config == model.config  # the same architecture, now typed as what it is (ema-vq)
 
 
 def test_a_saved_model_names_the_plugins_it_needs(tmp_path, fresh_registry):

@@ -50,6 +50,12 @@ def over_preset(preset: Mapping[str, Any], fields: Mapping[str, Any], size: str 
     tokenizer at its tiny size on the 64 x 64 x 8 grid.
     """
     fields = {k: {"type": v} if k in PARTS and isinstance(v, str) else v for k, v in fields.items()}
+    for part in PARTS:  # older spellings become today's before they meet the preset's (Config.upgrade)
+        given = fields.get(part)
+        if isinstance(given, Mapping):
+            name = given.get("type") or preset.get(part, {}).get("type")
+            if name is not None:
+                fields[part] = lookup(part, name).Config.upgrade(dict(given))
     merged = deep_merge(preset, fields)
     for part in PARTS:
         old, new = preset.get(part), fields.get(part)
