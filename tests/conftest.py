@@ -23,7 +23,10 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.fixture
 def fresh_registry(monkeypatch: pytest.MonkeyPatch):
-    """Registrations and plugin state made in a test vanish after it."""
+    """Registrations and plugin state made in a test vanish after it. The installed plugins are loaded into
+    the real registry first: a plugin imported under a fresh registry would otherwise stay imported while
+    its registrations vanished, and be missing from every later test."""
+    registry.load_plugins()
     monkeypatch.setattr(registry, "_entries", copy.copy({k: dict(v) for k, v in registry._entries.items()}))
     monkeypatch.setattr(registry, "_namespaces", dict(registry._namespaces))
     monkeypatch.setattr(registry, "_failures", {})

@@ -18,6 +18,8 @@ from .world_model import WORLD_MODEL_TYPE, WorldModel, WorldModelConfig
 
 __all__ = ["build_model", "get_config", "list_models", "resolve_model_config"]
 
+PARTS = ("tokenizer", "forecaster")  # the parts of a model config, each named by its registry kind
+
 
 def resolve_model_config(spec: str | Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
     """The full config of a model: the preset named by ``type``, the spec's fields and `overrides`
@@ -35,11 +37,11 @@ def _model_config(spec: str | Mapping[str, Any], overrides: Mapping[str, Any]) -
     merged = deep_merge(fields, overrides)
     if name != WORLD_MODEL_TYPE:
         preset = component_entry("model", name).obj
-        merged = {**over_preset(preset(), merged, size=getattr(preset, "size", None)), "preset": name}
+        merged = {**_over_preset(preset(), merged, size=getattr(preset, "size", None)), "preset": name}
     return WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
 
 
-def over_preset(preset: Mapping[str, Any], fields: Mapping[str, Any], size: str | None = None) -> dict[str, Any]:
+def _over_preset(preset: Mapping[str, Any], fields: Mapping[str, Any], size: str | None = None) -> dict[str, Any]:
     """`fields` merged over a preset's config (a part named by its type alone is that part, merged too).
 
     A part given another ``type`` replaces the preset's but keeps the preset's values of the fields that
@@ -64,9 +66,6 @@ def over_preset(preset: Mapping[str, Any], fields: Mapping[str, Any], size: str 
             family = lookup(part, new["type"]).sizes.get(size, {}) if size else {}
             merged[part] = deep_merge(deep_merge({k: v for k, v in old.items() if k in shared}, family), new)
     return merged
-
-
-PARTS = ("tokenizer", "forecaster")  # the parts of a model config, each named by its registry kind
 
 
 @provide("build-model")  # for occworlds.build("model", spec), which the core cannot import from here

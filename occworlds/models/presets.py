@@ -71,7 +71,7 @@ def _register_tiny(name: str, full: Callable[[], dict[str, Any]]) -> None:
         return deep_merge(sized(full(), "tiny"), TINY_GRID)
 
     preset.__doc__ = f"{name} at CPU size: 64 x 64 x 8 grid, about 2 M parameters."
-    preset.size = "tiny"  # a part replaced by another family takes that family's tiny size (over_preset)
+    preset.size = "tiny"  # a part replaced by another family takes that family's tiny size (models.factory)
     register("model", f"{name}-tiny")(preset)
 
 
