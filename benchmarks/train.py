@@ -4,13 +4,15 @@
     python benchmarks/train.py --tiny                  # the -tiny presets on 64 x 64 x 8: a minute
     python benchmarks/train.py --device cuda --precision bf16
     python benchmarks/train.py --presets cascadeocc --stages world-model --json out/train.json
+    python benchmarks/train.py --checkpointing on --fused  # activation checkpointing only, fused AdamW
 
 Each row runs :class:`occworlds.train.Trainer` on a synthetic scene with the recipe's window
 (OccWorld: 10 frames for the tokenizer, 16 for the world model) and batch 1: one warm-up step, then
 ``--steps`` timed optimizer steps (samples/s from the engine's own log timestamps). Memory is the peak
 the run adds to the process: resident set size on CPU, PyTorch's allocator on CUDA. Tokenizer rows
 are per tokenizer (the presets share two); the world-model stage freezes a tokenizer whose weights are
-random, which costs the same time as a trained one.
+random, which costs the same time as a trained one. Every row runs with and without activation
+checkpointing (``--checkpointing``), the recipe's ``activation_checkpointing``.
 """
 
 from __future__ import annotations
@@ -32,17 +34,20 @@ PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
 WINDOW = {"tokenizer": 10, "world-model": 16}
 
 
-def benchmark(preset: str, stage: str, data: Path, tokenizer: Path | None, args: argparse.Namespace) -> dict:
+def benchmark(
+    preset: str, stage: str, data: Path, tokenizer: Path | None, checkpointing: bool, args: argparse.Namespace
+) -> dict:
     with tempfile.TemporaryDirectory(prefix="occworlds-bench-") as out:
         config = TrainConfig.from_dict(
             {
                 "stage": stage,
                 "model": preset,
                 "data": {"root": str(data), "window": WINDOW[stage], "draws_per_scene": args.steps + 1},
-                "optim": {"warmup_steps": 1},
+                "optim": {"warmup_steps": 1, "fused": args.fused},
                 "epochs": 1,
                 "batch_size": 1,
                 "precision": args.precision,
+                "activation_checkpointing": checkpointing,
                 "log_every": 1,
                 "checkpoint_every": 10**9,
                 "out": out,
@@ -59,7 +64,9 @@ def benchmark(preset: str, stage: str, data: Path, tokenizer: Path | None, args:
         records = [json.loads(line) for line in (Path(out) / "metrics.jsonl").read_text().splitlines()]
     first, last = records[0], records[-1]  # the timed span starts after the warm-up step
     seconds = last["elapsed_s"] - first["elapsed_s"]
-    result.update(preset=preset, stage=stage, samples_per_s=(last["step"] - first["step"]) / seconds)
+    result.update(
+        preset=preset, stage=stage, checkpointing=checkpointing, samples_per_s=(last["step"] - first["step"]) / seconds
+    )
     result["seconds_per_step"] = 1 / result["samples_per_s"]
     return result
 
@@ -72,11 +79,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3, help="timed optimizer steps per row")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "fp16"])
+    parser.add_argument(
+        "--checkpointing", nargs="+", default=["off", "on"], choices=["off", "on"], help="activation checkpointing"
+    )
+    parser.add_argument("--fused", action="store_true", help="torch's fused AdamW (optim.fused)")
     parser.add_argument("--json", help="also write the rows to this file")
     args = parser.parse_args()
     presets = [f"{p}-tiny" if args.tiny else p for p in args.presets]
     grid = tuple(build_model(presets[0]).tokenizer.grid_size)
     rows = []
+    modes = [mode == "on" for mode in args.checkpointing]
     with tempfile.TemporaryDirectory() as tmp:
         frames = max(WINDOW[s] for s in args.stages) + 2
         data = synthesize(Path(tmp) / "data", 1, config=SynthConfig(grid_size=grid, frames=frames), progress=False).root
@@ -87,20 +99,20 @@ def main() -> None:
             if kind not in tokenizers:
                 card = {"training": {"source": "benchmark: random weights (speed does not depend on them)"}}
                 tokenizers[kind] = save_pretrained(model.tokenizer, Path(tmp) / kind, card=card)
-                if "tokenizer" in args.stages:
-                    rows.append(benchmark(preset, "tokenizer", data, None, args) | {"preset": kind})
-            if "world-model" in args.stages:
-                rows.append(benchmark(preset, "world-model", data, tokenizers[kind], args))
+                for checkpointing in modes if "tokenizer" in args.stages else ():
+                    rows.append(benchmark(preset, "tokenizer", data, None, checkpointing, args) | {"preset": kind})
+            for checkpointing in modes if "world-model" in args.stages else ():
+                rows.append(benchmark(preset, "world-model", data, tokenizers[kind], checkpointing, args))
     print(
         f"Training on {device_name(args.device)}, grid {'x'.join(map(str, grid))}, batch 1, {args.precision}, "
-        f"torch {torch.__version__}\n"
+        f"{'fused' if args.fused else 'for-loop'} AdamW, torch {torch.__version__}\n"
     )
-    print("| stage | preset / tokenizer | window | trainable params | samples/s | s/step | peak MB |")
-    print("|---|---|---:|---:|---:|---:|---:|")
+    print("| stage | preset / tokenizer | window | checkpointing | trainable params | samples/s | s/step | peak MB |")
+    print("|---|---|---:|---|---:|---:|---:|---:|")
     for r in rows:
         print(
-            f"| {r['stage']} | {r['preset']} | {WINDOW[r['stage']]} | {r['trainable']:,} | {r['samples_per_s']:.3f} | "
-            f"{r['seconds_per_step']:.1f} | {r['peak_mb']:,.0f} |"
+            f"| {r['stage']} | {r['preset']} | {WINDOW[r['stage']]} | {'on' if r['checkpointing'] else 'off'} | "
+            f"{r['trainable']:,} | {r['samples_per_s']:.3f} | {r['seconds_per_step']:.1f} | {r['peak_mb']:,.0f} |"
         )
     if args.json:
         Path(args.json).write_text(

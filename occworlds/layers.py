@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
-__all__ = ["Attention", "FeedForward", "causal_mask", "extend_cache"]
+__all__ = ["Attention", "Checkpointable", "FeedForward", "causal_mask", "extend_cache", "set_activation_checkpointing"]
 
 
 def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.device | None = None) -> torch.Tensor:
@@ -20,6 +23,33 @@ def extend_cache(cache: dict[str, torch.Tensor], key: str, new: torch.Tensor, di
     """Append `new` to ``cache[key]`` along `dim` (the time axis) and return the whole."""
     cache[key] = new if key not in cache else torch.cat([cache[key], new], dim=dim)
     return cache[key]
+
+
+class Checkpointable(nn.Module):
+    """A block whose activations may be recomputed in the backward pass instead of kept (activation
+    checkpointing, ``torch.utils.checkpoint``): with ``checkpointing`` on and gradients recorded it keeps
+    only its inputs. The forecasters' transformer layers and U-Net blocks and the tokenizers' stages are
+    such blocks; :func:`set_activation_checkpointing` (the recipe's ``activation_checkpointing``) turns them on.
+    """
+
+    checkpointing: bool = False
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if self.checkpointing and torch.is_grad_enabled():
+            # Non-reentrant: works with keyword arguments, inputs without gradients and torch.compile; the
+            # RNG state is replayed, so dropout draws the same mask twice.
+            return checkpoint(super().__call__, *args, use_reentrant=False, **kwargs)
+        return super().__call__(*args, **kwargs)
+
+
+def set_activation_checkpointing(module: nn.Module, enabled: bool = True) -> int:
+    """Turn activation checkpointing on (or off) in every :class:`Checkpointable` block of `module`;
+    return how many blocks there are. Gradients are unchanged; memory falls and a step costs about one
+    more forward pass."""
+    blocks = [m for m in module.modules() if isinstance(m, Checkpointable)]
+    for block in blocks:
+        block.checkpointing = enabled
+    return len(blocks)
 
 
 class Attention(nn.Module):

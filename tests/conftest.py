@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -82,3 +83,26 @@ def toy_window(grid: tuple[int, int, int] = (32, 32, 4), frames: int = 6, batch:
     rel_poses = torch.randn(batch, frames, 2, generator=g) * 0.5 + torch.tensor([0.0, 3.0])
     commands = torch.nn.functional.one_hot(torch.randint(0, 3, (batch, frames), generator=g), 3).float()
     return occ, rel_poses, commands
+
+
+def checkpointing_check(module: torch.nn.Module, loss: Callable[[], torch.Tensor]) -> None:
+    """Turning activation checkpointing on in `module` keeps every gradient of `loss()` bit for bit and
+    keeps fewer activations for the backward pass (counted by a saved-tensors hook, in elements)."""
+    from occworlds.layers import set_activation_checkpointing
+
+    def backward() -> tuple[dict[str, torch.Tensor], int]:
+        saved: list[int] = []
+        module.zero_grad(set_to_none=True)
+        with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t.numel()) or t, lambda t: t):
+            value = loss()
+        value.backward()
+        return {n: p.grad.clone() for n, p in module.named_parameters() if p.grad is not None}, sum(saved)
+
+    kept, kept_elements = backward()
+    assert set_activation_checkpointing(module) > 0, "no checkpointable block"
+    recomputed, recomputed_elements = backward()
+    set_activation_checkpointing(module, False)
+    assert kept and recomputed.keys() == kept.keys()
+    for name, grad in kept.items():
+        assert torch.equal(recomputed[name], grad), name
+    assert recomputed_elements < 0.6 * kept_elements, (recomputed_elements, kept_elements)

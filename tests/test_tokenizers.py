@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import shared_path, toy_scene
+from conftest import checkpointing_check, shared_path, toy_scene
 from occworld_reference import reference_attn_block, reference_decoder, reference_encoder, reference_resnet_block
 from safetensors.torch import load_file, load_model, save_model
 
@@ -123,6 +123,13 @@ def test_gradients_reach_every_parameter(name):
     missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not missing, f"no gradient reached {missing}"
     assert all(torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+def test_activation_checkpointing_keeps_the_gradients_and_fewer_activations(name):
+    torch.manual_seed(0)
+    model, occ = tiny(name), toy_scene((32, 32, 4), frames=2)[None]
+    checkpointing_check(model, lambda: model(occ).loss)
 
 
 @pytest.mark.parametrize("name", ["vqvae", "vqvae2"])

@@ -21,6 +21,7 @@ from occworlds.cli import main
 from occworlds.config import ConfigError
 from occworlds.data import SynthConfig, data_occupancy, synthesize
 from occworlds.hub import from_pretrained, read_checkpoint, save_pretrained
+from occworlds.layers import Checkpointable
 from occworlds.models import build_model
 from occworlds.train import (
     EpochSampler,
@@ -248,6 +249,19 @@ def test_bf16_autocast_with_accumulation_and_ema_trains_and_keeps_the_codebooks_
     assert all(torch.equal(v, ema[k]) for k, v in exported.state_dict().items())
 
 
+def test_the_fused_optimizer_trains_to_the_same_losses_up_to_float_rounding(data, tmp_path):
+    # Weights are not compared: Adam turns the rounding noise of gradients that are zero in exact
+    # arithmetic (attention key biases) into steps of the learning rate's size, which the loss never sees.
+    losses = {}
+    for fused in (False, True):  # one after the other: each trainer seeds the global RNG that its run draws from
+        run = trainer(data, tmp_path / str(fused), max_steps=4, **{"optim.fused": fused})
+        assert run.optimizer.defaults["fused"] is (True if fused else None)
+        run.fit()
+        losses[fused] = [r["loss"] for r in metrics(tmp_path / str(fused))]
+    assert len(losses[True]) == 4
+    assert losses[True] == pytest.approx(losses[False], rel=1e-4)
+
+
 # ---- never lose work -----------------------------------------------------------------------------
 def _assert_same_state(a: Trainer, b: Trainer) -> None:
     for name, value in a.module.state_dict().items():
@@ -288,8 +302,10 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(data, tmp_path):
     straight = trainer(data, tmp_path / "straight", max_steps=7, ema_decay=0.9)
     straight.fit()
     trainer(data, tmp_path / "split", max_steps=4, ema_decay=0.9).fit()
-    resumed = trainer(data, tmp_path / "split", max_steps=7, ema_decay=0.9, resume=True)
+    # The second half recomputes its activations: a change a resume allows, and the same numbers.
+    resumed = trainer(data, tmp_path / "split", max_steps=7, ema_decay=0.9, activation_checkpointing=True, resume=True)
     assert resumed.step == 4 and resumed.epoch == 1 and resumed.position == 1
+    assert all(m.checkpointing for m in resumed.module.modules() if isinstance(m, Checkpointable))
     resumed.fit()
     _assert_same_state(straight, resumed)
     ema_a, ema_b = straight.ema.module.state_dict(), resumed.ema.module.state_dict()

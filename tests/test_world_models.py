@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import shared_path, toy_window
+from conftest import checkpointing_check, shared_path, toy_window
 from occworld_reference import ReferenceWorldModel
 from safetensors.torch import load_model, save_model
 
@@ -143,6 +143,13 @@ def test_gradients_reach_the_forecaster_only(name):
     missing = [n for n, p in model.forecaster.named_parameters() if p.grad is None]
     assert not missing, missing
     assert all(torch.isfinite(p.grad).all() for p in model.forecaster.parameters())
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])  # the blocks of both forecasters; mixers are inside
+def test_activation_checkpointing_keeps_the_gradients_and_fewer_activations(name):
+    torch.manual_seed(0)
+    model, window = small(name), toy_window(frames=4)
+    checkpointing_check(model, lambda: model(*window).loss)
 
 
 @pytest.mark.parametrize("name", PRESETS)

@@ -16,7 +16,7 @@ from einops import rearrange
 from torch import nn
 
 from ..config import build
-from ..layers import Attention, FeedForward
+from ..layers import Attention, Checkpointable, FeedForward
 from .base import RolloutCache
 
 __all__ = [
@@ -74,7 +74,7 @@ def pad_to(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.pad(x, (dw // 2, dw - dw // 2, dh // 2, dh - dh // 2))
 
 
-class UnetBlock(nn.Module):
+class UnetBlock(Checkpointable):
     """LN -> conv3x3 -> ReLU -> conv3x3, plus a (1x1) shortcut, then ReLU.
 
     `norm_shape` is OccWorld's: ``(H, W)`` in the encoders (per-channel spatial LayerNorm),
@@ -93,7 +93,7 @@ class UnetBlock(nn.Module):
         return F.relu(h + self.shortcut(x))
 
 
-class TemporalLayer(nn.Module):
+class TemporalLayer(Checkpointable):
     """q = LN(q + mixer(q, context)); q = LN(q + FFN(q)): one of OccWorld's ``temporal_attentions``."""
 
     def __init__(self, dim: int, mixer: Mapping[str, Any], num_heads: int, context_dim: int | None = None) -> None:
@@ -119,7 +119,7 @@ class TemporalLayer(nn.Module):
         return self.norm2(q + self.ffn(q))
 
 
-class PoseLayer(nn.Module):
+class PoseLayer(Checkpointable):
     """One of OccWorld's ``pose_attn`` layers, post-norm:
 
     1. temporal: pose queries attend to the pose tokens of frames <= t (through the mixer);

@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
+from ..layers import Checkpointable
 from ..precision import is_exact_arithmetic
 
 __all__ = [
@@ -117,7 +118,7 @@ class Upsample(nn.Module):
         return self.conv(F.interpolate(x, size=size, mode="nearest"))
 
 
-class _Level(nn.Module):
+class _Level(Checkpointable):
     """One resolution of an encoder or decoder: ResNet blocks, optional attention after each."""
 
     def __init__(self, channels: list[int], attention: bool, dropout: float) -> None:
@@ -133,7 +134,7 @@ class _Level(nn.Module):
         return x
 
 
-class _Mid(nn.Module):
+class _Mid(Checkpointable):
     def __init__(self, channels: int, dropout: float) -> None:
         super().__init__()
         self.block_1 = ResnetBlock(channels, channels, dropout)

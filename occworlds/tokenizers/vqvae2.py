@@ -26,6 +26,7 @@ from einops import rearrange
 from torch import nn
 
 from ..config import ConfigError
+from ..layers import Checkpointable
 from ..registry import register
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, TokenScale
@@ -64,7 +65,7 @@ class VQVAE2Config(VoxelAutoencoderConfig):
         return tuple(scales[::-1])
 
 
-class CoarseEncoder(nn.Module):
+class CoarseEncoder(Checkpointable):
     """E_k for k >= 2: halve the grid, two ResNet blocks with self-attention, back to z channels."""
 
     def __init__(self, z_channels: int, width: int, dropout: float) -> None:
@@ -82,7 +83,7 @@ class CoarseEncoder(nn.Module):
         return self.conv_out(swish(self.norm_out(self.attn(h))))
 
 
-class ConditionDecoder(nn.Module):
+class ConditionDecoder(Checkpointable):
     """D_k for k >= 2: quantized codes of level k -> features h_k on level k-1's grid."""
 
     def __init__(self, code_dim: int, width: int, z_channels: int, dropout: float) -> None:

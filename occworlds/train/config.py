@@ -39,6 +39,9 @@ class OptimConfig(Config):
     warmup_lr: float = 1e-6
     min_lr: float = 1e-6
     grad_clip: float = 35.0  # max gradient norm; 0 disables
+    # torch's fused AdamW kernel (CPU and CUDA): 2-3x faster optimizer steps, equal up to float rounding;
+    # off by default so that the published runs reproduce bit for bit (docs/performance.md).
+    fused: bool = False
 
 
 @dataclass(kw_only=True)
@@ -56,6 +59,10 @@ class TrainConfig(Config):
     precision: Precision = "fp32"  # fp16 needs CUDA (with a gradient scaler)
     ema_decay: float | None = None  # keep an exponential moving average of the weights
     compile: bool = False  # torch.compile the training forward
+    # Recompute the activations of every transformer layer, U-Net block and tokenizer stage in the
+    # backward pass instead of keeping them: the same gradients for less memory and about one more
+    # forward pass per step (occworlds.layers.set_activation_checkpointing; docs/performance.md).
+    activation_checkpointing: bool = False
     seed: int = 0
     log_every: int = 10  # optimizer steps between log lines
     checkpoint_every: int = 500  # optimizer steps between checkpoints (and one at the end)

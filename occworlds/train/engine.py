@@ -34,6 +34,7 @@ from .._io import atomic_write
 from ..config import build
 from ..data import OccupancyWindows, SceneIndexError, collate_windows, data_occupancy
 from ..hub import CheckpointError, load_weights, read_checkpoint, save_pretrained
+from ..layers import set_activation_checkpointing
 from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
 from ..precision import autocast
@@ -88,7 +89,7 @@ class TrainSummary:
 
 # Recipe fields a resumed run may change: they do not alter what is trained.
 RESUMABLE_CHANGES = frozenset(
-    {"max_steps", "log_every", "checkpoint_every", "keep_checkpoints", "val_every", "out"}
+    {"max_steps", "log_every", "checkpoint_every", "keep_checkpoints", "val_every", "out", "activation_checkpointing"}
     | {"data.workers", "data.cache", "data.val_root", "data.val_limit"}
 )
 
@@ -198,10 +199,13 @@ class Trainer:
         if config.stage == "world-model":
             self._load_tokenizer(tokenizer)
         self.module.to(self.ctx.device).train()
+        set_activation_checkpointing(self.module, config.activation_checkpointing)
 
         params = [p for p in self.module.parameters() if p.requires_grad]
         opt = config.optim
-        self.optimizer = torch.optim.AdamW(params, lr=opt.lr, betas=opt.betas, weight_decay=opt.weight_decay)
+        self.optimizer = torch.optim.AdamW(
+            params, lr=opt.lr, betas=opt.betas, weight_decay=opt.weight_decay, fused=opt.fused or None
+        )
         self.steps_per_epoch = self.sampler.batches_per_epoch // config.grad_accum
         if self.steps_per_epoch == 0:
             raise TrainingError(
