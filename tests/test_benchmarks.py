@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -33,6 +35,23 @@ def test_inference_benchmark_tiny(tmp_path):
         assert rows[0]["agreement_with_fp32"] is None and all(0 <= v <= 1 for v in agree.values())
     trained = report["trained_agreement"]["bf16"]
     assert trained["voxels_all"] > 0.9  # a trained model's decisive logits survive bf16
+
+
+def test_horizon_benchmark_tiny_grows_linearly_with_the_cache_and_faster_without(tmp_path):
+    out = tmp_path / "horizons.json"
+    args = ["--tiny", "--presets", "occworld", "--horizons", "2", "4", "6", "--repeats", "1", "--json", str(out)]
+    script = ROOT / "benchmarks" / "horizons.py"
+    run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300, check=False)
+    assert run.returncode == 0, run.stderr
+    assert "| occworld-tiny | 6 |" in run.stdout
+    rows = json.loads(out.read_text())["rows"]
+    cached, uncached = ([r[mode]["gflop"] for r in rows] for mode in ("cached", "uncached"))
+    assert all(c < u for c, u in zip(cached[1:], uncached[1:]))
+    # Each further step costs the same with the cache (one frame's pass). Without it, S steps pass
+    # S * 5 + S (S - 1) / 2 frames: 2 more steps cost 15 passes after 2 steps, 19 after 4.
+    assert cached[2] - cached[1] == pytest.approx(cached[1] - cached[0], rel=0.1)
+    assert (uncached[2] - uncached[1]) / (uncached[1] - uncached[0]) == pytest.approx(19 / 15, rel=0.1)
+    assert len({r["cache_mb_per_frame"] for r in rows}) == 1 and rows[0]["cache_mb_per_frame"] > 0
 
 
 def test_reproduction_pipeline_at_toy_size(tmp_path):

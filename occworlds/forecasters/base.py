@@ -77,6 +77,11 @@ class RolloutCache:
     def slot(self, layer: torch.nn.Module) -> dict[str, torch.Tensor]:
         return self._slots.setdefault(id(layer), {})
 
+    @property
+    def nbytes(self) -> int:
+        """The memory the cached tensors take."""
+        return sum(t.nbytes for slot in self._slots.values() for t in slot.values())
+
 
 class ForecastOutput(NamedTuple):
     """A forecaster's predictions of the next frame at every input frame: code logits per scale and ego motion."""
