@@ -54,6 +54,22 @@ def test_horizon_benchmark_tiny_grows_linearly_with_the_cache_and_faster_without
     assert len({r["cache_mb_per_frame"] for r in rows}) == 1 and rows[0]["cache_mb_per_frame"] > 0
 
 
+def test_gpu_suite_runs_on_cpu_at_tiny_size_and_writes_its_tables(tmp_path):
+    args = ["--device", "cpu", "--tiny", "--no-compile", "--presets", "cascadeocc", "--repeats", "1"]
+    args += ["--train-steps", "1", "--out", str(tmp_path)]
+    script = ROOT / "benchmarks" / "gpu.py"
+    run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600, check=False)
+    assert run.returncode == 0, run.stderr
+    report = json.loads((tmp_path / "gpu.json").read_text())
+    result = report["forecasting"]["cascadeocc-tiny"]
+    assert result["agreement"]["tokens_equal"] == 1.0 and result["agreement"]["max_pose_gap_m"] < 1e-4
+    assert [r["precision"] for r in result["rows"]] == ["fp32", "bf16"] and all(r["fps"] > 0 for r in result["rows"])
+    assert [r["checkpointing"] for r in report["training"]] == [False, True]
+    assert all(r["seconds_per_step"] > 0 for r in report["training"])
+    table = (tmp_path / "gpu.md").read_text()
+    assert report["device"] in table and "| cascadeocc-tiny | bf16 | no |" in table
+
+
 def test_reproduction_pipeline_at_toy_size(tmp_path):
     """Every stage of `make reproduce` (benchmark, both stages for every row and seed, evaluation,
     tables) at toy size, so that the recipes and the script never rot."""

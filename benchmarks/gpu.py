@@ -1,0 +1,135 @@
+"""The GPU suite: forecasting and training of the four full-size presets on one card, in minutes.
+
+    python benchmarks/gpu.py                                  # CUDA, full size: under 8 minutes on one H100
+    python benchmarks/gpu.py --device cpu --tiny --no-compile # what CI runs: the -tiny presets on CPU
+
+Per preset, on the card it names: forecast FPS and peak memory in fp32 and bf16, eager and with
+``torch.compile`` (benchmarks/inference.py's measurement); whether the cached rollout gives the full
+recompute's tokens and trajectory on this device; and one world-model training step at the paper's
+batch (OccWorld: 1 per GPU, 16-frame windows) in bf16, with and without activation checkpointing
+(benchmarks/train.py's). Writes ``gpu.json`` and ``gpu.md`` (the tables docs/performance.md shows)
+into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import inference  # benchmarks/inference.py and benchmarks/train.py, beside this script
+import torch
+import train
+
+from occworlds.data import SynthConfig, synthesize
+from occworlds.hub import save_pretrained
+from occworlds.metrics import device_name
+from occworlds.models import build_model
+
+PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
+
+
+def rollout_agreement(model: torch.nn.Module, window: dict[str, torch.Tensor]) -> dict[str, float]:
+    """The cached rollout against the full recompute in fp32 on this device: equal tokens, trajectory gap."""
+    with torch.no_grad():
+        bench = inference.Forecasting(model, window)
+        (cached, cached_poses), (full, full_poses) = bench.rollout(True), bench.rollout(False)
+    return {
+        "tokens_equal": min((a == b).float().mean().item() for a, b in zip(cached, full)),
+        "max_pose_gap_m": (cached_poses - full_poses).abs().max().item(),
+    }
+
+
+def forecasting(names: list[str], device: torch.device, args: argparse.Namespace, tmp: Path) -> dict[str, dict]:
+    results: dict[str, dict] = {}
+    window = None
+    for name in names:
+        torch.manual_seed(0)
+        model = build_model(name).to(device).eval()
+        window = window or inference.scene_window(tuple(model.tokenizer.grid_size), tmp, device)
+        results[name] = {"agreement": rollout_agreement(model, window), "rows": []}
+        for compiled in (False, True) if args.compile else (False,):
+            options = argparse.Namespace(precisions=["fp32", "bf16"], repeats=args.repeats, compile=compiled)
+            options.skip_uncached = True  # the agreement above runs it once; its time is inference.py's business
+            rows = inference.measure(
+                build_model(name).to(device).eval() if compiled else model, window, device, options
+            )
+            results[name]["rows"] += [row | {"compile": compiled} for row in rows]
+    return results
+
+
+def training(names: list[str], device: torch.device, args: argparse.Namespace, tmp: Path) -> list[dict]:
+    grid = tuple(build_model(names[0]).tokenizer.grid_size)
+    frames = train.WINDOW["world-model"] + 2
+    data = synthesize(tmp / "train-data", 1, config=SynthConfig(grid_size=grid, frames=frames), progress=False).root
+    options = argparse.Namespace(steps=args.train_steps, device=str(device), precision="bf16", fused=True)
+    rows, tokenizers = [], {}
+    for name in names:
+        model = build_model(name)
+        kind = model.config["tokenizer"]["type"]
+        if kind not in tokenizers:
+            card = {"training": {"source": "benchmark: random weights (speed does not depend on them)"}}
+            tokenizers[kind] = save_pretrained(model.tokenizer, tmp / kind, card=card)
+        for checkpointing in (False, True):
+            rows.append(train.benchmark(name, "world-model", data, tokenizers[kind], checkpointing, options))
+    return rows
+
+
+def markdown(report: dict) -> str:
+    lines = [
+        f"GPU suite on **{report['device']}**, torch {report['torch']}, grid {report['grid']}, batch 1, "
+        f"{report['seconds']:.0f} s in all (`python benchmarks/gpu.py`).",
+        "",
+        "| preset | precision | compile | forecast s | FPS | peak MB | cached = full rollout (tokens, pose gap m) |",
+        "|---|---|---|---:|---:|---:|---|",
+    ]
+    for name, result in report["forecasting"].items():
+        agree = result["agreement"]
+        same = f"{100 * agree['tokens_equal']:.1f}%, {agree['max_pose_gap_m']:.1e}"
+        for r in result["rows"]:
+            lines.append(
+                f"| {name} | {r['precision']} | {'yes' if r['compile'] else 'no'} | {r['seconds']['forecast']:.3f} | "
+                f"{r['fps']:.1f} | {r['peak_mb']:,.0f} | {same} |"
+            )
+    lines += [
+        "",
+        "| preset | world-model step (16 frames, bf16, fused AdamW) | checkpointing | s/step | peak MB |",
+        "|---|---|---|---:|---:|",
+    ]
+    for r in report["training"]:
+        lines.append(
+            f"| {r['preset']} | {r['trainable']:,} trainable | {'on' if r['checkpointing'] else 'off'} | "
+            f"{r['seconds_per_step']:.2f} | {r['peak_mb']:,.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--tiny", action="store_true", help="the -tiny presets on their 64 x 64 x 8 grid")
+    parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    parser.add_argument("--no-compile", dest="compile", action="store_false", help="skip the torch.compile rows")
+    parser.add_argument("--repeats", type=int, default=5, help="timed forecasts per row, after a warm-up")
+    parser.add_argument("--train-steps", type=int, default=3, help="timed training steps per row")
+    parser.add_argument("--out", default="docs/benchmarks", help="folder for gpu.json and gpu.md")
+    args = parser.parse_args()
+    device, start = torch.device(args.device), time.perf_counter()
+    names = [f"{p}-tiny" if args.tiny else p for p in args.presets]
+    report: dict = {"device": device_name(device), "torch": torch.__version__}
+    report["grid"] = "x".join(map(str, build_model(names[0]).tokenizer.grid_size))
+    with tempfile.TemporaryDirectory(prefix="occworlds-gpu-") as tmp:
+        report["forecasting"] = forecasting(names, device, args, Path(tmp))
+        report["training"] = training(names, device, args, Path(tmp))
+    report["seconds"] = time.perf_counter() - start
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "gpu.json").write_text(json.dumps(report, indent=2))
+    (out / "gpu.md").write_text(markdown(report))
+    print(markdown(report))
+
+
+if __name__ == "__main__":
+    main()
