@@ -20,24 +20,8 @@ def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.devic
 
 
 def extend_cache(cache: dict[str, torch.Tensor], key: str, new: torch.Tensor, dim: int) -> torch.Tensor:
-    """Append `new` to ``cache[key]`` along `dim` (the time axis) and return the whole.
-
-    The frames live in a buffer (``cache[key + ":buffer"]``), first sized to fit, then doubled whenever
-    full, and ``cache[key]`` is a view of its filled part: a rollout copies each frame about once,
-    where concatenating would copy the whole history at every step.
-    """
-    filled = cache[key].shape[dim] if key in cache else 0
-    total = filled + new.shape[dim]
-    buffer = cache.get(f"{key}:buffer")
-    if buffer is None or buffer.shape[dim] < total:
-        shape = list(new.shape)
-        shape[dim] = 2 * total if filled else total
-        grown = new.new_empty(shape)
-        if filled:
-            grown.narrow(dim, 0, filled).copy_(cache[key])
-        buffer = cache[f"{key}:buffer"] = grown
-    buffer.narrow(dim, filled, new.shape[dim]).copy_(new)
-    cache[key] = buffer.narrow(dim, 0, total)
+    """Append `new` to ``cache[key]`` along `dim` (the time axis) and return the whole."""
+    cache[key] = new if key not in cache else torch.cat([cache[key], new], dim=dim)
     return cache[key]
 
 

@@ -6,7 +6,6 @@ import pytest
 import torch
 
 import occworlds
-from occworlds.layers import extend_cache
 from occworlds.mixers import CausalPyramid
 
 
@@ -81,15 +80,3 @@ def test_mixers_registered_and_config_roundtrip():
     assert {"plain", "timemixer"} <= set(occworlds.list_components("mixer"))
     m = mixer("timemixer", gate_init=1.0)
     assert occworlds.build("mixer", m.config).config == m.config
-
-
-def test_the_cache_appends_in_place_into_a_buffer_that_doubles():
-    cache: dict[str, torch.Tensor] = {}
-    frames = [torch.randn(2, 4, 5, 8)] + [torch.randn(2, 4, 1, 8) for _ in range(8)]
-    storages = []
-    for i, new in enumerate(frames):
-        whole = extend_cache(cache, "keys", new, dim=2)
-        assert torch.equal(whole, torch.cat(frames[: i + 1], 2))
-        storages.append(cache["keys:buffer"].untyped_storage().data_ptr())
-    # Sized to fit the history (5), doubled at the first new frame (12), again at the thirteenth.
-    assert [cache["keys:buffer"].shape[2]] == [26] and len(set(storages)) == 3

@@ -79,13 +79,8 @@ class RolloutCache:
 
     @property
     def nbytes(self) -> int:
-        """The memory the cached tensors take (their storages, once each: views share them)."""
-        storages = {
-            t.untyped_storage().data_ptr(): t.untyped_storage().nbytes()
-            for s in self._slots.values()
-            for t in s.values()
-        }
-        return sum(storages.values())
+        """The memory the cached tensors take."""
+        return sum(t.nbytes for slot in self._slots.values() for t in slot.values())
 
 
 class ForecastOutput(NamedTuple):
