@@ -1,7 +1,7 @@
 """The GPU suite: forecasting and training of the four full-size presets on one card, in minutes.
 
     python benchmarks/gpu.py                                  # CUDA, full size: under 8 minutes on one H100
-    python benchmarks/gpu.py --device cpu --tiny --no-compile # what CI runs: the -tiny presets on CPU
+    python benchmarks/gpu.py --device cpu --tiny --no-compile --presets cascadeocc --precisions fp32  # CI
 
 Per preset, on the card it names: forecast FPS and peak memory in fp32 and bf16, eager and with
 ``torch.compile`` (benchmarks/inference.py's measurement); whether the cached rollout gives the full
@@ -27,6 +27,7 @@ from occworlds.data import SynthConfig, synthesize
 from occworlds.hub import save_pretrained
 from occworlds.metrics import device_name
 from occworlds.models import build_model
+from occworlds.precision import PRECISIONS
 
 PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
 
@@ -51,7 +52,7 @@ def forecasting(names: list[str], device: torch.device, args: argparse.Namespace
         window = window or inference.scene_window(tuple(model.tokenizer.grid_size), tmp, device)
         results[name] = {"agreement": rollout_agreement(model, window), "rows": []}
         for compiled in (False, True) if args.compile else (False,):
-            options = argparse.Namespace(precisions=["fp32", "bf16"], repeats=args.repeats, compile=compiled)
+            options = argparse.Namespace(precisions=args.precisions, repeats=args.repeats, compile=compiled)
             options.skip_uncached = True  # the agreement above runs it once; its time is inference.py's business
             rows = inference.measure(
                 build_model(name).to(device).eval() if compiled else model, window, device, options
@@ -112,10 +113,12 @@ def main() -> None:
     parser.add_argument("--tiny", action="store_true", help="the -tiny presets on their 64 x 64 x 8 grid")
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
     parser.add_argument("--no-compile", dest="compile", action="store_false", help="skip the torch.compile rows")
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=PRECISIONS)
     parser.add_argument("--repeats", type=int, default=5, help="timed forecasts per row, after a warm-up")
     parser.add_argument("--train-steps", type=int, default=3, help="timed training steps per row")
     parser.add_argument("--out", default="docs/benchmarks", help="folder for gpu.json and gpu.md")
     args = parser.parse_args()
+    args.precisions = sorted(set(args.precisions), key=lambda p: p != "fp32")  # fp32 first: the reference
     device, start = torch.device(args.device), time.perf_counter()
     names = [f"{p}-tiny" if args.tiny else p for p in args.presets]
     report: dict = {"device": device_name(device), "torch": torch.__version__}
