@@ -71,11 +71,9 @@ def measure(name: str, args: argparse.Namespace, device: torch.device) -> list[d
             row: dict = {"preset": name, "steps": steps}
             for mode, use_cache in (("cached", True), ("uncached", False)):
                 run = partial(bench.rollout, steps, use_cache)
-                row[mode] = {
-                    "gflop": gflops(run),
-                    "seconds": time_call(run, device, repeats=args.repeats if use_cache else 1).median_ms / 1e3,
-                    "peak_mb": peak_memory_mb(run, device),
-                }
+                row[mode] = {"gflop": gflops(run)}  # also the warm-up call: an uncached 24 steps is minutes
+                timing = time_call(run, device, repeats=args.repeats if use_cache else 1, warmup=0)
+                row[mode] |= {"seconds": timing.median_ms / 1e3, "peak_mb": peak_memory_mb(run, device)}
             row["cache_mb_per_frame"] = bench.cache_bytes_per_frame(HISTORY + steps - 1) / 2**20
             rows.append(row)
     return rows
