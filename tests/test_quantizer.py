@@ -243,10 +243,10 @@ def test_bucketed_lovasz_is_the_reference_loop_within_a_bucket():
     probs = torch.randn(5000, 6).softmax(-1).requires_grad_()
     labels = torch.randint(0, 4, (5000,))  # classes 4 and 5 absent
     ours, reference = lovasz_softmax(probs, labels, bins=4096), _reference_lovasz(probs, labels)
-    assert abs(float(ours - reference)) < 1 / 4096  # the bound the docstring gives
+    assert abs((ours - reference).item()) < 1 / 4096  # the bound the docstring gives
     (g_ours,), (g_reference,) = (torch.autograd.grad(v, probs) for v in (ours, reference))
     assert F.cosine_similarity(g_ours.flatten(), g_reference.flatten(), dim=0) > 0.99  # ties averaged
     coarse = lovasz_softmax(probs, labels, bins=8)  # wide buckets: visibly off, still within its bound
-    assert 1e-4 < abs(float(coarse - reference)) < 1 / 8
+    assert 1e-4 < abs((coarse - reference).item()) < 1 / 8
     perfect = F.one_hot(labels, 6).float()
     assert lovasz_softmax(perfect, labels) == 0
