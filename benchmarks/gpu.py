@@ -1,7 +1,8 @@
-"""The GPU suite: forecasting and training of the four full-size presets on one card, in minutes.
+"""The GPU suite: forecasting and training of the four full-size presets on one card.
 
-    python benchmarks/gpu.py                                  # CUDA, full size: under 8 minutes on one H100
-    python benchmarks/gpu.py --device cpu --tiny --no-compile --presets cascadeocc --precisions fp32  # CI
+    python benchmarks/gpu.py                                  # CUDA, full size (target: under 8 min on an H100)
+    python benchmarks/gpu.py --device cpu --tiny --no-compile --presets cascadeocc \
+        --precisions fp32 --train-precision fp32           # what CI runs
 
 Per preset, on the card it names: forecast FPS and peak memory in fp32 and bf16, eager and with
 ``torch.compile`` (benchmarks/inference.py's measurement); whether the cached rollout gives the full
@@ -23,8 +24,6 @@ import inference  # benchmarks/inference.py and benchmarks/train.py, beside this
 import torch
 import train
 
-from occworlds.data import SynthConfig, synthesize
-from occworlds.hub import save_pretrained
 from occworlds.metrics import device_name
 from occworlds.models import build_model
 from occworlds.precision import PRECISIONS
@@ -63,16 +62,14 @@ def forecasting(names: list[str], device: torch.device, args: argparse.Namespace
 
 def training(names: list[str], device: torch.device, args: argparse.Namespace, tmp: Path) -> list[dict]:
     grid = tuple(build_model(names[0]).tokenizer.grid_size)
-    frames = train.WINDOW["world-model"] + 2
-    data = synthesize(tmp / "train-data", 1, config=SynthConfig(grid_size=grid, frames=frames), progress=False).root
-    options = argparse.Namespace(steps=args.train_steps, device=str(device), precision="bf16", fused=True)
+    data = train.benchmark_data(tmp / "train", grid, ["world-model"])
+    options = argparse.Namespace(steps=args.train_steps, device=str(device), precision=args.train_precision, fused=True)
     rows, tokenizers = [], {}
     for name in names:
         model = build_model(name)
         kind = model.config["tokenizer"]["type"]
         if kind not in tokenizers:
-            card = {"training": {"source": "benchmark: random weights (speed does not depend on them)"}}
-            tokenizers[kind] = save_pretrained(model.tokenizer, tmp / kind, card=card)
+            tokenizers[kind] = train.save_random_tokenizer(model, tmp)
         for checkpointing in (False, True):
             rows.append(train.benchmark(name, "world-model", data, tokenizers[kind], checkpointing, options))
     return rows
@@ -96,7 +93,8 @@ def markdown(report: dict) -> str:
             )
     lines += [
         "",
-        "| preset | world-model step (16 frames, bf16, fused AdamW) | checkpointing | s/step | peak MB |",
+        f"| preset | world-model step (16 frames, {report['train_precision']}, fused AdamW) | checkpointing "
+        "| s/step | peak MB |",
         "|---|---|---|---:|---:|",
     ]
     for r in report["training"]:
@@ -114,6 +112,9 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
     parser.add_argument("--no-compile", dest="compile", action="store_false", help="skip the torch.compile rows")
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=PRECISIONS)
+    parser.add_argument(
+        "--train-precision", default="bf16", choices=PRECISIONS, help="of the training rows (CPUs without bf16: fp32)"
+    )
     parser.add_argument("--repeats", type=int, default=5, help="timed forecasts per row, after a warm-up")
     parser.add_argument("--train-steps", type=int, default=3, help="timed training steps per row")
     parser.add_argument("--out", default="docs/benchmarks", help="folder for gpu.json and gpu.md")
@@ -121,7 +122,7 @@ def main() -> None:
     args.precisions = sorted(set(args.precisions), key=lambda p: p != "fp32")  # fp32 first: the reference
     device, start = torch.device(args.device), time.perf_counter()
     names = [f"{p}-tiny" if args.tiny else p for p in args.presets]
-    report: dict = {"device": device_name(device), "torch": torch.__version__}
+    report: dict = {"device": device_name(device), "torch": torch.__version__, "train_precision": args.train_precision}
     report["grid"] = "x".join(map(str, build_model(names[0]).tokenizer.grid_size))
     with tempfile.TemporaryDirectory(prefix="occworlds-gpu-") as tmp:
         report["forecasting"] = forecasting(names, device, args, Path(tmp))

@@ -71,6 +71,18 @@ def benchmark(
     return result
 
 
+def benchmark_data(folder: Path, grid: tuple[int, int, int], stages: list[str]) -> Path:
+    """One synthetic scene long enough for the window of every stage in `stages`, and its next frame."""
+    frames = max(WINDOW[s] for s in stages) + 2
+    return synthesize(folder / "data", 1, config=SynthConfig(grid_size=grid, frames=frames), progress=False).root
+
+
+def save_random_tokenizer(model: torch.nn.Module, folder: Path) -> Path:
+    """`model`'s tokenizer with its random weights, for a world-model row to freeze: a trained one costs the same."""
+    card = {"training": {"source": "benchmark: random weights (speed does not depend on them)"}}
+    return save_pretrained(model.tokenizer, folder / model.config["tokenizer"]["type"], card=card)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tiny", action="store_true", help="the -tiny presets on their 64 x 64 x 8 grid")
@@ -90,15 +102,13 @@ def main() -> None:
     rows = []
     modes = [mode == "on" for mode in args.checkpointing]
     with tempfile.TemporaryDirectory() as tmp:
-        frames = max(WINDOW[s] for s in args.stages) + 2
-        data = synthesize(Path(tmp) / "data", 1, config=SynthConfig(grid_size=grid, frames=frames), progress=False).root
+        data = benchmark_data(Path(tmp), grid, args.stages)
         tokenizers: dict[str, Path] = {}
         for preset in presets:
             model = build_model(preset)
             kind = model.config["tokenizer"]["type"]
             if kind not in tokenizers:
-                card = {"training": {"source": "benchmark: random weights (speed does not depend on them)"}}
-                tokenizers[kind] = save_pretrained(model.tokenizer, Path(tmp) / kind, card=card)
+                tokenizers[kind] = save_random_tokenizer(model, Path(tmp))
                 for checkpointing in modes if "tokenizer" in args.stages else ():
                     rows.append(benchmark(preset, "tokenizer", data, None, checkpointing, args) | {"preset": kind})
             for checkpointing in modes if "world-model" in args.stages else ():

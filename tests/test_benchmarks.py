@@ -57,7 +57,8 @@ def test_horizon_benchmark_tiny_grows_linearly_with_the_cache_and_faster_without
 
 def test_gpu_suite_runs_on_cpu_at_tiny_size_and_writes_its_tables(tmp_path):
     args = ["--device", "cpu", "--tiny", "--no-compile", "--presets", "cascadeocc", "--precisions", "fp32"]
-    args += ["--repeats", "1", "--train-steps", "1", "--out", str(tmp_path)]
+    # fp32 training rows: a bf16 step takes about 50 s on a CPU without bf16 matmuls, fp32 a few.
+    args += ["--train-precision", "fp32", "--repeats", "1", "--train-steps", "1", "--out", str(tmp_path)]
     script = ROOT / "benchmarks" / "gpu.py"
     run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600, check=False)
     assert run.returncode == 0, run.stderr

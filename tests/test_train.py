@@ -305,7 +305,8 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(data, tmp_path):
     # The second half recomputes its activations: a change a resume allows, and the same numbers.
     resumed = trainer(data, tmp_path / "split", max_steps=7, ema_decay=0.9, activation_checkpointing=True, resume=True)
     assert resumed.step == 4 and resumed.epoch == 1 and resumed.position == 1
-    assert all(m.checkpointing for m in resumed.module.modules() if isinstance(m, Checkpointable))
+    blocks = [m for m in resumed.module.modules() if isinstance(m, Checkpointable)]
+    assert blocks and all(block.checkpointing for block in blocks)
     resumed.fit()
     _assert_same_state(straight, resumed)
     ema_a, ema_b = straight.ema.module.state_dict(), resumed.ema.module.state_dict()

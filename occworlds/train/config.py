@@ -39,7 +39,7 @@ class OptimConfig(Config):
     warmup_lr: float = 1e-6
     min_lr: float = 1e-6
     grad_clip: float = 35.0  # max gradient norm; 0 disables
-    # torch's fused AdamW kernel (CPU and CUDA): 2-3x faster optimizer steps, equal up to float rounding;
+    # torch's fused AdamW kernel (CPU and CUDA): a faster optimizer step, equal up to float rounding;
     # off by default so that the published runs reproduce bit for bit (docs/performance.md).
     fused: bool = False
 
