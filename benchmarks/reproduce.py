@@ -14,6 +14,12 @@ Copy&Paste, and the last frame warped by the true ego motion). Each
 finished run leaves ``final/`` and ``eval.json`` under ``--out`` and is skipped by a rerun, so an
 interrupted reproduction continues where it stopped (training itself resumes from its checkpoints).
 
+``--families`` adds rows of other families on the same protocol, each on its own tokenizer, trained
+on ``--family-seeds`` (two by default, to keep the paper's tables within their budget), and a table of
+every row side by side::
+
+    python benchmarks/reproduce.py --families cascadeocc-residual   # + the residual tokenizer's row
+
 The tables (Markdown and JSON, with the command and the commit) go to ``--tables``: every cell is
 the mean over seeds and its half range; two rows are called different on a metric only when their
 intervals (mean +- half range) do not overlap, otherwise a tie.
@@ -39,20 +45,22 @@ from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reco
 from occworlds.hub import from_pretrained
 from occworlds.metrics import EvaluationReport, peak_memory_mb
 from occworlds.metrics.report import PLANNING_CONVENTIONS
-from occworlds.models import WorldModel
+from occworlds.models import WorldModel, build_model
 from occworlds.train import Trainer, load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes" / "synthetic-v1"
 # The tokenizers, each as the -tiny preset it belongs to, and the ablation rows (CascadeOcc's
 # "Ablation studies" table): preset -> (tokenizer, Cascade, TimeMixer).
-TOKENIZERS = {"vqvae": "occworld-tiny", "vqvae2": "cascadeocc-tiny"}
+TOKENIZERS = {"vqvae": "occworld-tiny", "vqvae2": "cascadeocc-tiny", "residual-vqvae": "cascadeocc-residual-tiny"}
 ROWS = {
     "occworld": ("vqvae", False, False),
     "occworld-timemixer": ("vqvae", False, True),
     "cascadeocc-plain": ("vqvae2", True, False),
     "cascadeocc": ("vqvae2", True, True),
 }
+# The other families (--families), outside the paper's tables: preset -> its tokenizer.
+FAMILIES = {"cascadeocc-residual": "residual-vqvae"}
 HORIZONS = ("1s", "2s", "3s", "mean")
 SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
 SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1", "batch_size=2"]
@@ -132,17 +140,20 @@ def run(args: argparse.Namespace) -> dict:
         "planning_target": "occworld",
         "occworld_windows": False,
     }
-    progress = Progress(len(args.seeds) * 2 * (len(TOKENIZERS) + len(ROWS)) + len(REFERENCES))
+    plan = {seed: planned_rows(seed, args) for seed in sorted({*args.seeds, *args.family_seeds})}
+    stages = sum(len(rows) + len(set(rows.values())) for rows in plan.values())
+    progress = Progress(2 * stages + len(REFERENCES))
     results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}, "reference": {}}
     # The reference rows, to read the models against: they learn nothing, so one run serves all seeds.
     for name in REFERENCES:
         evaluate = partial(_reference, name, forecast_windows, limit)
         results["reference"][name] = [evaluated(Path(args.out) / name / "eval.json", evaluate, forecast_protocol)]
         progress(f"evaluated the {name} reference")
-    for seed in args.seeds:
+    for seed, rows in plan.items():
         runs = Path(args.out) / f"seed-{seed}"
         tokenizers = {}
-        for name, preset in TOKENIZERS.items():
+        for name in dict.fromkeys(rows.values()):
+            preset = TOKENIZERS[name]
             out = runs / f"tokenizer-{name}"
             tokenizers[name] = train(
                 "tokenizer.yaml", out, [*common, f"model.type={preset}", f"seed={seed}"], args.device
@@ -155,7 +166,7 @@ def run(args: argparse.Namespace) -> dict:
             report = evaluated(out / "eval.json", evaluate, recon_protocol)
             results["reconstruction"].setdefault(name, []).append(report)
             progress(f"seed {seed}: evaluated reconstruction of {name}")
-        for row, (tokenizer_name, _, _) in ROWS.items():
+        for row, tokenizer_name in rows.items():
             out = runs / row
             overrides = [*common, f"model.type={row}-tiny", f"seed={seed}"]
             final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
@@ -166,11 +177,25 @@ def run(args: argparse.Namespace) -> dict:
     return {
         "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
         "seeds": args.seeds,
+        "family_seeds": args.family_seeds if args.families else [],
+        "parameters": {row: parameters(f"{row}-tiny") for row in results["forecasting"]},
         "command": " ".join(["python", "benchmarks/reproduce.py", *sys.argv[1:]]),
         "commit": commit,
         "torch": torch.__version__,
         "results": results,
     }
+
+
+def planned_rows(seed: int, args: argparse.Namespace) -> dict[str, str]:
+    """The rows to train on `seed`, each with its tokenizer: the ablation's on ``--seeds``, the families'
+    on ``--family-seeds``."""
+    rows = {row: tokenizer for row, (tokenizer, _, _) in ROWS.items()} if seed in args.seeds else {}
+    return rows | ({row: FAMILIES[row] for row in args.families} if seed in args.family_seeds else {})
+
+
+def parameters(preset: str) -> int:
+    """Parameters of a preset's whole model: tokenizer, forecaster and planner."""
+    return sum(p.numel() for p in build_model(preset).parameters())
 
 
 def tables_folder(args: argparse.Namespace) -> Path:
@@ -270,7 +295,8 @@ def tables(report: dict) -> str:
         f"# Reproduction on {report['benchmark']}",
         "",
         f"Command: `{report['command']}`; commit {report['commit']}; torch {report['torch']}; "
-        f"seeds {', '.join(map(str, report['seeds']))}. Cells: mean ± half range over seeds.",
+        f"seeds {', '.join(map(str, report['seeds']))}{families_seeds(report)}. "
+        "Cells: mean ± half range over seeds.",
         "",
         "## 3D occupancy reconstruction",
         "",
@@ -311,10 +337,14 @@ def tables(report: dict) -> str:
     lines += ["| Cascade | TimeMixer | preset | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. | FPS |"]
     lines += ["|:---:|:---:|---|---:|---:|---:|---:|---:|"]
     for name, s in rows.items():
+        if name not in ROWS:
+            continue
         _, cascade, timemixer = ROWS[name]
         marks = ["x" if cascade else "", "x" if timemixer else ""]
         values = [cell(s["miou_mean"]), cell(s["iou_mean"]), cell(s["l2_at_mean"]), cell(s["collision_at_mean"], 100)]
         lines.append(f"| {marks[0]} | {marks[1]} | {name} | " + " | ".join([*values, cell(s["fps"])]) + " |")
+    if any(name in FAMILIES for name in rows):
+        lines += families_table(report, everything)
     if "occworld" in rows:
         lines += comparison(everything, "occworld")
     for base in reference:  # a model must beat each reference at every horizon
@@ -326,10 +356,33 @@ def tables(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def families_seeds(report: dict) -> str:
+    seeds = report.get("family_seeds")
+    return f" (other families: seeds {', '.join(map(str, seeds))})" if seeds else ""
+
+
+def families_table(report: dict, rows: dict[str, dict[str, tuple[float, float] | None]]) -> list[str]:
+    """Every row side by side: forecasting per horizon, planning, speed, memory and size."""
+    tokenizer = {**{row: t for row, (t, _, _) in ROWS.items()}, **FAMILIES}
+    seeds = {name: len(reports) for name, reports in report["results"]["forecasting"].items()}
+    head = ["mIoU 1s", "2s", "3s", "IoU 1s", "2s", "3s", "L2 Avg.", "FPS", "Memory (MB)", "Parameters (M)"]
+    lines = ["", "## Families side by side", "", "| method | tokenizer | seeds | " + " | ".join(head) + " |"]
+    lines += ["|---|---|---:|" + "---:|" * len(head)]
+    for name, s in rows.items():
+        cells = [cell(s[f"{m}_{h}"]) for m in ("miou", "iou") for h in HORIZONS[:3]]
+        cells += [cell(s["l2_at_mean"]), cell(s["fps"]), cell(s["memory_mb"])]
+        size = report["parameters"].get(name)
+        cells.append("-" if size is None else f"{size / 1e6:.2f}")
+        lines.append(f"| {name} | {tokenizer.get(name, '-')} | {seeds.get(name, 1)} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--benchmark", default="synthetic-v1")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--families", nargs="*", default=[], choices=FAMILIES, help="rows of other families")
+    parser.add_argument("--family-seeds", type=int, nargs="+", default=[0, 1], help="the seeds of --families")
     parser.add_argument("--out", default="runs/synthetic-v1", help="the runs (skipped by a rerun once finished)")
     parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
     parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")

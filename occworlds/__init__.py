@@ -2,7 +2,7 @@
 
 >>> import occworlds
 >>> occworlds.list_components("tokenizer")  # doctest: +SKIP
-['vqvae', 'vqvae2']
+['residual-vqvae', 'vqvae', 'vqvae2']
 """
 
 from . import forecasters, mixers, models, quantizers, tokenizers, zoo  # registers the built-in parts and services

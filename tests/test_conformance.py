@@ -27,8 +27,10 @@ SMALL_VQVAE = {"base_channels": 16, "z_channels": 16, "code_dim": 8, "codebook_s
         {"type": "vqvae", **SMALL_VQVAE},
         {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16},
         {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16, "quantizer": ["lfq", "ema-vq", "vq"]},
+        {"type": "residual-vqvae", **SMALL_VQVAE},
+        {"type": "residual-vqvae", **SMALL_VQVAE, "shared_codebook": False, "quantizer": ["lfq", "ema-vq", "vq"]},
     ],
-    ids=["vqvae", "vqvae2", "vqvae2-per-level"],
+    ids=["vqvae", "vqvae2", "vqvae2-per-level", "residual-vqvae", "residual-vqvae-per-scale"],
 )
 def test_builtin_tokenizers_conform(spec):
     check_tokenizer(spec)
@@ -58,7 +60,7 @@ def test_builtin_forecasters_conform(spec, scales):
     check_forecaster(spec, scales=scales)
 
 
-@pytest.mark.parametrize("preset", ["occworld-tiny", "cascadeocc-tiny"])
+@pytest.mark.parametrize("preset", ["occworld-tiny", "cascadeocc-tiny", "cascadeocc-residual-tiny"])
 def test_tiny_presets_train_and_forecast(preset):
     check_model(preset)
 

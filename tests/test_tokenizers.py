@@ -1,4 +1,4 @@
-"""Scene tokenizers: OccWorld parity, the multi-scale VQ-VAE-2, the protocol and bad input."""
+"""Scene tokenizers: OccWorld parity, the multi-scale VQ-VAE-2, the residual tokenizer, the protocol and bad input."""
 
 from __future__ import annotations
 
@@ -18,7 +18,9 @@ TINY = {
     "vqvae2": dict(
         grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32, level_channels=32
     ),
+    "residual-vqvae": dict(grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32),
 }
+ALL = list(TINY)
 
 
 def tiny(name: str, **fields) -> Tokenizer:
@@ -84,7 +86,7 @@ def test_vqvae2_full_size_grids_and_shapes():
     assert logits.shape == (2, 3, 200, 200, 16, 18)
 
 
-@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+@pytest.mark.parametrize("name", ALL)
 def test_protocol_shapes_and_outputs(name):
     torch.manual_seed(0)
     model = tiny(name)
@@ -102,7 +104,7 @@ def test_protocol_shapes_and_outputs(name):
     assert all(torch.equal(a, b) for a, b in zip(model.encode(occ), model.encode(occ)))
 
 
-@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+@pytest.mark.parametrize("name", ALL)
 def test_a_decoded_frame_does_not_depend_on_the_frames_beside_it(name):
     torch.manual_seed(0)
     model = tiny(name).eval()
@@ -115,7 +117,7 @@ def test_a_decoded_frame_does_not_depend_on_the_frames_beside_it(name):
                 assert torch.equal(together[b, t], alone[0, 0]), (b, t)
 
 
-@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+@pytest.mark.parametrize("name", ALL)
 def test_gradients_reach_every_parameter(name):
     torch.manual_seed(0)
     model = tiny(name)
@@ -125,14 +127,14 @@ def test_gradients_reach_every_parameter(name):
     assert all(torch.isfinite(p.grad).all() for p in model.parameters())
 
 
-@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+@pytest.mark.parametrize("name", ALL)
 def test_activation_checkpointing_keeps_the_gradients_and_fewer_activations(name):
     torch.manual_seed(0)
     model, occ = tiny(name), toy_scene((32, 32, 4), frames=2)[None]
     checkpointing_check(model, lambda: model(occ).loss)
 
 
-@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+@pytest.mark.parametrize("name", ALL)
 def test_seeded_init_is_deterministic_and_save_load_roundtrips(name, tmp_path):
     torch.manual_seed(3)
     a = tiny(name).eval()
@@ -150,7 +152,7 @@ def test_seeded_init_is_deterministic_and_save_load_roundtrips(name, tmp_path):
 
 
 def test_tokenizers_registered():
-    assert {"vqvae", "vqvae2"} <= set(occworlds.list_components("tokenizer"))
+    assert {"vqvae", "vqvae2", "residual-vqvae"} <= set(occworlds.list_components("tokenizer"))
 
 
 def test_vqvae2_levels_and_per_level_codebooks():
@@ -159,6 +161,66 @@ def test_vqvae2_levels_and_per_level_codebooks():
     assert [tuple(b.shape) for b in model.codebooks()] == [(8, 4), (16, 8)]
     with pytest.raises(occworlds.ConfigError, match="one per level"):
         tiny("vqvae2", num_levels=3, codebook_size=[8, 16])
+
+
+def test_residual_tokenizer_shares_one_codebook_over_its_scales():
+    model = tiny("residual-vqvae")
+    assert [s.grid for s in model.scales] == [(2, 2), (4, 4), (8, 8)]
+    books = model.codebooks()
+    assert len(books) == 3 and all(book is books[0] for book in books)
+    assert sum("quantizers" in key and "embedding" in key for key in model.state_dict()) == 1  # one codebook
+    own = tiny("residual-vqvae", shared_codebook=False, quantizer=["lfq", "ema-vq", "vq"])
+    assert len({id(book) for book in own.codebooks()}) == 3
+    explicit = tiny("residual-vqvae", grids=[[1, 1], [2, 2], [3, 3], [5, 5], [8, 8]])
+    assert [s.grid for s in explicit.scales] == [(1, 1), (2, 2), (3, 3), (5, 5), (8, 8)]
+
+
+def test_each_residual_scale_quantizes_what_the_coarser_scales_left():
+    """VAR's scheme: r_k = area(f - sum_{j<k} phi_j(bicubic(e_j))), and the decoder sees that sum over all scales."""
+    torch.manual_seed(0)
+    model = tiny("residual-vqvae").eval()
+    occ = toy_scene((32, 32, 4), frames=2)[None]
+    with torch.no_grad():
+        quantized = model.quantize(occ)
+        f = model.quant_conv(model.encode_voxels(occ))  # (2, 16, 8, 8)
+        explained = torch.zeros_like(f)
+        for k, q in enumerate(quantized):
+            expected = torch.nn.functional.interpolate(f - explained, size=model.scales[k].grid, mode="area")
+            torch.testing.assert_close(q.features[0], expected, rtol=0, atol=1e-6)
+            codes = model.quantizer_of(k).embed(q.indices[0]).permute(0, 3, 1, 2)
+            up = torch.nn.functional.interpolate(codes, size=(8, 8), mode="bicubic", align_corners=False)
+            explained = explained + model.phis[k](up)
+        logits = model.decode_voxels(model.post_quant_conv(explained), batch=1)
+        # decode() runs frame by frame, this test two at once: kernels differ by up to 1e-4 (Tokenizer._decode)
+        torch.testing.assert_close(model.decode([q.indices for q in quantized]), logits, rtol=0, atol=2e-4)
+
+
+def test_a_one_scale_residual_tokenizer_is_the_vqvae():
+    """One scale on the finest grid and no refinement: the same tokens and logits as the VQ-VAE's weights give."""
+    torch.manual_seed(0)
+    vqvae = tiny("vqvae").eval()
+    residual = tiny("residual-vqvae", grids=[[8, 8]], phi_ratio=0.0).eval()
+    state = {k.replace("quantizer.", "quantizers.0."): v for k, v in vqvae.state_dict().items()}
+    residual.load_state_dict(state, strict=True)
+    occ = toy_scene((32, 32, 4), frames=2)[None]
+    with torch.no_grad():
+        tokens = vqvae.encode(occ)
+        assert torch.equal(residual.encode(occ)[0], tokens[0])
+        torch.testing.assert_close(residual.decode(tokens), vqvae.decode(tokens), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        (dict(quantizer=["vq", "vq", "vq"]), "shared codebook takes one quantizer spec"),
+        (dict(grids=[[4, 4], [32, 32]]), "within the finest token grid"),
+        (dict(grids=[[8, 8], [4, 4]]), "coarse first"),
+        (dict(phi_ratio=1.5), r"phi_ratio must lie in \[0, 1\]"),
+    ],
+)
+def test_residual_tokenizer_config_errors(fields, message):
+    with pytest.raises(occworlds.ConfigError, match=message):
+        tiny("residual-vqvae", **fields)
 
 
 def test_odd_grid_sizes_round_up():
@@ -194,7 +256,7 @@ def test_grid_not_divisible_by_stride():
         VQVAE(grid_size=(32, 32, 4), patch_size=0)
 
 
-@pytest.mark.parametrize("name", ["vqvae", "vqvae2"])
+@pytest.mark.parametrize("name", ALL)
 def test_patches_fold_blocks_of_columns_into_channels(name):
     """patch_size 2 with one ResNet level: the same 2x2-column tokens as two levels, every conv on the token grid."""
     torch.manual_seed(0)

@@ -9,6 +9,12 @@ overrides into it. The rows of CascadeOcc's ablation table (Cascade x TimeMixer)
 | ``occworld-timemixer`` | vqvae | occworld (U-Net) | timemixer |
 | ``cascadeocc-plain`` | vqvae2 | cascade | plain |
 | ``cascadeocc`` | vqvae2 | cascade | timemixer |
+
+and the other families, on the same parts:
+
+| preset | tokenizer | forecaster | mixer |
+|---|---|---|---|
+| ``cascadeocc-residual`` | residual-vqvae (VAR / I2-World) | cascade | timemixer |
 """
 
 from __future__ import annotations
@@ -54,6 +60,13 @@ def cascadeocc() -> dict[str, Any]:
     }
 
 
+@register("model", "cascadeocc-residual")
+def cascadeocc_residual() -> dict[str, Any]:
+    """CascadeOcc's cascade and TimeMixer over a residual multi-scale tokenizer with one shared codebook
+    (VAR, Tian et al. 2024; I2-World, Liao et al. 2025) in place of the VQ-VAE-2."""
+    return deep_merge(cascadeocc(), {"tokenizer": {"type": "residual-vqvae"}})
+
+
 # CPU-sized variants: each part takes its family's "tiny" size (its class's ``sizes``), on a 64 x 64 x 8
 # grid of 0.4 m voxels: a few M parameters, small enough to train in minutes on a laptop CPU and to ship
 # inside the package (the zoo's bundled model).
@@ -80,5 +93,6 @@ for _name, _full in [
     ("occworld-timemixer", occworld_timemixer),
     ("cascadeocc-plain", cascadeocc_plain),
     ("cascadeocc", cascadeocc),
+    ("cascadeocc-residual", cascadeocc_residual),
 ]:
     _register_tiny(_name, _full)

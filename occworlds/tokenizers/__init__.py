@@ -2,6 +2,7 @@
 
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
 from .base import QuantizedScale, Tokenizer, TokenizerConfig, TokenizerOutput, TokenScale
+from .residual import ResidualVQVAE, ResidualVQVAEConfig
 from .vqvae import VQVAE
 from .vqvae2 import VQVAE2
 
@@ -9,6 +10,8 @@ __all__ = [
     "VQVAE",
     "VQVAE2",
     "QuantizedScale",
+    "ResidualVQVAE",
+    "ResidualVQVAEConfig",
     "TokenScale",
     "Tokenizer",
     "TokenizerConfig",
