@@ -19,6 +19,7 @@ on ``--family-seeds`` (two by default, to keep the paper's tables within their b
 every row side by side::
 
     python benchmarks/reproduce.py --families cascadeocc-residual   # + the residual tokenizer's row
+    python benchmarks/reproduce.py --families occllama --device cuda  # + the OccLLaMA-style row (llm extra)
 
 The tables (Markdown and JSON, with the command and the commit) go to ``--tables``: every cell is
 the mean over seeds and its half range; two rows are called different on a metric only when their
@@ -59,8 +60,9 @@ ROWS = {
     "cascadeocc-plain": ("vqvae2", True, False),
     "cascadeocc": ("vqvae2", True, True),
 }
-# The other families (--families), outside the paper's tables: preset -> its tokenizer.
-FAMILIES = {"cascadeocc-residual": "residual-vqvae"}
+# The other families (--families), outside the paper's tables: preset -> its tokenizer. occllama needs
+# the llm extra, and a GPU to train in the budget (about 21 s a step on one CPU thread: docs/world-models.md).
+FAMILIES = {"cascadeocc-residual": "residual-vqvae", "occllama": "vqvae"}
 HORIZONS = ("1s", "2s", "3s", "mean")
 SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
 SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1", "batch_size=2"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import importlib.util
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -13,13 +14,20 @@ import torch
 from occworlds import registry
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+# The llama forecaster's tests need the optional extra (pip install -e ".[llm]"; ".[dev]" has it).
+needs_transformers = pytest.mark.skipif(
+    importlib.util.find_spec("transformers") is None, reason='needs transformers: pip install "occworlds[llm]"'
+)
 
 
 def pytest_configure(config: pytest.Config) -> None:
     # Tests never touch the network: huggingface_hub reads these at import time.
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    # Two threads at most, fewer where OMP_NUM_THREADS asks: oversubscribed OpenMP threads spin-wait, and
+    # a suite beside a training run slowed both by 10x on two cores.
+    limit = int(os.environ.get("OMP_NUM_THREADS", "2"))
+    torch.set_num_threads(max(1, min(2, limit, os.cpu_count() or 1)))
 
 
 @pytest.fixture

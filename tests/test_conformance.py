@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 import torch
+from conftest import needs_transformers
 
 from occworlds.mixers import MixerConfig, TemporalMixer
 from occworlds.quantizers import VectorQuantizer
@@ -53,6 +54,12 @@ FORECASTERS = {
     "cascade": (CASCADE, [[(2, 2), (4, 4), (8, 8)], [(2, 2), (3, 4), (6, 8)]]),
     "cascade-timemixer-context": ({**CASCADE, "mixer": "timemixer", "guidance": "context"}, [[(4, 4), (8, 8)]]),
 }
+LLAMA = {"type": "llama", "hidden_size": 32, "num_layers": 2, "num_heads": 2, "intermediate_size": 64}
+LLAMA_FORECASTERS = {
+    "llama": (LLAMA, [[(8, 8)], [(12, 8)]]),
+    "llama-multiscale-gqa": ({**LLAMA, "num_kv_heads": 1}, [[(2, 2), (4, 4), (8, 8)], [(2, 2), (3, 4), (6, 8)]]),
+    "llama-ego-moving": ({**LLAMA, "ego_conditioning": True, "motion_compensation": True}, [[(4, 4), (8, 8)]]),
+}
 
 
 @pytest.mark.parametrize("spec, scales", FORECASTERS.values(), ids=FORECASTERS.keys())
@@ -60,7 +67,16 @@ def test_builtin_forecasters_conform(spec, scales):
     check_forecaster(spec, scales=scales)
 
 
-@pytest.mark.parametrize("preset", ["occworld-tiny", "cascadeocc-tiny", "cascadeocc-residual-tiny"])
+@needs_transformers
+@pytest.mark.parametrize("spec, scales", LLAMA_FORECASTERS.values(), ids=LLAMA_FORECASTERS.keys())
+def test_llama_forecasters_conform(spec, scales):
+    check_forecaster(spec, scales=scales)
+
+
+TINY_PRESETS = ["occworld-tiny", "cascadeocc-tiny", "cascadeocc-residual-tiny"]
+
+
+@pytest.mark.parametrize("preset", [*TINY_PRESETS, pytest.param("occllama-tiny", marks=needs_transformers)])
 def test_tiny_presets_train_and_forecast(preset):
     check_model(preset)
 

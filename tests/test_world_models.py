@@ -1,10 +1,11 @@
-"""World models: the four presets, OccWorld's state dict and numerics, causality, training, bad input."""
+"""World models: the four presets and the other families, OccWorld's state dict and numerics, causality,
+training, bad input."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from conftest import checkpointing_check, shared_path, toy_window
+from conftest import checkpointing_check, needs_transformers, shared_path, toy_window
 from occworld_reference import ReferenceWorldModel
 from safetensors.torch import load_model, save_model
 
@@ -16,6 +17,8 @@ from occworlds.models import plan_regression_loss, sample_tokens
 from occworlds.tokenizers import TokenScale
 
 PRESETS = ["occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc"]
+FAMILIES = ["cascadeocc-residual", pytest.param("occllama", marks=needs_transformers)]
+EVERY = PRESETS + FAMILIES
 SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}  # the -tiny presets on an even smaller grid
 
 
@@ -81,7 +84,7 @@ def test_plan_loss_is_occworlds():
 
 
 # ---- the four presets --------------------------------------------------------------------------
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", [*PRESETS, "cascadeocc-residual"])  # occllama: 12,505 tokens, minutes on a CPU
 def test_full_size_preset_builds_and_forecasts(name):
     model = occworlds.build_model(name).eval()
     occ = torch.randint(0, 18, (1, 5, 200, 200, 16), dtype=torch.uint8)
@@ -104,7 +107,8 @@ def test_presets_compose_the_ablation_rows():
         "cascadeocc-plain": ("vqvae2", "cascade", "plain"),
         "cascadeocc": ("vqvae2", "cascade", "timemixer"),
     }
-    assert set(occworlds.list_models("*-tiny")) == {f"{n}-tiny" for n in PRESETS}
+    names = [*PRESETS, "cascadeocc-residual", "occllama"]
+    assert set(occworlds.list_models("*-tiny")) == {f"{n}-tiny" for n in names}
 
 
 def test_config_roundtrip_and_overrides():
@@ -134,7 +138,23 @@ def test_tiny_preset_trains_with_falling_loss(name):
     assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5, losses
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", FAMILIES)
+def test_other_families_train_with_falling_loss(name):
+    torch.manual_seed(0)
+    model = small(name)
+    window = toy_window(frames=6)
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    losses = []
+    for _ in range(30):
+        out = model(*window)
+        optimizer.zero_grad()
+        out.loss.backward()
+        optimizer.step()
+        losses.append(out.loss.item())
+    assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5, losses
+
+
+@pytest.mark.parametrize("name", EVERY)
 def test_gradients_reach_the_forecaster_only(name):
     torch.manual_seed(0)
     model = small(name)
@@ -152,7 +172,7 @@ def test_activation_checkpointing_keeps_the_gradients_and_fewer_activations(name
     checkpointing_check(model, lambda: model(*window).loss)
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", EVERY)
 def test_seeded_build_is_deterministic_and_save_load_roundtrips(name, tmp_path):
     torch.manual_seed(1)
     a = small(name).eval()
@@ -189,7 +209,7 @@ OPTIONS = {
 }
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", EVERY)
 @pytest.mark.parametrize(
     ("guidance_source", "options"),
     [("ground_truth", "faithful"), ("prediction", "faithful"), ("ground_truth", "ego"), ("prediction", "moving")],
@@ -216,7 +236,7 @@ def test_training_pass_is_causal(name, guidance_source, options):
     assert not torch.equal(a.logits[-1], c.logits[-1])
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", EVERY)
 def test_rollout_is_causal(name):
     torch.manual_seed(0)
     model = small(name).eval()
@@ -233,7 +253,7 @@ def test_rollout_is_causal(name):
     assert torch.equal(hold.commands, commands[:, 2:3].expand(-1, 4, -1))
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", EVERY)
 @pytest.mark.parametrize(
     ("temperature", "options"),
     [(0.0, "faithful"), (1.5, "faithful"), (0.0, "ego"), (1.5, "moving")],

@@ -2,6 +2,15 @@
 
 from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide
 from .cascade import CascadeForecaster
+from .llama import LlamaForecaster
 from .occworld import OccWorldForecaster
 
-__all__ = ["CascadeForecaster", "ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "OccWorldForecaster"]
+__all__ = [
+    "CascadeForecaster",
+    "ForecastOutput",
+    "Forecaster",
+    "ForecasterConfig",
+    "Guide",
+    "LlamaForecaster",
+    "OccWorldForecaster",
+]

@@ -15,6 +15,7 @@ and the other families, on the same parts:
 | preset | tokenizer | forecaster | mixer |
 |---|---|---|---|
 | ``cascadeocc-residual`` | residual-vqvae (VAR / I2-World) | cascade | timemixer |
+| ``occllama`` | vqvae | llama (OccLLaMA-style; needs ``occworlds[llm]``) | - |
 """
 
 from __future__ import annotations
@@ -67,6 +68,13 @@ def cascadeocc_residual() -> dict[str, Any]:
     return deep_merge(cascadeocc(), {"tokenizer": {"type": "residual-vqvae"}})
 
 
+@register("model", "occllama")
+def occllama() -> dict[str, Any]:
+    """OccLLaMA-style (Wei et al. 2024): OccWorld's VQ-VAE and a LLaMA decoder over every frame's scene
+    tokens and ego token, block-causal by frame (``pip install "occworlds[llm]"``)."""
+    return {"tokenizer": {"type": "vqvae"}, "forecaster": {"type": "llama"}}
+
+
 # CPU-sized variants: each part takes its family's "tiny" size (its class's ``sizes``), on a 64 x 64 x 8
 # grid of 0.4 m voxels: a few M parameters, small enough to train in minutes on a laptop CPU and to ship
 # inside the package (the zoo's bundled model).
@@ -94,5 +102,6 @@ for _name, _full in [
     ("cascadeocc-plain", cascadeocc_plain),
     ("cascadeocc", cascadeocc),
     ("cascadeocc-residual", cascadeocc_residual),
+    ("occllama", occllama),
 ]:
     _register_tiny(_name, _full)
