@@ -53,16 +53,26 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes" / "synthetic-v1"
 # The tokenizers, each as the -tiny preset it belongs to, and the ablation rows (CascadeOcc's
 # "Ablation studies" table): preset -> (tokenizer, Cascade, TimeMixer).
-TOKENIZERS = {"vqvae": "occworld-tiny", "vqvae2": "cascadeocc-tiny", "residual-vqvae": "cascadeocc-residual-tiny"}
+TOKENIZERS = {
+    "vqvae": "occworld-tiny",
+    "vqvae2": "cascadeocc-tiny",
+    "residual-vqvae": "cascadeocc-residual-tiny",
+    "dynamic-static-vqvae": "cascadeocc-dynamic-static-tiny",
+}
 ROWS = {
     "occworld": ("vqvae", False, False),
     "occworld-timemixer": ("vqvae", False, True),
     "cascadeocc-plain": ("vqvae2", True, False),
     "cascadeocc": ("vqvae2", True, True),
 }
-# The other families (--families), outside the paper's tables: preset -> its tokenizer. occllama needs
-# the llm extra, and a GPU to train in the budget (about 21 s a step on one CPU thread: docs/world-models.md).
-FAMILIES = {"cascadeocc-residual": "residual-vqvae", "occllama": "vqvae"}
+# The other families (--families), outside the paper's tables: preset -> its tokenizer. The llama rows
+# need the llm extra, and a GPU to train in the budget (about 21 s a step on one CPU thread for occllama).
+FAMILIES = {
+    "cascadeocc-residual": "residual-vqvae",
+    "cascadeocc-dynamic-static": "dynamic-static-vqvae",
+    "occllama": "vqvae",
+    "occllm": "dynamic-static-vqvae",
+}
 HORIZONS = ("1s", "2s", "3s", "mean")
 SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
 SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1", "batch_size=2"]

@@ -2,7 +2,7 @@
 
 >>> import occworlds
 >>> occworlds.list_components("tokenizer")  # doctest: +SKIP
-['residual-vqvae', 'vqvae', 'vqvae2']
+['dynamic-static-vqvae', 'residual-vqvae', 'vqvae', 'vqvae2']
 """
 
 from . import forecasters, mixers, models, quantizers, tokenizers, zoo  # registers the built-in parts and services

@@ -30,8 +30,9 @@ SMALL_VQVAE = {"base_channels": 16, "z_channels": 16, "code_dim": 8, "codebook_s
         {"type": "vqvae2", **SMALL_VQVAE, "level_channels": 16, "quantizer": ["lfq", "ema-vq", "vq"]},
         {"type": "residual-vqvae", **SMALL_VQVAE},
         {"type": "residual-vqvae", **SMALL_VQVAE, "shared_codebook": False, "quantizer": ["lfq", "ema-vq", "vq"]},
+        {"type": "dynamic-static-vqvae", **SMALL_VQVAE, "dynamic_codebook_size": 16, "quantizer": ["ema-vq", "lfq"]},
     ],
-    ids=["vqvae", "vqvae2", "vqvae2-per-level", "residual-vqvae", "residual-vqvae-per-scale"],
+    ids=["vqvae", "vqvae2", "vqvae2-per-level", "residual-vqvae", "residual-vqvae-per-scale", "dynamic-static"],
 )
 def test_builtin_tokenizers_conform(spec):
     check_tokenizer(spec)
@@ -73,10 +74,11 @@ def test_llama_forecasters_conform(spec, scales):
     check_forecaster(spec, scales=scales)
 
 
-TINY_PRESETS = ["occworld-tiny", "cascadeocc-tiny", "cascadeocc-residual-tiny"]
+TINY_PRESETS = ["occworld-tiny", "cascadeocc-tiny", "cascadeocc-residual-tiny", "cascadeocc-dynamic-static-tiny"]
+WITH_LLM = [pytest.param(name, marks=needs_transformers) for name in ("occllama-tiny", "occllm-tiny")]
 
 
-@pytest.mark.parametrize("preset", [*TINY_PRESETS, pytest.param("occllama-tiny", marks=needs_transformers)])
+@pytest.mark.parametrize("preset", [*TINY_PRESETS, *WITH_LLM])
 def test_tiny_presets_train_and_forecast(preset):
     check_model(preset)
 

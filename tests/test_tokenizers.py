@@ -19,6 +19,7 @@ TINY = {
         grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32, level_channels=32
     ),
     "residual-vqvae": dict(grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32),
+    "dynamic-static-vqvae": dict(grid_size=(32, 32, 4), base_channels=32, z_channels=16, code_dim=16, codebook_size=32),
 }
 ALL = list(TINY)
 
@@ -152,7 +153,7 @@ def test_seeded_init_is_deterministic_and_save_load_roundtrips(name, tmp_path):
 
 
 def test_tokenizers_registered():
-    assert {"vqvae", "vqvae2", "residual-vqvae"} <= set(occworlds.list_components("tokenizer"))
+    assert {"vqvae", "vqvae2", "residual-vqvae", "dynamic-static-vqvae"} <= set(occworlds.list_components("tokenizer"))
 
 
 def test_vqvae2_levels_and_per_level_codebooks():
@@ -223,6 +224,31 @@ def test_residual_tokenizer_config_errors(fields, message):
         tiny("residual-vqvae", **fields)
 
 
+def test_dynamic_and_static_voxels_are_encoded_apart():
+    torch.manual_seed(0)
+    model = tiny("dynamic-static-vqvae", dynamic_codebook_size=16).eval()
+    assert [(s.grid, s.codebook_size) for s in model.scales] == [((8, 8), 32), ((8, 8), 16)]
+    occ = toy_scene((32, 32, 4), frames=2)[None]
+    occ[0, :, 10:14, 10:14, :2] = 4  # a car
+    static, dynamic = model.split(occ)
+    moving = model.is_dynamic[occ.long()]
+    assert moving.any() and torch.equal(static[moving], torch.full_like(static[moving], 17))
+    assert torch.equal(dynamic[moving], occ[moving]) and bool((dynamic[~moving] == 17).all())
+    with torch.no_grad():
+        tokens = model.encode(occ)
+        logits = model.decode(tokens)
+        assert torch.equal(tokens[0], model.static.encode(static)[0])  # each branch sees its own voxels
+        assert torch.equal(tokens[1], model.dynamic.encode(dynamic)[0])
+        torch.testing.assert_close(logits.exp().sum(-1), torch.ones(logits.shape[:-1]))  # one distribution
+        # A dynamic class's probability is the dynamic branch's alone: other static tokens leave it as it is.
+        other = model.decode([torch.randint(0, 32, tokens[0].shape), tokens[1]])
+        dynamic_ids = list(model.cfg.dynamic_classes)
+        torch.testing.assert_close(other[..., dynamic_ids], logits[..., dynamic_ids], rtol=0, atol=1e-5)
+        assert not torch.allclose(other[..., 0], logits[..., 0])  # a static class's is not
+    with pytest.raises(occworlds.ConfigError, match="free .17. excluded"):
+        tiny("dynamic-static-vqvae", dynamic_classes=[4, 17])
+
+
 def test_odd_grid_sizes_round_up():
     model = occworlds.build(
         "tokenizer", {**TINY["vqvae2"], "type": "vqvae2", "grid_size": (20, 12, 4), "num_levels": 3}
@@ -256,7 +282,7 @@ def test_grid_not_divisible_by_stride():
         VQVAE(grid_size=(32, 32, 4), patch_size=0)
 
 
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize("name", ["vqvae", "vqvae2", "residual-vqvae"])  # dynamic-static: two vqvae inside
 def test_patches_fold_blocks_of_columns_into_channels(name):
     """patch_size 2 with one ResNet level: the same 2x2-column tokens as two levels, every conv on the token grid."""
     torch.manual_seed(0)

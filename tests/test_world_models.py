@@ -17,7 +17,7 @@ from occworlds.models import plan_regression_loss, sample_tokens
 from occworlds.tokenizers import TokenScale
 
 PRESETS = ["occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc"]
-FAMILIES = ["cascadeocc-residual", pytest.param("occllama", marks=needs_transformers)]
+FAMILIES = ["cascadeocc-residual", "cascadeocc-dynamic-static", pytest.param("occllama", marks=needs_transformers)]
 EVERY = PRESETS + FAMILIES
 SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}  # the -tiny presets on an even smaller grid
 
@@ -107,7 +107,7 @@ def test_presets_compose_the_ablation_rows():
         "cascadeocc-plain": ("vqvae2", "cascade", "plain"),
         "cascadeocc": ("vqvae2", "cascade", "timemixer"),
     }
-    names = [*PRESETS, "cascadeocc-residual", "occllama"]
+    names = [*PRESETS, "cascadeocc-residual", "cascadeocc-dynamic-static", "occllama", "occllm"]
     assert set(occworlds.list_models("*-tiny")) == {f"{n}-tiny" for n in names}
 
 

@@ -16,6 +16,8 @@ and the other families, on the same parts:
 |---|---|---|---|
 | ``cascadeocc-residual`` | residual-vqvae (VAR / I2-World) | cascade | timemixer |
 | ``occllama`` | vqvae | llama (OccLLaMA-style; needs ``occworlds[llm]``) | - |
+| ``cascadeocc-dynamic-static`` | dynamic-static-vqvae (Occ-LLM's motion separation) | cascade | timemixer |
+| ``occllm`` | dynamic-static-vqvae | llama (needs ``occworlds[llm]``) | - |
 """
 
 from __future__ import annotations
@@ -75,6 +77,20 @@ def occllama() -> dict[str, Any]:
     return {"tokenizer": {"type": "vqvae"}, "forecaster": {"type": "llama"}}
 
 
+@register("model", "cascadeocc-dynamic-static")
+def cascadeocc_dynamic_static() -> dict[str, Any]:
+    """CascadeOcc's cascade and TimeMixer over a tokenizer that encodes the static scene and what moves
+    apart (Occ-LLM's motion separation, Xu et al. 2025): the static grid first, then the dynamic one."""
+    return deep_merge(cascadeocc(), {"tokenizer": {"type": "dynamic-static-vqvae"}})
+
+
+@register("model", "occllm")
+def occllm() -> dict[str, Any]:
+    """Occ-LLM-style (Xu et al. 2025): the motion-separated tokenizer and a LLaMA decoder over both token
+    grids of every frame (``pip install "occworlds[llm]"``)."""
+    return {"tokenizer": {"type": "dynamic-static-vqvae"}, "forecaster": {"type": "llama"}}
+
+
 # CPU-sized variants: each part takes its family's "tiny" size (its class's ``sizes``), on a 64 x 64 x 8
 # grid of 0.4 m voxels: a few M parameters, small enough to train in minutes on a laptop CPU and to ship
 # inside the package (the zoo's bundled model).
@@ -103,5 +119,7 @@ for _name, _full in [
     ("cascadeocc", cascadeocc),
     ("cascadeocc-residual", cascadeocc_residual),
     ("occllama", occllama),
+    ("cascadeocc-dynamic-static", cascadeocc_dynamic_static),
+    ("occllm", occllm),
 ]:
     _register_tiny(_name, _full)

@@ -326,8 +326,9 @@ class WorldModel(nn.Module, HubMixin):
 
             new = [c[:, first:] for c in codes]
             out = self.predict(new, poses_in[:, first:], commands_in[:, first:], guide=guide, cache=cache)
-            finest = len(tokens) - 1
-            sampled[finest] = sample_tokens(out.logits[-1][:, -1], temperature, top_k, generator)
+            for k, logits in enumerate(out.logits):  # the finest scale, and any the forecaster did not guide by
+                if k not in sampled:
+                    sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)
             for k in range(len(tokens)):
                 tokens[k] = torch.cat([tokens[k], sampled[k][:, None]], 1)
                 codes[k] = torch.cat([codes[k], lookup_codes(sampled[k][:, None], books[k])], 1)
