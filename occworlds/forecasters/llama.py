@@ -49,6 +49,8 @@ def _transformers() -> Any:
 
 @dataclass(kw_only=True)
 class LlamaForecasterConfig(ForecasterConfig):
+    """The LLaMA backbone's shape (``transformers.LlamaConfig``'s fields) besides every forecaster's fields."""
+
     hidden_size: int = 512
     num_layers: int = 8
     intermediate_size: int = 1376  # SwiGLU width, about 8/3 of hidden_size as LLaMA's

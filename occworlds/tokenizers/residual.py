@@ -40,6 +40,8 @@ __all__ = ["ResidualVQVAE", "ResidualVQVAEConfig"]
 
 @dataclass(kw_only=True)
 class ResidualVQVAEConfig(VoxelAutoencoderConfig):
+    """The VQ-VAE's stem and head, the token grids, the codebook and VAR's refinement."""
+
     num_levels: int = 3  # token scales when `grids` is not given: ceil-halvings of the finest grid
     grids: tuple[tuple[int, int], ...] | None = None  # explicit token grids, coarse first (VAR's patch_nums)
     codebook_size: int = 512  # V, of the shared codebook (or of each scale's)
