@@ -125,27 +125,20 @@ def test_config_roundtrip_and_overrides():
 @pytest.mark.parametrize("name", PRESETS)
 def test_tiny_preset_trains_with_falling_loss(name):
     torch.manual_seed(0)
-    model = occworlds.build_model(f"{name}-tiny")
-    occ, poses, commands = toy_window((64, 64, 8), frames=6)
-    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
-    losses = []
-    for _ in range(30):
-        out = model(occ, poses, commands)
-        optimizer.zero_grad()
-        out.loss.backward()
-        optimizer.step()
-        losses.append(out.loss.item())
-    assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5, losses
+    assert_loss_falls(occworlds.build_model(f"{name}-tiny"), toy_window((64, 64, 8), frames=6))
 
 
 @pytest.mark.parametrize("name", FAMILIES)
 def test_other_families_train_with_falling_loss(name):
     torch.manual_seed(0)
-    model = small(name)
-    window = toy_window(frames=6)
+    assert_loss_falls(small(name), toy_window(frames=6))
+
+
+def assert_loss_falls(model, window, steps: int = 30) -> None:
+    """`steps` AdamW steps on one window: the last five losses average under 0.7 of the first five."""
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
     losses = []
-    for _ in range(30):
+    for _ in range(steps):
         out = model(*window)
         optimizer.zero_grad()
         out.loss.backward()
