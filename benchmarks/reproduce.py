@@ -66,7 +66,7 @@ ROWS = {
     "cascadeocc": ("vqvae2", True, True),
 }
 # The other families (--families), outside the paper's tables: preset -> its tokenizer. The llama rows
-# need the llm extra, and a GPU to train in the budget (about 21 s a step on one CPU thread for occllama).
+# need the llm extra, and a GPU to train in the budget (occllama: 8.2 s a step on 2 CPU threads, 16x occworld).
 FAMILIES = {
     "cascadeocc-residual": "residual-vqvae",
     "cascadeocc-dynamic-static": "dynamic-static-vqvae",
