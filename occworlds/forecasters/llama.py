@@ -130,7 +130,7 @@ class LlamaForecaster(Forecaster):
             differ = {k: pair for k, pair in shapes.items() if pair[0] != pair[1]}
             raise ValueError(
                 f"The weights at {name_or_path!r} do not fit this forecaster's backbone: shapes (theirs, ours) "
-                f"{dict(list(differ.items())[:3])}, layers {len(state)} against {len(ours)} tensors. Set hidden_size, "
+                f"{dict(list(differ.items())[:3])}; {len(state)} tensors against {len(ours)}. Set hidden_size, "
                 "num_layers, num_heads, num_kv_heads and intermediate_size to the pretrained model's."
             )
         self.backbone.load_state_dict(state, strict=True)
