@@ -72,7 +72,15 @@ FAMILIES = {
     "cascadeocc-dynamic-static": "dynamic-static-vqvae",
     "occllama": "vqvae",
     "occllm": "dynamic-static-vqvae",
+    "latent-flow": "vqvae",
 }
+# What a family's row changes in the shared world-model recipe: the copy prior acts on token logits,
+# which a latent forecaster does not produce.
+FAMILY_OVERRIDES = {"latent-flow": ["model.copy_prior=false"]}
+# Rows also evaluated fed the true future ego steps (DOME's "GT trajectory" setting), as a row of its
+# own: the latent row, whose peers report it, and occworld beside it to read it against.
+GT_TRAJECTORY = ("occworld", "latent-flow")
+GT_SUFFIX = " (GT trajectory)"
 HORIZONS = ("1s", "2s", "3s", "mean")
 SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
 SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1", "batch_size=2"]
@@ -115,9 +123,11 @@ def evaluated(path: Path, evaluate: Callable[[], EvaluationReport], protocol: di
     return json.loads(path.read_text())
 
 
-def evaluate_row(model: WorldModel, windows: OccupancyWindows, limit: int | None, name: str) -> EvaluationReport:
+def evaluate_row(
+    model: WorldModel, windows: OccupancyWindows, limit: int | None, name: str, trajectory: str = "planned"
+) -> EvaluationReport:
     """Forecasting, planning and FPS over `windows`, and the peak memory of one 5 -> 6 forecast."""
-    report = evaluate_forecasting(model, windows, limit=limit, progress=False, name=name)
+    report = evaluate_forecasting(model, windows, limit=limit, progress=False, name=name, trajectory=trajectory)
     sample = windows[0]
     occ, poses, commands = (sample[k][None] for k in ("occ", "rel_poses", "commands"))
     with torch.no_grad():
@@ -154,7 +164,8 @@ def run(args: argparse.Namespace) -> dict:
     }
     plan = {seed: planned_rows(seed, args) for seed in sorted({*args.seeds, *args.family_seeds})}
     stages = sum(len(rows) + len(set(rows.values())) for rows in plan.values())
-    progress = Progress(2 * stages + len(REFERENCES))
+    gt_evaluations = sum(row in GT_TRAJECTORY for rows in plan.values() for row in rows)
+    progress = Progress(2 * stages + gt_evaluations + len(REFERENCES))
     results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}, "reference": {}}
     # The reference rows, to read the models against: they learn nothing, so one run serves all seeds.
     for name in REFERENCES:
@@ -180,17 +191,23 @@ def run(args: argparse.Namespace) -> dict:
             progress(f"seed {seed}: evaluated reconstruction of {name}")
         for row, tokenizer_name in rows.items():
             out = runs / row
-            overrides = [*common, f"model.type={row}-tiny", f"seed={seed}"]
+            overrides = [*common, f"model.type={row}-tiny", f"seed={seed}", *FAMILY_OVERRIDES.get(row, [])]
             final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
             progress(f"seed {seed}: trained {row}")
             evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, row)
             results["forecasting"].setdefault(row, []).append(evaluated(out / "eval.json", evaluate, forecast_protocol))
             progress(f"seed {seed}: evaluated {row}")
+            if row in GT_TRAJECTORY:
+                name, protocol = row + GT_SUFFIX, {**forecast_protocol, "trajectory": "ground_truth"}
+                evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, name, "ground_truth")
+                report = evaluated(out / "eval-gt-trajectory.json", evaluate, protocol)
+                results["forecasting"].setdefault(name, []).append(report)
+                progress(f"seed {seed}: evaluated {name}")
     return {
         "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
         "seeds": args.seeds,
         "family_seeds": args.family_seeds if args.families else [],
-        "parameters": {row: parameters(f"{row}-tiny") for row in results["forecasting"]},
+        "parameters": {row: parameters(f"{row.removesuffix(GT_SUFFIX)}-tiny") for row in results["forecasting"]},
         "command": " ".join(["python", "benchmarks/reproduce.py", *sys.argv[1:]]),
         "commit": commit,
         "torch": torch.__version__,
@@ -385,7 +402,8 @@ def families_table(report: dict, rows: dict[str, dict[str, tuple[float, float] |
         cells += [cell(s["l2_at_mean"]), cell(s["fps"]), cell(s["memory_mb"])]
         size = report["parameters"].get(name)
         cells.append("-" if size is None else f"{size / 1e6:.2f}")
-        lines.append(f"| {name} | {tokenizer.get(name, '-')} | {seeds.get(name, 1)} | " + " | ".join(cells) + " |")
+        used = tokenizer.get(name.removesuffix(GT_SUFFIX), "-")
+        lines.append(f"| {name} | {used} | {seeds.get(name, 1)} | " + " | ".join(cells) + " |")
     return lines
 
 

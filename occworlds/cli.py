@@ -293,7 +293,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             (report,) = evaluate_references(windows, (args.baseline,), **protocol)
         else:
             with _inference_precision(args, model):
-                report = evaluate_forecasting(model, windows, name=args.name, **protocol)
+                report = evaluate_forecasting(model, windows, name=args.name, trajectory=args.trajectory, **protocol)
             if not args.no_references:  # every table reads a model against them
                 report.references = evaluate_references(windows, REFERENCES, progress=False, **protocol)
         if args.task == "plan":
@@ -506,6 +506,13 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--limit", type=int, help="evaluate only the first N windows")
     evaluate.add_argument("--mask", choices=["none", "camera"], default="none", help="score only mask_camera voxels")
     _add_future_commands(evaluate, default="ground_truth")  # OccWorld's protocol
+    evaluate.add_argument(
+        "--trajectory",
+        choices=["planned", "ground_truth"],
+        default="planned",
+        help="the ego steps a model is fed after each forecast frame: its own plan (default), or the true ones "
+        "(DOME's 'GT trajectory' setting, not comparable with planned rows)",
+    )
     evaluate.add_argument(
         "--occworld-windows",
         action="store_true",

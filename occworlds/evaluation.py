@@ -60,6 +60,7 @@ def evaluate_forecasting(
     mask: Literal["none", "camera"] = "none",
     future_commands: Literal["ground_truth", "hold"] = "ground_truth",
     planning_target: PlanningTarget = "occworld",
+    trajectory: Literal["planned", "ground_truth"] = "planned",
     limit: int | None = None,
     progress: bool = True,
     name: str | None = None,
@@ -67,7 +68,10 @@ def evaluate_forecasting(
     """Forecasting IoU / mIoU per step and planning L2 / collision over `windows` (sequential windows of
     ``history + steps`` frames). ``mask="camera"`` scores only voxels inside ``mask_camera`` (Occ3D's
     convention; OccWorld scores all). `planning_target` is OccWorld's approximate ground-truth
-    trajectory or the ``exact`` one. FPS counts future frames per second of forecast wall time."""
+    trajectory or the ``exact`` one. ``trajectory="ground_truth"`` feeds a world model the true ego
+    steps of the forecast frames instead of its planned ones (DOME's "GT trajectory" setting: not
+    comparable with planned rows, and its planning scores say nothing). FPS counts future frames per
+    second of forecast wall time."""
     if windows.window < history + steps:
         raise ValueError(
             f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
@@ -92,6 +96,8 @@ def evaluate_forecasting(
         start = time.perf_counter()
         # A reference that uses the true ego motion (copy-warped) gets the window's poses; models never do.
         oracle = {"ego2global": batch["ego2global"]} if getattr(model, "needs_ego2global", False) else {}
+        if trajectory == "ground_truth":
+            oracle["future_poses"] = rel_poses[:, history : history + steps]
         out = model.forecast(
             occ[:, :history],
             rel_poses[:, :history],
@@ -131,6 +137,7 @@ def evaluate_forecasting(
             "mask": mask,
             "future_commands": future_commands,
             "planning_target": planning_target,
+            "trajectory": trajectory,
             "occworld_windows": windows.occworld_windows,
             "device": device_name(device),
             "batch_size": batch_size,

@@ -374,6 +374,11 @@ def _forecast(
     return module(codes, poses, commands, guide=lambda scale, _logits: guides[scale], **cached)
 
 
+def _predictions(out: ForecastOutput) -> list[torch.Tensor]:
+    """What a forecaster predicts of the next frames, per scale: its logits, or a latent forecaster's latents."""
+    return out.logits if out.latents is None else out.latents
+
+
 def _forecaster_causal(
     forecaster: Forecaster,
     inputs: tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor, torch.Tensor],
@@ -382,8 +387,8 @@ def _forecaster_causal(
     g: torch.Generator,
     atol: float,
 ) -> None:
-    """For each cut t, perturb every input of frames > t and require the logits and poses of frames <= t
-    unchanged."""
+    """For each cut t, perturb every input of frames > t and require the predictions (logits or latents)
+    and poses of frames <= t unchanged."""
     codes, guides, poses, commands = inputs
     for t in cuts:
         changed = [[x.clone() for x in xs] for xs in (codes, guides)]
@@ -393,9 +398,9 @@ def _forecaster_causal(
         p[:, t + 1 :] += 1.0
         c[:, t + 1 :] = c[:, t + 1 :].roll(1, -1)
         other = _forecast(forecaster, changed[0], changed[1], p, c)
-        for k, (a, b) in enumerate(zip(out.logits, other.logits)):
+        for k, (a, b) in enumerate(zip(_predictions(out), _predictions(other))):
             diff = (a[:, : t + 1] - b[:, : t + 1]).abs().max()
-            _require(diff <= atol, f"changing frames > {t} changed scale {k}'s logits at <= {t} by {diff:.3g}")
+            _require(diff <= atol, f"changing frames > {t} changed scale {k}'s predictions at <= {t} by {diff:.3g}")
         diff = (out.poses[:, : t + 1] - other.poses[:, : t + 1]).abs().max()
         _require(diff <= atol, f"changing frames > {t} changed the poses at <= {t} by {diff:.3g}")
 
@@ -431,19 +436,23 @@ def check_forecaster(
             with _check(component, f"shapes at grids {list(grids)}, {T} frames"), torch.no_grad():
                 out = _forecast(forecaster, codes, guides, poses, commands)
                 _require(isinstance(out, ForecastOutput), f"forward returned {type(out).__name__}")
-                _require(len(out.logits) == len(layout), f"{len(out.logits)} logits for {len(layout)} scales")
-                for k, (lg, s) in enumerate(zip(out.logits, layout)):
-                    _require(tuple(lg.shape) == (batch, T, s.codebook_size, *s.grid), f"logits {k}: {tuple(lg.shape)}")
-                    _finite(lg, f"the logits of scale {k}")
+                predictions = _predictions(out)
+                _require(len(predictions) == len(layout), f"{len(predictions)} predictions for {len(layout)} scales")
+                for k, (lg, s) in enumerate(zip(predictions, layout)):
+                    channels = s.code_dim if forecaster.predicts_latents else s.codebook_size
+                    _require(tuple(lg.shape) == (batch, T, channels, *s.grid), f"predictions {k}: {tuple(lg.shape)}")
+                    _finite(lg, f"the predictions of scale {k}")
                 M = forecaster.cfg.num_modes
                 _require(tuple(out.poses.shape) == (batch, T, M, 2), f"poses {tuple(out.poses.shape)}")
                 _require(all(p.shape == out.poses.shape for p in out.scale_poses), "scale_poses of another shape")
             with _check(component, f"determinism at {T} frames"), torch.no_grad():
-                _repeatable("the forecast", lambda *a: _forecast(*a).logits, forecaster, codes, guides, poses, commands)
+                call = (forecaster, codes, guides, poses, commands)
+                _repeatable("the forecast", lambda *a: _predictions(_forecast(*a)), *call)
             with _check(component, f"batch independence at {T} frames"), torch.no_grad():
                 first = [x[:1] for x in codes], [x[:1] for x in guides], poses[:1], commands[:1]
                 alone = _forecast(forecaster, *first)
-                _batch_independent([*alone.logits, alone.poses], [*out.logits, out.poses], atol, "the forecast")
+                together = [*_predictions(out), out.poses]
+                _batch_independent([*_predictions(alone), alone.poses], together, atol, "the forecast")
             with _check(component, f"causality at {T} frames"), torch.no_grad():
                 _forecaster_causal(forecaster, (codes, guides, poses, commands), out, range(T - 1), g, atol)
         longest = forecaster.cfg.max_frames
@@ -459,29 +468,33 @@ def check_forecaster(
                 for a, b in ((0, 2), *((t, t + 1) for t in range(2, lengths[-1]))):  # two frames, then one by one
                     part = [x[:, a:b] for x in codes], [x[:, a:b] for x in guides], poses[:, a:b], commands[:, a:b]
                     parts.append(_forecast(forecaster, *part, cache=cache))
-                for k, lg in enumerate(full.logits):
-                    diff = (torch.cat([p.logits[k] for p in parts], 1) - lg).abs().max()
-                    _require(diff <= atol, f"scale {k}'s logits differ from the full pass by {diff:.3g}")
+                for k, lg in enumerate(_predictions(full)):
+                    diff = (torch.cat([_predictions(p)[k] for p in parts], 1) - lg).abs().max()
+                    _require(diff <= atol, f"scale {k}'s predictions differ from the full pass by {diff:.3g}")
                 diff = (torch.cat([p.poses for p in parts], 1) - full.poses).abs().max()
                 _require(diff <= atol, f"the poses differ from the full pass by {diff:.3g}")
         codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
         trained = _seeded(make, 0).train()
-        out = _forecast(trained, codes, guides, poses, commands)
-        weights = [torch.randn(lg.shape, generator=g) for lg in out.logits]
-        loss = sum((lg * w).sum() for lg, w in zip(out.logits, weights)) + sum(
-            p.square().sum() for p in out.scale_poses
-        )
+        if trained.predicts_latents:  # trained by its denoising loss, on the guidance codes as targets
+            error, planned = trained.denoising_loss(codes, guides, poses, commands)
+            loss = error + planned.square().sum()
+        else:
+            out = _forecast(trained, codes, guides, poses, commands)
+            weights = [torch.randn(lg.shape, generator=g) for lg in out.logits]
+            loss = sum((lg * w).sum() for lg, w in zip(out.logits, weights)) + sum(
+                p.square().sum() for p in out.scale_poses
+            )
         _gradients(component, trained, loss)
 
         def run(module: Forecaster, args: tuple = (codes, guides, poses, commands)) -> list[torch.Tensor]:
             out = _forecast(module, *args)
-            return [*out.logits, out.poses]
+            return [*_predictions(out), out.poses]
 
         _common(component, "forecaster", make, run)
         with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
             out = _forecast(forecaster, codes, guides, poses, commands)
-            for k, lg in enumerate(out.logits):
-                _finite(lg, f"the bf16 logits of scale {k}")
+            for k, lg in enumerate(_predictions(out)):
+                _finite(lg, f"the bf16 predictions of scale {k}")
             _finite(out.poses, "the bf16 poses")
 
 
@@ -508,6 +521,7 @@ def check_model(spec: Spec, *, grid: tuple[int, int, int] = (32, 32, 4), steps: 
         optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-3)
         losses = []
         for _ in range(steps):
+            torch.manual_seed(0)  # the same draw every step: a denoising loss then measures the fit, not its noise
             loss = model(occ, poses, commands).loss
             optimizer.zero_grad()
             loss.backward()

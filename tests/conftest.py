@@ -18,6 +18,10 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 needs_transformers = pytest.mark.skipif(
     importlib.util.find_spec("transformers") is None, reason='needs transformers: pip install "occworlds[llm]"'
 )
+# The latent forecaster's, the diffusion extra (pip install -e ".[diffusion]"; ".[dev]" has it).
+needs_diffusers = pytest.mark.skipif(
+    importlib.util.find_spec("diffusers") is None, reason='needs diffusers: pip install "occworlds[diffusion]"'
+)
 
 
 def pytest_configure(config: pytest.Config) -> None:

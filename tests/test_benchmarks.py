@@ -76,18 +76,24 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     """Every stage of `make reproduce` (benchmark, both stages for every row and seed, evaluation,
     tables) at toy size, so that the recipes and the script never rot."""
     script = [sys.executable, str(ROOT / "benchmarks" / "reproduce.py"), "--smoke", "--seeds", "0", "1"]
-    script += ["--families", "cascadeocc-residual", "--family-seeds", "1", "--out", str(tmp_path)]
+    script += ["--families", "cascadeocc-residual", "latent-flow", "--family-seeds", "1", "--out", str(tmp_path)]
     run = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
     assert run.returncode == 0, run.stderr
-    assert "[30/30] seed 1: evaluated cascadeocc-residual" in run.stdout
+    assert "[35/35] seed 1: evaluated latent-flow (GT trajectory)" in run.stdout
     report = json.loads((tmp_path / "synthetic-v1.json").read_text())
     assert report["seeds"] == [0, 1] and report["family_seeds"] == [1] and report["commit"]
     recon = {k: len(v) for k, v in report["results"]["reconstruction"].items()}
     assert recon == {"vqvae": 2, "vqvae2": 2, "residual-vqvae": 1}
     rows = report["results"]["forecasting"]
     presets = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
-    assert {k: len(v) for k, v in rows.items()} == {**dict.fromkeys(presets, 2), "cascadeocc-residual": 1}
-    assert report["parameters"]["cascadeocc-residual"] > 0
+    families = {"cascadeocc-residual": 1, "latent-flow": 1, "latent-flow (GT trajectory)": 1}
+    assert {k: len(v) for k, v in rows.items()} == {
+        **dict.fromkeys(presets, 2),
+        "occworld (GT trajectory)": 2,
+        **families,
+    }
+    assert rows["latent-flow (GT trajectory)"][0]["notes"]["trajectory"] == "ground_truth"
+    assert report["parameters"]["cascadeocc-residual"] > 0 and report["parameters"]["latent-flow (GT trajectory)"] > 0
     assert all(r["memory_mb"] is not None and r["fps"] > 0 for v in rows.values() for r in v)
     references = report["results"]["reference"]
     assert {k: len(v) for k, v in references.items()} == {"copy-last": 1, "copy-warped": 1}  # one run for all seeds
@@ -96,6 +102,7 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
         assert heading in tables
     assert "| x | x | cascadeocc |" in tables and "L2 averaged to t (m), ST-P3" in tables
     assert "## Families side by side" in tables and "| cascadeocc-residual | residual-vqvae | 1 |" in tables
+    assert "| latent-flow (GT trajectory) | vqvae | 1 |" in tables
     ablation = tables.split("## Ablation")[1].split("## Families")[0]
     assert "| cascadeocc-residual |" not in ablation  # a family, not an ablation row
     for reference in ("copy-last", "copy-warped"):

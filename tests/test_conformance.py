@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 import torch
-from conftest import needs_transformers
+from conftest import needs_diffusers, needs_transformers
 
 from occworlds.mixers import MixerConfig, TemporalMixer
 from occworlds.quantizers import VectorQuantizer
@@ -74,13 +74,35 @@ def test_llama_forecasters_conform(spec, scales):
     check_forecaster(spec, scales=scales)
 
 
+LATENT = {"type": "latent-dit", "width": 16, "context_layers": 1, "denoiser_layers": 1, "num_heads": 2}
+LATENT_FORECASTERS = {
+    "latent-flow": LATENT,
+    "latent-ddim-timemixer-ego-moving": {
+        **LATENT,
+        "scheduler": "ddim",
+        "scheduler_options": {"prediction_type": "v_prediction"},
+        "mixer": "timemixer",
+        "ego_conditioning": True,
+        "motion_compensation": True,
+    },
+}
+
+
+@needs_diffusers
+@pytest.mark.parametrize("spec", LATENT_FORECASTERS.values(), ids=LATENT_FORECASTERS.keys())
+def test_latent_forecasters_conform(spec):
+    check_forecaster(spec, scales=[[(8, 8)], [(6, 4)]])
+
+
 TINY_PRESETS = ["occworld-tiny", "cascadeocc-tiny", "cascadeocc-residual-tiny", "cascadeocc-dynamic-static-tiny"]
 WITH_LLM = [pytest.param(name, marks=needs_transformers) for name in ("occllama-tiny", "occllm-tiny")]
+WITH_DIFFUSERS = [pytest.param(name, marks=needs_diffusers) for name in ("latent-flow-tiny", "latent-diffusion-tiny")]
 
 
-@pytest.mark.parametrize("preset", [*TINY_PRESETS, *WITH_LLM])
+@pytest.mark.parametrize("preset", [*TINY_PRESETS, *WITH_LLM, *WITH_DIFFUSERS])
 def test_tiny_presets_train_and_forecast(preset):
-    check_model(preset)
+    # A denoising loss starts in its noise floor's neighbourhood: 12 steps to fall by the kit's 30 %, not 8.
+    check_model(preset, steps=12 if preset.startswith("latent-") else 8)
 
 
 # ---- components that break the contract fail it, saying which check and why -----------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import checkpointing_check, needs_transformers, shared_path, toy_window
+from conftest import checkpointing_check, needs_diffusers, needs_transformers, shared_path, toy_window
 from occworld_reference import ReferenceWorldModel
 from safetensors.torch import load_model, save_model
 
@@ -17,7 +17,12 @@ from occworlds.models import plan_regression_loss, sample_tokens
 from occworlds.tokenizers import TokenScale
 
 PRESETS = ["occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc"]
-FAMILIES = ["cascadeocc-residual", "cascadeocc-dynamic-static", pytest.param("occllama", marks=needs_transformers)]
+FAMILIES = [
+    "cascadeocc-residual",
+    "cascadeocc-dynamic-static",
+    pytest.param("occllama", marks=needs_transformers),
+    pytest.param("latent-flow", marks=needs_diffusers),
+]
 EVERY = PRESETS + FAMILIES
 SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}  # the -tiny presets on an even smaller grid
 
@@ -84,7 +89,9 @@ def test_plan_loss_is_occworlds():
 
 
 # ---- the four presets --------------------------------------------------------------------------
-@pytest.mark.parametrize("name", [*PRESETS, "cascadeocc-residual"])  # occllama: 12,505 tokens, minutes on a CPU
+@pytest.mark.parametrize(  # occllama: 12,505 tokens, minutes on a CPU
+    "name", [*PRESETS, "cascadeocc-residual", pytest.param("latent-flow", marks=needs_diffusers)]
+)
 def test_full_size_preset_builds_and_forecasts(name):
     model = occworlds.build_model(name).eval()
     occ = torch.randint(0, 18, (1, 5, 200, 200, 16), dtype=torch.uint8)
@@ -108,6 +115,7 @@ def test_presets_compose_the_ablation_rows():
         "cascadeocc": ("vqvae2", "cascade", "timemixer"),
     }
     names = [*PRESETS, "cascadeocc-residual", "cascadeocc-dynamic-static", "occllama", "occllm"]
+    names += ["latent-flow", "latent-diffusion"]
     assert set(occworlds.list_models("*-tiny")) == {f"{n}-tiny" for n in names}
 
 
@@ -139,6 +147,7 @@ def assert_loss_falls(model, window, steps: int = 30) -> None:
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
     losses = []
     for _ in range(steps):
+        torch.manual_seed(0)  # the same noise every step: a denoising loss then measures the fit
         out = model(*window)
         optimizer.zero_grad()
         out.loss.backward()
@@ -202,6 +211,15 @@ OPTIONS = {
 }
 
 
+def small_with(name: str, options: str, **fields):
+    """small(name) with the OPTIONS of that name; the copy prior acts on token logits, so a latent row
+    takes the others."""
+    chosen = dict(OPTIONS[options])
+    if name.startswith("latent-"):
+        chosen.pop("copy_prior", None)
+    return small(name, **chosen, **fields)
+
+
 @pytest.mark.parametrize("name", EVERY)
 @pytest.mark.parametrize(
     ("guidance_source", "options"),
@@ -211,13 +229,18 @@ def test_training_pass_is_causal(name, guidance_source, options):
     """Position t predicts frame t+1. It may use frames <= t, and a cascade trained with ground-truth
     guidance also the coarser scale's answer for t+1; nothing later."""
     torch.manual_seed(0)
-    model = small(name, guidance_source=guidance_source, **OPTIONS[options]).eval()
+    model = small_with(name, options, guidance_source=guidance_source).eval()
     window = toy_window(frames=7)
     t = 3
+
+    def run(window: tuple) -> occworlds.models.WorldModelOutput:
+        torch.manual_seed(0)  # the same noise levels for a latent row
+        return model(*window)
+
     with torch.no_grad():
-        a = model(*window)
-        b = model(*_perturbed(*window, after=t + 1))  # frames t+2.. changed: positions <= t unchanged
-        c = model(*_perturbed(*window, after=t))  # frame t+1 changed too
+        a = run(window)
+        b = run(_perturbed(*window, after=t + 1))  # frames t+2.. changed: positions <= t unchanged
+        c = run(_perturbed(*window, after=t))  # frame t+1 changed too
     for la, lb in zip(a.logits, b.logits):
         torch.testing.assert_close(la[:, : t + 1], lb[:, : t + 1], rtol=0, atol=0)
     torch.testing.assert_close(a.poses[:, : t + 1], b.poses[:, : t + 1], rtol=0, atol=0)
@@ -226,7 +249,7 @@ def test_training_pass_is_causal(name, guidance_source, options):
     for la, lc in zip(a.logits, c.logits):
         torch.testing.assert_close(la[:, :known], lc[:, :known], rtol=0, atol=0)
     torch.testing.assert_close(a.poses[:, :known], c.poses[:, :known], rtol=0, atol=0)
-    assert not torch.equal(a.logits[-1], c.logits[-1])
+    assert not torch.equal(a.loss, c.loss)  # the perturbed target counts (a latent row has no logits)
 
 
 @pytest.mark.parametrize("name", EVERY)
@@ -256,7 +279,7 @@ def test_cached_rollout_equals_the_full_recompute(name, temperature, options):
     torch.manual_seed(0)
     # In float64: the two paths sum in different orders, and in float32 a near-tie of a random model's
     # logits (or of a sampling threshold) can flip a token and with it every later step.
-    model = small(name, **OPTIONS[options]).eval().double()
+    model = small_with(name, options).eval().double()
     assert model.forecaster.supports_cache
     occ, poses, commands = toy_window(frames=9, batch=2)
     poses, commands = poses.double(), commands.double()

@@ -1,7 +1,8 @@
-"""Forecasters: from token and ego history, the next frame's tokens per scale and ego motion per mode."""
+"""Forecasters: from token and ego history, the next frame's tokens per scale (or latent) and ego motion per mode."""
 
 from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide
 from .cascade import CascadeForecaster
+from .latent import LatentForecaster
 from .llama import LlamaForecaster
 from .occworld import OccWorldForecaster
 
@@ -11,6 +12,7 @@ __all__ = [
     "Forecaster",
     "ForecasterConfig",
     "Guide",
+    "LatentForecaster",
     "LlamaForecaster",
     "OccWorldForecaster",
 ]

@@ -21,6 +21,9 @@ A forecaster with ``supports_cache = True`` also runs incrementally: given a :cl
 its inputs are only the frames after ``cache.frames`` and its outputs are those frames' positions,
 equal to a full pass over all frames (causality makes the earlier positions unchanged). Rollout then
 computes each frame once instead of once per step; forecasters without it are rerun in full.
+
+A forecaster with ``predicts_latents = True`` (:mod:`occworlds.forecasters.latent`) gives continuous
+next-frame latents (``out.latents``) instead of logits and learns by its own ``denoising_loss``.
 """
 
 from __future__ import annotations
@@ -89,6 +92,9 @@ class ForecastOutput(NamedTuple):
     logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)], coarse first
     poses: torch.Tensor  # (B, T, M, 2) next-frame ego motion per driving mode
     scale_poses: list[torch.Tensor]  # [(B, T, M, 2)] the estimate of every scale, coarse first
+    # A latent forecaster's next-frame latents [(B, T, D_k, h_k, w_k)] in place of logits (which are then
+    # empty): the world model reads them as code logits by their affinity to every code.
+    latents: list[torch.Tensor] | None = None
 
 
 @dataclass(kw_only=True)
@@ -129,6 +135,8 @@ class Forecaster(Component, abc.ABC):
     Config = ForecasterConfig
     cfg: ForecasterConfig
     supports_cache: ClassVar[bool] = False  # forward(..., cache=RolloutCache()) runs incrementally
+    # forward gives ForecastOutput.latents, and training calls denoising_loss instead of scoring logits
+    predicts_latents: ClassVar[bool] = False
 
     @property
     def scales(self) -> tuple[TokenScale, ...]:

@@ -129,6 +129,8 @@ class EvaluationReport:
         target = TARGET_NAMES.get(target, target)
         scenes = f" from {notes['scenes']} scenes" if "scenes" in notes else ""
         line = f"Windows: {notes.get('windows', '?')}{scenes} ({rule}); planning target: {target}."
+        if notes.get("trajectory") == "ground_truth":
+            line += " GT trajectory: the model was fed the true future ego steps (not comparable with planned rows)."
         dropped = notes.get("dropped_scenes") or {}
         if dropped:
             listed = ", ".join(f"{name} ({why})" for name, why in list(dropped.items())[:5])

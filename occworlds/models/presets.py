@@ -18,6 +18,8 @@ and the other families, on the same parts:
 | ``occllama`` | vqvae | llama (OccLLaMA-style; needs ``occworlds[llm]``) | - |
 | ``cascadeocc-dynamic-static`` | dynamic-static-vqvae (Occ-LLM's motion separation) | cascade | timemixer |
 | ``occllm`` | dynamic-static-vqvae | llama (needs ``occworlds[llm]``) | - |
+| ``latent-flow`` | vqvae (its continuous latent) | latent-dit, flow matching (needs ``occworlds[diffusion]``) | plain |
+| ``latent-diffusion`` | vqvae (its continuous latent) | latent-dit, DDIM (needs ``occworlds[diffusion]``) | plain |
 """
 
 from __future__ import annotations
@@ -91,6 +93,21 @@ def occllm() -> dict[str, Any]:
     return {"tokenizer": {"type": "dynamic-static-vqvae"}, "forecaster": {"type": "llama"}}
 
 
+@register("model", "latent-flow")
+def latent_flow() -> dict[str, Any]:
+    """OccFM / DOME-style: a DiT that draws the next frame's continuous latent by flow matching (Euler
+    steps), conditioned on a causal context of the past and the ego trajectory
+    (``pip install "occworlds[diffusion]"``)."""
+    return {"tokenizer": {"type": "vqvae"}, "forecaster": {"type": "latent-dit", "scheduler": "flow-euler"}}
+
+
+@register("model", "latent-diffusion")
+def latent_diffusion() -> dict[str, Any]:
+    """DOME-style: the latent DiT as a diffusion model (DDPM noise, v-prediction, DDIM sampling)."""
+    forecaster = {"scheduler": "ddim", "scheduler_options": {"prediction_type": "v_prediction"}}
+    return deep_merge(latent_flow(), {"forecaster": forecaster})
+
+
 # CPU-sized variants: each part takes its family's "tiny" size (its class's ``sizes``), on a 64 x 64 x 8
 # grid of 0.4 m voxels: a few M parameters, small enough to train in minutes on a laptop CPU and to ship
 # inside the package (the zoo's bundled model).
@@ -121,5 +138,7 @@ for _name, _full in [
     ("occllama", occllama),
     ("cascadeocc-dynamic-static", cascadeocc_dynamic_static),
     ("occllm", occllm),
+    ("latent-flow", latent_flow),
+    ("latent-diffusion", latent_diffusion),
 ]:
     _register_tiny(_name, _full)

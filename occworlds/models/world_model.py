@@ -70,8 +70,8 @@ class WorldModelOutput(NamedTuple):
     """The teacher-forced pass of :meth:`WorldModel.forward`: the stage-2 loss and what it was computed from."""
 
     loss: torch.Tensor  # () weighted stage-2 loss
-    losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first), "pose"
-    logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)] predictions of frames 1..T
+    losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first) or "latent/0", and "pose"
+    logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)] predictions of frames 1..T; none for a latent forecaster
     poses: torch.Tensor  # (B, T, M, 2) predicted motion of frames 1..T per mode
     targets: list[torch.Tensor]  # [(B, T, h_k, w_k)] token ids of frames 1..T
 
@@ -120,6 +120,11 @@ class WorldModel(nn.Module, HubMixin):
         weights = config.token_loss_weights
         if weights is not None and len(weights) != len(scales):
             raise ConfigError(f"token_loss_weights has {len(weights)} entries for {len(scales)} scales.")
+        if self.forecaster.predicts_latents and (config.copy_prior or config.soft_labels):
+            raise ConfigError(
+                f"The {config.forecaster['type']!r} forecaster predicts continuous latents, which the token "
+                "options copy_prior and soft_labels do not apply to: set both to false."
+            )
         self.tokenizer.requires_grad_(False)
         self.tokenizer.eval()
         self.copy_gain = nn.Parameter(torch.full((len(scales),), config.copy_prior_gain)) if config.copy_prior else None
@@ -174,19 +179,26 @@ class WorldModel(nn.Module, HubMixin):
         inputs = [c[:, :-1] for c in codes]  # frames 0..T-1, (B, T, D_k, h_k, w_k)
         if self.training and self.cfg.scheduled_sampling > 0:
             inputs = self._with_own_predictions(inputs, rel_poses[:, :-1], commands[:, :-1], guide)
-        out = self.predict(inputs, rel_poses[:, :-1], commands[:, :-1], guide=guide)
-        if self.cfg.soft_labels:
-            with torch.no_grad():
-                features = [q.features[:, 1:] for q in quantized]
-                soft = self.tokenizer.soft_labels(features, self.cfg.soft_label_temperature)
-        losses = {
-            f"tokens/{k}": token_cross_entropy(logits, soft[k] if self.cfg.soft_labels else targets[k])
-            for k, logits in enumerate(out.logits)
-        }
+        if self.forecaster.predicts_latents:  # learned by denoising the next frames' continuous latents
+            error, poses = self.forecaster.denoising_loss(
+                inputs, [q.features[:, 1:] for q in quantized], rel_poses[:, :-1], commands[:, :-1]
+            )
+            out = self._with_motion_prior(ForecastOutput([], poses, [poses]), rel_poses[:, :-1])
+            terms = {"latent/0": error}
+        else:
+            out = self.predict(inputs, rel_poses[:, :-1], commands[:, :-1], guide=guide)
+            if self.cfg.soft_labels:
+                with torch.no_grad():
+                    features = [q.features[:, 1:] for q in quantized]
+                    soft = self.tokenizer.soft_labels(features, self.cfg.soft_label_temperature)
+            terms = {
+                f"tokens/{k}": token_cross_entropy(logits, soft[k] if self.cfg.soft_labels else targets[k])
+                for k, logits in enumerate(out.logits)
+            }
         pose_terms = [plan_regression_loss(p, rel_poses[:, 1:], commands[:, 1:]) for p in out.scale_poses]
-        losses["pose"] = torch.stack(pose_terms).mean()  # every scale's estimate, equally
-        weights = self.cfg.token_loss_weights or (1.0,) * len(out.logits)
-        loss = sum(w * losses[f"tokens/{k}"] for k, w in enumerate(weights))
+        losses = {**terms, "pose": torch.stack(pose_terms).mean()}  # every scale's estimate, equally
+        weights = self.cfg.token_loss_weights or (1.0,) * len(terms)
+        loss = sum(w * term for w, term in zip(weights, terms.values()))
         loss = loss + self.cfg.pose_loss_weight * losses["pose"]
         return WorldModelOutput(loss, losses, out.logits, out.poses, targets)
 
@@ -218,6 +230,8 @@ class WorldModel(nn.Module, HubMixin):
         cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
         if self.copy_gain is None:
             out = self.forecaster(codes, rel_poses, commands, guide=guide, **cached)
+            if out.latents is not None:  # a latent forecaster's next frames: every code's affinity to them
+                out = out._replace(logits=self.tokenizer.code_affinities(out.latents))
             return self._with_motion_prior(out, rel_poses)
         # The code at the same place one frame earlier: moved by the ego step to the nearest token, so
         # it is still a code vector, and its own nearest code.
@@ -250,6 +264,7 @@ class WorldModel(nn.Module, HubMixin):
         top_k: int | None = None,
         generator: torch.Generator | None = None,
         future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+        future_poses: torch.Tensor | None = None,
         use_cache: bool = True,
     ) -> Forecast:
         """Observe a history and forecast `steps` frames and the ego trajectory.
@@ -259,6 +274,11 @@ class WorldModel(nn.Module, HubMixin):
         future frames' commands choosing each step's mode as OccWorld does (derived from the ego's own
         future: a leak, OccWorld issue #30); or ``(B, H, 3)`` with ``"hold"``, the current command kept.
         Tokens are the argmax unless a temperature (and top_k) is given.
+
+        `future_poses` ``(B, steps, 2)``, the true ego steps of the forecast frames (rel_poses of frames
+        H .. H+steps-1), conditions every step on the true trajectory instead of the planned one: the
+        "GT trajectory" setting of DOME and its peers, which is not comparable with planned rollouts.
+        The planned motions are still returned.
 
         With `use_cache` (and a forecaster that supports it) each frame goes through the forecaster
         once, its temporal layers remembering the earlier frames; otherwise every step reruns it over
@@ -270,6 +290,13 @@ class WorldModel(nn.Module, HubMixin):
             future = commands[:, H : H + steps]
         else:
             future = commands[:, H - 1 : H].expand(-1, steps, -1)
+        if future_poses is not None:
+            if tuple(future_poses.shape) != (occ.shape[0], steps, 2):
+                raise ValueError(
+                    f"future_poses must be ({occ.shape[0]}, {steps}, 2), the ego step of every forecast frame, "
+                    f"got {tuple(future_poses.shape)}."
+                )
+            check_ego(future_poses, future)  # finite metres
         observed = self.tokenizer.quantize(occ)
         # OccWorld feeds the observed frames' straight-through vectors z + (e - z), which differ from
         # the codebook's e in the last bits; exact arithmetic does too (occworlds.precision).
@@ -283,6 +310,7 @@ class WorldModel(nn.Module, HubMixin):
             temperature=temperature,
             top_k=top_k,
             generator=generator,
+            future_poses=future_poses,
             use_cache=use_cache,
         )
         occupancy = self.tokenizer.decode(predicted).argmax(-1)
@@ -301,12 +329,14 @@ class WorldModel(nn.Module, HubMixin):
         temperature: float = 0.0,
         top_k: int | None = None,
         generator: torch.Generator | None = None,
+        future_poses: torch.Tensor | None = None,
         use_cache: bool = True,
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
         """The token-space part of :meth:`forecast`, without its checks: history tokens per scale
         ``[(B, H, h_k, w_k)]``, rel_poses and commands ``(B, H, ...)`` of the history, and the command of
         each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, 2)``.
-        `codes`: the history's code vectors ``[(B, H, D_k, h_k, w_k)]`` (default: the tokens' codebook vectors)."""
+        `codes`: the history's code vectors ``[(B, H, D_k, h_k, w_k)]`` (default: the tokens' codebook vectors);
+        `future_poses` ``(B, S, 2)``: the ego steps fed after each forecast frame (default: the planned ones)."""
         H, steps = rel_poses.shape[1], future.shape[1]
         tokens = list(tokens)
         books = self.tokenizer.codebooks()
@@ -334,6 +364,8 @@ class WorldModel(nn.Module, HubMixin):
                 codes[k] = torch.cat([codes[k], lookup_codes(sampled[k][:, None], books[k])], 1)
             motion = out.poses[:, -1]  # (B, M, 2): frame H+step's motion per mode
             chosen = (motion * future[:, step, :, None]).sum(1)  # the mode of that frame's command
+            if future_poses is not None:  # the "GT trajectory" setting
+                chosen = future_poses[:, step].to(chosen.dtype)
             poses_in = torch.cat([poses_in, chosen[:, None]], 1)
             commands_in = torch.cat([commands_in, future[:, step : step + 1]], 1)
             step_poses.append(motion)
