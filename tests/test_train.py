@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from conftest import needs_diffusers
 from huggingface_hub import ModelCard
 
 from occworlds.cli import main
@@ -190,6 +191,26 @@ def test_cli_trains_both_stages_then_evaluates_and_forecasts(data, tmp_path, cap
     first = tmp_path / "fc" / trajectory["forecast"][0]["path"]
     with __import__("numpy").load(first) as npz:
         assert npz["semantics"].shape == tuple(GRID)
+
+
+@needs_diffusers
+def test_cli_trains_a_latent_world_model_and_scores_it_with_the_true_trajectory(data, tmp_path, capsys):
+    """The latent family through the same commands: tokenizer, world model, then an evaluation in the
+    GT-trajectory setting, which the report names."""
+    latent = {"type": "latent-flow-tiny", "tokenizer": {"grid_size": GRID}}
+    tok = tmp_path / "tok.yaml"
+    vqvae = {**latent, "type": "occworld-tiny"}  # the latent row's tokenizer, trained by its own preset
+    tok.write_text(yaml.safe_dump(recipe(data, tmp_path / "tok", max_steps=2, model=vqvae)))
+    assert main(["train", "tokenizer", "--config", str(tok), "--device", "cpu"]) == 0
+    wm = tmp_path / "wm.yaml"
+    wm.write_text(yaml.safe_dump(recipe(data, tmp_path / "wm", "world-model", max_steps=2, model=latent)))
+    assert main(["train", "world-model", "--config", str(wm), "--tokenizer", str(tmp_path / "tok" / "final")]) == 0
+    assert "latent/0" in (tmp_path / "wm" / "metrics.jsonl").read_text()
+    capsys.readouterr()
+    final = str(tmp_path / "wm" / "final")
+    args = ["eval", "--checkpoint", final, "--data", str(data), "--limit", "1", "--trajectory", "ground_truth"]
+    assert main([*args, "--no-references"]) == 0
+    assert "GT trajectory: the model was fed the true future ego steps" in capsys.readouterr().out
 
 
 def test_a_world_model_takes_its_tokenizers_stage1_loss_settings(data, tmp_path):
