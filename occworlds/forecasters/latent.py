@@ -23,6 +23,7 @@ design is listed in docs/design-decisions.md, "The latent forecaster".
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -124,7 +125,7 @@ class TimestepEmbedding(nn.Module):
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
         half = self.frequencies // 2
-        freqs = torch.exp(-torch.log(torch.tensor(10000.0)) * torch.arange(half, device=t.device) / half)
+        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device) / half)
         angles = t.float()[:, None] * freqs[None]
         return self.mlp(torch.cat([angles.cos(), angles.sin()], dim=-1).to(self.mlp[0].weight.dtype))
 
