@@ -194,12 +194,13 @@ def run(args: argparse.Namespace) -> dict:
             overrides = [*common, f"model.type={row}-tiny", f"seed={seed}", *FAMILY_OVERRIDES.get(row, [])]
             final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
             progress(f"seed {seed}: trained {row}")
-            evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, row)
+            model = from_pretrained(final)
+            evaluate = partial(evaluate_row, model, forecast_windows, limit, row)
             results["forecasting"].setdefault(row, []).append(evaluated(out / "eval.json", evaluate, forecast_protocol))
             progress(f"seed {seed}: evaluated {row}")
             if row in GT_TRAJECTORY:
                 name, protocol = row + GT_SUFFIX, {**forecast_protocol, "trajectory": "ground_truth"}
-                evaluate = partial(evaluate_row, from_pretrained(final), forecast_windows, limit, name, "ground_truth")
+                evaluate = partial(evaluate_row, model, forecast_windows, limit, name, "ground_truth")
                 report = evaluated(out / "eval-gt-trajectory.json", evaluate, protocol)
                 results["forecasting"].setdefault(name, []).append(report)
                 progress(f"seed {seed}: evaluated {name}")
