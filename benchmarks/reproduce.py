@@ -21,6 +21,12 @@ every row side by side::
     python benchmarks/reproduce.py --families cascadeocc-residual   # + the residual tokenizer's row
     python benchmarks/reproduce.py --families occllama --device cuda  # + the OccLLaMA-style row (llm extra)
 
+A family's runs can be added to tables made earlier (another machine, session or commit) without
+retraining what they hold: ``--keep`` takes that reproduction's JSON, and the rows this run does not
+make are carried over from it, named in the tables with their command and commit::
+
+    python benchmarks/reproduce.py --seeds --families cascadeocc-residual --keep docs/reproduction/synthetic-v1.json
+
 The tables (Markdown and JSON, with the command and the commit) go to ``--tables``: every cell is
 the mean over seeds and its half range; two rows are called different on a metric only when their
 intervals (mean +- half range) do not overlap, otherwise a tie.
@@ -82,6 +88,8 @@ FAMILY_OVERRIDES = {"latent-flow": ["model.copy_prior=false"]}
 GT_TRAJECTORY = ("occworld", "latent-flow")
 GT_SUFFIX = " (GT trajectory)"
 HORIZONS = ("1s", "2s", "3s", "mean")
+# The notes that make two evaluations comparable (see `evaluated`).
+PROTOCOL = ("frames", "windows", "planning_target", "occworld_windows")
 SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
 SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1", "batch_size=2"]
 
@@ -325,8 +333,9 @@ def tables(report: dict) -> str:
         f"# Reproduction on {report['benchmark']}",
         "",
         f"Command: `{report['command']}`; commit {report['commit']}; torch {report['torch']}; "
-        f"seeds {', '.join(map(str, report['seeds']))}{families_seeds(report)}. "
+        f"seeds {', '.join(map(str, report['seeds'])) or 'none'}{families_seeds(report)}. "
         "Cells: mean ± half range over seeds.",
+        *kept_line(report),
         "",
         "## 3D occupancy reconstruction",
         "",
@@ -386,6 +395,45 @@ def tables(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def keep(report: dict, earlier: dict) -> dict:
+    """`report` with the rows of `earlier` (a reproduction's JSON) that it does not make itself, for
+    tables built over several runs; refuses an earlier run on another benchmark or protocol."""
+    if earlier["benchmark"] != report["benchmark"]:
+        raise ValueError(f"--keep holds {earlier['benchmark']!r} rows, this run is on {report['benchmark']!r}")
+    merged: dict[str, dict[str, list[dict]]] = {}
+    kept = []
+    for section in {**earlier["results"], **report["results"]}:
+        theirs, ours = earlier["results"].get(section, {}), report["results"].get(section, {})
+        notes = next(iter(ours.values()), [{"notes": {}}])[0]["notes"]
+        merged[section] = {}
+        for name in {**theirs, **ours}:  # the earlier run's order, then the rows new here
+            if name in ours:
+                merged[section][name] = ours[name]
+                continue
+            saved = theirs[name][0]["notes"]
+            differ = {k: (saved.get(k), notes[k]) for k in PROTOCOL if k in notes and saved.get(k) != notes[k]}
+            if differ:
+                raise ValueError(f"--keep row {name!r} was evaluated under another protocol (kept, ours): {differ}")
+            merged[section][name] = theirs[name]
+            kept.append(name)
+    return {
+        **report,
+        "seeds": sorted({*earlier["seeds"], *report["seeds"]}),
+        "family_seeds": sorted({*earlier.get("family_seeds", []), *report["family_seeds"]}),
+        "parameters": {**earlier["parameters"], **report["parameters"]},
+        "results": merged,
+        "kept": {"rows": kept, "command": earlier["command"], "commit": earlier["commit"]} if kept else None,
+    }
+
+
+def kept_line(report: dict) -> list[str]:
+    kept = report.get("kept")
+    if not kept:
+        return []
+    rows = ", ".join(f"`{name}`" for name in kept["rows"])
+    return ["", f"Rows kept from an earlier run (`{kept['command']}`, commit {kept['commit']}): {rows}."]
+
+
 def families_seeds(report: dict) -> str:
     seeds = report.get("family_seeds")
     return f" (other families: seeds {', '.join(map(str, seeds))})" if seeds else ""
@@ -411,16 +459,21 @@ def families_table(report: dict, rows: dict[str, dict[str, tuple[float, float] |
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--benchmark", default="synthetic-v1")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument(
+        "--seeds", type=int, nargs="*", default=[0, 1, 2], help="the paper's rows (none: families only)"
+    )
     parser.add_argument("--families", nargs="*", default=[], choices=FAMILIES, help="rows of other families")
     parser.add_argument("--family-seeds", type=int, nargs="+", default=[0, 1], help="the seeds of --families")
     parser.add_argument("--out", default="runs/synthetic-v1", help="the runs (skipped by a rerun once finished)")
     parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
     parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")
     parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU, as the tables)")
+    parser.add_argument("--keep", help="an earlier reproduction's JSON whose rows this run does not make are kept")
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
     args = parser.parse_args()
     report = run(args)
+    if args.keep:
+        report = keep(report, json.loads(Path(args.keep).read_text()))
     folder = tables_folder(args)
     folder.mkdir(parents=True, exist_ok=True)
     name = report["benchmark"].split()[0]

@@ -1,5 +1,6 @@
 """The benchmarks' --tiny modes run and report numbers that make sense (speed itself is never asserted)."""
 
+import copy
 import json
 import subprocess
 import sys
@@ -132,6 +133,45 @@ def test_reproduction_calls_a_difference_only_beyond_the_spread():
         "b": {"miou_mean": (21.0, 0.1), "iou_mean": (70.5, 1.0), "l2_at_mean": (2.0, 0.1), "collision_at_mean": None},
     }
     assert reproduce.comparison(rows, "a")[-1] == "| b | better | tie | better | - |"
+
+
+def test_reproduction_keeps_the_rows_of_an_earlier_run():
+    """`--keep`: a families-only run adds its rows to the committed tables, which keep their own rows,
+    order and provenance; an earlier run on another protocol is refused."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import reproduce
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    earlier = json.loads((ROOT / "docs" / "reproduction" / "synthetic-v1.json").read_text())
+    results = earlier["results"]
+    new_row = copy.deepcopy(results["forecasting"]["occworld"][:2])
+    report = {
+        **earlier,
+        "seeds": [],
+        "family_seeds": [0, 1],
+        "command": "python benchmarks/reproduce.py --seeds --families cascadeocc-residual",
+        "commit": "abc",
+        "parameters": {"cascadeocc-residual": 1_000_000},
+        "results": {
+            "reconstruction": {"residual-vqvae": results["reconstruction"]["vqvae"][:2]},
+            "forecasting": {"cascadeocc-residual": new_row},
+            "reference": results["reference"],
+        },
+    }
+    merged = reproduce.keep(report, earlier)
+    assert list(merged["results"]["forecasting"]) == [*results["forecasting"], "cascadeocc-residual"]
+    assert merged["seeds"] == earlier["seeds"] and merged["commit"] == "abc"
+    assert "occworld" in merged["kept"]["rows"] and "copy-last" not in merged["kept"]["rows"]  # ours replace
+    tables = reproduce.tables(merged)
+    assert f"Rows kept from an earlier run (`{earlier['command']}`, commit {earlier['commit']})" in tables
+    assert "| cascadeocc-residual | residual-vqvae | 2 |" in tables and "| x | x | cascadeocc |" in tables
+
+    new_row[0]["notes"]["windows"] = 7  # evaluated on other windows: not comparable
+    with pytest.raises(ValueError, match="another protocol"):
+        reproduce.keep(report, earlier)
+    with pytest.raises(ValueError, match="this run is on"):
+        reproduce.keep({**report, "benchmark": "synthetic-v2"}, earlier)
 
 
 def test_warp_ceiling_takes_the_warp_apart(tmp_path):
