@@ -219,6 +219,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per stage, after a warm-up call")
     parser.add_argument("--compile", action="store_true", help="torch.compile the tokenizer and the forecaster")
     parser.add_argument("--skip-uncached", action="store_true", help="do not time the rollout without the cache")
+    parser.add_argument("--agreement-scenes", type=int, default=4, help="scenes of the trained model's agreement")
     parser.add_argument("--json", help="also write the results to this file")
     args = parser.parse_args()
     args.precisions = sorted(set(args.precisions), key=lambda p: p != "fp32")  # fp32 first: the reference
@@ -238,7 +239,9 @@ def main() -> None:
             report["grid"] = "x".join(map(str, grid))
             report["presets"][name] = measure(model, windows[grid], device, args)
         others = [p for p in args.precisions if p != "fp32"]
-        report["trained_agreement"] = {p: trained_agreement(Path(tmp), device, p) for p in others}
+        report["trained_agreement"] = {
+            p: trained_agreement(Path(tmp), device, p, args.agreement_scenes) for p in others
+        }
     print_tables(report)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))

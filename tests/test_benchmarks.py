@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_inference_benchmark_tiny(tmp_path):
     out = tmp_path / "inference.json"
     # One preset: the GPU suite's test below measures cascadeocc-tiny through the same code.
-    args = ["--tiny", "--presets", "occworld", "--repeats", "1", "--json", str(out)]
+    args = ["--tiny", "--presets", "occworld", "--repeats", "1", "--agreement-scenes", "1", "--json", str(out)]
     run = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "inference.py"), *args],
         capture_output=True,
@@ -180,11 +180,13 @@ def test_warp_ceiling_takes_the_warp_apart(tmp_path):
     config = SynthConfig(grid_size=(64, 64, 8), frames=12)  # one window of 11 and its next frame
     synthesize(tmp_path / "val", 1, config=config, first_scene=100, progress=False)
     script = ROOT / "benchmarks" / "warp_ceiling.py"
-    args = ["--data", str(tmp_path / "val"), "--tokenizer", "cascadeocc-tiny.synthetic"]
+    model = "cascadeocc-tiny.synthetic"
+    args = ["--data", str(tmp_path / "val"), "--tokenizer", model, "--model", model]
     run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300, check=False)
     assert run.returncode == 0, run.stderr
     rows = [line for line in run.stdout.splitlines() if line.startswith("| ") and "/" in line and "mIoU" not in line]
-    assert len(rows) == 5 and rows[0].startswith("| copy-warped")
+    assert len(rows) == 7 and rows[0].startswith("| copy-warped")
+    assert rows[-1].startswith(f"| {model}: voxel shift by its own planned trajectory |")
     for row in rows:
         values = [float(v) for cell in row.split("|")[2:4] for v in cell.split("/")]
         assert len(values) == 6 and all(0 <= v <= 100 for v in values)

@@ -93,11 +93,14 @@ def test_plan_loss_is_occworlds():
     "name", [*PRESETS, "cascadeocc-residual", pytest.param("latent-flow", marks=needs_diffusers)]
 )
 def test_full_size_preset_builds_and_forecasts(name):
-    model = occworlds.build_model(name).eval()
-    occ = torch.randint(0, 18, (1, 5, 200, 200, 16), dtype=torch.uint8)
-    commands = torch.zeros(1, 7, 3)
+    # The preset's architecture; two sampler passes instead of ten (a forecast-time choice) and a
+    # history of two frames keep it to seconds: the rollout's arithmetic is tested at tiny size.
+    fewer_passes = {"forecaster": {"sampling_steps": 2}} if name == "latent-flow" else {}
+    model = occworlds.build_model(name, **fewer_passes).eval()
+    occ = torch.randint(0, 18, (1, 2, 200, 200, 16), dtype=torch.uint8)
+    commands = torch.zeros(1, 4, 3)
     commands[..., 2] = 1
-    out = model.forecast(occ, torch.zeros(1, 5, 2), commands, steps=2)
+    out = model.forecast(occ, torch.zeros(1, 2, 2), commands, steps=2)
     assert out.occupancy.shape == (1, 2, 200, 200, 16)
     assert out.trajectory.shape == (1, 2, 2) and out.poses.shape == (1, 2, 3, 2)
     assert [tuple(t.shape[2:]) for t in out.tokens] == [s.grid for s in model.tokenizer.scales]
