@@ -2,13 +2,17 @@
 
     python benchmarks/warp_ceiling.py --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae/final
     python benchmarks/warp_ceiling.py                  # without the rows that need a tokenizer
+    python benchmarks/warp_ceiling.py --model cascadeocc-tiny.synthetic   # + what a model's plan alone buys
 
 Every row moves the last observed frame into the future frames and forecasts nothing else. From the
 copy-warped row (true SE(3) ego poses, nearest voxel, cells coming into view free) each next row takes
 away one thing a token world model does not have: the rotation (OccWorld's ``rel_poses`` carry none;
 the grid's edge is repeated into the new cells, as motion compensation does), the true future
 (constant velocity instead), voxel precision (the frame through the tokenizer; then moved in token
-space, whole tokens at a time). Prints one Markdown row per variant, mIoU and IoU at 1 / 2 / 3 s.
+space, whole tokens at a time). With ``--model``, two more rows read a trained world model against
+it: its forecast, and the last frame shifted by the model's own planned trajectory, which separates
+what its planner buys from what its scene forecast adds. Prints one Markdown row per variant, mIoU and
+IoU at 1 / 2 / 3 s.
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ from occworlds.data import OccupancyWindows
 from occworlds.evaluation import evaluate_forecasting
 from occworlds.forecasters.base import to_next_frame
 from occworlds.hub import from_pretrained
-from occworlds.models.baselines import CopyWarped
+from occworlds.models import WorldModel
+from occworlds.models.baselines import CopyLast, CopyWarped
+from occworlds.models.world_model import Forecast
 from occworlds.tokenizers.base import Tokenizer
 
 
@@ -51,16 +57,36 @@ class Shifted(CopyWarped):
         else:
             offset = (torch.linalg.inv(poses[:, H - 1 : H]) @ poses[:, H : H + steps])[..., :2, 3]  # (B, S, 2)
         rel_poses = torch.stack([-offset[..., 1], offset[..., 0]], -1).float()  # ego (forward, left) -> lidar axes
-        extent = (X * self.spec.voxel_size, Y * self.spec.voxel_size)
-        last = occ[:, -1:].expand(-1, steps, -1, -1, -1)  # (B, S, X, Y, Z)
         if self.in_tokens:
+            extent = (X * self.spec.voxel_size, Y * self.spec.voxel_size)
             tokens = [t.expand(-1, steps, -1, -1) for t in self.tokenizer.encode(occ[:, -1:])]
             moved = [move(t[:, :, None], rel_poses, extent)[:, :, 0] for t in tokens]
             return self.tokenizer.decode(moved).argmax(-1)
-        moved = move(last.permute(0, 1, 4, 2, 3), rel_poses, extent).permute(0, 1, 3, 4, 2)  # Z as channels
+        moved = shift(occ[:, -1], rel_poses, self.spec)
         if self.tokenizer is not None:
             return self.tokenizer.decode(self.tokenizer.encode(moved)).argmax(-1)
         return moved
+
+
+class PlanShifted(CopyLast):
+    """The last frame shifted by a world model's own planned trajectory, with that plan: no oracle,
+    and no scene forecast either, so the model's forecast is worth its cost only where it beats this."""
+
+    def __init__(self, model: WorldModel) -> None:
+        super().__init__(model.occupancy)
+        self.model = model
+
+    def forecast(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw) -> Forecast:
+        planned = self.model.forecast(occ, rel_poses, commands, steps, **kw)
+        return planned._replace(occupancy=shift(occ[:, -1], planned.trajectory, self.spec))
+
+
+def shift(last: torch.Tensor, offsets: torch.Tensor, spec: OccupancySpec) -> torch.Tensor:
+    """A frame (B, X, Y, Z) moved by whole voxels into frames whose origins lie at `offsets` (B, S, 2),
+    metres in its lidar axes, the edge repeated -> (B, S, X, Y, Z)."""
+    X, Y = last.shape[1:3]
+    frames = last[:, None].expand(-1, offsets.shape[1], -1, -1, -1).permute(0, 1, 4, 2, 3)  # Z as channels
+    return move(frames, offsets, (X * spec.voxel_size, Y * spec.voxel_size)).permute(0, 1, 3, 4, 2)
 
 
 def move(ids: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
@@ -72,6 +98,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default="data/synthetic-v1/val", help="a scene index (the validation split)")
     parser.add_argument("--tokenizer", help="a trained tokenizer or world model, for the rows through tokens")
+    parser.add_argument("--model", help="a trained world model: its forecast, and the last frame moved by its plan")
     parser.add_argument("--limit", type=int, help="evaluate only the first windows")
     args = parser.parse_args()
 
@@ -87,6 +114,10 @@ def main() -> None:
         tokenizer = getattr(model, "tokenizer", model).eval()
         rows["the true translation, through the tokenizer (encode, decode)"] = Shifted(spec, tokenizer=tokenizer)
         rows["the true translation in token space (nearest token)"] = Shifted(spec, tokenizer=tokenizer, in_tokens=True)
+    if args.model:
+        model = from_pretrained(args.model).eval()
+        rows[f"{args.model}: its forecast"] = model
+        rows[f"{args.model}: voxel shift by its own planned trajectory"] = PlanShifted(model)
     print("| | mIoU 1 / 2 / 3 s | IoU 1 / 2 / 3 s |\n|---|---|---|")
     for name, reference in rows.items():
         row = evaluate_forecasting(reference, windows, limit=args.limit, progress=False).forecast_row()
