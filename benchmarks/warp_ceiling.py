@@ -76,7 +76,9 @@ class PlanShifted(CopyLast):
         super().__init__(model.occupancy)
         self.model = model
 
-    def forecast(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw) -> Forecast:
+    def forecast(
+        self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw
+    ) -> Forecast:
         planned = self.model.forecast(occ, rel_poses, commands, steps, **kw)
         return planned._replace(occupancy=shift(occ[:, -1], planned.trajectory, self.spec))
 
