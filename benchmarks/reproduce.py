@@ -335,7 +335,7 @@ def tables(report: dict) -> str:
         f"Command: `{report['command']}`; commit {report['commit']}; torch {report['torch']}; "
         f"seeds {', '.join(map(str, report['seeds'])) or 'none'}{families_seeds(report)}. "
         "Cells: mean ± half range over seeds.",
-        *kept_line(report),
+        *kept_lines(report),
         "",
         "## 3D occupancy reconstruction",
         "",
@@ -416,22 +416,26 @@ def keep(report: dict, earlier: dict) -> dict:
                 raise ValueError(f"--keep row {name!r} was evaluated under another protocol (kept, ours): {differ}")
             merged[section][name] = theirs[name]
             kept.append(name)
+    # Each kept row keeps the provenance of the run that made it, which an earlier --keep may have recorded.
+    groups = [{**g, "rows": [r for r in g["rows"] if r in kept]} for g in earlier.get("kept") or []]
+    inherited = {r for g in groups for r in g["rows"]}
+    own = {"rows": [r for r in kept if r not in inherited], "command": earlier["command"], "commit": earlier["commit"]}
     return {
         **report,
         "seeds": sorted({*earlier["seeds"], *report["seeds"]}),
         "family_seeds": sorted({*earlier.get("family_seeds", []), *report["family_seeds"]}),
         "parameters": {**earlier["parameters"], **report["parameters"]},
         "results": merged,
-        "kept": {"rows": kept, "command": earlier["command"], "commit": earlier["commit"]} if kept else None,
+        "kept": [g for g in (own, *groups) if g["rows"]],
     }
 
 
-def kept_line(report: dict) -> list[str]:
-    kept = report.get("kept")
-    if not kept:
-        return []
-    rows = ", ".join(f"`{name}`" for name in kept["rows"])
-    return ["", f"Rows kept from an earlier run (`{kept['command']}`, commit {kept['commit']}): {rows}."]
+def kept_lines(report: dict) -> list[str]:
+    lines = []
+    for group in report.get("kept", []):
+        rows = ", ".join(f"`{name}`" for name in group["rows"])
+        lines += ["", f"Rows kept from an earlier run (`{group['command']}`, commit {group['commit']}): {rows}."]
+    return lines
 
 
 def families_seeds(report: dict) -> str:

@@ -162,10 +162,18 @@ def test_reproduction_keeps_the_rows_of_an_earlier_run():
     merged = reproduce.keep(report, earlier)
     assert list(merged["results"]["forecasting"]) == [*results["forecasting"], "cascadeocc-residual"]
     assert merged["seeds"] == earlier["seeds"] and merged["commit"] == "abc"
-    assert "occworld" in merged["kept"]["rows"] and "copy-last" not in merged["kept"]["rows"]  # ours replace
+    (kept,) = merged["kept"]
+    assert "occworld" in kept["rows"] and "copy-last" not in kept["rows"]  # ours replace theirs
+    assert kept["commit"] == earlier["commit"]
     tables = reproduce.tables(merged)
     assert f"Rows kept from an earlier run (`{earlier['command']}`, commit {earlier['commit']})" in tables
     assert "| cascadeocc-residual | residual-vqvae | 2 |" in tables and "| x | x | cascadeocc |" in tables
+    # Kept again by a later run, each row keeps the run that made it.
+    later = reproduce.keep({**report, "commit": "def", "results": {"reference": results["reference"]}}, merged)
+    assert [(g["commit"], "cascadeocc-residual" in g["rows"], "occworld" in g["rows"]) for g in later["kept"]] == [
+        ("abc", True, False),
+        (earlier["commit"], False, True),
+    ]
 
     new_row[0]["notes"]["windows"] = 7  # evaluated on other windows: not comparable
     with pytest.raises(ValueError, match="another protocol"):
