@@ -144,7 +144,9 @@ def test_reproduction_keeps_the_rows_of_an_earlier_run():
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
     earlier = json.loads((ROOT / "docs" / "reproduction" / "synthetic-v1.json").read_text())
+    earlier.pop("kept", None)  # the committed tables, as one run that made all of their rows but the new one
     results = earlier["results"]
+    results["forecasting"].pop("cascadeocc-residual", None)
     new_row = copy.deepcopy(results["forecasting"]["occworld"][:2])
     report = {
         **earlier,
