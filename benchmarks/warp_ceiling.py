@@ -72,6 +72,8 @@ class PlanShifted(CopyLast):
     """The last frame shifted by a world model's own planned trajectory, with that plan: no oracle,
     and no scene forecast either, so the model's forecast is worth its cost only where it beats this."""
 
+    name = "plan-shifted"  # not copy-last's, which it would inherit
+
     def __init__(self, model: WorldModel) -> None:
         super().__init__(model.occupancy)
         self.model = model
