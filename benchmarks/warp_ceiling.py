@@ -5,14 +5,16 @@
     python benchmarks/warp_ceiling.py --model cascadeocc-tiny.synthetic   # + what a model's plan alone buys
 
 Every row moves the last observed frame into the future frames and forecasts nothing else. From the
-copy-warped row (true SE(3) ego poses, nearest voxel, cells coming into view free) each next row takes
-away one thing a token world model does not have: the rotation (OccWorld's ``rel_poses`` carry none;
-the grid's edge is repeated into the new cells, as motion compensation does), the true future
+copy-warped row (true SE(3) ego poses, nearest voxel, cells coming into view free; then the same with
+the grid's edge repeated into them, as the models' motion compensation does) each next row takes away
+one thing a token world model does not have: the rotation (OccWorld's ``rel_poses`` carry none), the true future
 (constant velocity instead), voxel precision (the frame through the tokenizer; then moved in token
-space, whole tokens at a time). With ``--model``, two more rows read a trained world model against
-it: its forecast, and the last frame shifted by the model's own planned trajectory, which separates
-what its planner buys from what its scene forecast adds. Prints one Markdown row per variant, mIoU and
-IoU at 1 / 2 / 3 s.
+space, whole tokens at a time). The rows "the agents moved" add instead what no copy has: the last
+frame's agents carried along their true futures (their boxes' offsets and turns), so the distance to
+them is what forecasting the other agents can add. With ``--model``, two more rows read a trained world
+model against it: its forecast, and the last frame shifted by the model's own planned trajectory, which
+separates what its planner buys from what its scene forecast adds. Prints one Markdown row per
+variant, mIoU and IoU at 1 / 2 / 3 s.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from occworlds.models import WorldModel
 from occworlds.models.baselines import CopyLast, CopyWarped
 from occworlds.models.world_model import Forecast
 from occworlds.tokenizers.base import Tokenizer
+from occworlds.tokenizers.motion import OCC3D_DYNAMIC
 
 
 class Shifted(CopyWarped):
@@ -85,6 +88,82 @@ class PlanShifted(CopyLast):
         return planned._replace(occupancy=shift(occ[:, -1], planned.trajectory, self.spec))
 
 
+class AgentsMoved(CopyWarped):
+    """A row (:class:`CopyWarped` or :class:`Shifted`) on the last frame with its agents first moved
+    along their true futures (:func:`move_agents`): an oracle on the other agents' motion as well, so
+    the distance from the row to this one is what forecasting the agents can add to copying."""
+
+    oracle_inputs = ("ego2global", "agents")
+
+    def __init__(self, row: CopyWarped, lidar2ego: torch.Tensor) -> None:
+        super().__init__(row.spec)
+        self.row, self.lidar2ego = row, lidar2ego
+        self.name = f"{row.name} + agents"
+
+    def forecast(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw):
+        H, agents = occ.shape[1], kw.pop("agents")
+        moved = move_agents(occ[:, -1], {k: v[:, H - 1] for k, v in agents.items()}, steps, self.spec, self.lidar2ego)
+        out = self.row.forecast(occ, rel_poses, commands, steps, **kw)
+        frames = [  # step s: the frame whose agents stand where they are at s, moved by the row to s
+            self.row.forecast(
+                torch.cat([occ[:, :-1], moved[:, s : s + 1]], 1), rel_poses, commands, steps, **kw
+            ).occupancy[:, s]
+            for s in range(steps)
+        ]
+        return out._replace(occupancy=torch.stack(frames, 1))
+
+
+def move_agents(
+    last: torch.Tensor, agents: dict[str, torch.Tensor], steps: int, spec: OccupancySpec, lidar2ego: torch.Tensor
+) -> torch.Tensor:
+    """The last frame (B, X, Y, Z) at each of `steps` future steps with its agents moved -> (B, S, X, Y, Z).
+
+    `agents`: that frame's boxes (B, N, 7: x, y, z, length, width, height, yaw, lidar frame) with
+    ``box_fut_trajs`` (B, N, 6, 2) per-step offsets, ``box_fut_masks``, ``box_fut_yaws`` and ``valid``.
+    Every voxel of a movable class (``OCC3D_DYNAMIC``) in a box's footprint (0.2 m margin) is taken out,
+    and put back moved with its box: the summed offsets and heading changes, about the box's centre.
+    An agent whose future ends is left out. The frame stays in the last frame's ego grid.
+    """
+    B, X, Y = last.shape[:3]
+    v, margin = spec.voxel_size, 0.2
+    lo = torch.tensor(spec.point_cloud_range[:2], dtype=torch.float64)
+    axes = [lo[d] + (torch.arange(n, dtype=torch.float64) + 0.5) * v for d, n in enumerate((X, Y))]
+    centres = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)  # (X, Y, 2) ego (forward, left)
+    rotation, origin = lidar2ego[:2, :2].double(), lidar2ego[:2, 3].double()
+    turn = torch.atan2(rotation[1, 0], rotation[0, 0])  # lidar heading -> ego heading
+    movable = torch.zeros(spec.num_classes, dtype=torch.bool)
+    movable[list(OCC3D_DYNAMIC)] = True
+    out = last[:, None].repeat(1, steps, 1, 1, 1)
+    for b in range(B):
+        keep = agents["valid"][b]
+        boxes = agents["boxes"][b][keep].double()
+        centre = boxes[:, :2] @ rotation.T + origin  # (N, 2) ego
+        heading = boxes[:, 6] + turn
+        offset = agents["box_fut_trajs"][b][keep].double().cumsum(1) @ rotation.T  # (N, 6, 2) ego
+        spin = agents["box_fut_yaws"][b][keep].double().cumsum(1)
+        alive = agents["box_fut_masks"][b][keep].cumprod(1) > 0
+        d = centres[None] - centre[:, None, None]  # (N, X, Y, 2)
+        cos, sin = heading.cos()[:, None, None], heading.sin()[:, None, None]
+        along, across = d[..., 0] * cos + d[..., 1] * sin, d[..., 1] * cos - d[..., 0] * sin
+        inside = (along.abs() <= boxes[:, 3, None, None] / 2 + margin) & (
+            across.abs() <= boxes[:, 4, None, None] / 2 + margin
+        )
+        member = inside[..., None] & movable[last[b].long()][None]  # (N, X, Y, Z)
+        erased = last[b].masked_fill(member.any(0), spec.free_class)
+        for s in range(steps):
+            frame = erased.clone()
+            for i in torch.nonzero(alive[:, s])[:, 0]:
+                cells = member[i].nonzero()  # (K, 3)
+                p = centres[cells[:, 0], cells[:, 1]] - centre[i]
+                c, n = spin[i, s].cos(), spin[i, s].sin()
+                p = torch.stack([p[:, 0] * c - p[:, 1] * n, p[:, 0] * n + p[:, 1] * c], -1) + centre[i] + offset[i, s]
+                ij = torch.floor((p - lo) / v).long()
+                ok = ((ij >= 0) & (ij < torch.tensor([X, Y]))).all(-1)
+                frame[ij[ok, 0], ij[ok, 1], cells[ok, 2]] = last[b][cells[ok, 0], cells[ok, 1], cells[ok, 2]]
+            out[b, s] = frame
+    return out
+
+
 def shift(last: torch.Tensor, offsets: torch.Tensor, spec: OccupancySpec) -> torch.Tensor:
     """A frame (B, X, Y, Z) moved by whole voxels into frames whose origins lie at `offsets` (B, S, 2),
     metres in its lidar axes, the edge repeated -> (B, S, X, Y, Z)."""
@@ -108,10 +187,15 @@ def main() -> None:
 
     windows = OccupancyWindows(args.data, 11, mode="sequential")
     spec = OccupancySpec.from_grid(windows.index.grid)
+    lidar2ego = torch.from_numpy(windows.index.scenes[0].arrays["lidar2ego"][0])
     rows = {
         "copy-warped: true SE(3) poses, nearest voxel, new cells free": CopyWarped(spec),
+        "the same, new cells repeating the grid's edge": CopyWarped(spec, outside="edge"),
         "voxel shift by the true translation (no rotation), edge repeated": Shifted(spec),
         "voxel shift at constant velocity (the last observed step)": Shifted(spec, constant_velocity=True),
+        "copy-warped, the agents moved along their true futures": AgentsMoved(CopyWarped(spec), lidar2ego),
+        "the same, the edge repeated": AgentsMoved(CopyWarped(spec, outside="edge"), lidar2ego),
+        "voxel shift by the true translation, the agents moved": AgentsMoved(Shifted(spec), lidar2ego),
     }
     if args.tokenizer:
         model = from_pretrained(args.tokenizer)

@@ -94,8 +94,9 @@ def evaluate_forecasting(
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         start = time.perf_counter()
-        # A reference that uses the true ego motion (copy-warped) gets the window's poses; models never do.
-        oracle = {"ego2global": batch["ego2global"]} if getattr(model, "needs_ego2global", False) else {}
+        # A reference that reads the true future (copy-warped: the ego poses) gets those fields of the
+        # window; models never do.
+        oracle = {key: batch[key] for key in getattr(model, "oracle_inputs", ())}
         if trajectory == "ground_truth":
             oracle["future_poses"] = rel_poses[:, history : history + steps]
         out = model.forecast(

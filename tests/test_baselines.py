@@ -33,6 +33,8 @@ def test_warp_moves_the_world_against_the_ego_and_frees_what_comes_into_view():
     (moved,) = warp_occupancy(occ, _poses(ahead), SPEC)[0]
     assert torch.equal(moved[:-1], occ[0, 1:])  # what was 1 m ahead is now at the ego's row
     assert (moved[-1] == SPEC.free_class).all()  # the new last row came into view
+    (edged,) = warp_occupancy(occ, _poses(ahead), SPEC, outside="edge")[0]
+    assert torch.equal(edged[:-1], moved[:-1]) and torch.equal(edged[-1], occ[0, -1])  # or repeats the edge
 
 
 def test_warp_rotates_with_the_ego():

@@ -195,8 +195,45 @@ def test_warp_ceiling_takes_the_warp_apart(tmp_path):
     run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300, check=False)
     assert run.returncode == 0, run.stderr
     rows = [line for line in run.stdout.splitlines() if line.startswith("| ") and "/" in line and "mIoU" not in line]
-    assert len(rows) == 7 and rows[0].startswith("| copy-warped")
+    assert len(rows) == 11 and rows[0].startswith("| copy-warped")
     assert rows[-1].startswith(f"| {model}: voxel shift by its own planned trajectory |")
+    scores = {}
     for row in rows:
         values = [float(v) for cell in row.split("|")[2:4] for v in cell.split("/")]
         assert len(values) == 6 and all(0 <= v <= 100 for v in values)
+        scores[row.split("|")[1].strip()] = values
+    # Moving the agents along their true futures is an oracle on them: it scores above the warp alone.
+    warp = rows[0].split("|")[1].strip()
+    assert scores["copy-warped, the agents moved along their true futures"][0] > scores[warp][0]
+
+
+def test_moving_the_agents_carries_their_voxels_along_the_box_offsets():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from warp_ceiling import move_agents
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    import torch
+
+    from occworlds.contract import OccupancySpec
+
+    spec = OccupancySpec(grid_size=(10, 10, 2), voxel_size=1.0, point_cloud_range=(-5.0, -5.0, -1.0, 5.0, 5.0, 1.0))
+    last = torch.full((1, 10, 10, 2), spec.free_class)
+    last[0, 5, 5] = 4  # a car in the voxel column at (0.5, 0.5) m, ego (forward, left)
+    last[0, 0, 0] = 11  # a road cell, which stays
+    # Lidar = ego turned by -90 degrees (x right, y forward), as on the nuScenes car.
+    lidar2ego = torch.tensor([[0.0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.float64)
+    box = torch.tensor([[-0.5, 0.5, 0.0, 1.0, 1.0, 1.0, 0.0]])  # lidar (x right, y forward): ego (0.5, 0.5)
+    offsets = torch.tensor([[[0.0, 2.0], [-1.0, 0.0]] + [[0.0, 0.0]] * 4])  # 2 m forward, then 1 m left
+    agents = {
+        "boxes": box[None],
+        "box_fut_trajs": offsets[None],
+        "box_fut_masks": torch.tensor([[[1.0, 1, 0, 0, 0, 0]]]),  # its future ends after 2 steps
+        "box_fut_yaws": torch.zeros(1, 1, 6),
+        "valid": torch.tensor([[True]]),
+    }
+    moved = move_agents(last, agents, 3, spec, lidar2ego)
+    assert moved.shape == (1, 3, 10, 10, 2)
+    car = [torch.nonzero(moved[0, s, :, :, 0] == 4).tolist() for s in range(3)]
+    assert car == [[[7, 5]], [[7, 6]], []]  # 2 voxels forward, then 1 left; then gone
+    assert (moved[0, :, 0, 0] == 11).all() and (moved[0, :, 5, 5] == spec.free_class).all()

@@ -23,13 +23,17 @@ __all__ = ["BASELINES", "CopyLast", "CopyWarped", "warp_occupancy"]
 
 
 def warp_occupancy(
-    occ: torch.Tensor, source_from_target: torch.Tensor, spec: OccupancySpec = OCC3D_NUSCENES
+    occ: torch.Tensor,
+    source_from_target: torch.Tensor,
+    spec: OccupancySpec = OCC3D_NUSCENES,
+    outside: Literal["free", "edge"] = "free",
 ) -> torch.Tensor:
     """Resample frames into other ego frames by nearest voxel: occ ``(B, X, Y, Z)`` ids in the source
     frame, rigid poses ``(B, S, 4, 4)`` taking target-frame points to the source frame -> ``(B, S, X, Y, Z)``.
 
     Each target voxel takes the class of the source voxel its centre falls in; centres outside the
-    source grid are free.
+    source grid are free, or with ``outside="edge"`` take the nearest voxel of the grid (its edge
+    repeated, as the world models' motion compensation does).
     """
     B, X, Y, Z = occ.shape
     lo = torch.tensor(spec.point_cloud_range[:3], dtype=torch.float64, device=occ.device)
@@ -43,6 +47,8 @@ def warp_occupancy(
     idx = torch.floor((points - lo) / v).long()
     size = torch.tensor([X, Y, Z], device=occ.device)
     inside = ((idx >= 0) & (idx < size)).all(-1)  # (B, S, N)
+    if outside == "edge":
+        idx, inside = torch.minimum(idx.clamp_min(0), size - 1), torch.ones_like(inside)
     idx = torch.where(inside[..., None], idx, torch.zeros_like(idx))
     flat = (idx[..., 0] * Y + idx[..., 1]) * Z + idx[..., 2]  # (B, S, N)
     values = torch.gather(occ.reshape(B, 1, -1).expand(-1, flat.shape[1], -1), 2, flat)
@@ -56,7 +62,9 @@ class CopyLast(nn.Module):
     :class:`~occworlds.models.WorldModel`, so :func:`~occworlds.evaluation.evaluate_forecasting` takes it."""
 
     name = "copy-last"
-    needs_ego2global: ClassVar[bool] = False  # evaluation passes the window's true ego poses when True
+    # The fields of the window that evaluation passes to forecast() as keywords: the true future, which
+    # a reference may read and a world model never gets.
+    oracle_inputs: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, spec: OccupancySpec = OCC3D_NUSCENES) -> None:
         super().__init__()
@@ -96,14 +104,19 @@ class CopyLast(nn.Module):
 
 class CopyWarped(CopyLast):
     """The last observed frame warped into every future frame by the true ego motion (nearest voxel);
-    cells that come into view are free. Its occupancy uses the true future poses, an oracle on ego
-    motion that no world model has; its trajectory is copy-last's constant velocity.
+    cells that come into view are free (or the grid's edge, with ``outside="edge"``). Its occupancy
+    uses the true future poses, an oracle on ego motion that no world model has; its trajectory is
+    copy-last's constant velocity.
 
     ``forecast(..., ego2global=(B, H + S, 4, 4))``: the window's ego poses, history and future.
     """
 
     name = "copy-warped"
-    needs_ego2global: ClassVar[bool] = True
+    oracle_inputs: ClassVar[tuple[str, ...]] = ("ego2global",)
+
+    def __init__(self, spec: OccupancySpec = OCC3D_NUSCENES, outside: Literal["free", "edge"] = "free") -> None:
+        super().__init__(spec)
+        self.outside = outside
 
     def future_occupancy(self, occ: torch.Tensor, steps: int, ego2global: torch.Tensor | None) -> torch.Tensor:
         H = occ.shape[1]
@@ -115,7 +128,7 @@ class CopyWarped(CopyLast):
             )
         poses = ego2global.to(torch.float64)
         last_from_future = torch.linalg.inv(poses[:, H - 1 : H]) @ poses[:, H : H + steps]  # (B, S, 4, 4)
-        return warp_occupancy(occ[:, -1], last_from_future, self.spec)
+        return warp_occupancy(occ[:, -1], last_from_future, self.spec, self.outside)
 
 
 BASELINES: dict[str, type[CopyLast]] = {cls.name: cls for cls in (CopyLast, CopyWarped)}
