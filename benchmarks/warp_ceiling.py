@@ -29,7 +29,7 @@ from occworlds.evaluation import evaluate_forecasting
 from occworlds.forecasters.base import to_next_frame
 from occworlds.hub import from_pretrained
 from occworlds.models import WorldModel
-from occworlds.models.baselines import CopyLast, CopyWarped
+from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
 from occworlds.models.world_model import Forecast
 from occworlds.tokenizers.base import Tokenizer
 from occworlds.tokenizers.motion import OCC3D_DYNAMIC
@@ -69,6 +69,17 @@ class Shifted(CopyWarped):
         if self.tokenizer is not None:
             return self.tokenizer.decode(self.tokenizer.encode(moved)).argmax(-1)
         return moved
+
+
+class Extrapolated(CopyWarped):
+    """The last frame warped by the last observed ego step repeated, rotation included (constant
+    velocity and yaw rate in SE(3)), the grid's edge repeated: no oracle, only the observed poses."""
+
+    def future_occupancy(self, occ: torch.Tensor, steps: int, ego2global: torch.Tensor | None) -> torch.Tensor:
+        H, poses = occ.shape[1], ego2global.to(torch.float64)
+        step = torch.linalg.inv(poses[:, H - 2]) @ poses[:, H - 1]  # (B, 4, 4): frame H-1 in frame H-2
+        last_from_future = torch.stack([torch.linalg.matrix_power(step, s + 1) for s in range(steps)], 1)
+        return warp_occupancy(occ[:, -1], last_from_future, self.spec, outside="edge")
 
 
 class PlanShifted(CopyLast):
@@ -193,6 +204,7 @@ def main() -> None:
         "the same, new cells repeating the grid's edge": CopyWarped(spec, outside="edge"),
         "voxel shift by the true translation (no rotation), edge repeated": Shifted(spec),
         "voxel shift at constant velocity (the last observed step)": Shifted(spec, constant_velocity=True),
+        "warp by the last observed step repeated, rotation included, edge repeated": Extrapolated(spec),
         "copy-warped, the agents moved along their true futures": AgentsMoved(CopyWarped(spec), lidar2ego),
         "the same, the edge repeated": AgentsMoved(CopyWarped(spec, outside="edge"), lidar2ego),
         "voxel shift by the true translation, the agents moved": AgentsMoved(Shifted(spec), lidar2ego),

@@ -195,7 +195,7 @@ def test_warp_ceiling_takes_the_warp_apart(tmp_path):
     run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300, check=False)
     assert run.returncode == 0, run.stderr
     rows = [line for line in run.stdout.splitlines() if line.startswith("| ") and "/" in line and "mIoU" not in line]
-    assert len(rows) == 11 and rows[0].startswith("| copy-warped")
+    assert len(rows) == 12 and rows[0].startswith("| copy-warped")
     assert rows[-1].startswith(f"| {model}: voxel shift by its own planned trajectory |")
     scores = {}
     for row in rows:
