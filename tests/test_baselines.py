@@ -35,6 +35,8 @@ def test_warp_moves_the_world_against_the_ego_and_frees_what_comes_into_view():
     assert (moved[-1] == SPEC.free_class).all()  # the new last row came into view
     (edged,) = warp_occupancy(occ, _poses(ahead), SPEC, outside="edge")[0]
     assert torch.equal(edged[:-1], moved[:-1]) and torch.equal(edged[-1], occ[0, -1])  # or repeats the edge
+    with pytest.raises(ValueError, match="'free' or 'edge'"):
+        warp_occupancy(occ, _poses(ahead), SPEC, outside="unknown")
 
 
 def test_warp_rotates_with_the_ego():

@@ -35,6 +35,8 @@ def warp_occupancy(
     source grid are free, or with ``outside="edge"`` take the nearest voxel of the grid (its edge
     repeated, as the world models' motion compensation does).
     """
+    if outside not in ("free", "edge"):
+        raise ValueError(f"outside says what fills the cells coming into view: 'free' or 'edge', got {outside!r}.")
     B, X, Y, Z = occ.shape
     lo = torch.tensor(spec.point_cloud_range[:3], dtype=torch.float64, device=occ.device)
     v = spec.voxel_size
