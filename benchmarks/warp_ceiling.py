@@ -144,6 +144,7 @@ def move_agents(
     turn = torch.atan2(rotation[1, 0], rotation[0, 0])  # lidar heading -> ego heading
     movable = torch.zeros(spec.num_classes, dtype=torch.bool)
     movable[list(OCC3D_DYNAMIC)] = True
+    size = torch.tensor([X, Y])
     out = last[:, None].repeat(1, steps, 1, 1, 1)
     for b in range(B):
         keep = agents["valid"][b]
@@ -160,18 +161,19 @@ def move_agents(
             across.abs() <= boxes[:, 4, None, None] / 2 + margin
         )
         member = inside[..., None] & movable[last[b].long()][None]  # (N, X, Y, Z)
-        erased = last[b].masked_fill(member.any(0), spec.free_class)
-        for s in range(steps):
-            frame = erased.clone()
-            for i in torch.nonzero(alive[:, s])[:, 0]:
-                cells = member[i].nonzero()  # (K, 3)
-                p = centres[cells[:, 0], cells[:, 1]] - centre[i]
+        out[b] = last[b].masked_fill(member.any(0), spec.free_class)
+        for i in range(len(boxes)):
+            cells = member[i].nonzero()  # (K, 3)
+            classes = last[b][cells[:, 0], cells[:, 1], cells[:, 2]]
+            p = centres[cells[:, 0], cells[:, 1]] - centre[i]  # about the box's centre
+            for s in torch.nonzero(alive[i])[:, 0].tolist():
+                if s >= steps:
+                    break
                 c, n = spin[i, s].cos(), spin[i, s].sin()
-                p = torch.stack([p[:, 0] * c - p[:, 1] * n, p[:, 0] * n + p[:, 1] * c], -1) + centre[i] + offset[i, s]
-                ij = torch.floor((p - lo) / v).long()
-                ok = ((ij >= 0) & (ij < torch.tensor([X, Y]))).all(-1)
-                frame[ij[ok, 0], ij[ok, 1], cells[ok, 2]] = last[b][cells[ok, 0], cells[ok, 1], cells[ok, 2]]
-            out[b, s] = frame
+                q = torch.stack([p[:, 0] * c - p[:, 1] * n, p[:, 0] * n + p[:, 1] * c], -1) + centre[i] + offset[i, s]
+                ij = torch.floor((q - lo) / v).long()
+                ok = ((ij >= 0) & (ij < size)).all(-1)
+                out[b, s, ij[ok, 0], ij[ok, 1], cells[ok, 2]] = classes[ok]
     return out
 
 
