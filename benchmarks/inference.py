@@ -30,6 +30,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
 from occworlds.data import OccupancyWindows, SynthConfig, synthesize
+from occworlds.ego import ego_steps
 from occworlds.hub import from_pretrained
 from occworlds.metrics import device_name, peak_memory_mb, time_call
 from occworlds.models import Forecast, WorldModel, build_model
@@ -37,6 +38,7 @@ from occworlds.precision import DTYPES, PRECISIONS, autocast
 
 PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
 HISTORY, STEPS = 5, 6  # OccWorld's protocol: 2 s observed, 3 s forecast at 2 Hz
+WINDOW_FIELDS = ("occ", "rel_poses", "rel_yaws", "commands")  # what a forecast reads of a window
 TRAINED = "cascadeocc-tiny.synthetic"
 
 
@@ -64,7 +66,7 @@ def scene_window(grid: tuple[int, int, int], tmp: Path, device: torch.device) ->
     """The first 11-frame window of a 12-frame synthetic scene at `grid` (a window needs its next frame)."""
     root = synthesize(tmp / f"scene-{'x'.join(map(str, grid))}", 1, config=SynthConfig(grid, frames=12), progress=False)
     sample = OccupancyWindows(root.root, HISTORY + STEPS, mode="sequential")[0]
-    return {k: sample[k][None].to(device) for k in ("occ", "rel_poses", "commands")}
+    return {k: sample[k][None].to(device) for k in WINDOW_FIELDS}
 
 
 class Forecasting:
@@ -72,7 +74,7 @@ class Forecasting:
 
     def __init__(self, model: WorldModel, window: dict[str, torch.Tensor]) -> None:
         self.model = model
-        self.occ, self.poses = window["occ"][:, :HISTORY], window["rel_poses"][:, :HISTORY]
+        self.occ, self.poses = window["occ"][:, :HISTORY], ego_steps(window, model.pose_dims)[:, :HISTORY]
         self.commands = window["commands"]
         self.history_commands, self.future = self.commands[:, :HISTORY], self.commands[:, HISTORY:]
         with torch.no_grad():
@@ -155,7 +157,7 @@ def trained_agreement(tmp: Path, device: torch.device, precision: str, scenes: i
     totals: dict[str, float] = {}
     with torch.no_grad():
         for i in range(len(windows)):
-            bench = Forecasting(model, {k: windows[i][k][None].to(device) for k in ("occ", "rel_poses", "commands")})
+            bench = Forecasting(model, {k: windows[i][k][None].to(device) for k in WINDOW_FIELDS})
             reference = bench.forecast()
             with autocast(device, precision):
                 result = bench.forecast()

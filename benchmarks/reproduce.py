@@ -48,6 +48,7 @@ import torch
 
 from occworlds.contract import OCC3D_CLASS_NAMES
 from occworlds.data import OccupancyWindows, get_benchmark
+from occworlds.ego import ego_steps
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
 from occworlds.hub import from_pretrained
 from occworlds.metrics import EvaluationReport, peak_memory_mb
@@ -137,7 +138,7 @@ def evaluate_row(
     """Forecasting, planning and FPS over `windows`, and the peak memory of one 5 -> 6 forecast."""
     report = evaluate_forecasting(model, windows, limit=limit, progress=False, name=name, trajectory=trajectory)
     sample = windows[0]
-    occ, poses, commands = (sample[k][None] for k in ("occ", "rel_poses", "commands"))
+    occ, poses, commands = sample["occ"][None], ego_steps(sample, model.pose_dims)[None], sample["commands"][None]
     with torch.no_grad():
         report.memory_mb = peak_memory_mb(lambda: model.forecast(occ[:, :5], poses[:, :5], commands, 6))
     return report

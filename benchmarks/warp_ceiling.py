@@ -25,6 +25,7 @@ import torch
 
 from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows
+from occworlds.ego import compose_steps
 from occworlds.evaluation import evaluate_forecasting
 from occworlds.forecasters.base import to_next_frame
 from occworlds.hub import from_pretrained
@@ -90,13 +91,14 @@ class PlanShifted(CopyLast):
 
     def __init__(self, model: WorldModel) -> None:
         super().__init__(model.occupancy)
-        self.model = model
+        self.model, self.pose_dims = model, model.pose_dims  # turned as well where the model plans turns
 
     def forecast(
         self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw
     ) -> Forecast:
         planned = self.model.forecast(occ, rel_poses, commands, steps, **kw)
-        return planned._replace(occupancy=shift(occ[:, -1], planned.trajectory, self.spec))
+        chosen = (planned.poses * planned.commands[..., None]).sum(2)  # (B, S, P): the planned steps
+        return planned._replace(occupancy=shift(occ[:, -1], compose_steps(chosen), self.spec))
 
 
 class AgentsMoved(CopyWarped):
@@ -178,8 +180,8 @@ def move_agents(
 
 
 def shift(last: torch.Tensor, offsets: torch.Tensor, spec: OccupancySpec) -> torch.Tensor:
-    """A frame (B, X, Y, Z) moved by whole voxels into frames whose origins lie at `offsets` (B, S, 2),
-    metres in its lidar axes, the edge repeated -> (B, S, X, Y, Z)."""
+    """A frame (B, X, Y, Z) moved to the nearest voxel into frames whose origins lie at `offsets`
+    (B, S, 2), metres in its lidar axes, or (B, S, 3) with their headings, the edge repeated -> (B, S, X, Y, Z)."""
     X, Y = last.shape[1:3]
     frames = last[:, None].expand(-1, offsets.shape[1], -1, -1, -1).permute(0, 1, 4, 2, 3)  # Z as channels
     return move(frames, offsets, (X * spec.voxel_size, Y * spec.voxel_size)).permute(0, 1, 3, 4, 2)

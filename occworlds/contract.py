@@ -261,10 +261,16 @@ def check_commands(commands: torch.Tensor) -> None:
         raise ValueError("commands must be exactly one-hot per frame (one 1 and two 0s).")
 
 
-def check_ego(rel_poses: torch.Tensor, commands: torch.Tensor, *, frames: int | None = None) -> None:
-    """Raise a ``ValueError`` unless `rel_poses` is finite ``(B, T, 2)`` and `commands` one-hot ``(B, T, 3)``."""
-    if rel_poses.dim() != 3 or rel_poses.shape[-1] != 2:
-        raise ValueError(f"rel_poses must have shape (B, T, 2) in metres, got {tuple(rel_poses.shape)}.")
+def check_ego(
+    rel_poses: torch.Tensor, commands: torch.Tensor, *, frames: int | None = None, pose_dims: int = 2
+) -> None:
+    """Raise a ``ValueError`` unless `rel_poses` is finite ``(B, T, pose_dims)`` and `commands` one-hot
+    ``(B, T, 3)``; `pose_dims` 2 is (x, y) metres, 3 adds the turn (:mod:`occworlds.ego`)."""
+    if rel_poses.dim() != 3 or rel_poses.shape[-1] != pose_dims:
+        raise ValueError(
+            f"rel_poses must have shape (B, T, {pose_dims}), got {tuple(rel_poses.shape)}: (x, y) metres per frame, "
+            "then the turn in radians for a model with ego_yaw (occworlds.ego.ego_steps(window, 3) gives them)."
+        )
     if not rel_poses.dtype.is_floating_point:
         raise ValueError(f"rel_poses must be floating point metres, got dtype {rel_poses.dtype}.")
     if not torch.isfinite(rel_poses).all():

@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 
 from .contract import OccupancySpec
 from .data import OccupancyWindows, collate_windows, data_occupancy
+from .ego import ego_steps
 from .metrics import (
     EvaluationReport,
     OccupancyIoU,
@@ -90,7 +91,7 @@ def evaluate_forecasting(
         if i == total:
             break
         occ = batch["occ"].to(device)
-        rel_poses, commands = batch["rel_poses"].to(device), batch["commands"].to(device)
+        rel_poses, commands = ego_steps(batch, model.pose_dims).to(device), batch["commands"].to(device)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         start = time.perf_counter()

@@ -11,6 +11,8 @@ import numpy as np
 import torch
 
 from .data import data_occupancy, locate_scene, read_frame, write_frame
+from .data.geometry import step_yaws
+from .ego import compose_steps, ego_steps
 from .hub import from_pretrained
 from .models import WorldModel
 from .viz.files import draw_forecast
@@ -63,7 +65,12 @@ def forecast_scene(
     observed = np.stack([frame(t) for t in range(start, start + history)])
     known = min(len(record), start + history + steps)
     arrays = record.arrays
-    rel_poses = torch.from_numpy(arrays["rel_poses"][start : start + history]).float()[None].to(device)
+    yaws = step_yaws(arrays["ego2global"] @ arrays["lidar2ego"])
+    steps_of = ego_steps(
+        {"rel_poses": torch.from_numpy(arrays["rel_poses"]).float(), "rel_yaws": torch.from_numpy(yaws)},
+        model.pose_dims,
+    )
+    rel_poses = steps_of[start : start + history][None].to(device)
     commands = torch.from_numpy(arrays["commands"][start:known]).float()[None].to(device)
     if future_commands == "ground_truth" and known < start + history + steps:
         raise ValueError(
@@ -83,8 +90,8 @@ def forecast_scene(
         ones = np.ones_like(forecast[i])
         write_frame(path, forecast[i], ones, ones)
         frames.append({"token": token, "path": str(path.relative_to(out)), "seconds_ahead": 0.5 * (i + 1)})
-    future = arrays["rel_poses"][start + history : known]
-    true_path = np.cumsum(future, 0) if len(future) == steps else None
+    future = steps_of[start + history : known]
+    true_path = compose_steps(future)[:, :2].numpy() if len(future) == steps else None
     trajectory = {
         "scene": record.name,
         "dataset": str(index.root.resolve()),

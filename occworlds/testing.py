@@ -33,6 +33,7 @@ import torch
 from torch import nn
 
 from .config import build, split_spec
+from .ego import ego_steps
 from .forecasters.base import Forecaster, ForecastOutput, RolloutCache
 from .hub import from_pretrained, read_checkpoint
 from .mixers.base import TemporalMixer
@@ -515,7 +516,7 @@ def check_model(spec: Spec, *, grid: tuple[int, int, int] = (32, 32, 4), steps: 
     with tempfile.TemporaryDirectory() as tmp:
         index = synthesize(tmp, 1, config=SynthConfig(grid_size=grid, frames=8), progress=False)
         batch = collate_windows([OccupancyWindows(index, 6, mode="sequential")[i] for i in range(2)])
-    occ, poses, commands = batch["occ"].long(), batch["rel_poses"], batch["commands"]
+    occ, poses, commands = batch["occ"].long(), ego_steps(batch, model.pose_dims), batch["commands"]
     with _check(component, "training"):
         torch.manual_seed(0)
         optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-3)

@@ -88,11 +88,16 @@ def toy_scene(grid: tuple[int, int, int] = (32, 32, 4), frames: int = 1, seed: i
     return out
 
 
-def toy_window(grid: tuple[int, int, int] = (32, 32, 4), frames: int = 6, batch: int = 1, seed: int = 0):
-    """occ (B, T, X, Y, Z), rel_poses (B, T, 2) and one-hot commands (B, T, 3) of toy scenes."""
+def toy_window(
+    grid: tuple[int, int, int] = (32, 32, 4), frames: int = 6, batch: int = 1, seed: int = 0, pose_dims: int = 2
+):
+    """occ (B, T, X, Y, Z), rel_poses (B, T, pose_dims) (with 3, a turn of about 0.1 rad) and one-hot
+    commands (B, T, 3) of toy scenes."""
     g = torch.Generator().manual_seed(seed)
     occ = torch.stack([toy_scene(grid, frames, seed + b) for b in range(batch)])
     rel_poses = torch.randn(batch, frames, 2, generator=g) * 0.5 + torch.tensor([0.0, 3.0])
+    if pose_dims == 3:
+        rel_poses = torch.cat([rel_poses, torch.randn(batch, frames, 1, generator=g) * 0.1], -1)
     commands = torch.nn.functional.one_hot(torch.randint(0, 3, (batch, frames), generator=g), 3).float()
     return occ, rel_poses, commands
 

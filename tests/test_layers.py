@@ -25,6 +25,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "registry",
         "config",
         "contract",
+        "ego",
         "precision",
         "layers",
         "hub",

@@ -211,6 +211,7 @@ OPTIONS = {
     "faithful": {},
     "ego": {"forecaster": {"ego_conditioning": True}},
     "moving": {"forecaster": {"motion_compensation": True}, "copy_prior": True, "motion_prior": True},
+    "turning": {"forecaster": {"motion_compensation": True, "ego_yaw": True}, "copy_prior": True, "motion_prior": True},
 }
 
 
@@ -226,14 +227,20 @@ def small_with(name: str, options: str, **fields):
 @pytest.mark.parametrize("name", EVERY)
 @pytest.mark.parametrize(
     ("guidance_source", "options"),
-    [("ground_truth", "faithful"), ("prediction", "faithful"), ("ground_truth", "ego"), ("prediction", "moving")],
+    [
+        ("ground_truth", "faithful"),
+        ("prediction", "faithful"),
+        ("ground_truth", "ego"),
+        ("prediction", "moving"),
+        ("ground_truth", "turning"),
+    ],
 )
 def test_training_pass_is_causal(name, guidance_source, options):
     """Position t predicts frame t+1. It may use frames <= t, and a cascade trained with ground-truth
     guidance also the coarser scale's answer for t+1; nothing later."""
     torch.manual_seed(0)
     model = small_with(name, options, guidance_source=guidance_source).eval()
-    window = toy_window(frames=7)
+    window = toy_window(frames=7, pose_dims=model.pose_dims)
     t = 3
 
     def run(window: tuple) -> occworlds.models.WorldModelOutput:
@@ -275,8 +282,8 @@ def test_rollout_is_causal(name):
 @pytest.mark.parametrize("name", EVERY)
 @pytest.mark.parametrize(
     ("temperature", "options"),
-    [(0.0, "faithful"), (1.5, "faithful"), (0.0, "ego"), (1.5, "moving")],
-    ids=["argmax", "sampled", "ego", "moving"],
+    [(0.0, "faithful"), (1.5, "faithful"), (0.0, "ego"), (1.5, "moving"), (0.0, "turning")],
+    ids=["argmax", "sampled", "ego", "moving", "turning"],
 )
 def test_cached_rollout_equals_the_full_recompute(name, temperature, options):
     torch.manual_seed(0)
@@ -284,7 +291,7 @@ def test_cached_rollout_equals_the_full_recompute(name, temperature, options):
     # logits (or of a sampling threshold) can flip a token and with it every later step.
     model = small_with(name, options).eval().double()
     assert model.forecaster.supports_cache
-    occ, poses, commands = toy_window(frames=9, batch=2)
+    occ, poses, commands = toy_window(frames=9, batch=2, pose_dims=model.pose_dims)
     poses, commands = poses.double(), commands.double()
     runs = []
     for use_cache in (True, False):

@@ -21,7 +21,7 @@ import torch
 from torch.utils.data import Dataset
 
 from .cache import FrameCache
-from .geometry import future_positions
+from .geometry import future_positions, step_yaws
 from .index import BOX_FIELDS, SceneIndex
 from .occ3d import OccupancyFileError, read_frame
 
@@ -50,9 +50,11 @@ class OccupancyWindows(Dataset):
             frames per scene of T frames, one fewer than the default's ``T - 11`` (its last start unused).
 
     Each item is a dict: ``occ`` (T, X, Y, Z) uint8, ``mask_camera`` / ``mask_lidar`` (T, X, Y, Z) bool,
-    ``rel_poses`` (T, 2), ``commands`` (T, 3), ``ego2global`` (T, 4, 4) float64, ``ego_future`` (T, 6, 2)
-    each frame's next 6 ego positions in its lidar frame (:func:`~occworlds.data.geometry.future_positions`)
-    with ``ego_future_valid`` (T, 6) bool, ``scene``, ``start``, and
+    ``rel_poses`` (T, 2), ``rel_yaws`` (T,) the heading change that goes with each step
+    (:func:`~occworlds.data.geometry.step_yaws`), ``commands`` (T, 3), ``ego2global`` (T, 4, 4) float64,
+    ``ego_future`` (T, 6, 2) each frame's next 6 ego positions in its lidar frame
+    (:func:`~occworlds.data.geometry.future_positions`) with ``ego_future_valid`` (T, 6) bool,
+    ``scene``, ``start``, and
     ``agents``: the boxes of every frame padded to (T, N, ...) with a ``valid`` (T, N) mask (see
     :mod:`occworlds.data.index`).
     """
@@ -108,9 +110,9 @@ class OccupancyWindows(Dataset):
                 f"have at most {max((len(sc) for sc in self.index.scenes), default=0)} usable frames."
             )
         self.windows = [(s, t) for s, starts in self.starts for t in starts]
-        self.ego_future = [
-            future_positions(scene.arrays["ego2global"] @ scene.arrays["lidar2ego"]) for scene in self.index.scenes
-        ]
+        global_from_lidar = [scene.arrays["ego2global"] @ scene.arrays["lidar2ego"] for scene in self.index.scenes]
+        self.ego_future = [future_positions(poses) for poses in global_from_lidar]
+        self.rel_yaws = [step_yaws(poses) for poses in global_from_lidar]
 
     def _scan(self) -> dict[tuple[int, int], str]:
         bad = {}
@@ -164,6 +166,7 @@ class OccupancyWindows(Dataset):
             "mask_lidar": torch.from_numpy(frames["mask_lidar"]).bool(),
             "mask_camera": torch.from_numpy(frames["mask_camera"]).bool(),
             "rel_poses": torch.from_numpy(scene.arrays["rel_poses"][start:stop].astype(np.float32)),
+            "rel_yaws": torch.from_numpy(self.rel_yaws[s][start:stop]),
             "commands": torch.from_numpy(scene.arrays["commands"][start:stop].astype(np.float32)),
             "ego2global": torch.from_numpy(scene.arrays["ego2global"][start:stop].astype(np.float64)),
             "ego_future": torch.from_numpy(self.ego_future[s][0][start:stop].astype(np.float32)),
@@ -174,7 +177,17 @@ class OccupancyWindows(Dataset):
         }
 
 
-STACKED = ("occ", "mask_lidar", "mask_camera", "rel_poses", "commands", "ego2global", "ego_future", "ego_future_valid")
+STACKED = (
+    "occ",
+    "mask_lidar",
+    "mask_camera",
+    "rel_poses",
+    "rel_yaws",
+    "commands",
+    "ego2global",
+    "ego_future",
+    "ego_future_valid",
+)
 
 
 def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:

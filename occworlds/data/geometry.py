@@ -17,6 +17,7 @@ __all__ = [
     "invert",
     "pose_matrix",
     "quaternion_matrix",
+    "step_yaws",
     "yaw_matrix",
     "yaw_of",
 ]
@@ -77,6 +78,15 @@ def future_positions(global_from_lidar: np.ndarray, steps: int = FUTURE_STEPS) -
     lidar_from_global = invert(global_from_lidar)
     local = np.einsum("tij,tsj->tsi", lidar_from_global[:, :3, :3], origins) + lidar_from_global[:, None, :3, 3]
     return local[..., :2], later < T
+
+
+def step_yaws(global_from_lidar: np.ndarray) -> np.ndarray:
+    """``(T,)`` float32 radians: the heading of frame t+1 in frame t's lidar axes (counter-clockwise
+    about z), the turn that goes with ``rel_poses[t]``; zero for the scene's last frame, as its step is."""
+    rotations = global_from_lidar[:, :3, :3]
+    turns = np.zeros(len(rotations), np.float32)
+    turns[:-1] = yaw_of(np.swapaxes(rotations[:-1], -1, -2) @ rotations[1:])
+    return turns
 
 
 def ego_motion(global_from_lidar: np.ndarray, steps: int = FUTURE_STEPS) -> tuple[np.ndarray, np.ndarray]:

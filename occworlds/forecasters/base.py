@@ -5,12 +5,13 @@ predicts frame t+1: code logits per scale and the ego motion for each driving mo
 
     out = forecaster(codes, rel_poses, commands, guide=guide)
     out.logits      # [(B, T, V_k, h_k, w_k)], coarse first: position t predicts frame t+1's tokens
-    out.poses       # (B, T, M, 2): position t predicts rel_poses of frame t+1, one per mode
-    out.scale_poses # [(B, T, M, 2)] per scale, for forecasters that plan at every scale; last = poses
+    out.poses       # (B, T, M, P): position t predicts rel_poses of frame t+1, one per mode
+    out.scale_poses # [(B, T, M, P)] per scale, for forecasters that plan at every scale; last = poses
 
 ``codes`` are the tokenizer's code vectors ``[(B, T, D_k, h_k, w_k)]`` (``tokenizer.embed(tokens)``),
-``rel_poses (B, T, 2)`` and one-hot ``commands (B, T, 3)`` the ego history (see
-:mod:`occworlds.contract`). Outputs at position t may depend on inputs at frames <= t only.
+``rel_poses (B, T, 2)`` (``(B, T, 3)`` with the turn, for ``ego_yaw``; :mod:`occworlds.ego`) and
+one-hot ``commands (B, T, 3)`` the ego history (see :mod:`occworlds.contract`). Outputs at position
+t may depend on inputs at frames <= t only.
 
 Multi-scale forecasters predict coarse to fine, and a finer scale needs the coarser scale's answer
 for frame t+1. They obtain it by calling ``guide(k, logits_k)``, which returns the codes
@@ -50,20 +51,29 @@ Guide = Callable[[int, torch.Tensor], torch.Tensor]
 def to_next_frame(
     x: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float], mode: str = "bilinear"
 ) -> torch.Tensor:
-    """Move every frame's features into the next frame's grid by its ego step (translation only).
+    """Move every frame's features into the next frame's grid by its ego step.
 
     x ``(B, T, C, h, w)`` on a grid of `extent` metres along (X forward, Y left) with the ego at its
     centre; rel_poses ``(B, T, 2)`` the next frame's origin in this frame's lidar axes (x right,
-    y forward; :mod:`occworlds.data.geometry`). Interpolated by `mode` (``grid_sample``'s); cells that
-    come into view repeat the grid's edge (the road goes on), a better first guess than nothing.
+    y forward; :mod:`occworlds.data.geometry`), or ``(B, T, 3)`` with the next frame's heading too
+    (radians, counter-clockwise; :mod:`occworlds.ego`), which turns the grid as well. Interpolated by
+    `mode` (``grid_sample``'s); cells that come into view repeat the grid's edge (the road goes on), a
+    better first guess than nothing.
     """
     B, T, C, h, w = x.shape
-    forward, left = rel_poses[..., 1], -rel_poses[..., 0]  # (B, T) metres, ego axes
-    # A cell of frame t+1 at p lies at p + step in frame t; grid_sample's coordinates are (w, h) in [-1, 1].
-    theta = torch.zeros(B * T, 2, 3, dtype=x.dtype, device=x.device)
-    theta[:, 0, 0] = theta[:, 1, 1] = 1
-    theta[:, 0, 2] = (2 * left / extent[1]).reshape(-1)
-    theta[:, 1, 2] = (2 * forward / extent[0]).reshape(-1)
+    forward, left = rel_poses[..., 1].reshape(-1), -rel_poses[..., 0].reshape(-1)  # (B T,) metres, ego axes
+    yaw = rel_poses[..., 2].reshape(-1) if rel_poses.shape[-1] == 3 else torch.zeros_like(forward)
+    cos, sin = yaw.cos(), yaw.sin()
+    # A cell of frame t+1 at p (X forward, Y left) lies at R(yaw) p + step in frame t. grid_sample's
+    # coordinates are (Y, X) scaled to [-1, 1] by the half extents, hence the ratios off the diagonal.
+    ratio = extent[0] / extent[1]
+    theta = torch.stack(
+        [
+            torch.stack([cos, sin * ratio, 2 * left / extent[1]], -1),
+            torch.stack([-sin / ratio, cos, 2 * forward / extent[0]], -1),
+        ],
+        1,
+    ).to(x.dtype)  # (B T, 2, 3)
     grid = F.affine_grid(theta, [B * T, C, h, w], align_corners=False)
     moved = F.grid_sample(x.reshape(B * T, C, h, w), grid, mode=mode, padding_mode="border", align_corners=False)
     return moved.view(B, T, C, h, w)
@@ -118,6 +128,9 @@ class ForecasterConfig(Config):
     # along X and Y, the ego at its centre (Occ3D-nuScenes: 200 voxels x 0.4 m).
     motion_compensation: bool = False
     grid_extent: tuple[float, float] = (80.0, 80.0)
+    # Ours, off in OccWorld and CascadeOcc: the ego step read and planned is (x, y, yaw), the turn
+    # included (occworlds.ego), so that motion compensation and the rollout's plan can rotate the grid.
+    ego_yaw: bool = False
 
     nested_specs: ClassVar[dict[str, str]] = {"mixer": "mixer"}
 
@@ -141,6 +154,11 @@ class Forecaster(Component, abc.ABC):
     @property
     def scales(self) -> tuple[TokenScale, ...]:
         return self.cfg.scales
+
+    @property
+    def pose_dims(self) -> int:
+        """Columns of the ego steps it reads and plans: 2 (x, y), or 3 (x, y, yaw) with ``ego_yaw``."""
+        return 3 if self.cfg.ego_yaw else 2
 
     def query_codes(self, x: torch.Tensor, rel_poses: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:
         """What the scene queries of frames t read: their codes (B, T, C, h, w), moved into frame t+1's
@@ -184,6 +202,6 @@ class Forecaster(Component, abc.ABC):
             if tuple(c.shape) != expected:
                 raise ValueError(f"codes of scale {k} must be {expected} (B, T, D, h, w), got {tuple(c.shape)}.")
         self.check_frames(earlier + T, f"{earlier + T} input frames")
-        check_ego(rel_poses, commands, frames=T)
+        check_ego(rel_poses, commands, frames=T, pose_dims=self.pose_dims)
         if rel_poses.shape[0] != B:
             raise ValueError(f"rel_poses has batch {rel_poses.shape[0]}, codes have batch {B}.")

@@ -156,22 +156,24 @@ class PoseLayer(Checkpointable):
 
 
 class PoseEncoder(nn.Sequential):
-    """[rel_pose (2), command one-hot (3)] -> pose token: Linear -> ReLU -> Linear (OccWorld ``PoseEncoder``)."""
+    """[ego step (pose_dims: 2 in OccWorld), command one-hot (3)] -> pose token: Linear -> ReLU -> Linear
+    (OccWorld ``PoseEncoder``)."""
 
-    def __init__(self, dim: int, num_commands: int = 3) -> None:
-        super().__init__(nn.Linear(2 + num_commands, dim), nn.ReLU(), nn.Linear(dim, dim))
+    def __init__(self, dim: int, num_commands: int = 3, pose_dims: int = 2) -> None:
+        super().__init__(nn.Linear(pose_dims + num_commands, dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, rel_poses: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         return super().forward(torch.cat([rel_poses, commands], dim=-1).to(self[0].weight.dtype))
 
 
 class PoseDecoder(nn.Sequential):
-    """Pose feature -> (dx, dy) for each driving mode: Linear -> ReLU -> Linear (OccWorld ``PoseDecoder``)."""
+    """Pose feature -> the next ego step for each driving mode, (dx, dy) in OccWorld (``PoseDecoder``),
+    (dx, dy, dyaw) with pose_dims 3: Linear -> ReLU -> Linear."""
 
-    def __init__(self, dim: int, num_modes: int = 3) -> None:
-        super().__init__(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 2 * num_modes))
-        self.num_modes = num_modes
+    def __init__(self, dim: int, num_modes: int = 3, pose_dims: int = 2) -> None:
+        super().__init__(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, pose_dims * num_modes))
+        self.num_modes, self.pose_dims = num_modes, pose_dims
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        """(..., C) -> (..., M, 2)."""
-        return rearrange(super().forward(x), "... (m two) -> ... m two", two=2)
+        """(..., C) -> (..., M, pose_dims)."""
+        return rearrange(super().forward(x), "... (m p) -> ... m p", p=self.pose_dims)

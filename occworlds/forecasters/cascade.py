@@ -123,12 +123,12 @@ class CascadeForecaster(Forecaster):
         super().__init__(config, **fields)
         cfg = self.cfg
         widths = cfg.widths()
-        self.pose_encoder = PoseEncoder(cfg.pose_dim)
+        self.pose_encoder = PoseEncoder(cfg.pose_dim, pose_dims=self.pose_dims)
         self.transformers = nn.ModuleList(
             ScaleTransformer(scale, width, cfg.scales[k - 1].code_dim if k else None, cfg)
             for k, (scale, width) in enumerate(zip(cfg.scales, widths))
         )
-        self.pose_decoder = PoseDecoder(cfg.pose_dim, cfg.num_modes)
+        self.pose_decoder = PoseDecoder(cfg.pose_dim, cfg.num_modes, pose_dims=self.pose_dims)
 
     def forward(
         self,

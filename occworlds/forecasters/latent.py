@@ -159,11 +159,11 @@ class LatentForecaster(Forecaster):
         self.positions = nn.Parameter(torch.zeros(1, tokens, width))
         nn.init.trunc_normal_(self.positions, std=0.02)
         self.temporal_embeddings = nn.Embedding(cfg.max_frames + 1, width)
-        self.pose_encoder = PoseEncoder(width)
+        self.pose_encoder = PoseEncoder(width, pose_dims=self.pose_dims)
         self.temporal = nn.ModuleList(TemporalLayer(width, cfg.mixer, heads) for _ in range(cfg.context_layers))
         self.spatial = nn.ModuleList(SpatialBlock(width, heads) for _ in range(cfg.context_layers))
         self.pose_head = mlp(2 * width, width)
-        self.pose_decoder = PoseDecoder(width, cfg.num_modes)
+        self.pose_decoder = PoseDecoder(width, cfg.num_modes, pose_dims=self.pose_dims)
 
         self.latent_in = nn.Linear(dim + width, width)
         self.timestep = TimestepEmbedding(width)

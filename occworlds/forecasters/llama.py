@@ -112,12 +112,12 @@ class LlamaForecaster(Forecaster):
         cfg, width = self.cfg, self.cfg.hidden_size
         self.code_in = nn.ModuleList(nn.Linear(s.code_dim, width) for s in cfg.scales)
         self.scale_embeddings = nn.Parameter(torch.zeros(len(cfg.scales), width))
-        self.pose_encoder = PoseEncoder(width)
+        self.pose_encoder = PoseEncoder(width, pose_dims=self.pose_dims)
         self.ego_proj = nn.Linear(width, width) if cfg.ego_conditioning else None
         self.backbone = _transformers().LlamaModel(cfg.backbone_config())
         del self.backbone.embed_tokens  # every input is an embedding; no token ids
         self.heads = nn.ModuleList(nn.Linear(width, s.codebook_size) for s in cfg.scales)
-        self.pose_decoder = PoseDecoder(width, cfg.num_modes)
+        self.pose_decoder = PoseDecoder(width, cfg.num_modes, pose_dims=self.pose_dims)
 
     def load_backbone(self, name_or_path: str, **kwargs: Any) -> None:
         """Start the backbone from pretrained LLaMA weights (a Hub id or a folder, through

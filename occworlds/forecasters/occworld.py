@@ -102,7 +102,7 @@ class OccWorldForecaster(Forecaster):
         self.sizes = sizes
         mixer, heads = cfg.mixer, cfg.num_heads
 
-        self.pose_encoder = PoseEncoder(dim)
+        self.pose_encoder = PoseEncoder(dim, pose_dims=self.pose_dims)
         self.ego_proj = nn.Linear(dim, dim) if cfg.ego_conditioning else None
         self.temporal_embeddings = nn.Embedding(cfg.max_frames + 1, dim)
         self.pose_temporal_embeddings = nn.Embedding(cfg.max_frames + 1, dim)
@@ -141,7 +141,7 @@ class OccWorldForecaster(Forecaster):
 
         self.conv_out = nn.Conv2d(pre, scale.codebook_size, 3, padding=1)
         self.pose_out = nn.Linear(pre, dim)
-        self.pose_decoder = PoseDecoder(dim, cfg.num_modes)
+        self.pose_decoder = PoseDecoder(dim, cfg.num_modes, pose_dims=self.pose_dims)
 
     def forward(
         self,

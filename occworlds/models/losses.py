@@ -23,13 +23,20 @@ def token_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Te
     return F.cross_entropy(flat, targets.reshape(-1))
 
 
-def plan_regression_loss(poses: torch.Tensor, target: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+def plan_regression_loss(
+    poses: torch.Tensor, target: torch.Tensor, commands: torch.Tensor, metres_per_radian: float = 20.0
+) -> torch.Tensor:
     """OccWorld's ``PlanRegLossLidar`` (l2, all frames): trajectories are cumulative sums of the per-frame
     motions, and the distance of every mode's trajectory to the ground truth counts only where that
     mode is the ground-truth command; the sum is divided by B and T.
 
-    poses ``(B, T, M, 2)`` predicted motion per mode, target ``(B, T, 2)``, commands one-hot ``(B, T, M)``.
+    poses ``(B, T, M, P)`` predicted motion per mode, target ``(B, T, P)``, commands one-hot ``(B, T, M)``.
+    With turns (P = 3, :mod:`occworlds.ego`; ours) each mode's summed turn error is added too, as the
+    metres it moves a point `metres_per_radian` away: the error it makes in a motion-compensated grid.
     """
     B, T = target.shape[:2]
-    error = torch.linalg.vector_norm(poses.float().cumsum(1) - target.float().cumsum(1)[:, :, None], dim=-1)
+    poses, target = poses.float().cumsum(1), target.float().cumsum(1)[:, :, None]
+    error = torch.linalg.vector_norm(poses[..., :2] - target[..., :2], dim=-1)  # (B, T, M)
+    if target.shape[-1] == 3:
+        error = error + metres_per_radian * (poses[..., 2] - target[..., 2]).abs()
     return (error * commands.float()).sum() / (B * T)

@@ -19,6 +19,7 @@ from torch import nn
 
 from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
+from ..ego import compose_steps
 from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
@@ -39,6 +40,9 @@ class WorldModelConfig(Config):
     forecaster: str | dict  # forecaster spec (its token scales come from the tokenizer)
     preset: str | None = None  # provenance, not architecture: the preset these fields were merged over
     pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
+    # With the forecaster's ego_yaw (ours): a turn error in the planning loss counts as the metres it
+    # moves a point this far away, about the mean range of the occupied cells of a 80 m grid.
+    yaw_loss_metres: float = 20.0
     token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
     soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
     soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / (tau * codebook spacing))
@@ -72,7 +76,7 @@ class WorldModelOutput(NamedTuple):
     loss: torch.Tensor  # () weighted stage-2 loss
     losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first) or "latent/0", and "pose"
     logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)] predictions of frames 1..T; none for a latent forecaster
-    poses: torch.Tensor  # (B, T, M, 2) predicted motion of frames 1..T per mode
+    poses: torch.Tensor  # (B, T, M, P) predicted motion of frames 1..T per mode (P = model.pose_dims)
     targets: list[torch.Tensor]  # [(B, T, h_k, w_k)] token ids of frames 1..T
 
 
@@ -80,8 +84,8 @@ class Forecast(NamedTuple):
     """The result of :meth:`WorldModel.forecast`: future occupancy, the planned trajectory and the tokens."""
 
     occupancy: torch.Tensor  # (B, S, X, Y, Z) predicted class ids of the S future frames
-    trajectory: torch.Tensor  # (B, S, 2) planned ego positions: cumulative sum of the chosen modes
-    poses: torch.Tensor  # (B, S, M, 2) predicted motion of every step for every mode
+    trajectory: torch.Tensor  # (B, S, 2) planned ego positions: the chosen modes' steps composed (occworlds.ego)
+    poses: torch.Tensor  # (B, S, M, P) predicted motion of every step for every mode
     commands: torch.Tensor  # (B, S, 3) the command that chose each step's mode
     tokens: list[torch.Tensor]  # [(B, S, h_k, w_k)] predicted tokens, coarse first
 
@@ -150,6 +154,12 @@ class WorldModel(nn.Module, HubMixin):
     def occupancy(self, spec: OccupancySpec) -> None:
         self.tokenizer.occupancy = spec
 
+    @property
+    def pose_dims(self) -> int:
+        """Columns of the ego steps it reads and plans: 2 (x, y) or, with ``ego_yaw``, 3 (x, y, yaw);
+        :func:`occworlds.ego.ego_steps` gives them from a window."""
+        return self.forecaster.pose_dims
+
     def hub_kind(self) -> str:
         return "model"
 
@@ -162,7 +172,7 @@ class WorldModel(nn.Module, HubMixin):
     def forward(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor) -> WorldModelOutput:
         """Teacher-forced stage-2 loss on a window of T+1 frames.
 
-        occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, 2)``, commands ``(B, T+1, 3)``.
+        occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, P)`` (P = :attr:`pose_dims`), commands ``(B, T+1, 3)``.
         """
         self._check_window(occ, rel_poses, commands, minimum=2)
         with torch.no_grad():
@@ -195,7 +205,10 @@ class WorldModel(nn.Module, HubMixin):
                 f"tokens/{k}": token_cross_entropy(logits, soft[k] if self.cfg.soft_labels else targets[k])
                 for k, logits in enumerate(out.logits)
             }
-        pose_terms = [plan_regression_loss(p, rel_poses[:, 1:], commands[:, 1:]) for p in out.scale_poses]
+        pose_terms = [
+            plan_regression_loss(p, rel_poses[:, 1:], commands[:, 1:], self.cfg.yaw_loss_metres)
+            for p in out.scale_poses
+        ]
         losses = {**terms, "pose": torch.stack(pose_terms).mean()}  # every scale's estimate, equally
         weights = self.cfg.token_loss_weights or (1.0,) * len(terms)
         loss = sum(w * term for w, term in zip(weights, terms.values()))
@@ -248,7 +261,7 @@ class WorldModel(nn.Module, HubMixin):
     def _with_motion_prior(self, out: ForecastOutput, rel_poses: torch.Tensor) -> ForecastOutput:
         if not self.cfg.motion_prior:
             return out
-        last = rel_poses[:, :, None]  # (B, T, 1, 2): frame t's motion, for every mode
+        last = rel_poses[:, :, None]  # (B, T, 1, P): frame t's motion, for every mode
         return out._replace(poses=out.poses + last, scale_poses=[p + last for p in out.scale_poses])
 
     # ---- rollout ----------------------------------------------------------------------------
@@ -269,13 +282,14 @@ class WorldModel(nn.Module, HubMixin):
     ) -> Forecast:
         """Observe a history and forecast `steps` frames and the ego trajectory.
 
-        occ ``(B, H, X, Y, Z)`` and rel_poses ``(B, H, 2)`` are the H observed frames (OccWorld: 5, the
-        current one last). commands: ``(B, H + steps, 3)`` with ``future_commands="ground_truth"``, the
-        future frames' commands choosing each step's mode as OccWorld does (derived from the ego's own
-        future: a leak, OccWorld issue #30); or ``(B, H, 3)`` with ``"hold"``, the current command kept.
-        Tokens are the argmax unless a temperature (and top_k) is given.
+        occ ``(B, H, X, Y, Z)`` and rel_poses ``(B, H, P)`` (P = :attr:`pose_dims`) are the H observed
+        frames (OccWorld: 5, the current one last). commands: ``(B, H + steps, 3)`` with
+        ``future_commands="ground_truth"``, the future frames' commands choosing each step's mode as
+        OccWorld does (derived from the ego's own future: a leak, OccWorld issue #30); or ``(B, H, 3)``
+        with ``"hold"``, the current command kept. Tokens are the argmax unless a temperature (and
+        top_k) is given.
 
-        `future_poses` ``(B, steps, 2)``, the true ego steps of the forecast frames (rel_poses of frames
+        `future_poses` ``(B, steps, P)``, the true ego steps of the forecast frames (rel_poses of frames
         H .. H+steps-1), conditions every step on the true trajectory instead of the planned one: the
         "GT trajectory" setting of DOME and its peers, which is not comparable with planned rollouts.
         The planned motions are still returned.
@@ -291,12 +305,12 @@ class WorldModel(nn.Module, HubMixin):
         else:
             future = commands[:, H - 1 : H].expand(-1, steps, -1)
         if future_poses is not None:
-            if tuple(future_poses.shape) != (occ.shape[0], steps, 2):
+            if tuple(future_poses.shape) != (occ.shape[0], steps, self.pose_dims):
                 raise ValueError(
-                    f"future_poses must be ({occ.shape[0]}, {steps}, 2), the ego step of every forecast frame, "
-                    f"got {tuple(future_poses.shape)}."
+                    f"future_poses must be ({occ.shape[0]}, {steps}, {self.pose_dims}), the ego step of every "
+                    f"forecast frame, got {tuple(future_poses.shape)}."
                 )
-            check_ego(future_poses, future)  # finite metres
+            check_ego(future_poses, future, pose_dims=self.pose_dims)  # finite
         observed = self.tokenizer.quantize(occ)
         # OccWorld feeds the observed frames' straight-through vectors z + (e - z), which differ from
         # the codebook's e in the last bits; exact arithmetic does too (occworlds.precision).
@@ -314,7 +328,7 @@ class WorldModel(nn.Module, HubMixin):
             use_cache=use_cache,
         )
         occupancy = self.tokenizer.decode(predicted).argmax(-1)
-        trajectory = (poses * future[..., None]).sum(2).cumsum(1)
+        trajectory = compose_steps((poses * future[..., None]).sum(2))[..., :2]
         return Forecast(occupancy, trajectory, poses, future, predicted)
 
     @torch.no_grad()
@@ -334,9 +348,9 @@ class WorldModel(nn.Module, HubMixin):
     ) -> tuple[list[torch.Tensor], torch.Tensor]:
         """The token-space part of :meth:`forecast`, without its checks: history tokens per scale
         ``[(B, H, h_k, w_k)]``, rel_poses and commands ``(B, H, ...)`` of the history, and the command of
-        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, 2)``.
+        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, P)``.
         `codes`: the history's code vectors ``[(B, H, D_k, h_k, w_k)]`` (default: the tokens' codebook vectors);
-        `future_poses` ``(B, S, 2)``: the ego steps fed after each forecast frame (default: the planned ones)."""
+        `future_poses` ``(B, S, P)``: the ego steps fed after each forecast frame (default: the planned ones)."""
         H, steps = rel_poses.shape[1], future.shape[1]
         tokens = list(tokens)
         books = self.tokenizer.codebooks()
@@ -362,7 +376,7 @@ class WorldModel(nn.Module, HubMixin):
             for k in range(len(tokens)):
                 tokens[k] = torch.cat([tokens[k], sampled[k][:, None]], 1)
                 codes[k] = torch.cat([codes[k], lookup_codes(sampled[k][:, None], books[k])], 1)
-            motion = out.poses[:, -1]  # (B, M, 2): frame H+step's motion per mode
+            motion = out.poses[:, -1]  # (B, M, P): frame H+step's motion per mode
             chosen = (motion * future[:, step, :, None]).sum(1)  # the mode of that frame's command
             if future_poses is not None:  # the "GT trajectory" setting
                 chosen = future_poses[:, step].to(chosen.dtype)
@@ -379,7 +393,7 @@ class WorldModel(nn.Module, HubMixin):
                 f"occ has (B, T) = {tuple(occ.shape[:2])} but rel_poses has {tuple(rel_poses.shape[:2])}: "
                 "one pose per occupancy frame."
             )
-        check_ego(rel_poses, commands, frames=occ.shape[1])
+        check_ego(rel_poses, commands, frames=occ.shape[1], pose_dims=self.pose_dims)
         if occ.shape[1] < minimum:
             raise ValueError(
                 f"A training window needs at least {minimum} frames (inputs and next-frame targets), "
@@ -397,14 +411,16 @@ class WorldModel(nn.Module, HubMixin):
         if H < 1 or steps < 1:
             raise ValueError(f"forecast needs an observed frame and a step at least, got history {H}, steps {steps}.")
         if rel_poses.shape[:2] != (B, H):
-            raise ValueError(f"rel_poses must be ({B}, {H}, 2) for the history, got {tuple(rel_poses.shape)}.")
+            raise ValueError(
+                f"rel_poses must be ({B}, {H}, {self.pose_dims}) for the history, got {tuple(rel_poses.shape)}."
+            )
         if future_commands not in ("ground_truth", "hold"):
             raise ValueError(f"future_commands must be 'ground_truth' or 'hold', got {future_commands!r}.")
         need = H + steps if future_commands == "ground_truth" else H
         if commands.dim() != 3 or commands.shape[0] != B or commands.shape[1] < need:
             hint = " (the history and every future step), or use future_commands='hold'" if need > H else ""
             raise ValueError(f"commands must be (B, {need}, 3){hint}, got {tuple(commands.shape)}.")
-        check_ego(rel_poses, commands[:, :H])
+        check_ego(rel_poses, commands[:, :H], pose_dims=self.pose_dims)
         check_commands(commands[:, :need])
         self.forecaster.check_frames(
             H + steps - 1, f"A history of {H} plus {steps} steps needs {H + steps - 1} inputs, which"

@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 from .._io import atomic_write
 from ..config import build
 from ..data import OccupancyWindows, SceneIndexError, collate_windows, data_occupancy
+from ..ego import ego_steps
 from ..hub import CheckpointError, load_weights, read_checkpoint, save_pretrained
 from ..layers import set_activation_checkpointing
 from ..models import WorldModel, build_model
@@ -274,7 +275,8 @@ class Trainer:
                 "Train one first with `occworlds train tokenizer --config ...`, then pass --tokenizer <out>/final."
             )
         zoo = default_zoo()
-        if not Path(path).exists() and str(path) in zoo:  # a pretrained model's tokenizer, by zoo name
+        published = not Path(path).exists() and str(path) in zoo  # a pretrained model's tokenizer, by zoo name
+        if published:  # a lone weights file, whose header has no card: the catalogue vouches for its training
             path = zoo.locate(str(path))
         if not Path(path).exists():
             raise TrainingError(
@@ -297,7 +299,7 @@ class Trainer:
                 "Train the world model with the recipe the tokenizer was trained with, or retrain the tokenizer."
             )
         training = info.card.get("training", {})
-        if not (training.get("steps", 0) > 0 or training.get("source")):
+        if not (published or training.get("steps", 0) > 0 or training.get("source")):
             raise TrainingError(
                 f"The tokenizer at {path} was never trained (its card records no training). Train it first."
             )
@@ -375,7 +377,7 @@ class Trainer:
                 out = self.train_module(occ)
                 logs = {**out.losses, **out.stats}
             else:
-                rel_poses = batch["rel_poses"].to(self.ctx.device)
+                rel_poses = ego_steps(batch, self.module.pose_dims).to(self.ctx.device)
                 commands = batch["commands"].to(self.ctx.device)
                 out = self.train_module(occ, rel_poses, commands)
                 logs = out.losses

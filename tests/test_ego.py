@@ -1,0 +1,139 @@
+"""The ego state: steps with their turns, composed into the path they drive, and fed to a world model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import toy_window
+
+import occworlds
+from occworlds.data import OccupancyWindows
+from occworlds.data.geometry import future_positions, pose_matrix, step_yaws, yaw_matrix
+from occworlds.ego import compose_steps, ego_steps
+from occworlds.forecasters.base import to_next_frame
+from occworlds.models import plan_regression_loss
+
+SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}
+
+
+def curve(frames: int = 12) -> np.ndarray:
+    """global_from_lidar of a drive along a curve (turning faster and faster), the lidar turned 90
+    degrees on the ego as on nuScenes' car."""
+    heading = np.cumsum(np.linspace(0.0, 0.25, frames))
+    xy = np.cumsum(np.stack([np.cos(heading), np.sin(heading)], -1) * 4.0, 0)
+    lidar2ego = pose_matrix([0.9, 0.0, 1.8], yaw_matrix(np.pi / 2))
+    return np.stack([pose_matrix([x, y, 0.0], yaw_matrix(h)) @ lidar2ego for (x, y), h in zip(xy, heading)])
+
+
+def test_steps_with_their_turns_compose_into_the_exact_path():
+    poses = curve()
+    positions, _ = future_positions(poses)  # (T, 6, 2): each frame's exact next 6 origins
+    turns = step_yaws(poses)
+    steps = np.concatenate([positions[:, 0], turns[:, None]], 1)  # (T, 3): rel_poses and rel_yaws
+    np.testing.assert_allclose(turns[:-1], np.diff(np.cumsum(np.linspace(0.0, 0.25, 12))), atol=1e-6)
+    assert turns[-1] == 0  # the last frame has no next step
+    for t in range(len(poses) - 6):
+        window = torch.from_numpy(steps[t : t + 6])
+        composed = compose_steps(window)
+        np.testing.assert_allclose(composed[:, :2].numpy(), positions[t], atol=1e-9)
+        np.testing.assert_allclose(composed[:, 2].numpy(), np.cumsum(turns[t : t + 6]), atol=1e-9)
+        # OccWorld's (x, y) steps are summed without turning, which drifts on a curve
+        summed = compose_steps(window[:, :2])
+        torch.testing.assert_close(summed, window[:, :2].cumsum(0))
+        assert np.abs(summed.numpy() - positions[t]).max() > 1.0
+
+
+def test_dataset_windows_carry_the_turns_that_compose_into_their_future(synthetic):
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    turning = 0
+    for item in (windows[i] for i in range(0, len(windows), 7)):
+        steps = ego_steps(item, 3)  # (T, 3)
+        assert steps.shape == (11, 3) and torch.equal(ego_steps(item, 2), item["rel_poses"])
+        for t in range(11 - 6):
+            if item["ego_future_valid"][t].all():
+                composed = compose_steps(steps[t : t + 6].double())[:, :2].float()
+                torch.testing.assert_close(composed, item["ego_future"][t], rtol=0, atol=1e-3)
+        turning += int(item["rel_yaws"].abs().max() > 0.02)
+    assert turning > 0  # the synthetic drives do turn
+
+
+def test_ego_steps_refuse_other_widths():
+    window = {"rel_poses": torch.zeros(4, 2), "rel_yaws": torch.zeros(4)}
+    with pytest.raises(ValueError, match="pose_dims is 2 .* or 3"):
+        ego_steps(window, 4)
+
+
+def test_motion_compensation_turns_codes_as_the_ego_warp_turns_voxels():
+    from occworlds.contract import OccupancySpec
+    from occworlds.models.baselines import warp_occupancy
+
+    X, Y = 40, 60  # not square: the turn must respect both extents
+    spec = OccupancySpec.for_grid((X, Y, 1), voxel_size=0.4)
+    occ = torch.randint(0, 17, (1, X // 4, Y // 4, 1), generator=torch.Generator().manual_seed(0))
+    occ = occ.repeat_interleave(4, 1).repeat_interleave(4, 2)  # blocks of 4 x 4 voxels
+    forward, left, yaw = 1.3, -0.7, 0.35  # frame t+1 in frame t, ego axes
+    step = torch.eye(4, dtype=torch.float64)
+    step[:3, :3] = torch.from_numpy(yaw_matrix(yaw))
+    step[0, 3], step[1, 3] = forward, left
+    warped = warp_occupancy(occ, step[None, None], spec, outside="edge")[0, 0, :, :, 0]
+    ids = occ[:, None, None, :, :, 0].double()  # (1, 1, 1, X, Y)
+    extent = (X * 0.4, Y * 0.4)
+    for turn, agree in ((yaw, lambda a: a == 1.0), (-yaw, lambda a: a < 0.5)):
+        rel_pose = torch.tensor([[[-left, forward, turn]]], dtype=torch.float64)  # lidar axes, then the turn
+        moved = to_next_frame(ids, rel_pose, extent, mode="nearest")[0, 0, 0].long()
+        assert agree((moved == warped).double().mean().item())
+
+
+def test_the_plan_loss_counts_a_turn_error_as_metres_at_a_range():
+    poses = torch.tensor([[[[1.0, 1.0, 0.1]], [[1.0, 1.0, 0.0]]]])  # (1, 2, 1, 3): one mode
+    target = torch.tensor([[[1.0, 1.0, 0.0], [1.0, 1.0, 0.0]]])
+    commands = torch.ones(1, 2, 1)
+    # summed turn errors 0.1 at both frames, 20 m each: 2 + 2, over B * T = 2
+    torch.testing.assert_close(plan_regression_loss(poses, target, commands, 20.0), torch.tensor(2.0))
+    torch.testing.assert_close(plan_regression_loss(poses[..., :2], target[..., :2], commands), torch.tensor(0.0))
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_a_model_with_ego_yaw_reads_and_plans_turns(name):
+    torch.manual_seed(0)
+    model = occworlds.build_model(
+        f"{name}-tiny", **SMALL, forecaster={"ego_yaw": True, "motion_compensation": True}, motion_prior=True
+    ).eval()
+    assert model.pose_dims == 3
+    occ, poses, commands = toy_window(frames=7, pose_dims=3)
+    out = model(occ, poses, commands)
+    assert out.poses.shape == (1, 6, 3, 3)
+    # Untrained, the motion prior repeats the last step, turn included: an arc, not a straight line.
+    last = model.forecaster.pose_decoder[-1]
+    torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)
+    poses[:, 2] = torch.tensor([0.0, 4.0, 0.2])
+    forecast = model.forecast(occ[:, :3], poses[:, :3], commands, steps=4)
+    torch.testing.assert_close(forecast.trajectory, compose_steps(poses[:, 2:3].expand(-1, 4, -1))[..., :2])
+    assert forecast.trajectory[0, -1, 0] < -1.0  # turned left (counter-clockwise), toward -x
+    with pytest.raises(ValueError, match=r"must have shape \(B, T, 3\).*ego_steps\(window, 3\)"):
+        model(occ, poses[..., :2], commands)
+    with pytest.raises(ValueError, match=r"future_poses must be \(1, 4, 3\)"):
+        model.forecast(occ[:, :3], poses[:, :3], commands, steps=4, future_poses=poses[:, 3:7, :2])
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_a_dominant_copy_prior_turns_the_last_frame_with_the_ego(name):
+    torch.manual_seed(0)
+    model = occworlds.build_model(
+        f"{name}-tiny",
+        **SMALL,
+        forecaster={"ego_yaw": True, "motion_compensation": True},
+        copy_prior=True,
+        copy_prior_gain=1e4,
+    ).eval()
+    occ, poses, commands = toy_window(frames=6, pose_dims=3)
+    poses[:, 2] = torch.tensor([-2.0, 6.0, 0.4])  # 6 m ahead, 2 m to the right, turning left
+    forecast = model.forecast(occ[:, :3], poses[:, :3], commands, steps=1)
+    last = [t[:, -1:] for t in model.tokenizer.encode(occ[:, 2:3])]
+    extent = model.forecaster.cfg.grid_extent
+    for predicted, tokens in zip(forecast.tokens, last):
+        turned = to_next_frame(tokens[:, :, None].float(), poses[:, 2:3], extent, mode="nearest")[:, :, 0]
+        shifted = to_next_frame(tokens[:, :, None].float(), poses[:, 2:3, :2], extent, mode="nearest")[:, :, 0]
+        assert torch.equal(predicted, turned.long())
+        assert not torch.equal(predicted, shifted.long())  # the turn counts
