@@ -239,6 +239,23 @@ def test_world_model_refuses_a_missing_untrained_or_mismatched_tokenizer(data, t
         trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", model=other)
 
 
+def test_a_world_model_trains_on_a_zoo_models_tokenizer_by_name(tmp_path):
+    """The bundled model is a lone weights file to the trainer (its card is not in the header): the
+    catalogue vouches for its training, so its tokenizer is taken as trained."""
+    grid = (64, 64, 8)  # the bundled model's grid
+    synthesize(tmp_path / "data", 1, seed=0, config=SynthConfig(grid_size=grid, frames=8), progress=False)
+    run = trainer(
+        tmp_path / "data",
+        tmp_path / "wm",
+        "world-model",
+        tokenizer="cascadeocc-tiny.synthetic",
+        model="cascadeocc-tiny",
+        max_steps=1,
+    )
+    bundled = from_pretrained("cascadeocc-tiny.synthetic").tokenizer.state_dict()
+    assert all(torch.equal(v, bundled[k].float()) for k, v in run.tokenizer.state_dict().items())
+
+
 def test_clear_errors_for_missing_data_a_grid_mismatch_and_fp16_on_cpu(data, tmp_path):
     with pytest.raises(TrainingError, match="No scene index"):
         trainer(tmp_path / "nothing", tmp_path)
