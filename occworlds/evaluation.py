@@ -91,7 +91,9 @@ def evaluate_forecasting(
         if i == total:
             break
         occ = batch["occ"].to(device)
-        rel_poses, commands = ego_steps(batch, model.pose_dims).to(device), batch["commands"].to(device)
+        # The ego steps the model reads: (x, y), OccWorld's, unless it says it plans turns too.
+        rel_poses = ego_steps(batch, getattr(model, "pose_dims", 2)).to(device)
+        commands = batch["commands"].to(device)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         start = time.perf_counter()

@@ -67,7 +67,6 @@ class CopyLast(nn.Module):
     # The fields of the window that evaluation passes to forecast() as keywords: the true future, which
     # a reference may read and a world model never gets.
     oracle_inputs: ClassVar[tuple[str, ...]] = ()
-    pose_dims: ClassVar[int] = 2  # the ego steps it reads: (x, y), as OccWorld's (occworlds.ego)
 
     def __init__(self, spec: OccupancySpec = OCC3D_NUSCENES) -> None:
         super().__init__()
