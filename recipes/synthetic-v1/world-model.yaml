@@ -14,6 +14,7 @@ model:
   forecaster:
     motion_compensation: true  # queries read their frame moved into the next frame's grid
     ego_conditioning: true  # the scene queries see the ego step and the command
+    ego_yaw: true  # the ego step carries its turn: motion compensation and the plan rotate
 data:
   root: data/synthetic-v1/train
   window: 11
