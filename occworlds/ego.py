@@ -12,9 +12,7 @@ from collections.abc import Mapping
 
 import torch
 
-__all__ = ["POSE_DIMS", "compose_steps", "ego_steps"]
-
-POSE_DIMS = (2, 3)  # (x, y) as OccWorld; (x, y, yaw) with ego_yaw
+__all__ = ["compose_steps", "ego_steps"]
 
 
 def ego_steps(window: Mapping[str, torch.Tensor], pose_dims: int) -> torch.Tensor:

@@ -41,7 +41,7 @@ class WorldModelConfig(Config):
     preset: str | None = None  # provenance, not architecture: the preset these fields were merged over
     pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
     # With the forecaster's ego_yaw (ours): a turn error in the planning loss counts as the metres it
-    # moves a point this far away, about the mean range of the occupied cells of a 80 m grid.
+    # moves a point this far away (a quarter of an 80 m grid's width; 60 m trains the same: docs/results.md).
     yaw_loss_metres: float = 20.0
     token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
     soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
