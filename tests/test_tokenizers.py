@@ -335,7 +335,9 @@ def test_tiny_vqvae2_overfits_a_few_frames():
         num_levels=2,
     )
     optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
-    for _ in range(600):
+    # At 600 steps the loss still jumps between 0.45 and 0.9 and the three rare classes come and go
+    # (mIoU 86 after 600 steps on an AMD EPYC, over 90 elsewhere); by 800 all are learnt (mIoU 100).
+    for _ in range(800):
         loss = model(occ).loss
         optimizer.zero_grad()
         loss.backward()
