@@ -12,7 +12,8 @@ from occworlds.data import OccupancyWindows
 from occworlds.data.geometry import future_positions, pose_matrix, step_yaws, yaw_matrix
 from occworlds.ego import compose_steps, ego_steps
 from occworlds.forecasters.base import to_next_frame
-from occworlds.models import plan_regression_loss
+from occworlds.models import plan_regression_loss, plan_step_loss
+from occworlds.models.ego_planner import EgoHistoryPlanner
 
 SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}
 
@@ -94,6 +95,16 @@ def test_the_plan_loss_counts_a_turn_error_as_metres_at_a_range():
     torch.testing.assert_close(plan_regression_loss(poses[..., :2], target[..., :2], commands), torch.tensor(0.0))
 
 
+def test_the_step_loss_charges_each_step_once_and_only_its_commands_mode():
+    poses = torch.tensor([[[[1.5, 1.0, 0.1], [9.0, 9.0, 9.0]], [[1.0, 1.0, 0.0], [9.0, 9.0, 9.0]]]])  # (1, 2, 2, 3)
+    target = torch.tensor([[[1.0, 1.0, 0.0], [1.0, 1.0, 0.0]]])
+    commands = torch.tensor([[[1.0, 0.0], [1.0, 0.0]]])  # mode 0 both times: mode 1's errors do not count
+    # step 0 is off by 0.5 m and 0.1 rad (2 m at 20 m), step 1 is right: (0.5 + 2 + 0) / (B * T = 2)
+    torch.testing.assert_close(plan_step_loss(poses, target, commands, 20.0), torch.tensor(1.25))
+    # OccWorld's loss charges step 0's error again at step 1, where the summed position is still off
+    assert plan_regression_loss(poses, target, commands, 20.0) > plan_step_loss(poses, target, commands, 20.0)
+
+
 @pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
 def test_a_model_with_ego_yaw_reads_and_plans_turns(name):
     torch.manual_seed(0)
@@ -137,3 +148,53 @@ def test_a_dominant_copy_prior_turns_the_last_frame_with_the_ego(name):
         shifted = to_next_frame(tokens[:, :, None].float(), poses[:, 2:3, :2], extent, mode="nearest")[:, :, 0]
         assert torch.equal(predicted, turned.long())
         assert not torch.equal(predicted, shifted.long())  # the turn counts
+
+
+# ---- the ego-history planner (ours) --------------------------------------------------------------
+def test_the_ego_history_planner_changes_nothing_before_training():
+    torch.manual_seed(0)
+    plain = occworlds.build_model("occworld-tiny", **SMALL, motion_prior=True).eval()
+    planned = occworlds.build_model("occworld-tiny", **SMALL, motion_prior=True, ego_history=4).eval()
+    missing, unexpected = planned.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and all(k.startswith("ego_planner.") for k in missing)
+    occ, poses, commands = toy_window(frames=7)
+    a, b = (m.forecast(occ[:, :3], poses[:, :3], commands, steps=4) for m in (plain, planned))
+    assert torch.equal(a.trajectory, b.trajectory) and torch.equal(a.occupancy, b.occupancy)
+
+
+@pytest.mark.parametrize("steps", [1, 4])
+def test_the_ego_history_planner_is_causal_and_runs_incrementally(steps):
+    torch.manual_seed(0)
+    planner = EgoHistoryPlanner(steps, pose_dims=3, num_modes=3)
+    torch.nn.init.normal_(planner.net[-1].weight)
+    poses, commands = torch.randn(2, 9, 3), torch.eye(3)[torch.randint(0, 3, (2, 9))]
+    full = planner(poses, commands)
+    assert full.shape == (2, 9, 3, 3)
+    later = poses.clone()
+    later[:, 5:] += 1.0
+    torch.testing.assert_close(planner(later, commands)[:, :5], full[:, :5], rtol=0, atol=0)
+    assert not torch.allclose(planner(later, commands)[:, 5:], full[:, 5:])
+    slot: dict[str, torch.Tensor] = {}
+    chunks = [planner(poses[:, a:b], commands[:, a:b], slot) for a, b in [(0, 3), (3, 4), (4, 9)]]
+    torch.testing.assert_close(torch.cat(chunks, 1), full)
+
+
+def test_the_ego_history_planner_learns_to_brake_where_constant_velocity_cannot():
+    torch.manual_seed(0)
+    planner = EgoHistoryPlanner(3, pose_dims=2, num_modes=1)
+    # Egos braking at a constant rate: steps shrink by 0.3 m per frame, each from its own speed.
+    speed = 3.0 + torch.rand(64, 1)
+    forward = speed - 0.3 * torch.arange(8.0)  # (64, 8)
+    poses, commands = torch.stack([torch.zeros_like(forward), forward], -1), torch.eye(3)[2].expand(64, 8, 3)
+    optimizer = torch.optim.Adam(planner.parameters(), lr=3e-3)
+    for _ in range(300):  # the motion prior's residual: the next step minus the current one
+        error = planner(poses[:, :-1], commands[:, :-1])[:, 2:, 0] - (poses[:, 1:] - poses[:, :-1])[:, 2:]
+        optimizer.zero_grad()
+        error.abs().mean().backward()
+        optimizer.step()
+    assert error.abs().mean() < 0.1 * 0.3  # constant velocity misses each step by 0.3 m
+
+
+def test_ego_history_must_not_be_negative():
+    with pytest.raises(occworlds.config.ConfigError, match="ego_history"):
+        occworlds.build_model("occworld-tiny", **SMALL, ego_history=-1)

@@ -211,7 +211,12 @@ OPTIONS = {
     "faithful": {},
     "ego": {"forecaster": {"ego_conditioning": True}},
     "moving": {"forecaster": {"motion_compensation": True}, "copy_prior": True, "motion_prior": True},
-    "turning": {"forecaster": {"motion_compensation": True, "ego_yaw": True}, "copy_prior": True, "motion_prior": True},
+    "turning": {
+        "forecaster": {"motion_compensation": True, "ego_yaw": True},
+        "copy_prior": True,
+        "motion_prior": True,
+        "ego_history": 3,
+    },
 }
 
 
@@ -221,7 +226,10 @@ def small_with(name: str, options: str, **fields):
     chosen = dict(OPTIONS[options])
     if name.startswith("latent-"):
         chosen.pop("copy_prior", None)
-    return small(name, **chosen, **fields)
+    model = small(name, **chosen, **fields)
+    if model.ego_planner is not None:  # its output starts at zero: give it weights, so that it acts
+        torch.nn.init.normal_(model.ego_planner.net[-1].weight, std=0.1)
+    return model
 
 
 @pytest.mark.parametrize("name", EVERY)

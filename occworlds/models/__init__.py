@@ -3,7 +3,7 @@
 from . import presets  # registers the presets
 from .baselines import CopyLast
 from .factory import build_model, get_config, list_models, resolve_model_config
-from .losses import plan_regression_loss, token_cross_entropy
+from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
 from .world_model import Forecast, WorldModel, WorldModelConfig, WorldModelOutput, sample_tokens
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "get_config",
     "list_models",
     "plan_regression_loss",
+    "plan_step_loss",
     "presets",
     "resolve_model_config",
     "sample_tokens",

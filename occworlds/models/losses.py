@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 
-__all__ = ["plan_regression_loss", "token_cross_entropy"]
+__all__ = ["plan_regression_loss", "plan_step_loss", "token_cross_entropy"]
 
 
 def token_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
@@ -40,3 +40,19 @@ def plan_regression_loss(
     if target.shape[-1] == 3:
         error = error + metres_per_radian * (poses[..., 2] - target[..., 2]).abs()
     return (error * commands.float()).sum() / (B * T)
+
+
+def plan_step_loss(
+    poses: torch.Tensor, target: torch.Tensor, commands: torch.Tensor, metres_per_radian: float = 20.0
+) -> torch.Tensor:
+    """Ours: the L1 error of every step on its own, (x, y) in metres plus a turn error counted at
+    `metres_per_radian`, of the mode of each step's command, averaged over B and T.
+
+    Shapes as :func:`plan_regression_loss`. Unlike OccWorld's loss it does not sum the steps first, so
+    the error of one step is not charged again to every later one: each position learns its own step.
+    """
+    error = (poses.float() - target.float()[:, :, None]).abs()  # (B, T, M, P)
+    per_mode = error[..., :2].sum(-1)
+    if target.shape[-1] == 3:
+        per_mode = per_mode + metres_per_radian * error[..., 2]
+    return (per_mode * commands.float()).sum(-1).mean()

@@ -24,7 +24,8 @@ from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..tokenizers.base import Tokenizer, lookup_codes
-from .losses import plan_regression_loss, token_cross_entropy
+from .ego_planner import EgoHistoryPlanner
+from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
 
 __all__ = ["WORLD_MODEL_TYPE", "Forecast", "WorldModel", "WorldModelConfig", "WorldModelOutput", "sample_tokens"]
 
@@ -41,8 +42,12 @@ class WorldModelConfig(Config):
     preset: str | None = None  # provenance, not architecture: the preset these fields were merged over
     pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
     # With the forecaster's ego_yaw (ours): a turn error in the planning loss counts as the metres it
-    # moves a point this far away (a quarter of an 80 m grid's width; 60 m trains the same: docs/results.md).
+    # moves a point this far away (a quarter of an 80 m grid's width; 60 m trains the same with OccWorld's
+    # loss; with the step loss the synthetic-v1 recipe counts 1 m: docs/results.md).
     yaw_loss_metres: float = 20.0
+    # OccWorld's planning loss (PlanRegLossLidar: the L2 distance of the summed steps), or ours: the L1
+    # error of each step on its own (models.losses.plan_step_loss), which trains the planner's dynamics.
+    plan_loss: Literal["occworld", "steps"] = "occworld"
     token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
     soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
     soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / (tau * codebook spacing))
@@ -60,12 +65,17 @@ class WorldModelConfig(Config):
     # Ours, off in OccWorld: the motion predicted for frame t+1 is frame t's motion plus what the pose
     # decoder outputs, so an untrained planner drives at constant velocity rather than anywhere.
     motion_prior: bool = False
+    # Ours, off in OccWorld: every mode's planned step also gets a correction from an MLP over the ego's
+    # last ego_history steps and its command (occworlds.models.ego_planner); 0: none.
+    ego_history: int = 0
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
 
     def __post_init__(self) -> None:
         if self.soft_label_temperature <= 0:
             raise ConfigError(f"soft_label_temperature must be > 0, got {self.soft_label_temperature}.")
+        if self.ego_history < 0:
+            raise ConfigError(f"ego_history is a number of past ego steps, >= 0 (0: off), got {self.ego_history}.")
         if not 0.0 <= self.scheduled_sampling <= 1.0:
             raise ConfigError(f"scheduled_sampling is a probability in [0, 1], got {self.scheduled_sampling}.")
 
@@ -132,6 +142,11 @@ class WorldModel(nn.Module, HubMixin):
         self.tokenizer.requires_grad_(False)
         self.tokenizer.eval()
         self.copy_gain = nn.Parameter(torch.full((len(scales),), config.copy_prior_gain)) if config.copy_prior else None
+        self.ego_planner = (
+            EgoHistoryPlanner(config.ego_history, self.forecaster.pose_dims, self.forecaster.cfg.num_modes)
+            if config.ego_history
+            else None
+        )
 
     @property
     def config(self) -> dict[str, Any]:
@@ -193,7 +208,7 @@ class WorldModel(nn.Module, HubMixin):
             error, poses = self.forecaster.denoising_loss(
                 inputs, [q.features[:, 1:] for q in quantized], rel_poses[:, :-1], commands[:, :-1]
             )
-            out = self._with_motion_prior(ForecastOutput([], poses, [poses]), rel_poses[:, :-1])
+            out = self._with_plan_terms(ForecastOutput([], poses, [poses]), rel_poses[:, :-1], commands[:, :-1])
             terms = {"latent/0": error}
         else:
             out = self.predict(inputs, rel_poses[:, :-1], commands[:, :-1], guide=guide)
@@ -205,10 +220,9 @@ class WorldModel(nn.Module, HubMixin):
                 f"tokens/{k}": token_cross_entropy(logits, soft[k] if self.cfg.soft_labels else targets[k])
                 for k, logits in enumerate(out.logits)
             }
-        pose_terms = [
-            plan_regression_loss(p, rel_poses[:, 1:], commands[:, 1:], self.cfg.yaw_loss_metres)
-            for p in out.scale_poses
-        ]
+        plan_loss = plan_regression_loss if self.cfg.plan_loss == "occworld" else plan_step_loss
+        target, modes = rel_poses[:, 1:], commands[:, 1:]
+        pose_terms = [plan_loss(p, target, modes, self.cfg.yaw_loss_metres) for p in out.scale_poses]
         losses = {**terms, "pose": torch.stack(pose_terms).mean()}  # every scale's estimate, equally
         weights = self.cfg.token_loss_weights or (1.0,) * len(terms)
         loss = sum(w * term for w, term in zip(weights, terms.values()))
@@ -239,13 +253,14 @@ class WorldModel(nn.Module, HubMixin):
         cache: RolloutCache | None = None,
     ) -> ForecastOutput:
         """The forecaster's pass (see :class:`Forecaster`), its code logits on top of the copy prior
-        when ``copy_prior`` is on; the guide of a finer scale sees the coarser one's logits with it."""
+        when ``copy_prior`` is on (the guide of a finer scale sees the coarser one's logits with it),
+        its planned steps with the terms of ``motion_prior`` and ``ego_history``."""
         cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
         if self.copy_gain is None:
             out = self.forecaster(codes, rel_poses, commands, guide=guide, **cached)
             if out.latents is not None:  # a latent forecaster's next frames: every code's affinity to them
                 out = out._replace(logits=self.tokenizer.code_affinities(out.latents))
-            return self._with_motion_prior(out, rel_poses)
+            return self._with_plan_terms(out, rel_poses, commands, cache)
         # The code at the same place one frame earlier: moved by the ego step to the nearest token, so
         # it is still a code vector, and its own nearest code.
         previous = [self.forecaster.query_codes(c, rel_poses, mode="nearest") for c in codes]
@@ -256,13 +271,22 @@ class WorldModel(nn.Module, HubMixin):
         ]
         out = self.forecaster(codes, rel_poses, commands, guide=lambda k, logits: guide(k, logits + prior[k]), **cached)
         out = out._replace(logits=[logits + p for logits, p in zip(out.logits, prior)])
-        return self._with_motion_prior(out, rel_poses)
+        return self._with_plan_terms(out, rel_poses, commands, cache)
 
-    def _with_motion_prior(self, out: ForecastOutput, rel_poses: torch.Tensor) -> ForecastOutput:
-        if not self.cfg.motion_prior:
+    def _with_plan_terms(
+        self, out: ForecastOutput, rel_poses: torch.Tensor, commands: torch.Tensor, cache: RolloutCache | None = None
+    ) -> ForecastOutput:
+        """The forecaster's planned steps plus the options' terms, added to every mode and every scale's
+        estimate: frame t's step (``motion_prior``) and the ego-history planner's correction."""
+        terms = []
+        if self.cfg.motion_prior:
+            terms.append(rel_poses[:, :, None])  # (B, T, 1, P): frame t's motion, for every mode
+        if self.ego_planner is not None:
+            terms.append(self.ego_planner(rel_poses, commands, None if cache is None else cache.slot(self.ego_planner)))
+        if not terms:
             return out
-        last = rel_poses[:, :, None]  # (B, T, 1, P): frame t's motion, for every mode
-        return out._replace(poses=out.poses + last, scale_poses=[p + last for p in out.scale_poses])
+        term = sum(terms)
+        return out._replace(poses=out.poses + term, scale_poses=[p + term for p in out.scale_poses])
 
     # ---- rollout ----------------------------------------------------------------------------
     @torch.no_grad()
