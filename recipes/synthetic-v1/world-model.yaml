@@ -11,6 +11,9 @@ model:
   # without them no row learns in minutes to forecast better than copying (docs/results.md).
   copy_prior: true  # the code one frame earlier at the same place starts with a learned bonus
   motion_prior: true  # the planner starts from constant velocity
+  ego_history: 4  # ... and an MLP over the ego's last 4 steps and its command corrects it
+  plan_loss: steps  # each planned step's own L1 error, not OccWorld's error of the summed steps
+  yaw_loss_metres: 1.0  # a turn error of 1 rad counts as 1 m of step error
   forecaster:
     motion_compensation: true  # queries read their frame moved into the next frame's grid
     ego_conditioning: true  # the scene queries see the ego step and the command
