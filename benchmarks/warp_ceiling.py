@@ -97,8 +97,10 @@ class PlanShifted(CopyLast):
         self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw
     ) -> Forecast:
         planned = self.model.forecast(occ, rel_poses, commands, steps, **kw)
-        chosen = (planned.poses * planned.commands[..., None]).sum(2)  # (B, S, P): the planned steps
-        return planned._replace(occupancy=shift(occ[:, -1], compose_steps(chosen), self.spec))
+        chosen = (planned.poses * planned.commands[..., None]).sum(2)  # (B, S, P): from each forecast frame on
+        # Into forecast frame s: the last observed step (known, as in the rollout), then the planned ones.
+        into = torch.cat([rel_poses[:, -1:].to(chosen.dtype), chosen[:, :-1]], 1)
+        return planned._replace(occupancy=shift(occ[:, -1], compose_steps(into), self.spec))
 
 
 class AgentsMoved(CopyWarped):

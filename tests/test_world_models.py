@@ -11,6 +11,7 @@ from safetensors.torch import load_model, save_model
 
 import occworlds
 from occworlds.convert import OCCWORLD_RULES, convert_occworld, rename_keys, split_in_proj
+from occworlds.ego import compose_steps
 from occworlds.forecasters import OccWorldForecaster
 from occworlds.forecasters.base import to_next_frame
 from occworlds.models import plan_regression_loss, sample_tokens
@@ -216,6 +217,7 @@ OPTIONS = {
         "copy_prior": True,
         "motion_prior": True,
         "ego_history": 3,
+        "voxel_copy": True,
     },
 }
 
@@ -351,6 +353,41 @@ def test_a_dominant_copy_prior_forecasts_the_last_frame_moved_by_the_ego(name):
         moved = to_next_frame(tokens[:, :, None].float(), poses[:, 2:3], extent, mode="nearest")[:, :, 0]
         assert torch.equal(predicted, moved.long())
         assert not torch.equal(predicted, tokens)  # it did move
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_voxel_copy_moves_the_kept_voxels_and_decodes_the_rest(name):
+    def build(voxel_copy: bool) -> occworlds.models.WorldModel:
+        torch.manual_seed(0)  # the same weights: the option has none
+        options = {"copy_prior": True, "copy_prior_gain": 1e4, "voxel_copy": voxel_copy}
+        return small(name, forecaster={"motion_compensation": True, "ego_yaw": True}, **options).eval()
+
+    model = build(voxel_copy=True)
+    occ, poses, commands = toy_window(frames=6, pose_dims=3)
+    poses[:, 2] = torch.tensor([-0.8, 2.4, 0.1])  # the last observed step: 2.4 m ahead, 0.8 m right, a left turn
+    plain = build(voxel_copy=False).forecast(occ[:, :3], poses[:, :3], commands, steps=2)
+    copied = model.forecast(occ[:, :3], poses[:, :3], commands, steps=2)
+    assert torch.equal(plain.tokens[-1], copied.tokens[-1]) and torch.equal(plain.poses, copied.poses)
+    # Every token is the copy, so every voxel is the last frame's, moved to the nearest voxel by the
+    # steps into each forecast frame, composed: one resampling, not one per step.
+    planned = (copied.poses[:, 0] * copied.commands[:, 0, :, None]).sum(1)  # (B, P): the step into frame 2
+    steps = torch.stack([poses[:, 2], planned], 1)  # (B, 2, P)
+    columns = occ[:, 2].permute(0, 3, 1, 2)[:, None].float()  # (B, 1, Z, X, Y)
+    for s, pose in enumerate(compose_steps(steps).unbind(1)):
+        moved = to_next_frame(columns, pose[:, None], model.forecaster.cfg.grid_extent, mode="nearest")
+        assert torch.equal(copied.occupancy[:, s], moved[:, 0].round().long().permute(0, 2, 3, 1))
+    assert not torch.equal(copied.occupancy, plain.occupancy)  # decoding does not give the voxels back
+    # Where no token is the copy, the decoded voxels are kept as they are.
+    B, _, h, w = copied.tokens[-1].shape
+    tokens = torch.arange(3).view(1, 3, 1, 1).expand(B, 3, h, w)  # every frame's tokens another id
+    assert torch.equal(model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens, steps), plain.occupancy)
+    # A token decoded at the first step and kept at the second: the first step's voxels, moved.
+    tokens = torch.tensor([0, 1, 1]).view(1, 3, 1, 1).expand(B, 3, h, w)
+    decoded_then_moved = model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens, steps)
+    assert torch.equal(decoded_then_moved[:, 0], plain.occupancy[:, 0])
+    columns = plain.occupancy[:, 0].permute(0, 3, 1, 2)[:, None].float()
+    moved = to_next_frame(columns, steps[:, 1:], model.forecaster.cfg.grid_extent, mode="nearest")
+    assert torch.equal(decoded_then_moved[:, 1], moved[:, 0].round().long().permute(0, 2, 3, 1))
 
 
 @pytest.mark.parametrize("name", ["occworld", "cascadeocc"])

@@ -15,12 +15,13 @@ from typing import Any, ClassVar, Literal, NamedTuple
 
 import torch
 import torch.nn.functional as F
+from einops import rearrange
 from torch import nn
 
 from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
 from ..ego import compose_steps
-from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
+from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache, to_next_frame
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..tokenizers.base import Tokenizer, lookup_codes
@@ -68,6 +69,11 @@ class WorldModelConfig(Config):
     # Ours, off in OccWorld: every mode's planned step also gets a correction from an MLP over the ego's
     # last ego_history steps and its command (occworlds.models.ego_planner); 0: none.
     ego_history: int = 0
+    # Ours, off in OccWorld: where a forecast token is the previous frame's token moved by the ego step
+    # (the finest scale, nearest token), the forecast copies the voxels under it, moved by the ego steps
+    # to the nearest voxel, instead of decoding the token: what the forecast does not change skips the
+    # tokenizer's round trip and whole-token moves (copy_kept_voxels; docs/results.md, "Voxel copy").
+    voxel_copy: bool = False
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
 
@@ -352,8 +358,46 @@ class WorldModel(nn.Module, HubMixin):
             use_cache=use_cache,
         )
         occupancy = self.tokenizer.decode(predicted).argmax(-1)
-        trajectory = compose_steps((poses * future[..., None]).sum(2))[..., :2]
-        return Forecast(occupancy, trajectory, poses, future, predicted)
+        chosen = (poses * future[..., None]).sum(2)  # (B, S, P): each step's mode of its command
+        if self.cfg.voxel_copy:
+            fed = chosen if future_poses is None else future_poses.to(chosen.dtype)  # what the rollout moved by
+            into = torch.cat([rel_poses[:, -1:].to(fed.dtype), fed[:, :-1]], 1)  # (B, S, P): into each forecast frame
+            finest = torch.cat([observed[-1].indices[:, -1:], predicted[-1]], 1)  # (B, 1 + S, h, w)
+            occupancy = self.copy_kept_voxels(occ[:, -1], occupancy, finest, into)
+        return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
+
+    def copy_kept_voxels(
+        self, last: torch.Tensor, decoded: torch.Tensor, tokens: torch.Tensor, steps: torch.Tensor
+    ) -> torch.Tensor:
+        """The ``voxel_copy`` forecast: the last observed frame ``(B, X, Y, Z)``, the decoded forecast
+        ``(B, S, X, Y, Z)``, the finest scale's tokens of the last observed and the S forecast frames
+        ``(B, 1 + S, h, w)``, and the ego step into each forecast frame ``(B, S, P)`` -> ``(B, S, X, Y, Z)``.
+
+        Where a token is the previous frame's moved by the step (what the copy prior proposes), its
+        voxels are copied; elsewhere they are the decoded ones. A copied voxel is read from the frame
+        where it was last observed or decoded, moved into this one in a single resampling by the
+        composed steps: moving frame by frame would round to the nearest voxel at every step, which
+        costs a warp of the true poses 5 / 7 / 2 mIoU at 1 / 2 / 3 s on synthetic-v1 val.
+        """
+        extent = self.forecaster.cfg.grid_extent
+        moved = to_next_frame(tokens[:, :-1, None].float(), steps, extent, mode="nearest")[:, :, 0]
+        kept = tokens[:, 1:] == moved.round().long()  # (B, S, h, w)
+        (X, Y), (h, w) = decoded.shape[2:4], kept.shape[2:]
+        kept = kept.repeat_interleave(X // h, 2).repeat_interleave(Y // w, 3)  # (B, S, X, Y)
+        sources = torch.cat([last[:, None], decoded], 1)  # (B, 1 + S, X, Y, Z): observed, then decoded
+        source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
+        frames = []
+        for s in range(decoded.shape[1]):
+            source = to_next_frame(source[:, None, None].float(), steps[:, s : s + 1], extent, mode="nearest")
+            source = torch.where(kept[:, s], source[:, 0, 0].round().long(), s + 1)
+            frame = decoded[:, s]
+            for j in range(s + 1):  # sources[j], moved into forecast frame s by steps j .. s at once
+                pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in sources[j]
+                columns = rearrange(sources[:, j], "b x y z -> b 1 z x y").float()  # the heights as channels
+                columns = to_next_frame(columns, pose, extent, mode="nearest").round().long()
+                frame = torch.where((source == j)[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
+            frames.append(frame)
+        return torch.stack(frames, 1)
 
     @torch.no_grad()
     def rollout(
