@@ -14,6 +14,7 @@ model:
   ego_history: 4  # ... and an MLP over the ego's last 4 steps and its command corrects it
   plan_loss: steps  # each planned step's own L1 error, not OccWorld's error of the summed steps
   yaw_loss_metres: 1.0  # a turn error of 1 rad counts as 1 m of step error
+  voxel_copy: true  # the forecast copies the voxels of the tokens it keeps instead of decoding them
   forecaster:
     motion_compensation: true  # queries read their frame moved into the next frame's grid
     ego_conditioning: true  # the scene queries see the ego step and the command
