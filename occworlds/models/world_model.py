@@ -392,6 +392,8 @@ class WorldModel(nn.Module, HubMixin):
             source = torch.where(kept[:, s], source[:, 0, 0].round().long(), s + 1)
             frame = decoded[:, s]
             for j in range(s + 1):  # sources[j], moved into forecast frame s by steps j .. s at once
+                if not (source == j).any():
+                    continue
                 pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in sources[j]
                 columns = rearrange(sources[:, j], "b x y z -> b 1 z x y").float()  # the heights as channels
                 columns = to_next_frame(columns, pose, extent, mode="nearest").round().long()
