@@ -355,7 +355,7 @@ def test_a_dominant_copy_prior_forecasts_the_last_frame_moved_by_the_ego(name):
         assert not torch.equal(predicted, tokens)  # it did move
 
 
-@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc", "cascadeocc-dynamic-static"])
 def test_voxel_copy_moves_the_kept_voxels_and_decodes_the_rest(name):
     def build(voxel_copy: bool) -> occworlds.models.WorldModel:
         torch.manual_seed(0)  # the same weights: the option has none
@@ -377,13 +377,21 @@ def test_voxel_copy_moves_the_kept_voxels_and_decodes_the_rest(name):
         moved = to_next_frame(columns, pose[:, None], model.forecaster.cfg.grid_extent, mode="nearest")
         assert torch.equal(copied.occupancy[:, s], moved[:, 0].round().long().permute(0, 2, 3, 1))
     assert not torch.equal(copied.occupancy, plain.occupancy)  # decoding does not give the voxels back
-    # Where no token is the copy, the decoded voxels are kept as they are.
-    B, _, h, w = copied.tokens[-1].shape
-    tokens = torch.arange(3).view(1, 3, 1, 1).expand(B, 3, h, w)  # every frame's tokens another id
-    assert torch.equal(model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens, steps), plain.occupancy)
+
+    finest = [t for t in copied.tokens if t.shape[2:] == copied.tokens[-1].shape[2:]]  # what forecast() reads
+
+    def tokens(*ids: int) -> list[torch.Tensor]:  # one id per frame, everywhere in it, on the finest grid(s)
+        return [torch.tensor(ids).view(1, 3, 1, 1).expand(t.shape[0], 3, *t.shape[2:]) for t in finest]
+
+    # Where no token is the copy, the decoded voxels are kept as they are; with two grids of that size
+    # (dynamic and static), a change in either counts.
+    changed = model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens(0, 1, 2), steps)
+    assert torch.equal(changed, plain.occupancy)
+    if len(finest) > 1:
+        one_changed = tokens(0, 1, 2)[:1] + tokens(0, 0, 0)[1:]
+        assert torch.equal(model.copy_kept_voxels(occ[:, 2], plain.occupancy, one_changed, steps), plain.occupancy)
     # A token decoded at the first step and kept at the second: the first step's voxels, moved.
-    tokens = torch.tensor([0, 1, 1]).view(1, 3, 1, 1).expand(B, 3, h, w)
-    decoded_then_moved = model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens, steps)
+    decoded_then_moved = model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens(0, 1, 1), steps)
     assert torch.equal(decoded_then_moved[:, 0], plain.occupancy[:, 0])
     columns = plain.occupancy[:, 0].permute(0, 3, 1, 2)[:, None].float()
     moved = to_next_frame(columns, steps[:, 1:], model.forecaster.cfg.grid_extent, mode="nearest")

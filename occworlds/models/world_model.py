@@ -70,7 +70,7 @@ class WorldModelConfig(Config):
     # last ego_history steps and its command (occworlds.models.ego_planner); 0: none.
     ego_history: int = 0
     # Ours, off in OccWorld: where a forecast token is the previous frame's token moved by the ego step
-    # (the finest scale, nearest token), the forecast copies the voxels under it, moved by the ego steps
+    # (on the finest token grid, nearest token), the forecast copies the voxels under it, moved by the ego steps
     # to the nearest voxel, instead of decoding the token: what the forecast does not change skips the
     # tokenizer's round trip and whole-token moves (copy_kept_voxels; docs/results.md, "Voxel copy").
     voxel_copy: bool = False
@@ -362,28 +362,35 @@ class WorldModel(nn.Module, HubMixin):
         if self.cfg.voxel_copy:
             fed = chosen if future_poses is None else future_poses.to(chosen.dtype)  # what the rollout moved by
             into = torch.cat([rel_poses[:, -1:].to(fed.dtype), fed[:, :-1]], 1)  # (B, S, P): into each forecast frame
-            finest = torch.cat([observed[-1].indices[:, -1:], predicted[-1]], 1)  # (B, 1 + S, h, w)
-            occupancy = self.copy_kept_voxels(occ[:, -1], occupancy, finest, into)
+            # The scales on the finest grid: a coarser code covers many cells and changes more often
+            # (requiring it too cost the bundle 2.5 mIoU at 1 s); two grids of one size (dynamic and
+            # static) must both keep theirs.
+            scales = self.tokenizer.scales
+            finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
+            tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
+            occupancy = self.copy_kept_voxels(occ[:, -1], occupancy, tokens, into)
         return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
 
     def copy_kept_voxels(
-        self, last: torch.Tensor, decoded: torch.Tensor, tokens: torch.Tensor, steps: torch.Tensor
+        self, last: torch.Tensor, decoded: torch.Tensor, tokens: list[torch.Tensor], steps: torch.Tensor
     ) -> torch.Tensor:
         """The ``voxel_copy`` forecast: the last observed frame ``(B, X, Y, Z)``, the decoded forecast
-        ``(B, S, X, Y, Z)``, the finest scale's tokens of the last observed and the S forecast frames
-        ``(B, 1 + S, h, w)``, and the ego step into each forecast frame ``(B, S, P)`` -> ``(B, S, X, Y, Z)``.
+        ``(B, S, X, Y, Z)``, the tokens of the last observed and the S forecast frames on the grids that
+        decide ``[(B, 1 + S, h_k, w_k)]`` (:meth:`forecast` gives those of the finest grid), and the ego
+        step into each forecast frame ``(B, S, P)`` -> ``(B, S, X, Y, Z)``.
 
-        Where a token is the previous frame's moved by the step (what the copy prior proposes), its
-        voxels are copied; elsewhere they are the decoded ones. A copied voxel is read from the frame
-        where it was last observed or decoded, moved into this one in a single resampling by the
-        composed steps: moving frame by frame would round to the nearest voxel at every step, which
-        costs a warp of the true poses 5 / 7 / 2 mIoU at 1 / 2 / 3 s on synthetic-v1 val.
+        Where every given grid's token is the previous frame's moved by the step (what the copy prior
+        proposes), the voxels under it are copied; elsewhere they are the decoded ones. A copied voxel
+        is read from the frame where it was last observed or decoded, moved into this one in a single
+        resampling by the composed steps: moving frame by frame would round to the nearest voxel at
+        every step, which costs a warp of the true poses 5 / 7 / 2 mIoU at 1 / 2 / 3 s on synthetic-v1 val.
         """
-        extent = self.forecaster.cfg.grid_extent
-        moved = to_next_frame(tokens[:, :-1, None].float(), steps, extent, mode="nearest")[:, :, 0]
-        kept = tokens[:, 1:] == moved.round().long()  # (B, S, h, w)
-        (X, Y), (h, w) = decoded.shape[2:4], kept.shape[2:]
-        kept = kept.repeat_interleave(X // h, 2).repeat_interleave(Y // w, 3)  # (B, S, X, Y)
+        extent, (X, Y) = self.forecaster.cfg.grid_extent, decoded.shape[2:4]
+        kept = torch.ones_like(decoded[..., 0], dtype=torch.bool)  # (B, S, X, Y)
+        for ids in tokens:
+            moved = to_next_frame(ids[:, :-1, None].float(), steps, extent, mode="nearest")[:, :, 0]
+            same = ids[:, 1:] == moved.round().long()  # (B, S, h_k, w_k)
+            kept &= F.interpolate(same.float(), size=(X, Y), mode="nearest").bool()  # a coarse grid may not divide X
         sources = torch.cat([last[:, None], decoded], 1)  # (B, 1 + S, X, Y, Z): observed, then decoded
         source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
         frames = []
