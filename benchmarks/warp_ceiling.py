@@ -27,7 +27,7 @@ from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows
 from occworlds.ego import compose_steps
 from occworlds.evaluation import evaluate_forecasting
-from occworlds.forecasters.base import to_next_frame
+from occworlds.forecasters.base import move_ids
 from occworlds.hub import from_pretrained
 from occworlds.models import WorldModel
 from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
@@ -64,7 +64,7 @@ class Shifted(CopyWarped):
         if self.in_tokens:
             extent = (X * self.spec.voxel_size, Y * self.spec.voxel_size)
             tokens = [t.expand(-1, steps, -1, -1) for t in self.tokenizer.encode(occ[:, -1:])]
-            moved = [move(t[:, :, None], rel_poses, extent)[:, :, 0] for t in tokens]
+            moved = [move_ids(t[:, :, None], rel_poses, extent)[:, :, 0] for t in tokens]
             return self.tokenizer.decode(moved).argmax(-1)
         moved = shift(occ[:, -1], rel_poses, self.spec)
         if self.tokenizer is not None:
@@ -186,12 +186,7 @@ def shift(last: torch.Tensor, offsets: torch.Tensor, spec: OccupancySpec) -> tor
     (B, S, 2), metres in its lidar axes, or (B, S, 3) with their headings, the edge repeated -> (B, S, X, Y, Z)."""
     X, Y = last.shape[1:3]
     frames = last[:, None].expand(-1, offsets.shape[1], -1, -1, -1).permute(0, 1, 4, 2, 3)  # Z as channels
-    return move(frames, offsets, (X * spec.voxel_size, Y * spec.voxel_size)).permute(0, 1, 3, 4, 2)
-
-
-def move(ids: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
-    """Integer maps (B, S, C, h, w) moved by to_next_frame to the nearest cell: still ids."""
-    return to_next_frame(ids.float(), rel_poses, extent, mode="nearest").round().long()
+    return move_ids(frames, offsets, (X * spec.voxel_size, Y * spec.voxel_size)).permute(0, 1, 3, 4, 2)
 
 
 def main() -> None:

@@ -336,7 +336,7 @@ def test_tiny_vqvae2_overfits_a_few_frames():
     )
     optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
     # At 600 steps the loss still jumps between 0.45 and 0.9 and the three rare classes come and go
-    # (mIoU 86 after 600 steps on an AMD EPYC, over 90 elsewhere); by 800 all are learnt (mIoU 100).
+    # (mIoU 86 after 600 steps on an AMD EPYC, deterministically); by 800 all are learnt (mIoU 100).
     for _ in range(800):
         loss = model(occ).loss
         optimizer.zero_grad()

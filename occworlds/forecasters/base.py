@@ -43,7 +43,7 @@ from ..contract import check_ego
 from ..registry import register_base
 from ..tokenizers.base import TokenScale
 
-__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache", "to_next_frame"]
+__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache", "move_ids", "to_next_frame"]
 
 Guide = Callable[[int, torch.Tensor], torch.Tensor]
 
@@ -77,6 +77,12 @@ def to_next_frame(
     grid = F.affine_grid(theta, [B * T, C, h, w], align_corners=False)
     moved = F.grid_sample(x.reshape(B * T, C, h, w), grid, mode=mode, padding_mode="border", align_corners=False)
     return moved.view(B, T, C, h, w)
+
+
+def move_ids(ids: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
+    """Integer maps ``(B, T, C, h, w)`` (token or class ids) moved by :func:`to_next_frame` to the
+    nearest cell: still ids, exact in float32 below 2 ** 24."""
+    return to_next_frame(ids.float(), rel_poses, extent, mode="nearest").round().long()
 
 
 class RolloutCache:

@@ -21,7 +21,7 @@ from torch import nn
 from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
 from ..ego import compose_steps
-from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache, to_next_frame
+from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache, move_ids
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..tokenizers.base import Tokenizer, lookup_codes
@@ -388,23 +388,23 @@ class WorldModel(nn.Module, HubMixin):
         extent, (X, Y) = self.forecaster.cfg.grid_extent, decoded.shape[2:4]
         kept = torch.ones_like(decoded[..., 0], dtype=torch.bool)  # (B, S, X, Y)
         for ids in tokens:
-            moved = to_next_frame(ids[:, :-1, None].float(), steps, extent, mode="nearest")[:, :, 0]
-            same = ids[:, 1:] == moved.round().long()  # (B, S, h_k, w_k)
+            same = ids[:, 1:] == move_ids(ids[:, :-1, None], steps, extent)[:, :, 0]  # (B, S, h_k, w_k)
             kept &= F.interpolate(same.float(), size=(X, Y), mode="nearest").bool()  # a coarse grid may not divide X
-        sources = torch.cat([last[:, None], decoded], 1)  # (B, 1 + S, X, Y, Z): observed, then decoded
+        # (B, 1 + S, Z, X, Y): observed, then decoded, the heights as channels for move_ids
+        sources = rearrange(torch.cat([last[:, None], decoded], 1), "b s x y z -> b s z x y")
         source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
         frames = []
         for s in range(decoded.shape[1]):
-            source = to_next_frame(source[:, None, None].float(), steps[:, s : s + 1], extent, mode="nearest")
-            source = torch.where(kept[:, s], source[:, 0, 0].round().long(), s + 1)
+            source = move_ids(source[:, None, None], steps[:, s : s + 1], extent)[:, 0, 0]
+            source = torch.where(kept[:, s], source, s + 1)
             frame = decoded[:, s]
             for j in range(s + 1):  # sources[j], moved into forecast frame s by steps j .. s at once
-                if not (source == j).any():
+                here = source == j
+                if not here.any():
                     continue
                 pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in sources[j]
-                columns = rearrange(sources[:, j], "b x y z -> b 1 z x y").float()  # the heights as channels
-                columns = to_next_frame(columns, pose, extent, mode="nearest").round().long()
-                frame = torch.where((source == j)[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
+                columns = move_ids(sources[:, j : j + 1], pose, extent)  # (B, 1, Z, X, Y)
+                frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
             frames.append(frame)
         return torch.stack(frames, 1)
 
