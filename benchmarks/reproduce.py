@@ -1,6 +1,6 @@
 """The paper's three tables at CPU scale: reconstruction, forecasting with planning, and the ablation.
 
-    make reproduce                                    # = python benchmarks/reproduce.py: 3 seeds, ~4 h on 2 cores
+    make reproduce                                    # = python benchmarks/reproduce.py: 3 seeds, 2 runs at a time
     python benchmarks/reproduce.py --seeds 0          # one seed
     python benchmarks/reproduce.py --smoke --out /tmp/smoke   # the whole pipeline at toy size, ~1 min
 
@@ -13,6 +13,8 @@ the two reference rows on the same windows (:data:`~occworlds.evaluation.REFEREN
 Copy&Paste, and the last frame warped by the true ego motion). Each
 finished run leaves ``final/`` and ``eval.json`` under ``--out`` and is skipped by a rerun, so an
 interrupted reproduction continues where it stopped (training itself resumes from its checkpoints).
+``--jobs`` runs (2 by default) train and evaluate side by side, each on its share of the threads; the
+FPS and memory of every row are measured afterwards, one model at a time on every thread.
 
 ``--families`` adds rows of other families on the same protocol, each on its own tokenizer, trained
 on ``--family-seeds`` (two by default, to keep the paper's tables within their budget), and a table of
@@ -36,11 +38,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import statistics
 import subprocess
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -53,7 +58,7 @@ from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reco
 from occworlds.hub import from_pretrained
 from occworlds.metrics import EvaluationReport, peak_memory_mb
 from occworlds.metrics.report import PLANNING_CONVENTIONS
-from occworlds.models import WorldModel, build_model
+from occworlds.models import build_model
 from occworlds.train import Trainer, load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +97,7 @@ HORIZONS = ("1s", "2s", "3s", "mean")
 # The notes that make two evaluations comparable (see `evaluated`).
 PROTOCOL = ("frames", "windows", "planning_target", "occworld_windows")
 SMOKE = {"train_scenes": 2, "val_scenes": 1, "frames": 16}  # benchmark size of --smoke
+SPEED_WINDOWS = 12  # windows timed for FPS, alone on every thread
 SMOKE_TRAINING = ["max_steps=2", "log_every=1", "checkpoint_every=2", "data.draws_per_scene=1", "batch_size=2"]
 
 
@@ -132,16 +138,132 @@ def evaluated(path: Path, evaluate: Callable[[], EvaluationReport], protocol: di
     return json.loads(path.read_text())
 
 
-def evaluate_row(
-    model: WorldModel, windows: OccupancyWindows, limit: int | None, name: str, trajectory: str = "planned"
-) -> EvaluationReport:
-    """Forecasting, planning and FPS over `windows`, and the peak memory of one 5 -> 6 forecast."""
-    report = evaluate_forecasting(model, windows, limit=limit, progress=False, name=name, trajectory=trajectory)
+@dataclass(frozen=True)
+class Setting:
+    """What every stage reads: the runs' folder, the benchmark's, the shared training overrides. Plain
+    data, so that the worker processes of ``--jobs`` receive it."""
+
+    out: Path
+    data: Path
+    overrides: tuple[str, ...]
+    limit: int | None  # windows (frames) evaluated: all, or a few at --smoke size
+    device: str
+
+    def reconstruction(self) -> tuple[OccupancyWindows, dict]:
+        """The validation frames and the notes that make two reconstruction evaluations comparable."""
+        windows = OccupancyWindows(self.data / "val", 1, mode="sequential", next_frame=False)
+        return windows, {"frames": len(windows) if self.limit is None else self.limit}
+
+    def forecasting(self) -> tuple[OccupancyWindows, dict]:
+        """OccWorld's windows of 5 observed + 6 forecast frames, and their notes."""
+        windows = OccupancyWindows(self.data / "val", 11, mode="sequential")
+        count = len(windows) if self.limit is None else self.limit
+        return windows, {"windows": count, "planning_target": "occworld", "occworld_windows": False}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One run: a tokenizer (`tokenizer` None) or a world-model row on the tokenizer of that name, of the
+    same seed. Performing it trains the run unless it has finished and evaluates it unless evaluated."""
+
+    seed: int
+    name: str
+    tokenizer: str | None = None
+
+    @property
+    def folder(self) -> str:
+        return f"seed-{self.seed}/{self.name if self.tokenizer else 'tokenizer-' + self.name}"
+
+    @property
+    def needs(self) -> Stage | None:
+        return Stage(self.seed, self.tokenizer) if self.tokenizer else None
+
+    def evaluations(self) -> dict[str, str]:
+        """Row name -> the file holding its evaluation."""
+        if self.tokenizer is None:
+            return {self.name: "eval.json"}
+        gt = {self.name + GT_SUFFIX: "eval-gt-trajectory.json"} if self.name in GT_TRAJECTORY else {}
+        return {self.name: "eval.json", **gt}
+
+    def __str__(self) -> str:
+        return f"seed {self.seed}: {'tokenizer ' if self.tokenizer is None else ''}{self.name}"
+
+
+def perform(stage: Stage, setting: Setting) -> None:
+    """Train and evaluate `stage`; under ``--jobs`` this runs in a worker process."""
+    out = setting.out / stage.folder
+    if stage.tokenizer is None:
+        overrides = [*setting.overrides, f"model.type={TOKENIZERS[stage.name]}", f"seed={stage.seed}"]
+        tokenizer = from_pretrained(train("tokenizer.yaml", out, overrides, setting.device))
+        windows, protocol = setting.reconstruction()
+        evaluate = partial(
+            evaluate_reconstruction, tokenizer, windows, limit=setting.limit, progress=False, name=stage.name
+        )
+        evaluated(out / "eval.json", evaluate, protocol)
+        return
+    overrides = [*setting.overrides, f"model.type={stage.name}-tiny", f"seed={stage.seed}"]
+    overrides += FAMILY_OVERRIDES.get(stage.name, [])
+    tokenizer = setting.out / stage.needs.folder / "final"
+    model = from_pretrained(train("world-model.yaml", out, overrides, setting.device, tokenizer=tokenizer))
+    windows, protocol = setting.forecasting()
+    for name, file in stage.evaluations().items():
+        trajectory = "ground_truth" if name.endswith(GT_SUFFIX) else "planned"
+        notes = protocol | ({"trajectory": trajectory} if trajectory == "ground_truth" else {})
+        evaluate = partial(
+            evaluate_forecasting, model, windows, limit=setting.limit, progress=False, name=name, trajectory=trajectory
+        )
+        evaluated(out / file, evaluate, notes)
+
+
+def perform_all(stages: list[Stage], setting: Setting, jobs: int, progress: Progress) -> None:
+    """Perform every stage, `jobs` at a time, each after the tokenizer it trains on.
+
+    Two runs on one thread each get through about 27 % more steps per hour on 2 cores than one run on
+    both (1.66 against 1.31 world-model steps a second, measured on the reproduction's machine): these
+    models are too small to keep two threads busy. So ``--jobs`` splits the threads between the runs."""
+    if jobs == 1:
+        for stage in stages:
+            perform(stage, setting)
+            progress(f"{stage}: trained and evaluated")
+        return
+    threads = max(1, torch.get_num_threads() // jobs)
+    spawn = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked threads or torch state
+    with ProcessPoolExecutor(jobs, mp_context=spawn, initializer=torch.set_num_threads, initargs=(threads,)) as pool:
+        waiting, running, done = list(stages), {}, set()
+        try:
+            while waiting or running:
+                for stage in [s for s in waiting if s.needs is None or s.needs in done]:
+                    waiting.remove(stage)
+                    running[pool.submit(perform, stage, setting)] = stage
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    stage = running.pop(future)
+                    future.result()  # a worker's error (or its stop by a signal) ends the reproduction
+                    done.add(stage)
+                    progress(f"{stage}: trained and evaluated")
+        except KeyboardInterrupt:
+            pool.shutdown(cancel_futures=True)  # the running stages checkpoint on the same signal
+            print("stopped by a signal; the reproduction resumes when this command runs again", flush=True)
+            sys.exit(1)
+
+
+def timed(model_folder: Path, windows: OccupancyWindows, limit: int | None) -> dict:
+    """FPS over the first windows and the peak memory of one 5 -> 6 forecast, measured here, alone on
+    every thread (not in a worker beside another run), and kept in ``speed.json`` beside the model."""
+    path = model_folder.parent / "speed.json"
+    threads = torch.get_num_threads()
+    if path.is_file() and (saved := json.loads(path.read_text()))["threads"] == threads:
+        return saved
+    model = from_pretrained(model_folder)
+    count = SPEED_WINDOWS if limit is None else limit
+    fps = evaluate_forecasting(model, windows, limit=count, progress=False).fps
     sample = windows[0]
     occ, poses, commands = sample["occ"][None], ego_steps(sample, model.pose_dims)[None], sample["commands"][None]
     with torch.no_grad():
-        report.memory_mb = peak_memory_mb(lambda: model.forecast(occ[:, :5], poses[:, :5], commands, 6))
-    return report
+        memory = peak_memory_mb(lambda: model.forecast(occ[:, :5], poses[:, :5], commands, 6))
+    speed = {"fps": fps, "memory_mb": memory, "threads": threads, "windows": count}
+    path.write_text(json.dumps(speed, indent=2))
+    return speed
 
 
 def _reference(name: str, windows: OccupancyWindows, limit: int | None) -> EvaluationReport:
@@ -160,59 +282,30 @@ def run(args: argparse.Namespace) -> dict:
     else:
         print(f"generating {benchmark.name} into {data}", flush=True)
         benchmark.generate(data, progress=not args.smoke)
-    train_root, val_root = data / "train", data / "val"
+    train_root = data / "train"
     common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
-    limit = 2 if args.smoke else None
-    recon_windows = OccupancyWindows(val_root, 1, mode="sequential", next_frame=False)
-    forecast_windows = OccupancyWindows(val_root, 11, mode="sequential")
-    recon_protocol = {"frames": len(recon_windows) if limit is None else limit}
-    forecast_protocol = {
-        "windows": len(forecast_windows) if limit is None else limit,
-        "planning_target": "occworld",
-        "occworld_windows": False,
-    }
-    plan = {seed: planned_rows(seed, args) for seed in sorted({*args.seeds, *args.family_seeds})}
-    stages = sum(len(rows) + len(set(rows.values())) for rows in plan.values())
-    gt_evaluations = sum(row in GT_TRAJECTORY for rows in plan.values() for row in rows)
-    progress = Progress(2 * stages + gt_evaluations + len(REFERENCES))
+    setting = Setting(Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device)
+    stages = [stage for seed in sorted({*args.seeds, *args.family_seeds}) for stage in planned_stages(seed, args)]
+    rows = [stage for stage in stages if stage.tokenizer]
+    progress = Progress(len(REFERENCES) + len(stages) + len(rows))
     results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}, "reference": {}}
     # The reference rows, to read the models against: they learn nothing, so one run serves all seeds.
+    forecast_windows, forecast_protocol = setting.forecasting()
     for name in REFERENCES:
-        evaluate = partial(_reference, name, forecast_windows, limit)
-        results["reference"][name] = [evaluated(Path(args.out) / name / "eval.json", evaluate, forecast_protocol)]
+        evaluate = partial(_reference, name, forecast_windows, setting.limit)
+        results["reference"][name] = [evaluated(setting.out / name / "eval.json", evaluate, forecast_protocol)]
         progress(f"evaluated the {name} reference")
-    for seed, rows in plan.items():
-        runs = Path(args.out) / f"seed-{seed}"
-        tokenizers = {}
-        for name in dict.fromkeys(rows.values()):
-            preset = TOKENIZERS[name]
-            out = runs / f"tokenizer-{name}"
-            tokenizers[name] = train(
-                "tokenizer.yaml", out, [*common, f"model.type={preset}", f"seed={seed}"], args.device
-            )
-            progress(f"seed {seed}: trained tokenizer {name}")
-            tokenizer = from_pretrained(tokenizers[name])
-            evaluate = partial(
-                evaluate_reconstruction, tokenizer, recon_windows, limit=limit, progress=False, name=name
-            )
-            report = evaluated(out / "eval.json", evaluate, recon_protocol)
-            results["reconstruction"].setdefault(name, []).append(report)
-            progress(f"seed {seed}: evaluated reconstruction of {name}")
-        for row, tokenizer_name in rows.items():
-            out = runs / row
-            overrides = [*common, f"model.type={row}-tiny", f"seed={seed}", *FAMILY_OVERRIDES.get(row, [])]
-            final = train("world-model.yaml", out, overrides, args.device, tokenizer=tokenizers[tokenizer_name])
-            progress(f"seed {seed}: trained {row}")
-            model = from_pretrained(final)
-            evaluate = partial(evaluate_row, model, forecast_windows, limit, row)
-            results["forecasting"].setdefault(row, []).append(evaluated(out / "eval.json", evaluate, forecast_protocol))
-            progress(f"seed {seed}: evaluated {row}")
-            if row in GT_TRAJECTORY:
-                name, protocol = row + GT_SUFFIX, {**forecast_protocol, "trajectory": "ground_truth"}
-                evaluate = partial(evaluate_row, model, forecast_windows, limit, name, "ground_truth")
-                report = evaluated(out / "eval-gt-trajectory.json", evaluate, protocol)
-                results["forecasting"].setdefault(name, []).append(report)
-                progress(f"seed {seed}: evaluated {name}")
+    perform_all(stages, setting, args.jobs, progress)
+    for stage in stages:
+        folder = setting.out / stage.folder
+        speed = {}
+        if stage.tokenizer:
+            speed = timed(folder / "final", forecast_windows, setting.limit)
+            progress(f"{stage}: timed")
+        section = results["forecasting" if stage.tokenizer else "reconstruction"]
+        for name, file in stage.evaluations().items():
+            report = json.loads((folder / file).read_text())
+            section.setdefault(name, []).append(report | {k: speed[k] for k in ("fps", "memory_mb") if k in speed})
     return {
         "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
         "seeds": args.seeds,
@@ -225,11 +318,13 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
-def planned_rows(seed: int, args: argparse.Namespace) -> dict[str, str]:
-    """The rows to train on `seed`, each with its tokenizer: the ablation's on ``--seeds``, the families'
-    on ``--family-seeds``."""
+def planned_stages(seed: int, args: argparse.Namespace) -> list[Stage]:
+    """The runs of `seed`: the ablation's rows on ``--seeds``, the families' on ``--family-seeds``, each
+    after its tokenizer."""
     rows = {row: tokenizer for row, (tokenizer, _, _) in ROWS.items()} if seed in args.seeds else {}
-    return rows | ({row: FAMILIES[row] for row in args.families} if seed in args.family_seeds else {})
+    rows |= {row: FAMILIES[row] for row in args.families} if seed in args.family_seeds else {}
+    tokenizers = [Stage(seed, name) for name in dict.fromkeys(rows.values())]
+    return tokenizers + [Stage(seed, row, tokenizer) for row, tokenizer in rows.items()]
 
 
 def parameters(preset: str) -> int:
@@ -472,6 +567,7 @@ def main() -> None:
     parser.add_argument("--out", default="runs/synthetic-v1", help="the runs (skipped by a rerun once finished)")
     parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
     parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time, each on its share of the threads")
     parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU, as the tables)")
     parser.add_argument("--keep", help="an earlier reproduction's JSON whose rows this run does not make are kept")
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")

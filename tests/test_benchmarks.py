@@ -80,7 +80,7 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     script += ["--families", "cascadeocc-residual", "latent-flow", "--family-seeds", "1", "--out", str(tmp_path)]
     run = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
     assert run.returncode == 0, run.stderr
-    assert "[35/35] seed 1: evaluated latent-flow (GT trajectory)" in run.stdout
+    assert "[27/27] seed 1: latent-flow: timed" in run.stdout  # 2 jobs: the stages end in any order
     report = json.loads((tmp_path / "synthetic-v1.json").read_text())
     assert report["seeds"] == [0, 1] and report["family_seeds"] == [1] and report["commit"]
     recon = {k: len(v) for k, v in report["results"]["reconstruction"].items()}
