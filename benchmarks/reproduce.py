@@ -227,12 +227,17 @@ def perform_all(stages: list[Stage], setting: Setting, jobs: int, progress: Prog
             progress(f"{stage}: trained and evaluated")
         return
     threads = max(1, torch.get_num_threads() // jobs)
+    waiting, running, done = list(stages), {}, set()
+
+    def ready(stage: Stage) -> bool:
+        return stage.needs is None or stage.needs in done
+
     spawn = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked threads or torch state
     with ProcessPoolExecutor(jobs, mp_context=spawn, initializer=torch.set_num_threads, initargs=(threads,)) as pool:
-        waiting, running, done = list(stages), {}, set()
         try:
             while waiting or running:
-                for stage in [s for s in waiting if s.needs is None or s.needs in done]:
+                # A free worker takes the first stage whose tokenizer is ready: rows before later seeds.
+                while len(running) < jobs and (stage := next(filter(ready, waiting), None)):
                     waiting.remove(stage)
                     running[pool.submit(perform, stage, setting)] = stage
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
@@ -285,7 +290,7 @@ def run(args: argparse.Namespace) -> dict:
     train_root = data / "train"
     common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
     setting = Setting(Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device)
-    stages = [stage for seed in sorted({*args.seeds, *args.family_seeds}) for stage in planned_stages(seed, args)]
+    stages = planned_stages(args)
     rows = [stage for stage in stages if stage.tokenizer]
     progress = Progress(len(REFERENCES) + len(stages) + len(rows))
     results: dict[str, dict[str, list[dict]]] = {"reconstruction": {}, "forecasting": {}, "reference": {}}
@@ -318,13 +323,15 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
-def planned_stages(seed: int, args: argparse.Namespace) -> list[Stage]:
-    """The runs of `seed`: the ablation's rows on ``--seeds``, the families' on ``--family-seeds``, each
-    after its tokenizer."""
-    rows = {row: tokenizer for row, (tokenizer, _, _) in ROWS.items()} if seed in args.seeds else {}
-    rows |= {row: FAMILIES[row] for row in args.families} if seed in args.family_seeds else {}
-    tokenizers = [Stage(seed, name) for name in dict.fromkeys(rows.values())]
-    return tokenizers + [Stage(seed, row, tokenizer) for row, tokenizer in rows.items()]
+def planned_stages(args: argparse.Namespace) -> list[Stage]:
+    """Every run, in the order they start: the paper's rows seed by seed (``--seeds``), then the
+    families' (``--family-seeds``), each row after its tokenizer."""
+    paper = [(seed, row, tokenizer) for seed in args.seeds for row, (tokenizer, _, _) in ROWS.items()]
+    families = [(seed, row, FAMILIES[row]) for seed in args.family_seeds for row in args.families]
+    stages: list[Stage] = []
+    for seed, row, tokenizer in paper + families:
+        stages += [s for s in (Stage(seed, tokenizer), Stage(seed, row, tokenizer)) if s not in stages]
+    return stages
 
 
 def parameters(preset: str) -> int:

@@ -107,6 +107,20 @@ def test_cache_reads_what_npz_reads_and_refreshes(synthetic, tmp_path):
     assert (tmp_path / "cache" / "manifest.json").read_text() == manifest
 
 
+def test_two_caches_fill_one_folder_at_once(synthetic, tmp_path):
+    """Two trainings may build one cache together (reproduce.py --jobs): each writes its own temporary
+    files, so neither renames the other's away."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        caches = list(pool.map(lambda _: FrameCache(synthetic, tmp_path / "cache", progress=False), range(2)))
+    assert not list((tmp_path / "cache").glob(".*.tmp.npy"))
+    plain = OccupancyWindows(synthetic, 4, mode="sequential")
+    for cache in caches:
+        frames = cache.read(1, 3, 7)
+        assert torch.equal(torch.from_numpy(frames["semantics"]).long(), plain[plain.windows.index((1, 3))]["occ"])
+
+
 def test_bad_frames_raise_or_are_skipped(synthetic, tmp_path):
     import shutil
 
@@ -119,6 +133,9 @@ def test_bad_frames_raise_or_are_skipped(synthetic, tmp_path):
     bad_item = next(i for i, (s, t) in enumerate(data.windows) if s == 1 and t <= 10 < t + 11)
     with pytest.raises(OccupancyFileError, match=f"{broken.name}: corrupt or truncated npz"):
         data[bad_item]
+    with pytest.raises(OccupancyFileError, match=f"{broken.name}: corrupt or truncated npz"):
+        FrameCache(index, tmp_path / "refused", progress=False)
+    assert not list((tmp_path / "refused").glob(".*.tmp.npy"))  # the failed build left nothing behind
     skipping = OccupancyWindows(index, 11, mode="sequential", skip_bad=True)
     assert len(skipping.skipped) == 1 and str(broken) in skipping.skipped[0][0]
     assert len(skipping) == len(data) - 11  # the 11 windows that contain frame 10 of scene 1

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -82,35 +83,39 @@ class FrameCache:
         scene, grid = self.index.scenes[s], self.index.grid_size
         T, (X, Y, Z) = len(scene), grid
         packed_z = (Z + 7) // 8
-        semantics = np.lib.format.open_memmap(self._tmp(s, "semantics"), "w+", np.uint8, (T, X, Y, Z))
-        masks = np.lib.format.open_memmap(self._tmp(s, "masks"), "w+", np.uint8, (T, 2, X, Y, packed_z))
+        # Temporary names of this build alone: two trainings may fill one cache at once (reproduce.py --jobs).
+        tmp = {kind: self.folder / f".{s:05d}.{kind}.{uuid.uuid4().hex}.tmp.npy" for kind in ("semantics", "masks")}
+        semantics = np.lib.format.open_memmap(tmp["semantics"], "w+", np.uint8, (T, X, Y, Z))
+        masks = np.lib.format.open_memmap(tmp["masks"], "w+", np.uint8, (T, 2, X, Y, packed_z))
         entry = self._describe(s)
         bad = {}
         free = self.index.grid["free_class"]
-        for t in range(T):
-            try:
-                frame = read_frame(
-                    self.index.frame_path(scene, t), grid_size=grid, num_classes=self.index.grid["num_classes"]
-                )
-            except OccupancyFileError as error:
-                if not skip_bad:
-                    raise
-                bad[str(t)] = str(error)
-                semantics[t], masks[t] = free, 0
-                continue
-            semantics[t] = frame["semantics"]
-            masks[t, 0] = np.packbits(frame["mask_lidar"].astype(bool), axis=-1)
-            masks[t, 1] = np.packbits(frame["mask_camera"].astype(bool), axis=-1)
-        semantics.flush()
-        masks.flush()
-        del semantics, masks
-        for kind in ("semantics", "masks"):
-            self._tmp(s, kind).replace(self.folder / f"{s:05d}.{kind}.npy")
+        try:
+            for t in range(T):
+                try:
+                    frame = read_frame(
+                        self.index.frame_path(scene, t), grid_size=grid, num_classes=self.index.grid["num_classes"]
+                    )
+                except OccupancyFileError as error:
+                    if not skip_bad:
+                        raise
+                    bad[str(t)] = str(error)
+                    semantics[t], masks[t] = free, 0
+                    continue
+                semantics[t] = frame["semantics"]
+                masks[t, 0] = np.packbits(frame["mask_lidar"].astype(bool), axis=-1)
+                masks[t, 1] = np.packbits(frame["mask_camera"].astype(bool), axis=-1)
+            semantics.flush()
+            masks.flush()
+            del semantics, masks
+        except BaseException:  # a frame that cannot be read leaves no temporary files behind
+            for path in tmp.values():
+                path.unlink(missing_ok=True)
+            raise
+        for kind, path in tmp.items():
+            path.replace(self.folder / f"{s:05d}.{kind}.npy")
         entry["bad"] = bad
         return entry
-
-    def _tmp(self, s: int, kind: str) -> Path:
-        return self.folder / f".{s:05d}.{kind}.tmp.npy"
 
     def read(self, s: int, start: int, stop: int) -> dict[str, np.ndarray]:
         """Frames [start, stop) of scene s: semantics, mask_lidar, mask_camera, each (n, X, Y, Z) uint8."""
