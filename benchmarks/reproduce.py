@@ -243,11 +243,12 @@ def perform_all(stages: list[Stage], setting: Setting, jobs: int, progress: Prog
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in finished:
                     stage = running.pop(future)
-                    future.result()  # a worker's error (or its stop by a signal) ends the reproduction
+                    if (error := future.exception()) is not None:  # an error, or a stop by a signal
+                        print(f"{stage} did not finish; waiting for the stages still running", flush=True)
+                        raise error
                     done.add(stage)
                     progress(f"{stage}: trained and evaluated")
-        except KeyboardInterrupt:
-            pool.shutdown(cancel_futures=True)  # the running stages checkpoint on the same signal
+        except KeyboardInterrupt:  # Ctrl-C reaches the workers too: their stages checkpoint and stop
             print("stopped by a signal; the reproduction resumes when this command runs again", flush=True)
             sys.exit(1)
 
