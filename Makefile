@@ -23,8 +23,8 @@ demo: $(BIN)/.installed
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
 
-# The paper's three tables at CPU scale on synthetic-v1 (docs/results.md), 3 seeds: about 4 hours on 2 cores;
-# rerunning continues where it stopped.
+# The paper's three tables at CPU scale on synthetic-v1 (docs/results.md), 3 seeds, two runs at a time
+# (about 4 hours on 2 cores one after another); rerunning continues where it stopped.
 reproduce: $(BIN)/.installed
 	$(BIN)/python benchmarks/reproduce.py
 

@@ -1,14 +1,26 @@
 """The benchmarks' --tiny modes run and report numbers that make sense (speed itself is never asserted)."""
 
+import argparse
 import copy
+import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def benchmark(name: str) -> ModuleType:
+    """A script of benchmarks/ as a module, for its functions."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = sys.modules[name] = importlib.util.module_from_spec(spec)  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_inference_benchmark_tiny(tmp_path):
@@ -119,11 +131,7 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
 
 
 def test_reproduction_calls_a_difference_only_beyond_the_spread():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import reproduce
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    reproduce = benchmark("reproduce")
     assert reproduce.spread([1.0, 3.0, None]) == (2.0, 1.0)
     assert reproduce.verdict((2.0, 0.5), (1.0, 0.4), higher_is_better=True) == "better"
     assert reproduce.verdict((2.0, 0.5), (1.0, 0.4), higher_is_better=False) == "worse"
@@ -135,14 +143,27 @@ def test_reproduction_calls_a_difference_only_beyond_the_spread():
     assert reproduce.comparison(rows, "a")[-1] == "| b | better | tie | better | - |"
 
 
+def test_reproduction_starts_each_row_after_its_tokenizer_and_the_paper_before_the_families():
+    reproduce = benchmark("reproduce")
+    args = argparse.Namespace(seeds=[0, 1], families=["cascadeocc-residual", "latent-flow"], family_seeds=[1])
+    stages = [str(stage) for stage in reproduce.planned_stages(args)]
+    assert stages[:3] == ["seed 0: tokenizer vqvae", "seed 0: occworld", "seed 0: occworld-timemixer"]
+    assert len(stages) == len(set(stages)) == 2 * 6 + 3  # latent-flow reuses seed 1's vqvae
+    families = stages.index("seed 1: tokenizer residual-vqvae")
+    assert stages[families:] == [
+        "seed 1: tokenizer residual-vqvae",
+        "seed 1: cascadeocc-residual",
+        "seed 1: latent-flow",
+    ]
+    for stage in reproduce.planned_stages(args):
+        if stage.needs is not None:
+            assert stages.index(str(stage.needs)) < stages.index(str(stage))
+
+
 def test_reproduction_keeps_the_rows_of_an_earlier_run():
     """`--keep`: a families-only run adds its rows to the committed tables, which keep their own rows,
     order and provenance; an earlier run on another protocol is refused."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import reproduce
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    reproduce = benchmark("reproduce")
     earlier = json.loads((ROOT / "docs" / "reproduction" / "synthetic-v1.json").read_text())
     earlier.pop("kept", None)  # the committed tables, as one run that made all of their rows but the new one
     results = earlier["results"]
@@ -208,11 +229,7 @@ def test_warp_ceiling_takes_the_warp_apart(tmp_path):
 
 
 def test_moving_the_agents_carries_their_voxels_along_the_box_offsets():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        from warp_ceiling import move_agents
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    move_agents = benchmark("warp_ceiling").move_agents
     import torch
 
     from occworlds.contract import OccupancySpec
@@ -237,3 +254,12 @@ def test_moving_the_agents_carries_their_voxels_along_the_box_offsets():
     car = [torch.nonzero(moved[0, s, :, :, 0] == 4).tolist() for s in range(3)]
     assert car == [[[7, 5]], [[7, 6]], []]  # 2 voxels forward, then 1 left; then gone
     assert (moved[0, :, 0, 0] == 11).all() and (moved[0, :, 5, 5] == spec.free_class).all()
+
+
+def test_ego_events_tell_stops_and_starts_from_the_steps():
+    event = benchmark("ego_events").event
+    moving, standing = [0.0, 2.0], [0.0, 0.05]  # a step out of each frame, metres per 0.5 s
+    assert event({"rel_poses": torch.tensor([moving] * 11)}) == "neither"
+    assert event({"rel_poses": torch.tensor([moving] * 7 + [standing] * 4)}) == "stops"
+    assert event({"rel_poses": torch.tensor([standing] * 8 + [moving] * 3)}) == "starts"
+    assert event({"rel_poses": torch.tensor([moving] * 4 + [standing] * 7)}) == "neither"  # stopped already
