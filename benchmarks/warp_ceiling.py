@@ -106,18 +106,23 @@ class PlanShifted(CopyLast):
 class AgentsMoved(CopyWarped):
     """A row (:class:`CopyWarped` or :class:`Shifted`) on the last frame with its agents first moved
     along their true futures (:func:`move_agents`): an oracle on the other agents' motion as well, so
-    the distance from the row to this one is what forecasting the agents can add to copying."""
+    the distance from the row to this one is what forecasting the agents can add to copying. With
+    `constant_velocity` each agent repeats instead its last observed step (:func:`observed_steps`): what
+    a forecaster that learned constant velocity for the other agents could add."""
 
     oracle_inputs = ("ego2global", "agents")
 
-    def __init__(self, row: CopyWarped, lidar2ego: torch.Tensor) -> None:
+    def __init__(self, row: CopyWarped, lidar2ego: torch.Tensor, *, constant_velocity: bool = False) -> None:
         super().__init__(row.spec)
-        self.row, self.lidar2ego = row, lidar2ego
+        self.row, self.lidar2ego, self.constant_velocity = row, lidar2ego, constant_velocity
         self.name = f"{row.name} + agents"
 
     def forecast(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw):
         H, agents = occ.shape[1], kw.pop("agents")
-        moved = move_agents(occ[:, -1], {k: v[:, H - 1] for k, v in agents.items()}, steps, self.spec, self.lidar2ego)
+        last = {k: v[:, H - 1] for k, v in agents.items()}
+        if self.constant_velocity:
+            last = observed_steps(agents, H, kw["ego2global"], self.lidar2ego)
+        moved = move_agents(occ[:, -1], last, steps, self.spec, self.lidar2ego)
         out = self.row.forecast(occ, rel_poses, commands, steps, **kw)
         frames = [  # step s: the frame whose agents stand where they are at s, moved by the row to s
             self.row.forecast(
@@ -126,6 +131,35 @@ class AgentsMoved(CopyWarped):
             for s in range(steps)
         ]
         return out._replace(occupancy=torch.stack(frames, 1))
+
+
+def observed_steps(
+    agents: dict[str, torch.Tensor], H: int, ego2global: torch.Tensor, lidar2ego: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """The agents of the last observed frame H - 1 with their futures replaced by their last observed
+    step repeated (its offset and heading change): past information only. An agent of frame H - 2 is
+    the same as one of frame H - 1 where its first future offset lands within 0.5 m of it (in frame
+    H - 1's lidar axes); an agent seen first at H - 1 stays where it is."""
+    last = {k: v[:, H - 1].clone() for k, v in agents.items()}
+    lidar = ego2global.double() @ lidar2ego.double()  # (B, T, 4, 4): each frame's lidar pose
+    for b in range(last["boxes"].shape[0]):
+        before = lidar[b, H - 1].inverse() @ lidar[b, H - 2]  # frame H - 2's lidar axes into H - 1's
+        rotation, origin = before[:2, :2], before[:2, 3]
+        seen = agents["valid"][b, H - 2] & (agents["box_fut_masks"][b, H - 2, :, 0] > 0)
+        start = agents["boxes"][b, H - 2, seen, :2].double() @ rotation.T + origin  # (M, 2) in H - 1's axes
+        landed = start + agents["box_fut_trajs"][b, H - 2, seen, 0].double() @ rotation.T
+        turned = agents["box_fut_yaws"][b, H - 2, seen, 0]
+        now = last["boxes"][b, :, :2].double()  # (N, 2)
+        step, spin = torch.zeros_like(now), torch.zeros(now.shape[0])
+        if len(start):
+            gap, match = torch.cdist(now, landed).min(1)  # (N,)
+            known = gap < 0.5
+            step[known] = now[known] - start[match[known]]
+            spin[known] = turned[match[known]].float()
+        last["box_fut_trajs"][b] = step.float()[:, None].expand(-1, last["box_fut_trajs"].shape[2], -1)
+        last["box_fut_yaws"][b] = spin[:, None].expand(-1, last["box_fut_yaws"].shape[2])
+        last["box_fut_masks"][b] = 1.0
+    return last
 
 
 def move_agents(
@@ -209,6 +243,9 @@ def main() -> None:
         "copy-warped, the agents moved along their true futures": AgentsMoved(CopyWarped(spec), lidar2ego),
         "the same, the edge repeated": AgentsMoved(CopyWarped(spec, outside="edge"), lidar2ego),
         "voxel shift by the true translation, the agents moved": AgentsMoved(Shifted(spec), lidar2ego),
+        "the same warp, edge repeated, the agents at constant velocity (their last observed step)": AgentsMoved(
+            CopyWarped(spec, outside="edge"), lidar2ego, constant_velocity=True
+        ),
     }
     if args.tokenizer:
         model = from_pretrained(args.tokenizer)
