@@ -124,7 +124,8 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
     assert "| method | mIoU 1s | mIoU 2s | mIoU 3s | IoU 1s | IoU 2s | IoU 3s |" in tables  # per horizon
 
     finished = (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns
-    rerun = subprocess.run(script, capture_output=True, text=True, timeout=600, check=False)
+    # Rerun one stage at a time (the serial path): every run is finished, so nothing trains again.
+    rerun = subprocess.run([*script, "--jobs", "1"], capture_output=True, text=True, timeout=600, check=False)
     assert rerun.returncode == 0, rerun.stderr
     assert (tmp_path / "seed-0" / "cascadeocc" / "final" / "model.safetensors").stat().st_mtime_ns == finished
     assert (tmp_path / "synthetic-v1.md").read_text().split("\n", 3)[3] == tables.split("\n", 3)[3]  # same numbers
