@@ -13,8 +13,9 @@ the two reference rows on the same windows (:data:`~occworlds.evaluation.REFEREN
 Copy&Paste, and the last frame warped by the true ego motion). Each
 finished run leaves ``final/`` and ``eval.json`` under ``--out`` and is skipped by a rerun, so an
 interrupted reproduction continues where it stopped (training itself resumes from its checkpoints).
-``--jobs`` runs (2 by default) train and evaluate side by side, each on its share of the threads; the
-FPS and memory of every row are measured afterwards, one model at a time on every thread.
+``--jobs`` runs (2 by default) train and evaluate side by side, each on its share of the threads and
+without a progress bar (each run's ``metrics.jsonl`` has its steps); the FPS and memory of every row
+are measured afterwards, one model at a time on every thread.
 
 ``--families`` adds rows of other families on the same protocol, each on its own tokenizer, trained
 on ``--family-seeds`` (two by default, to keep the paper's tables within their budget), and a table of
@@ -113,12 +114,13 @@ class Progress:
         print(f"[{self.done}/{self.total}] {what}  ({minutes:.1f} min so far)", flush=True)
 
 
-def train(recipe: str, out: Path, overrides: list[str], device: str, tokenizer: Path | None = None) -> Path:
+def train(recipe: str, out: Path, overrides: list[str], setting: Setting, tokenizer: Path | None = None) -> Path:
     """Train one run into `out` unless it has finished; resume it if it was interrupted."""
     final = out / "final"
     if not (final / "model.safetensors").is_file():
         config = load_recipe(RECIPES / recipe, overrides, out=str(out))
-        if Trainer(config, tokenizer=tokenizer, resume=True, device=device).fit().stopped_early:
+        trainer = Trainer(config, tokenizer=tokenizer, resume=True, device=setting.device, progress=setting.bars)
+        if trainer.fit().stopped_early:
             print(f"stopped by a signal; {out} resumes from its checkpoint when this command runs again", flush=True)
             sys.exit(1)
     return final
@@ -148,6 +150,7 @@ class Setting:
     overrides: tuple[str, ...]
     limit: int | None  # windows (frames) evaluated: all, or a few at --smoke size
     device: str
+    bars: bool  # progress bars while training: not with several runs at once, whose bars would overwrite each other
 
     def reconstruction(self) -> tuple[OccupancyWindows, dict]:
         """The validation frames and the notes that make two reconstruction evaluations comparable."""
@@ -194,7 +197,7 @@ def perform(stage: Stage, setting: Setting) -> None:
     out = setting.out / stage.folder
     if stage.tokenizer is None:
         overrides = [*setting.overrides, f"model.type={TOKENIZERS[stage.name]}", f"seed={stage.seed}"]
-        tokenizer = from_pretrained(train("tokenizer.yaml", out, overrides, setting.device))
+        tokenizer = from_pretrained(train("tokenizer.yaml", out, overrides, setting))
         windows, protocol = setting.reconstruction()
         evaluate = partial(
             evaluate_reconstruction, tokenizer, windows, limit=setting.limit, progress=False, name=stage.name
@@ -204,7 +207,7 @@ def perform(stage: Stage, setting: Setting) -> None:
     overrides = [*setting.overrides, f"model.type={stage.name}-tiny", f"seed={stage.seed}"]
     overrides += FAMILY_OVERRIDES.get(stage.name, [])
     tokenizer = setting.out / stage.needs.folder / "final"
-    model = from_pretrained(train("world-model.yaml", out, overrides, setting.device, tokenizer=tokenizer))
+    model = from_pretrained(train("world-model.yaml", out, overrides, setting, tokenizer=tokenizer))
     windows, protocol = setting.forecasting()
     for name, file in stage.evaluations().items():
         trajectory = "ground_truth" if name.endswith(GT_SUFFIX) else "planned"
@@ -290,7 +293,7 @@ def run(args: argparse.Namespace) -> dict:
         benchmark.generate(data, progress=not args.smoke)
     train_root = data / "train"
     common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
-    setting = Setting(Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device)
+    setting = Setting(Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device, args.jobs == 1)
     stages = planned_stages(args)
     rows = [stage for stage in stages if stage.tokenizer]
     progress = Progress(len(REFERENCES) + len(stages) + len(rows))
