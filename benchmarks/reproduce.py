@@ -583,6 +583,8 @@ def main() -> None:
     parser.add_argument("--keep", help="an earlier reproduction's JSON whose rows this run does not make are kept")
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs is how many runs train at once, 1 or more; got {args.jobs}")
     report = run(args)
     if args.keep:
         report = keep(report, json.loads(Path(args.keep).read_text()))
