@@ -35,6 +35,18 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 @pytest.fixture
+def parity_threads():
+    """Two threads, whatever the suite runs on, for the tests against the OccWorld parity fixture: torch's
+    CPU GroupNorm sums its float32 statistics in an order set by the thread count, and on one thread the
+    encoder's features drift from the fixture's by up to 1e-3, enough to flip a token whose two nearest
+    codes lie 1.6e-5 apart (docs/tokenizers.md, "Parity")."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
 def fresh_registry(monkeypatch: pytest.MonkeyPatch):
     """Registrations and plugin state made in a test vanish after it. The installed plugins are loaded into
     the real registry first: a plugin imported under a fresh registry would otherwise stay imported while

@@ -32,6 +32,7 @@ def test_vqvae_has_occworlds_parameter_count():
     assert sum(p.numel() for p in VQVAE().parameters()) == 14_168_272
 
 
+@pytest.mark.usefixtures("parity_threads")
 @pytest.mark.parametrize("exact", [False, True], ids=["fast", "exact-arithmetic"])
 def test_vqvae_matches_official_occworld_outputs(exact):
     fixture = load_file(shared_path("fixtures", "occworld_vae_parity.safetensors"))

@@ -317,6 +317,7 @@ def test_convert_occworld_training_checkpoint_to_the_occworld_preset(tmp_path, c
     assert from_pretrained(tmp_path / "bare").config == model.config
 
 
+@pytest.mark.usefixtures("parity_threads")
 def test_convert_occworld_vae_keeps_official_parity(tmp_path):
     fixture = load_file(shared_path("fixtures", "occworld_vae_parity.safetensors"))
     vae = strip_prefix(fixture, "weights.")
