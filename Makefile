@@ -20,8 +20,11 @@ install: $(BIN)/.installed
 demo: $(BIN)/.installed
 	$(BIN)/occworlds demo --out demo
 
+# Two pytest-xdist workers of one thread each (tests/conftest.py), on two cores a quarter sooner than
+# one process of two threads; each takes whole files, so that a module's fixtures (a trained tokenizer,
+# generated scenes) are made once. `$(BIN)/python -m pytest -n 0` runs the suite in one process.
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # The paper's three tables at CPU scale on synthetic-v1 (docs/results.md), 3 seeds, two runs at a time
 # (about 4 hours on 2 cores one after another); rerunning continues where it stopped.

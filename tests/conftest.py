@@ -28,10 +28,19 @@ def pytest_configure(config: pytest.Config) -> None:
     # Tests never touch the network: huggingface_hub reads these at import time.
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")
-    # Two threads at most, fewer where OMP_NUM_THREADS asks: oversubscribed OpenMP threads spin-wait, and
-    # a suite beside a training run slowed both by 10x on two cores.
+    if getattr(config.option, "numprocesses", None):  # pytest-xdist's controller, before its workers start
+        # Idle OpenMP threads sleep instead of spinning: the parity tests' two threads share the cores
+        # with the other worker.
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # Two threads at most, shared among pytest-xdist's workers, fewer where OMP_NUM_THREADS asks:
+    # oversubscribed OpenMP threads spin-wait, and a suite beside a training run slowed both by 10x on
+    # two cores. Two workers of one thread each get through the suite a quarter sooner than one of two.
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     limit = int(os.environ.get("OMP_NUM_THREADS", "2"))
-    torch.set_num_threads(max(1, min(2, limit, os.cpu_count() or 1)))
+    threads = max(1, min(2, limit, os.cpu_count() or 1) // workers)
+    torch.set_num_threads(threads)
+    if workers > 1:
+        os.environ["OMP_NUM_THREADS"] = str(threads)  # and the scripts that the tests start
 
 
 @pytest.fixture
@@ -72,7 +81,7 @@ def shared_path(*parts: str) -> Path:
     """A path under ../shared, or a skip with the reason when that folder is absent."""
     path = SHARED.joinpath(*parts)
     if not path.exists():
-        pytest.skip(f"{path} is absent: the shared fixtures live outside the repository (see tests/README.md)")
+        pytest.skip(f"{path} is absent: the shared fixtures live outside the repository (see docs/getting-started.md)")
     return path
 
 
