@@ -27,7 +27,7 @@ test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # The paper's three tables at CPU scale on synthetic-v1 (docs/results.md), 3 seeds, two runs at a time
-# (about 4 hours on 2 cores one after another); rerunning continues where it stopped.
+# (about 3 hours on 2 cores, docs/results.md "The budget"); rerunning continues where it stopped.
 reproduce: $(BIN)/.installed
 	$(BIN)/python benchmarks/reproduce.py
 

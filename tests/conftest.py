@@ -47,7 +47,7 @@ def pytest_configure(config: pytest.Config) -> None:
 def parity_threads():
     """Two threads, whatever the suite runs on, for the tests against the OccWorld parity fixture: torch's
     CPU GroupNorm sums its float32 statistics in an order set by the thread count, and on one thread the
-    encoder's features drift from the fixture's by up to 1e-3, enough to flip a token whose two nearest
+    encoder's features drift from the fixture's by up to 1.1e-3, enough to flip a token whose two nearest
     codes lie 1.6e-5 apart (docs/tokenizers.md, "Parity")."""
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
