@@ -10,7 +10,18 @@ from einops import rearrange
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-__all__ = ["Attention", "Checkpointable", "FeedForward", "causal_mask", "extend_cache", "set_activation_checkpointing"]
+__all__ = [
+    "Attention",
+    "Checkpointable",
+    "FeedForward",
+    "attention",
+    "causal_mask",
+    "extend_cache",
+    "set_activation_checkpointing",
+]
+
+# Key sequences up to this long take explicit matmuls on the CPU in reduced precision (see attention()).
+SHORT_KEYS = 32
 
 
 def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.device | None = None) -> torch.Tensor:
@@ -23,6 +34,24 @@ def extend_cache(cache: dict[str, torch.Tensor], key: str, new: torch.Tensor, di
     """Append `new` to ``cache[key]`` along `dim` (the time axis) and return the whole."""
     cache[key] = new if key not in cache else torch.cat([cache[key], new], dim=dim)
     return cache[key]
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d)) v for (N, heads, T, d) queries, keys and values; `mask` (Tq, Tk) bool,
+    True = may attend.
+
+    ``F.scaled_dot_product_attention`` computes it, except on the CPU in bf16 / fp16 over at most
+    ``SHORT_KEYS`` keys: the forecasters' per-pixel temporal attention runs thousands of sequences of a few
+    frames, where torch's CPU kernel is slower in bf16 than in fp32 and two batched matmuls are 1.5-4x
+    faster forward and backward (docs/performance.md, "Fast paths tried"). Their softmax runs in
+    float32, as the kernel's does. fp32 and fp64 always take the kernel, so their results do not change.
+    """
+    if q.device.type != "cpu" or q.dtype not in (torch.bfloat16, torch.float16) or k.shape[-2] > SHORT_KEYS:
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)  # (N, heads, Tq, Tk)
+    if mask is not None:
+        scores = scores.masked_fill(~mask, float("-inf"))
+    return scores.softmax(-1, dtype=torch.float32).to(v.dtype) @ v
 
 
 class Checkpointable(nn.Module):
@@ -57,7 +86,7 @@ class Attention(nn.Module):
 
     Computes what ``nn.MultiheadAttention(dim, num_heads, kdim=context_dim, vdim=context_dim)`` does,
     with separate ``q_proj`` and ``kv_proj`` (so the context may be wider than the queries) and
-    ``F.scaled_dot_product_attention`` as the kernel. ``project_context`` exposes the key/value
+    :func:`attention` as the kernel. ``project_context`` exposes the key/value
     projection so that callers can cache it during autoregressive rollout.
     """
 
@@ -81,7 +110,7 @@ class Attention(nn.Module):
     ) -> torch.Tensor:
         """Queries (N, Tq, dim) over projected keys/values; `mask` (Tq, Tk) bool, True = may attend."""
         q = rearrange(self.q_proj(x), "n t (h d) -> n h t d", h=self.num_heads)
-        out = F.scaled_dot_product_attention(q, keys, values, attn_mask=mask)
+        out = attention(q, keys, values, mask)
         return self.out_proj(rearrange(out, "n h t d -> n t (h d)"))
 
     def forward(self, x: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

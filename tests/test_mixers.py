@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 import occworlds
+from occworlds.layers import SHORT_KEYS, attention, causal_mask
 from occworlds.mixers import CausalPyramid
 
 
@@ -29,12 +31,13 @@ def test_shapes_gradients_determinism(name, fields):
     assert torch.equal(mixer(name, **fields)(q, c), out.detach())
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])  # the two attention paths
 @pytest.mark.parametrize(("name", "fields"), SPECS)
 @pytest.mark.parametrize("t", [0, 2, 3, 4, 7, 9])
-def test_perturbing_the_future_never_changes_the_past(name, fields, t):
+def test_perturbing_the_future_never_changes_the_past(name, fields, t, dtype):
     torch.manual_seed(0)
-    m = mixer(name, **fields)
-    q, c = torch.randn(2, 11, 16), torch.randn(2, 11, 24)
+    m = mixer(name, **fields).to(dtype)
+    q, c = torch.randn(2, 11, 16, dtype=dtype), torch.randn(2, 11, 24, dtype=dtype)
     q2, c2 = q.clone(), c.clone()
     q2[:, t + 1 :] += torch.randn_like(q2[:, t + 1 :])
     c2[:, t + 1 :] += torch.randn_like(c2[:, t + 1 :])
@@ -71,8 +74,6 @@ def test_timemixer_gates_start_balanced_and_learn():
 def test_timemixer_with_closed_gates_is_self_attention():
     m = mixer("timemixer", gate_init=-1e4)
     q, c = torch.randn(2, 6, 16), torch.randn(2, 6, 24)
-    from occworlds.layers import causal_mask
-
     torch.testing.assert_close(m(q, c), m.self_attn(q, q, causal_mask(6, 6)))
 
 
@@ -80,3 +81,26 @@ def test_mixers_registered_and_config_roundtrip():
     assert {"plain", "timemixer"} <= set(occworlds.list_components("mixer"))
     m = mixer("timemixer", gate_init=1.0)
     assert occworlds.build("mixer", m.config).config == m.config
+
+
+def test_attention_in_fp32_is_the_fused_kernel():
+    q, k, v = torch.randn(3, 4, 5, 8), torch.randn(3, 4, 7, 8), torch.randn(3, 4, 7, 8)
+    mask = causal_mask(5, 7, offset=2)
+    assert torch.equal(attention(q, k, v, mask), F.scaled_dot_product_attention(q, k, v, attn_mask=mask))
+
+
+@pytest.mark.parametrize(("queries", "keys"), [(6, 6), (1, 9), (3, SHORT_KEYS), (1, SHORT_KEYS + 1)])
+def test_attention_in_bf16_matches_fp32(queries, keys):
+    # Short sequences take explicit matmuls in bf16 on the CPU, longer ones the kernel; both must give
+    # fp32's values and gradients to bf16 rounding, under the same causal mask.
+    torch.manual_seed(0)
+    inputs = [torch.randn(2, 4, n, 16, requires_grad=True) for n in (queries, keys, keys)]
+    low = [x.detach().bfloat16().requires_grad_() for x in inputs]
+    mask = causal_mask(queries, keys, offset=keys - queries)
+    weights = torch.randn(2, 4, queries, 16)
+    for xs in (inputs, low):
+        (attention(*xs, mask).float() * weights).sum().backward()
+    assert attention(*low, mask).dtype == torch.bfloat16
+    torch.testing.assert_close(attention(*low, mask).float(), attention(*inputs, mask), atol=3e-2, rtol=3e-2)
+    for x, y in zip(inputs, low):
+        torch.testing.assert_close(y.grad.float(), x.grad, atol=6e-2, rtol=6e-2)

@@ -87,7 +87,9 @@ class AttnBlock(nn.Module):
             weights = torch.bmm(q.permute(0, 2, 1), k) * int(q.shape[1]) ** (-0.5)  # (N, hw_q, hw_k)
             out = torch.bmm(v, F.softmax(weights, dim=2).permute(0, 2, 1))  # (N, C, hw_q)
             return x + self.proj_out(rearrange(out, "n c (h w) -> n c h w", h=height))
-        q, k, v = (rearrange(f(h), "n c h w -> n 1 (h w) c") for f in (self.q, self.k, self.v))
+        # Contiguous: the CPU's fused kernel needs the channels at stride 1; from the decoder's (N, C, H, W)
+        # convolutions they are not, and SDPA falls back to its unfused path, 1.6x slower (docs/performance.md).
+        q, k, v = (rearrange(f(h), "n c h w -> n 1 (h w) c").contiguous() for f in (self.q, self.k, self.v))
         out = F.scaled_dot_product_attention(q, k, v)  # softmax(q k^T / sqrt(C)) v
         return x + self.proj_out(rearrange(out, "n 1 (h w) c -> n c h w", h=height))
 
