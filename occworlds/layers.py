@@ -17,7 +17,9 @@ __all__ = [
     "attention",
     "causal_mask",
     "extend_cache",
+    "matmul_attention",
     "set_activation_checkpointing",
+    "takes_matmuls",
 ]
 
 # Key sequences up to this long take explicit matmuls on the CPU in reduced precision (see attention()).
@@ -41,13 +43,25 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
     True = may attend.
 
     ``F.scaled_dot_product_attention`` computes it, except on the CPU in bf16 / fp16 over at most
-    ``SHORT_KEYS`` keys: the forecasters' per-pixel temporal attention runs thousands of sequences of a few
-    frames, where torch's CPU kernel is slower in bf16 than in fp32 and two batched matmuls are 1.5-4x
-    faster forward and backward (docs/performance.md, "Fast paths tried"). Their softmax runs in
-    float32, as the kernel's does. fp32 and fp64 always take the kernel, so their results do not change.
+    ``SHORT_KEYS`` keys, which take :func:`matmul_attention`: the forecasters' per-pixel temporal
+    attention runs thousands of sequences of a few frames, where torch's CPU kernel is slower in bf16
+    than in fp32 and two batched matmuls are 1.3-7x faster forward and backward (``benchmarks/attention.py``,
+    docs/performance.md). fp32 and fp64 always take the kernel, so their results do not change.
     """
-    if q.device.type != "cpu" or q.dtype not in (torch.bfloat16, torch.float16) or k.shape[-2] > SHORT_KEYS:
-        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    if takes_matmuls(q, k):
+        return matmul_attention(q, k, v, mask)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+
+
+def takes_matmuls(q: torch.Tensor, k: torch.Tensor) -> bool:
+    """Whether :func:`attention` computes these queries and keys with :func:`matmul_attention`."""
+    return q.device.type == "cpu" and q.dtype in (torch.bfloat16, torch.float16) and k.shape[-2] <= SHORT_KEYS
+
+
+def matmul_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """:func:`attention` as two batched matmuls, the softmax in float32 as the fused kernel's."""
     scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)  # (N, heads, Tq, Tk)
     if mask is not None:
         scores = scores.masked_fill(~mask, float("-inf"))

@@ -51,6 +51,25 @@ def test_inference_benchmark_tiny(tmp_path):
     assert trained["voxels_all"] > 0.9  # a trained model's decisive logits survive bf16
 
 
+def test_attention_benchmark_tiny_reports_the_kernel_attention_takes():
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "attention.py"), "--tiny", "--repeats", "1"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    rows = [line.split(" | ") for line in run.stdout.splitlines() if line.startswith("| rollout") or "pose" in line]
+    taken = {(row[0].strip("| "), row[3]): row[-1].strip(" |") for row in rows}
+    assert len(taken) == 8 and all(float(x) > 0 for row in rows for x in row[4:8])
+    # Matmuls only in bf16 over short keys; the pose layers' 2,500 scene keys take the fused kernel.
+    assert (
+        taken["rollout, a step, level 0", "bf16"] == "matmul" and taken["rollout, a step, level 0", "fp32"] == "fused"
+    )
+    assert taken["pose over the scene, training", "bf16"] == "fused"
+
+
 def test_horizon_benchmark_tiny_grows_linearly_with_the_cache_and_faster_without(tmp_path):
     out = tmp_path / "horizons.json"
     args = ["--tiny", "--presets", "occworld", "--horizons", "2", "4", "6", "--repeats", "1", "--json", str(out)]
