@@ -7,7 +7,8 @@
 ``occworlds.layers.matmul_attention`` by device, precision and key length. This prints, for the
 attention shapes of the full-size forecasters (per-pixel temporal attention at the first and second
 U-Net level in the rollout's history pass and its one-frame steps and over a 16-frame training window,
-and the pose layers' attention over a frame's 50 x 50 scene queries), the median time of both
+the pose layers' attention over a frame's 50 x 50 scene queries, and a self-attention over 32 x 32 tokens
+as the latent forecaster's), the median time of both
 forward (no gradients) and forward + backward, and which one ``attention`` takes: the table that
 decides the rule (docs/performance.md, "Fast paths tried").
 """
@@ -44,6 +45,7 @@ SHAPES = [
     Shape("training window, level 0", 2500, 8, 16, 15, 15, True),
     Shape("training window, level 1 decoder", 625, 8, 64, 15, 15, True),
     Shape("pose over the scene, training", 15, 8, 64, 1, 2500, False),
+    Shape("self-attention over 32 x 32 tokens", 2, 8, 32, 1024, 1024, False),  # latent-dit-tiny's blocks
 ]
 KERNELS: dict[str, Callable[..., torch.Tensor]] = {
     "fused": lambda q, k, v, mask: F.scaled_dot_product_attention(q, k, v, attn_mask=mask),

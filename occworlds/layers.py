@@ -22,8 +22,9 @@ __all__ = [
     "takes_matmuls",
 ]
 
-# Key sequences up to this long take explicit matmuls on the CPU in reduced precision (see attention()).
-SHORT_KEYS = 32
+# Attention whose scores per sequence and head are at most this many takes explicit matmuls on the CPU in
+# reduced precision (see attention()); larger score matrices are the fused kernel's, which never stores them.
+SMALL_SCORES = 4096
 
 
 def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.device | None = None) -> torch.Tensor:
@@ -42,10 +43,11 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
     """softmax(q k^T / sqrt(d)) v for (N, heads, T, d) queries, keys and values; `mask` (Tq, Tk) bool,
     True = may attend.
 
-    ``F.scaled_dot_product_attention`` computes it, except on the CPU in bf16 / fp16 over at most
-    ``SHORT_KEYS`` keys, which take :func:`matmul_attention`: the forecasters' per-pixel temporal
-    attention runs thousands of sequences of a few frames, where torch's CPU kernel is slower in bf16
-    than in fp32 and two batched matmuls are 1.3-7x faster forward and backward (``benchmarks/attention.py``,
+    ``F.scaled_dot_product_attention`` computes it, except on the CPU in bf16 / fp16 where a sequence's
+    scores are at most ``SMALL_SCORES`` (queries x keys), which take :func:`matmul_attention`: the
+    forecasters' per-pixel temporal attention runs thousands of sequences of a few frames and their pose
+    layers one query over a frame's scene, where torch's CPU kernel is slower in bf16 than in fp32 and
+    two batched matmuls are 1.1-5x faster forward and backward (``benchmarks/attention.py``,
     docs/performance.md). fp32 and fp64 always take the kernel, so their results do not change.
     """
     if takes_matmuls(q, k):
@@ -55,7 +57,8 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
 
 def takes_matmuls(q: torch.Tensor, k: torch.Tensor) -> bool:
     """Whether :func:`attention` computes these queries and keys with :func:`matmul_attention`."""
-    return q.device.type == "cpu" and q.dtype in (torch.bfloat16, torch.float16) and k.shape[-2] <= SHORT_KEYS
+    small = q.shape[-2] * k.shape[-2] <= SMALL_SCORES
+    return q.device.type == "cpu" and q.dtype in (torch.bfloat16, torch.float16) and small
 
 
 def matmul_attention(

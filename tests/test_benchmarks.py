@@ -60,14 +60,15 @@ def test_attention_benchmark_tiny_reports_the_kernel_attention_takes():
         check=False,
     )
     assert run.returncode == 0, run.stderr
-    rows = [line.split(" | ") for line in run.stdout.splitlines() if line.startswith("| rollout") or "pose" in line]
-    taken = {(row[0].strip("| "), row[3]): row[-1].strip(" |") for row in rows}
-    assert len(taken) == 8 and all(float(x) > 0 for row in rows for x in row[4:8])
-    # Matmuls only in bf16 over short keys; the pose layers' 2,500 scene keys take the fused kernel.
+    rows = [line.split(" | ") for line in run.stdout.splitlines() if line.startswith("| ") and "---" not in line]
+    taken = {(row[0].strip("| "), row[3]): row[-1].strip(" |") for row in rows[1:]}
+    assert len(taken) == 14 and all(float(x) > 0 for row in rows[1:] for x in row[4:8])
+    # Matmuls only in bf16 over small score matrices; a self-attention over 1,024 tokens takes the kernel.
     assert (
         taken["rollout, a step, level 0", "bf16"] == "matmul" and taken["rollout, a step, level 0", "fp32"] == "fused"
     )
-    assert taken["pose over the scene, training", "bf16"] == "fused"
+    assert taken["pose over the scene, training", "bf16"] == "matmul"
+    assert taken["self-attention over 32 x 32 tokens", "bf16"] == "fused"
 
 
 def test_horizon_benchmark_tiny_grows_linearly_with_the_cache_and_faster_without(tmp_path):

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 import occworlds
-from occworlds.layers import SHORT_KEYS, attention, causal_mask
+from occworlds.layers import SMALL_SCORES, attention, causal_mask
 from occworlds.mixers import CausalPyramid
 
 
@@ -89,9 +89,9 @@ def test_attention_in_fp32_is_the_fused_kernel():
     assert torch.equal(attention(q, k, v, mask), F.scaled_dot_product_attention(q, k, v, attn_mask=mask))
 
 
-@pytest.mark.parametrize(("queries", "keys"), [(6, 6), (1, 9), (3, SHORT_KEYS), (1, SHORT_KEYS + 1)])
+@pytest.mark.parametrize(("queries", "keys"), [(6, 6), (1, 9), (1, SMALL_SCORES), (65, 64)])
 def test_attention_in_bf16_matches_fp32(queries, keys):
-    # Short sequences take explicit matmuls in bf16 on the CPU, longer ones the kernel; both must give
+    # Small score matrices take explicit matmuls in bf16 on the CPU, larger ones the kernel; both must give
     # fp32's values and gradients to bf16 rounding, under the same causal mask.
     torch.manual_seed(0)
     inputs = [torch.randn(2, 4, n, 16, requires_grad=True) for n in (queries, keys, keys)]
