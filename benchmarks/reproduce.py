@@ -314,7 +314,8 @@ def run(args: argparse.Namespace) -> dict:
         section = results["forecasting" if stage.tokenizer else "reconstruction"]
         for name, file in stage.evaluations().items():
             report = json.loads((folder / file).read_text())
-            section.setdefault(name, []).append(report | {k: speed[k] for k in ("fps", "memory_mb") if k in speed})
+            measured = {k: speed[k] for k in ("fps", "memory_mb") if k in speed}
+            section.setdefault(name, []).append(report | measured | {"seed": stage.seed})
     return {
         "benchmark": benchmark.name if not args.smoke else f"{benchmark.name} (smoke size)",
         "seeds": args.seeds,
@@ -514,15 +515,21 @@ def keep(report: dict, earlier: dict) -> dict:
         notes = next(iter(ours.values()), [{"notes": {}}])[0]["notes"]
         merged[section] = {}
         for name in {**theirs, **ours}:  # the earlier run's order, then the rows new here
-            if name in ours:
-                merged[section][name] = ours[name]
-                continue
-            saved = theirs[name][0]["notes"]
-            differ = {k: (saved.get(k), notes[k]) for k in PROTOCOL if k in notes and saved.get(k) != notes[k]}
-            if differ:
-                raise ValueError(f"--keep row {name!r} was evaluated under another protocol (kept, ours): {differ}")
-            merged[section][name] = theirs[name]
-            kept.append(name)
+            # Every run makes the references: ours replace theirs. A row made here on some seeds keeps the
+            # earlier run's other seeds (a family's run remakes a shared tokenizer on the family seeds only).
+            mine = seeded(ours.get(name, []), report)
+            made = None if section == "reference" and mine else {seed for _, seed in mine}
+            others = (
+                [] if made is None else [pair for pair in seeded(theirs.get(name, []), earlier) if pair[1] not in made]
+            )
+            if others:
+                saved = others[0][0]["notes"]
+                differ = {k: (saved.get(k), notes[k]) for k in PROTOCOL if k in notes and saved.get(k) != notes[k]}
+                if differ:
+                    raise ValueError(f"--keep row {name!r} was evaluated under another protocol (kept, ours): {differ}")
+                kept.append(name)
+            by_seed = sorted(others + mine, key=lambda pair: -1 if pair[1] is None else pair[1])
+            merged[section][name] = [entry for entry, _ in by_seed]
     # Each kept row keeps the provenance of the run that made it, which an earlier --keep may have recorded.
     groups = [{**g, "rows": [r for r in g["rows"] if r in kept]} for g in earlier.get("kept") or []]
     inherited = {r for g in groups for r in g["rows"]}
@@ -535,6 +542,17 @@ def keep(report: dict, earlier: dict) -> dict:
         "results": merged,
         "kept": [g for g in (own, *groups) if g["rows"]],
     }
+
+
+def seeded(entries: list[dict], run: dict) -> list[tuple[dict, int | None]]:
+    """A row's entries with their seeds: each entry's own or, in a JSON written before entries named
+    theirs, the run's seeds in order (the paper's seeds, else the family seeds); None where neither fits."""
+    if all("seed" in e for e in entries):
+        return [(e, e["seed"]) for e in entries]
+    for seeds in (run["seeds"], run.get("family_seeds", [])):
+        if len(seeds) == len(entries):
+            return list(zip(entries, seeds))
+    return [(e, None) for e in entries]
 
 
 def kept_lines(report: dict) -> list[str]:

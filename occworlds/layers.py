@@ -47,7 +47,7 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
     scores are at most ``SMALL_SCORES`` (queries x keys), which take :func:`matmul_attention`: the
     forecasters' per-pixel temporal attention runs thousands of sequences of a few frames and their pose
     layers one query over a frame's scene, where torch's CPU kernel is slower in bf16 than in fp32 and
-    two batched matmuls are 1.1-5x faster forward and backward (``benchmarks/attention.py``,
+    two batched matmuls are up to 3.8x faster forward and 1.7-5.4x forward and backward (``benchmarks/attention.py``,
     docs/performance.md). fp32 and fp64 always take the kernel, so their results do not change.
     """
     if takes_matmuls(q, k):

@@ -219,6 +219,13 @@ def test_reproduction_keeps_the_rows_of_an_earlier_run():
         (earlier["commit"], False, True),
     ]
 
+    # A row made here on some seeds (a family's run remakes vqvae on seeds 0 and 1) keeps the earlier's others.
+    earlier_vqvae = results["reconstruction"]["vqvae"]
+    remade = [dict(e, seed=seed, name="remade") for e, seed in zip(earlier_vqvae[:2], (0, 1))]
+    mixed = reproduce.keep({**report, "results": {**report["results"], "reconstruction": {"vqvae": remade}}}, earlier)
+    assert len(earlier_vqvae) == 3 and "vqvae" in mixed["kept"][0]["rows"]
+    assert [e["name"] for e in mixed["results"]["reconstruction"]["vqvae"]] == ["remade", "remade", "vqvae"]
+
     new_row[0]["notes"]["windows"] = 7  # evaluated on other windows: not comparable
     with pytest.raises(ValueError, match="another protocol"):
         reproduce.keep(report, earlier)
