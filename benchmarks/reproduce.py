@@ -529,7 +529,7 @@ def keep(report: dict, earlier: dict) -> dict:
                     raise ValueError(f"--keep row {name!r} was evaluated under another protocol (kept, ours): {differ}")
                 kept.append(name)
             by_seed = sorted(others + mine, key=lambda pair: -1 if pair[1] is None else pair[1])
-            merged[section][name] = [entry for entry, _ in by_seed]
+            merged[section][name] = [entry if seed is None else {**entry, "seed": seed} for entry, seed in by_seed]
     # Each kept row keeps the provenance of the run that made it, which an earlier --keep may have recorded.
     groups = [{**g, "rows": [r for r in g["rows"] if r in kept]} for g in earlier.get("kept") or []]
     inherited = {r for g in groups for r in g["rows"]}
