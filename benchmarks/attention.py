@@ -4,7 +4,7 @@
     python benchmarks/attention.py --tiny    # a tenth of the sequences: seconds
 
 ``occworlds.layers.attention`` chooses between ``F.scaled_dot_product_attention`` and
-``occworlds.layers.matmul_attention`` by device, precision and key length. This prints, for the
+``occworlds.layers.matmul_attention`` by device, precision and score-matrix size. This prints, for the
 attention shapes of the full-size forecasters (per-pixel temporal attention at the first and second
 U-Net level in the rollout's history pass and its one-frame steps and over a 16-frame training window,
 the pose layers' attention over a frame's 50 x 50 scene queries, and a self-attention over 32 x 32 tokens
@@ -53,9 +53,14 @@ KERNELS: dict[str, Callable[..., torch.Tensor]] = {
 }
 
 
+def sequences(shape: Shape, scale: float) -> int:
+    """N scaled down by `scale`, at least one sequence."""
+    return max(1, round(shape.sequences * scale))
+
+
 def inputs(shape: Shape, dtype: torch.dtype, device: torch.device, scale: float) -> list[torch.Tensor]:
-    """q, k, v (N, heads, T, d), N scaled down by `scale` (at least one sequence)."""
-    n = max(1, round(shape.sequences * scale))
+    """q, k, v (N, heads, T, d), N from :func:`sequences`."""
+    n = sequences(shape, scale)
     sizes = (shape.queries, shape.keys, shape.keys)
     return [torch.randn(n, shape.heads, t, shape.head_dim, device=device, dtype=dtype) for t in sizes]
 
@@ -101,7 +106,7 @@ def main() -> None:
     for shape in SHAPES:
         for precision in args.precisions:
             r, matmuls = measure(shape, precision, device, scale, args.repeats)
-            n = max(1, round(shape.sequences * scale))
+            n = sequences(shape, scale)
             print(
                 f"| {shape.name} | {n} x {shape.heads} x {shape.head_dim} | {shape.queries} / {shape.keys} | "
                 f"{precision} | {r['fused forward']:.1f} | {r['matmul forward']:.1f} | {r['fused fwd+bwd']:.1f} | "
