@@ -10,9 +10,12 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-from tqdm.auto import tqdm
 
 from ._version import __version__
+from .data.crop import MAX_DROPPED
+from .data.formats import FORMATS
+from .data.labels import LABEL_SCHEMES
+from .evaluation import MASKS
 from .metrics.planning import PLANNING_TARGETS
 from .precision import PRECISIONS, autocast, exact_arithmetic
 from .registry import KINDS, component_entry, list_components, plugin_failures
@@ -81,67 +84,53 @@ def _cmd_build_index(args: argparse.Namespace) -> int:
     return 0
 
 
-EVAL_WINDOW = 11  # 5 observed + 6 forecast frames (OccWorld's protocol)
-
-
-def _check_frame(path: str) -> int:
-    import numpy as np
-
-    from .contract import OCC3D_CLASS_NAMES
-    from .data import read_frame
-
-    semantics = read_frame(path, grid_size=None)["semantics"]  # raises, naming the problem, if it is not valid
-    counts = np.bincount(semantics.reshape(-1), minlength=len(OCC3D_CLASS_NAMES))
-    road = (semantics == OCC3D_CLASS_NAMES.index("driveable_surface")).sum((0, 1))
-    present = [f"{OCC3D_CLASS_NAMES[c]} ({100 * n / semantics.size:.2f} %)" for c, n in enumerate(counts) if n]
-    print(f"{path}: a valid Occ3D frame, grid {' x '.join(map(str, semantics.shape))}")
-    print(f"road (ground) at layer {int(road.argmax())}" if road.any() else "no road voxels")
-    print(f"classes: {', '.join(present)}")
-    return 0
-
-
 def _cmd_check(args: argparse.Namespace) -> int:
-    from .data import OccupancyFileError, SceneIndex, data_occupancy, read_frame
+    from .data import SceneIndex
+    from .data.check import check_dataset, check_frame
 
-    if args.index.endswith(".npz"):  # one frame, not an index
-        return _check_frame(args.index)
+    if args.index.endswith((".npz", ".npy")):  # one frame, not an index
+        print("\n".join(check_frame(args.index, args.labels)))
+        return 0
     index = SceneIndex.load(args.index)
-    frames = [(s, t) for s in index.scenes for t in range(len(s))]
-    problems = []
-    for scene, t in tqdm(frames, desc="checking frames", unit="frame"):
-        try:
-            read_frame(index.frame_path(scene, t), grid_size=index.grid_size, num_classes=index.grid["num_classes"])
-        except OccupancyFileError as error:
-            problems.append(str(error))
-    for problem in problems[:20]:
-        print(problem)
-    print(f"{len(index.scenes)} scenes, {len(frames)} frames, {len(problems)} unreadable")
-    spec = data_occupancy(index)
-    ground = "not measurable (no road voxels)" if spec.ground_layer is None else f"layer {spec.ground_layer}"
-    print(f"grid {' x '.join(map(str, spec.grid_size))} of {spec.voxel_size} m, road (ground) at {ground}")
+    expected = None
     if args.model:
         from .hub import from_pretrained
 
         expected = from_pretrained(args.model).occupancy
-        differences = expected.differences(spec)
-        if expected.ground_shift(spec):
-            differences.append(
-                f"the road at layer {spec.ground_layer} instead of {expected.ground_layer}: crop with "
-                f"`occworlds data crop {args.index} OUT --like {args.model}`, which shifts it"
-            )
-        for difference in differences:
-            print(f"warning: against {args.model}: {difference}")
-        if not differences:
-            print(f"fits {args.model}")
-    needed = EVAL_WINDOW + 1  # an evaluation window and its next frame (docs/evaluation.md)
-    short = [f"{s.name} ({len(s)} frames)" for s in index.scenes if len(s) < needed]
-    if short:
-        print(
-            f"warning: {len(short)} scene(s) have fewer than {needed} frames, too short for an evaluation window "
-            f"({EVAL_WINDOW} frames and the next one); occworlds eval leaves them out: {', '.join(short[:10])}"
-            f"{' ...' if len(short) > 10 else ''}"
-        )
-    return 1 if problems else 0
+    lines, readable = check_dataset(index, expected=expected, model=args.model, window=args.history + args.steps)
+    print("\n".join(lines))
+    return 0 if readable else 1
+
+
+def _cmd_convert(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .data.crop import crop_dataset, describe_crop
+    from .data.formats import convert_dataset
+
+    if (Path(args.source) / "index.json").is_file() and args.fmt is None:  # an index: relabel its frames
+        from .data import SceneIndex
+
+        index = SceneIndex.load(args.source)
+        index = _report_warnings(lambda: crop_dataset(index, args.out, index.grid_size, labels=args.labels))
+        print(f"wrote {args.out}: {len(index.scenes)} scenes relabelled to {index.labels.describe()}")
+        for line in describe_crop(index.provenance["crop"])[:1]:
+            print(line)
+        return 0
+    index = convert_dataset(
+        args.source, args.out, fmt=args.fmt, labels=args.labels, stride=args.stride, poses_from=args.poses_from
+    )
+    made = index.provenance["convert"]
+    frames = sum(len(s) for s in index.scenes)
+    print(
+        f"wrote {args.out}: {len(index.scenes)} scenes, {frames} frames of {made['from']} at "
+        f"{index.frame_rate_hz:g} Hz, labels {index.labels.describe()}; poses: {made['poses']}"
+    )
+    for line in made.get("labels", []):
+        print(f"labels: {line}")
+    if made["unmatched_frames"]:
+        print(f"warning: frames without poses in {args.poses_from}, left out: {', '.join(made['unmatched_frames'])}")
+    return 0
 
 
 def _cmd_index_frames(args: argparse.Namespace) -> int:
@@ -156,22 +145,53 @@ def _cmd_index_frames(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_crop(args: argparse.Namespace) -> int:
-    from .data.crop import crop_dataset
+def _report_warnings(make: Any) -> Any:
+    """`make()`, its warnings printed as ``warning:`` lines (the library's crop warns; the CLI says it)."""
+    import warnings
 
-    size, ground, voxel = args.size, args.ground_layer, args.voxel_size
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = make()
+    for warning in caught:
+        print(f"warning: {warning.message}", file=sys.stderr)
+    return result
+
+
+def _cmd_crop(args: argparse.Namespace) -> int:
+    from .data.crop import crop_dataset, describe_crop
+
+    size, ground, voxel, labels, reference = args.size, args.ground_layer, args.voxel_size, args.labels, None
     if args.like:
+        from .data.labels import scheme_of_grid
         from .hub import from_pretrained
 
         spec = from_pretrained(args.like).occupancy
         size, voxel = size or list(spec.grid_size), voxel or spec.voxel_size
-        ground = spec.ground_layer if ground is None and args.z_offset is None else ground
+        labels = labels or scheme_of_grid(
+            {"num_classes": spec.num_classes, "free_class": spec.free_class, "class_names": spec.class_names}
+        )
+        if ground is None and args.z_offset is None and spec.ground_layer is not None:
+            ground, reference = spec.ground_layer, spec.point_cloud_range
     if size is None:
         raise ValueError("Give the window's --size X Y Z, or --like MODEL to take a model's grid.")
-    index = crop_dataset(
-        args.index, args.out, tuple(size), z_offset=args.z_offset, ground_layer=ground, voxel_size=voxel
+    index = _report_warnings(
+        lambda: crop_dataset(
+            args.index,
+            args.out,
+            tuple(size),
+            z_offset=args.z_offset,
+            ground_layer=ground,
+            voxel_size=voxel,
+            labels=labels,
+            align=args.align,
+            reference_range=reference,
+            max_dropped=args.max_dropped,
+            strict=args.strict,
+        )
     )
     print(f"wrote {args.out}: {len(index.scenes)} scenes at {' x '.join(map(str, size))}; {index.source}")
+    for line in describe_crop(index.provenance["crop"]):
+        print(line)
     return 0
 
 
@@ -222,20 +242,23 @@ def _load_for_inference(args: argparse.Namespace) -> torch.nn.Module:
 
 
 def _fitted(path: str, model: torch.nn.Module) -> str:
-    """`path`'s dataset cropped to `model`'s grid (centred; its road moved to the model's layer where both
-    are known) in a temporary folder, removed at exit; `path` itself for a scene folder, mapped there."""
+    """`path`'s dataset fitted to `model` (``data crop --like``: its labels, voxels, grid and road layer) in a
+    temporary folder, removed at exit, what the crop left out said on stderr; `path` itself for a scene
+    folder, mapped there."""
     import atexit
     import shutil
     import tempfile
     from pathlib import Path
 
     from .data import locate_scene
-    from .data.crop import crop_like
+    from .data.crop import crop_like, describe_crop
 
     index, scene = locate_scene(path)
     out = Path(tempfile.mkdtemp(prefix="occworlds-crop-"))
     atexit.register(shutil.rmtree, out, ignore_errors=True)
-    crop_like(index, out, model.occupancy)
+    fitted = _report_warnings(lambda: crop_like(index, out, model.occupancy, progress=False))
+    for line in describe_crop(fitted.provenance["crop"]):
+        print(f"--crop: {line}", file=sys.stderr)
     return str(out if (Path(path) / "index.json").is_file() else out / "gts" / index.scenes[scene].name)
 
 
@@ -268,7 +291,13 @@ def _add_inference_options(parser: argparse.ArgumentParser) -> None:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from .data import OccupancyWindows
-    from .evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
+    from .evaluation import (
+        REFERENCES,
+        evaluate_forecasting,
+        evaluate_reconstruction,
+        evaluate_references,
+        forecast_windows,
+    )
     from .models import WorldModel
 
     if args.baseline and args.task == "recon":
@@ -285,9 +314,19 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         if model is not None and not isinstance(model, WorldModel):
             raise ValueError(f"{args.checkpoint} is a tokenizer; --task {args.task} needs a world model.")
-        windows = OccupancyWindows(data, EVAL_WINDOW, mode="sequential", occworld_windows=args.occworld_windows)
+        if args.task == "plan" and args.no_planning:
+            raise ValueError("--task plan scores the planning that --no-planning turns off: drop one of them.")
+        planning = False if args.no_planning else True if args.task == "plan" else None
+        windows = forecast_windows(
+            data, history=args.history, steps=args.steps, planning=planning, occworld_windows=args.occworld_windows
+        )
         protocol = dict(
-            mask=args.mask, limit=args.limit, future_commands=args.future_commands, planning_target=args.planning_target
+            history=args.history,
+            steps=args.steps,
+            mask=args.mask,
+            limit=args.limit,
+            future_commands=args.future_commands,
+            planning_target=args.planning_target,
         )
         if model is None:
             (report,) = evaluate_references(windows, (args.baseline,), **protocol)
@@ -365,8 +404,16 @@ def _cmd_convert_occworld(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    result = run_demo(
-        args.out, model=args.model, scenes=args.scenes, scene=args.scene, crop=args.crop, frames=args.frames
+    result = _report_warnings(
+        lambda: run_demo(
+            args.out,
+            model=args.model,
+            scenes=args.scenes,
+            scene=args.scene,
+            crop=args.crop,
+            frames=args.frames,
+            history=args.history,
+        )
     )
     print(result.report.to_markdown())
     print(f"pictures: {len(result.pictures)} files under {result.out}/, e.g.")
@@ -383,6 +430,11 @@ def _cmd_viz(args: argparse.Namespace) -> int:
     for path in written:
         print(f"wrote {path}")
     return 0
+
+
+def _add_window(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--history", type=int, default=5, help=f"observed frames of {what} (default 5)")
+    parser.add_argument("--steps", type=int, default=6, help=f"forecast frames of {what} (default 6: 3 s)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -437,9 +489,26 @@ def build_parser() -> argparse.ArgumentParser:
     check = data.add_parser(
         "check", help="read every frame of an index, report the unreadable ones, the grid and the ground layer"
     )
-    check.add_argument("index", help="the dataset folder or its index.json, or one labels.npz")
+    check.add_argument("index", help="the dataset folder or its index.json, or one frame file of any known format")
     check.add_argument("--model", help="also say whether the data fits this model (a zoo name or a saved folder)")
+    check.add_argument("--labels", choices=LABEL_SCHEMES, help="one frame: check it against this label scheme")
+    _add_window(check, "the windows to check the scenes' length for")
     check.set_defaults(func=_cmd_check)
+
+    convert = data.add_parser(
+        "convert", help="a dataset of a public format (or an index, to relabel) -> an occworlds index (docs/data.md)"
+    )
+    convert.add_argument("source", help="the source folder or one frame file, or an occworlds dataset to relabel")
+    convert.add_argument("out", help="folder for the converted frames and their index")
+    convert.add_argument(
+        "--from", dest="fmt", choices=FORMATS, help="the source's format (default: detected from its first file)"
+    )
+    convert.add_argument("--labels", choices=LABEL_SCHEMES, help="map the classes onto this scheme (default: keep)")
+    convert.add_argument("--stride", type=int, help="keep every N-th frame (default: what brings it to 2 Hz)")
+    convert.add_argument(
+        "--poses-from", help="an index of the same frames with their poses (data convert-infos / build-index)"
+    )
+    convert.set_defaults(func=_cmd_convert)
 
     frames = data.add_parser("index-frames", help="index a folder of bare labels.npz frames (no poses needed)")
     frames.add_argument("folder", help="a folder of <scene>/<token>/labels.npz or of loose .npz frames")
@@ -452,10 +521,24 @@ def build_parser() -> argparse.ArgumentParser:
     crop.add_argument("out", help="folder for the cropped frames and their index")
     crop.add_argument("--size", type=int, nargs=3, metavar=("X", "Y", "Z"), help="the window in voxels")
     crop.add_argument("--like", help="take the size, voxels and ground layer from this model (zoo name or folder)")
-    crop.add_argument("--voxel-size", type=float, help="resample to voxels of this size first (a whole factor)")
+    crop.add_argument("--voxel-size", type=float, help="resample to voxels of this size first")
+    crop.add_argument("--labels", choices=LABEL_SCHEMES, help="map the classes onto this scheme (--like: the model's)")
+    crop.add_argument(
+        "--max-dropped",
+        type=float,
+        default=MAX_DROPPED,
+        help=f"warn above this fraction of occupied voxels left out of the window's layers (default {MAX_DROPPED})",
+    )
+    crop.add_argument("--strict", action="store_true", help="refuse the crop, rather than warn, above --max-dropped")
+    crop.add_argument(
+        "--align",
+        choices=["column", "scene"],
+        default="column",
+        help="with a ground layer: the ground under each column onto it (default), or each scene shifted rigidly",
+    )
     where = crop.add_mutually_exclusive_group()
     where.add_argument("--z-offset", type=int, help="the first source layer kept (default 0)")
-    where.add_argument("--ground-layer", type=int, help="the layer the source's road should land on")
+    where.add_argument("--ground-layer", type=int, help="the layer each scene's road surface should land on")
     crop.set_defaults(func=_cmd_crop)
 
     stats = data.add_parser("stats", help="class frequencies of a dataset and balanced cross-entropy weights")
@@ -504,7 +587,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--data", required=True, help="the evaluation dataset folder")
     evaluate.add_argument("--limit", type=int, help="evaluate only the first N windows")
-    evaluate.add_argument("--mask", choices=["none", "camera"], default="none", help="score only mask_camera voxels")
+    evaluate.add_argument(
+        "--mask", choices=MASKS, default="none", help="score only the voxels inside mask_camera or mask_lidar"
+    )
+    _add_window(evaluate, "the forecasting windows")
+    evaluate.add_argument(
+        "--no-planning",
+        action="store_true",
+        help="score occupancy only, on every window to each scene's last frame (default: planning where every "
+        "window has the frame after it, else occupancy only)",
+    )
     _add_future_commands(evaluate, default="ground_truth")  # OccWorld's protocol
     evaluate.add_argument(
         "--trajectory",
@@ -559,6 +651,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--frames", type=int, default=16, help="frames per synthetic scene (at least 11)")
     demo.add_argument("--scene", help="use this dataset folder (Occ3D layout) instead of synthetic scenes")
     demo.add_argument("--crop", action="store_true", help="crop --scene's frames to the model's grid first")
+    demo.add_argument("--history", type=int, default=5, help="observed frames, the current one last (default 5)")
     demo.set_defaults(func=_cmd_demo)
 
     viz = commands.add_parser("viz", help="pictures of a labels.npz, a forecast folder or a dataset scene")

@@ -99,7 +99,7 @@ class OccupancySpec:
     voxel_size: float = 0.4
     point_cloud_range: tuple[float, float, float, float, float, float] = (-40.0, -40.0, -1.0, 40.0, 40.0, 5.4)
     class_names: tuple[str, ...] = OCC3D_CLASS_NAMES
-    ground_layer: int | None = None  # the z layer holding most road voxels; None: not measured
+    ground_layer: int | None = None  # the road surface's layer (occworlds.data.ground); None: not measured
 
     def __post_init__(self) -> None:
         if len(self.class_names) != self.num_classes or not 0 <= self.free_class < self.num_classes:
@@ -151,26 +151,34 @@ class OccupancySpec:
     def from_dict(cls, data: dict) -> OccupancySpec:
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
-    def differences(self, data: OccupancySpec) -> list[str]:
-        """What `data` has that differs from this spec (the model's), each with how to adapt it."""
+    def mismatches(self, data: OccupancySpec) -> list[tuple[str, str]]:
+        """What `data` has that differs from this spec (the model's): (what, how to adapt it) pairs."""
         out = []
         if data.grid_size != self.grid_size:
             size = " ".join(map(str, self.grid_size))
             out.append(
-                f"grid {data.grid_size} instead of {self.grid_size}: crop (or pad) the data to the model's range "
-                f"{self.point_cloud_range} (`occworlds data crop DATA OUT --size {size}`, or --crop on `occworlds "
-                "eval` and `forecast`), or use a model of the data's grid"
+                (
+                    f"grid {data.grid_size} instead of {self.grid_size}",
+                    f"crop (or pad) the data to the model's range {_rounded(self.point_cloud_range)} (`occworlds data "
+                    f"crop DATA OUT --size {size}`, or --crop on `occworlds eval` and `forecast`), or use a model of "
+                    "the data's grid",
+                )
             )
         if not math.isclose(data.voxel_size, self.voxel_size, abs_tol=1e-6):
             out.append(
-                f"voxels of {data.voxel_size} m instead of {self.voxel_size} m: resample the data to the model's voxels"
+                (
+                    f"voxels of {data.voxel_size} m instead of {self.voxel_size} m",
+                    "resample the data to the model's voxels",
+                )
             )
         elif data.grid_size == self.grid_size and not all(
             math.isclose(a, b, abs_tol=1e-6) for a, b in zip(data.point_cloud_range, self.point_cloud_range)
         ):
             out.append(
-                f"the range {data.point_cloud_range} instead of {self.point_cloud_range}: the grid sits elsewhere "
-                "around the ego; shift the data to the model's range"
+                (
+                    f"the range {_rounded(data.point_cloud_range)} instead of {_rounded(self.point_cloud_range)}",
+                    "the grid sits elsewhere around the ego; shift the data to the model's range",
+                )
             )
         if (data.num_classes, data.free_class, data.class_names) != (
             self.num_classes,
@@ -178,10 +186,17 @@ class OccupancySpec:
             self.class_names,
         ):
             out.append(
-                f"{data.num_classes} classes (free {data.free_class}) instead of {self.num_classes} (free "
-                f"{self.free_class}: {', '.join(self.class_names)}): remap the labels to the model's"
+                (
+                    f"{data.num_classes} classes (free {data.free_class}) instead of {self.num_classes} (free "
+                    f"{self.free_class}: {', '.join(self.class_names)})",
+                    "remap the labels to the model's (`occworlds data convert DATA OUT --labels SCHEME`)",
+                )
             )
         return out
+
+    def differences(self, data: OccupancySpec) -> list[str]:
+        """What `data` has that differs from this spec (the model's), each with how to adapt it."""
+        return [f"{what}: {how}" for what, how in self.mismatches(data)]
 
     def ground_shift(self, data: OccupancySpec) -> int | None:
         """The layers to move `data` up by so that its road lies on this spec's; None when either is unknown."""
@@ -194,7 +209,11 @@ class OccupancySpec:
         the model's, with how to adapt it; warn when only the road's layer differs."""
         problems = self.differences(data)
         if problems:
-            raise ValueError(f"{source} does not fit this model: it has " + "; ".join(problems) + ".")
+            raise ValueError(
+                f"{source} does not fit this model: it has " + "; ".join(problems) + ". `occworlds data crop DATA "
+                "OUT --like MODEL` fits it all at once (labels, voxels, grid and road layer), as --crop on `occworlds "
+                "eval`, `forecast` and `demo` does."
+            )
         shift = self.ground_shift(data)
         if shift:
             warnings.warn(
@@ -203,6 +222,11 @@ class OccupancySpec:
                 "or expect a poor reconstruction.",
                 stacklevel=2,
             )
+
+
+def _rounded(values: tuple[float, ...]) -> tuple[float, ...]:
+    """Coordinates as they read: -0.2, not -0.19999999999999996."""
+    return tuple(round(v, 4) + 0.0 for v in values)
 
 
 OCC3D_NUSCENES = OccupancySpec()

@@ -10,9 +10,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .data import OccupancyWindows, SceneIndex, SynthConfig, synthesize
+from .data import SceneIndex, SynthConfig, synthesize
 from .data.crop import crop_like
-from .evaluation import REFERENCES, evaluate_forecasting, evaluate_references
+from .evaluation import REFERENCES, evaluate_forecasting, evaluate_references, forecast_windows
 from .forecast import forecast_scene
 from .hub import from_pretrained
 from .metrics import EvaluationReport
@@ -42,12 +42,14 @@ def run_demo(
     scene: str | Path | None = None,
     crop: bool = False,
     frames: int = 16,
+    history: int = 5,
     seed: int = 0,
     progress: bool = True,
 ) -> DemoResult:
-    """Forecast 3 s from 2 s of history (5 observed frames, 6 forecast) on every window of `scenes`
-    synthetic scenes of `frames` frames (or of the dataset at `scene`, cropped to the model's grid with
-    `crop`), print-ready, with pictures of the first window of each scene under ``out/<scene>/``."""
+    """Forecast 3 s (6 frames) from `history` observed frames (2 s: 5) on every window of `scenes`
+    synthetic scenes of `frames` frames (or of the dataset at `scene`, fitted to the model with `crop`),
+    print-ready, with pictures of the first window of each scene under ``out/<scene>/``. Planning is
+    scored where every window has the frame after it (:func:`~occworlds.evaluation.forecast_windows`)."""
     started = time.perf_counter()
     out = Path(out)
     world_model = from_pretrained(model)
@@ -63,15 +65,16 @@ def run_demo(
         index = crop_like(scene, out / "data", world_model.occupancy, progress=progress)
     else:
         index = SceneIndex.load(scene)
-    windows = OccupancyWindows(index, 11, mode="sequential")
-    report = evaluate_forecasting(world_model, windows, progress=progress, name=str(model))
-    report.references = evaluate_references(windows, REFERENCES, progress=False)  # the rows to beat
+    windows = forecast_windows(index, history=history)
+    report = evaluate_forecasting(world_model, windows, history=history, progress=progress, name=str(model))
+    report.references = evaluate_references(windows, REFERENCES, history=history, progress=False)  # the rows to beat
     pictures = []
     for record in index.scenes[:scenes]:
         written = forecast_scene(
             world_model,
             index.root / "gts" / record.name,
             out / record.name,
+            history=history,
             future_commands="ground_truth",
             progress=progress,
         )

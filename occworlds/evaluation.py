@@ -10,6 +10,7 @@ OccWorld's reference frame) as obstacles.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Literal
 
 import torch
@@ -17,7 +18,7 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from .contract import OccupancySpec
-from .data import OccupancyWindows, collate_windows, data_occupancy
+from .data import OccupancyWindows, SceneIndex, collate_windows, data_occupancy
 from .ego import ego_steps
 from .metrics import (
     EvaluationReport,
@@ -32,9 +33,18 @@ from .models.baselines import BASELINES, CopyLast
 from .models.world_model import WorldModel
 from .tokenizers.base import Tokenizer
 
-__all__ = ["REFERENCES", "evaluate_forecasting", "evaluate_reconstruction", "evaluate_references"]
+__all__ = [
+    "MASKS",
+    "REFERENCES",
+    "evaluate_forecasting",
+    "evaluate_reconstruction",
+    "evaluate_references",
+    "forecast_windows",
+]
 
 REFERENCES = ("copy-last", "copy-warped")  # the rows every forecasting table reads a model against
+MASKS = ("none", "camera", "lidar")  # what is scored: every voxel, or those inside mask_camera / mask_lidar
+Mask = Literal["none", "camera", "lidar"]
 
 AGENT_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws")
 
@@ -44,6 +54,50 @@ def _check_fits(model: torch.nn.Module, windows: OccupancyWindows) -> None:
     expected = getattr(model, "occupancy", None)
     if isinstance(expected, OccupancySpec):
         expected.check_fits(data_occupancy(windows.index), f"The data at {windows.index.root}")
+
+
+def _mask_of(batch: dict, mask: Mask, steps: slice) -> torch.Tensor | None:
+    """The voxels to score of a batch's frames `steps`: all (None), or those inside one of its masks."""
+    return None if mask == "none" else batch[f"mask_{mask}"][:, steps]
+
+
+def _check_mask(windows: OccupancyWindows, mask: Mask) -> None:
+    if mask not in MASKS:
+        raise ValueError(f"mask must be one of {', '.join(MASKS)}, got {mask!r}.")
+    held = windows.index.grid.get("masks", ["lidar", "camera"])
+    if mask != "none" and mask not in held:
+        origin = windows.index.provenance.get("convert", {}).get("from", "its source")
+        other = f" or inside the {held[0]} mask (--mask {held[0]})" if held else ""
+        raise ValueError(
+            f"The frames at {windows.index.root} carry no {mask} mask ({origin}'s files have none, so every voxel "
+            f"counts as observed there): score every voxel (--mask none){other}."
+        )
+
+
+def forecast_windows(
+    data: str | Path | SceneIndex,
+    *,
+    history: int = 5,
+    steps: int = 6,
+    planning: bool | None = None,
+    occworld_windows: bool = False,
+) -> OccupancyWindows:
+    """The sequential windows of `history` observed and `steps` forecast frames of a dataset.
+
+    With `planning` every window also has the frame after it, which the planning target needs
+    (:class:`~occworlds.data.OccupancyWindows`' ``next_frame``); without, windows run to each scene's
+    last frame and only occupancy is scored. The default, None, plans where the data allows: every
+    window with its next frame, or, where no scene is long enough for one, occupancy alone (an 11-frame
+    sequence forecasts 6 frames from 5).
+    """
+    window = history + steps
+    if planning is not False:
+        try:
+            return OccupancyWindows(data, window, mode="sequential", occworld_windows=occworld_windows)
+        except ValueError:
+            if planning:
+                raise
+    return OccupancyWindows(data, window, mode="sequential", next_frame=False)
 
 
 def _device_of(module: torch.nn.Module) -> torch.device:
@@ -58,7 +112,7 @@ def evaluate_forecasting(
     history: int = 5,
     steps: int = 6,
     batch_size: int = 1,
-    mask: Literal["none", "camera"] = "none",
+    mask: Mask = "none",
     future_commands: Literal["ground_truth", "hold"] = "ground_truth",
     planning_target: PlanningTarget = "occworld",
     trajectory: Literal["planned", "ground_truth"] = "planned",
@@ -67,8 +121,9 @@ def evaluate_forecasting(
     name: str | None = None,
 ) -> EvaluationReport:
     """Forecasting IoU / mIoU per step and planning L2 / collision over `windows` (sequential windows of
-    ``history + steps`` frames). ``mask="camera"`` scores only voxels inside ``mask_camera`` (Occ3D's
-    convention; OccWorld scores all). `planning_target` is OccWorld's approximate ground-truth
+    ``history + steps`` frames, :func:`forecast_windows`; planning is scored where every window has the
+    frame after it). ``mask="camera"`` scores only voxels inside ``mask_camera`` (Occ3D's convention;
+    OccWorld scores all), ``"lidar"`` inside ``mask_lidar``. `planning_target` is OccWorld's approximate ground-truth
     trajectory or the ``exact`` one. ``trajectory="ground_truth"`` feeds a world model the true ego
     steps of the forecast frames instead of its planned ones (DOME's "GT trajectory" setting: not
     comparable with planned rows, and its planning scores say nothing). FPS counts future frames per
@@ -79,6 +134,8 @@ def evaluate_forecasting(
         )
     windows.index.require_poses("forecasting and planning")
     _check_fits(model, windows)
+    _check_mask(windows, mask)
+    planned = windows.next_frame
     model.eval()
     device = _device_of(model)
     grid = windows.index.grid  # the dataset's classes, which a world model's must match
@@ -114,10 +171,10 @@ def evaluate_forecasting(
             torch.cuda.synchronize(device)
         seconds += time.perf_counter() - start
         frames += occ.shape[0] * steps
-        target = occ[:, history : history + steps]
-        occupancy.update(
-            out.occupancy, target, batch["mask_camera"][:, history : history + steps] if mask == "camera" else None
-        )
+        future = slice(history, history + steps)
+        occupancy.update(out.occupancy, occ[:, future], _mask_of(batch, mask, future))
+        if not planned:
+            continue
         truth = ground_truth_trajectory(
             batch["rel_poses"], batch["ego_future"], batch["ego_future_valid"], history, steps, planning_target
         )
@@ -130,7 +187,7 @@ def evaluate_forecasting(
     return EvaluationReport(
         name=name or model.name,
         forecasting=occupancy.compute(),
-        planning=planning.compute(),
+        planning=planning.compute() if planned else None,
         fps=frames / seconds if seconds else None,
         notes={
             "windows": total * batch_size if limit else len(windows),
@@ -139,6 +196,7 @@ def evaluate_forecasting(
             "history": history,
             "steps": steps,
             "mask": mask,
+            "planning": planned,
             "future_commands": future_commands,
             "planning_target": planning_target,
             "trajectory": trajectory,
@@ -171,7 +229,7 @@ def evaluate_reconstruction(
     tokenizer: Tokenizer,
     windows: OccupancyWindows,
     *,
-    mask: Literal["none", "camera"] = "none",
+    mask: Mask = "none",
     limit: int | None = None,
     progress: bool = True,
     name: str = "tokenizer",
@@ -179,6 +237,7 @@ def evaluate_reconstruction(
     """Reconstruction IoU / mIoU (the papers' "0 s") of ``decode(encode(x))`` over every frame of
     `windows`, all frames pooled into one dataset-level confusion matrix."""
     _check_fits(tokenizer, windows)
+    _check_mask(windows, mask)
     tokenizer.eval()
     device = _device_of(tokenizer)
     metric = OccupancyIoU(1, tokenizer.num_classes, tokenizer.cfg.free_class)
@@ -191,7 +250,11 @@ def evaluate_reconstruction(
         occ = batch["occ"].to(device)
         pred = tokenizer.decode(tokenizer.encode(occ)).argmax(-1)
         frames_as_steps = (-1, 1, *occ.shape[2:])  # (B * T, 1, X, Y, Z): every frame one sample of one step
-        mask_camera = batch["mask_camera"].reshape(frames_as_steps) if mask == "camera" else None
-        metric.update(pred.reshape(frames_as_steps), occ.reshape(frames_as_steps), mask_camera)
+        scored = _mask_of(batch, mask, slice(None))
+        metric.update(
+            pred.reshape(frames_as_steps),
+            occ.reshape(frames_as_steps),
+            None if scored is None else scored.reshape(frames_as_steps),
+        )
         frames += occ.shape[0] * occ.shape[1]
     return EvaluationReport(name=name, reconstruction=metric.compute(), notes={"frames": frames, "mask": mask})

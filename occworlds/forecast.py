@@ -10,7 +10,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from .data import data_occupancy, locate_scene, read_frame, write_frame
+from .data import data_occupancy, locate_scene, write_frame
 from .data.geometry import step_yaws
 from .ego import compose_steps, ego_steps
 from .hub import from_pretrained
@@ -55,12 +55,11 @@ def forecast_scene(
     record = index.scenes[s]
     if start < 0 or start + history > len(record):
         raise ValueError(f"Scene {record.name} has {len(record)} frames: cannot observe {history} from frame {start}.")
-    grid = tuple(index.grid_size)
     model.occupancy.check_fits(data_occupancy(index), f"Scene {record.name} of {index.root}")
     device = next(model.parameters()).device
 
     def frame(t: int) -> np.ndarray:
-        return read_frame(index.frame_path(record, t), grid_size=grid)["semantics"]
+        return index.read_frame(record, t)["semantics"]
 
     observed = np.stack([frame(t) for t in range(start, start + history)])
     known = min(len(record), start + history + steps)

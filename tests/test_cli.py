@@ -111,7 +111,7 @@ def test_data_check_warns_about_scenes_too_short_to_evaluate(tmp_path, capsys):
     assert main(["data", "check", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "1 scenes, 8 frames, 0 unreadable" in out
-    assert "warning: 1 scene(s) have fewer than 12 frames, too short for an evaluation window" in out
+    assert "warning: 1 scene(s) have fewer than 12 frames, too short for a forecasting window of 11 frames" in out
 
 
 @pytest.mark.parametrize(

@@ -54,14 +54,19 @@ def test_cli_crops_like_a_model_checks_the_ground_and_evaluates_cropped(data, tm
     raised = crop_dataset(data, tmp_path / "raised", (72, 72, 10), z_offset=-2, progress=False)
     assert main(["data", "check", str(raised.root), "--model", "cascadeocc-tiny.synthetic"]) == 0
     out = capsys.readouterr().out
-    assert "road (ground) at layer 2" in out and "grid (72, 72, 10) instead of (64, 64, 8)" in out
-    assert "the road at layer 2 instead of 0" in out and "--like cascadeocc-tiny.synthetic" in out
-    assert main(["data", "crop", str(raised.root), str(tmp_path / "fit"), "--like", "cascadeocc-tiny.synthetic"]) == 0
-    fitted = SceneIndex.load(tmp_path / "fit")
+    assert "road surface at layer 2" in out and "grid (72, 72, 10) instead of (64, 64, 8)" in out
+    assert "the road at layer 2 instead of 0" in out
+    fix = f"occworlds data crop {raised.root} {raised.root}-fit --like cascadeocc-tiny.synthetic"
+    assert f"to fit it (labels, voxels, grid and road layer at once): {fix}" in out
+    assert main(fix.split()[1:]) == 0  # the advice is a command that works ...
+    fitted = SceneIndex.load(f"{raised.root}-fit")
     assert fitted.grid_size == (64, 64, 8) and data_occupancy(fitted).ground_layer == 0
+    assert fitted.grid["range"] == [-12.8, -12.8, -1.0, 12.8, 12.8, 2.2]  # the model's: heights from the road
     model = occworlds.from_pretrained("cascadeocc-tiny.synthetic")
     model.occupancy.check_fits(data_occupancy(fitted), "the cropped data")  # fits: no error, no warning
     capsys.readouterr()
+    assert main(["data", "check", str(fitted.root), "--model", "cascadeocc-tiny.synthetic"]) == 0
+    assert "fits cascadeocc-tiny.synthetic" in capsys.readouterr().out  # ... after which the data fits
     args = ["eval", "--checkpoint", "cascadeocc-tiny.synthetic", "--task", "recon", "--data", str(raised.root)]
     assert main(args) == 2
     assert "does not fit this model" in capsys.readouterr().err
@@ -73,7 +78,8 @@ def test_data_check_validates_a_single_frame(data, capsys):
     path = data.frame_path(data.scenes[0], 0)
     assert main(["data", "check", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "a valid Occ3D frame, grid 40 x 40 x 8" in out and "road (ground) at layer 0" in out
+    assert "a valid Occ3D-nuScenes frame, 40 x 40 x 8 voxels of 0.4 m, labels Occ3D-nuScenes (17 = free)" in out
+    assert "road surface at layer 0" in out
     assert "driveable_surface" in out and "not valid JSON" not in out
 
 
@@ -126,8 +132,9 @@ def test_resampling_by_a_whole_factor_keeps_occupied_blocks_and_the_road(data, t
     assert coarse["semantics"][:, :, 0].tolist() == [[4, 17], [17, 11]] and coarse["mask_camera"][0, 0, 0] == 1
     fine = resample_frame({"semantics": coarse["semantics"]}, 0.5)["semantics"]
     assert fine.shape == (4, 4, 2) and (fine[2:, 2:] == 11).all()
-    with pytest.raises(ValueError, match="whole factor"):
-        resample_frame({"semantics": semantics}, 1.5)
+    # Any other factor: each new voxel takes the source voxel under its centre (here 4 -> 2 voxels of 1.5).
+    nearest = resample_frame({"semantics": semantics}, 1.5)["semantics"]
+    assert nearest.shape == (2, 2, 1) and nearest[:, :, 0].tolist() == [[4, 17], [17, 11]]
     out = crop_dataset(data, tmp_path / "coarse", (20, 20, 4), voxel_size=0.8, progress=False)
     assert out.grid["voxel_size"] == pytest.approx(0.8) and out.grid["range"] == pytest.approx([-8, -8, -1, 8, 8, 2.2])
     assert data_occupancy(out).ground_layer == 0

@@ -37,7 +37,8 @@ def test_real_occ3d_frame_loads():
 
 def _frame(tmp_path: Path, **arrays) -> Path:
     path = tmp_path / "labels.npz"
-    base = {k: np.zeros((4, 4, 2), np.uint8) for k in ("semantics", "mask_lidar", "mask_camera")}
+    base = {k: np.zeros((4, 4, 2), np.uint8) for k in ("mask_lidar", "mask_camera")}
+    base["semantics"] = np.full((4, 4, 2), 17, np.uint8)  # free
     np.savez(path, **{**base, **arrays})
     return path
 
@@ -54,7 +55,7 @@ def test_frame_errors_name_the_file_and_the_problem(tmp_path):
     with pytest.raises(OccupancyFileError, match=r"semantics has shape \(4, 4, 2\), expected \(200, 200, 16\)"):
         read_frame(good)
     bad_ids = _frame(tmp_path, semantics=np.full((4, 4, 2), 18, np.uint8))
-    with pytest.raises(OccupancyFileError, match=r"class ids up to 18, outside \[0, 17\]"):
+    with pytest.raises(OccupancyFileError, match=r"class ids 18\.\.18, outside \[0, 17\] for Occ3D-nuScenes"):
         read_frame(bad_ids, grid_size=(4, 4, 2))
     np.savez(tmp_path / "nokeys.npz", semantics=np.zeros((4, 4, 2), np.uint8))
     with pytest.raises(OccupancyFileError, match=r"lacks \['mask_lidar', 'mask_camera'\]"):
@@ -65,7 +66,7 @@ def test_frame_errors_name_the_file_and_the_problem(tmp_path):
         mask_lidar=np.zeros((4, 4, 2)),
         mask_camera=np.zeros((4, 4, 2)),
     )
-    with pytest.raises(OccupancyFileError, match="dtype float64, expected uint8"):
+    with pytest.raises(OccupancyFileError, match="dtype float64, expected integer labels"):
         read_frame(tmp_path / "float.npz", grid_size=(4, 4, 2))
 
 

@@ -18,7 +18,6 @@ from pathlib import Path
 from .._io import atomic_write
 from .._utils import did_you_mean
 from .index import SceneIndex
-from .occ3d import read_frame
 from .synthetic import SynthConfig, synthesize
 
 __all__ = ["BENCHMARKS", "BenchmarkError", "SyntheticBenchmark", "get_benchmark"]
@@ -93,7 +92,7 @@ def fingerprint(root: str | Path) -> str:
         index = SceneIndex.load(Path(root) / split)
         for scene in index.scenes:
             for t in range(len(scene)):
-                digest.update(read_frame(index.frame_path(scene, t), grid_size=None)["semantics"].tobytes())
+                digest.update(index.read_frame(scene, t)["semantics"].tobytes())
     return digest.hexdigest()
 
 

@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 
 from .._io import atomic_write
 from .index import SceneIndex
-from .occ3d import OccupancyFileError, read_frame
+from .occ3d import OccupancyFileError
 
 __all__ = ["FrameCache"]
 
@@ -93,9 +93,7 @@ class FrameCache:
         try:
             for t in range(T):
                 try:
-                    frame = read_frame(
-                        self.index.frame_path(scene, t), grid_size=grid, num_classes=self.index.grid["num_classes"]
-                    )
+                    frame = self.index.read_frame(scene, t)
                 except OccupancyFileError as error:
                     if not skip_bad:
                         raise

@@ -1,30 +1,55 @@
-"""Fitting Occ3D-layout data to a model's grid: a window of every frame, centred on the ego in x and y.
+"""Fitting a dataset to a model's grid: its labels, its voxels, a window centred on the ego, its road on
+the model's ground layer, and a count of whatever the window leaves out.
 
-A model expects its own grid (``model.occupancy``: 64 x 64 x 8 for the -tiny presets, 200 x 200 x 16
-for Occ3D). :func:`crop_dataset` writes a new dataset whose frames are the central ``X x Y`` columns of
-the source's, and ``Z`` layers from `z_offset` up, with their masks; a window larger than the source is
-padded with free, unobserved voxels. Poses, commands and boxes are in metres in the ego frame, whose
-origin the centred window keeps, so they are copied as they are. `ground_layer` chooses `z_offset` so
-that the source's road (its measured ground layer) lands on the model's. `voxel_size` resamples first,
-by a whole factor: coarser voxels take the most frequent occupied class of their block (free only where
-the whole block is free), finer ones repeat their source voxel.
+A model expects its own grid (``model.occupancy``: 64 x 64 x 8 voxels of 0.4 m for the -tiny presets,
+Occ3D's 200 x 200 x 16 for the full ones), labels and ground layer. :func:`crop_dataset` writes a new
+dataset whose frames are, in turn:
 
-    occworlds data crop data/occ3d-mini data/occ3d-mini-64 --size 64 64 8 --ground-layer 0
+1. **relabelled** into another scheme (`labels`; :mod:`occworlds.data.labels`);
+2. **resampled** to other voxels (`voxel_size`): by a whole factor, coarser voxels take the most frequent
+   occupied class of their block (free only where the whole block is free) and finer ones repeat their
+   source voxel; by any other factor, each voxel takes the source voxel its centre falls in;
+3. **windowed**: the central ``X x Y`` columns (poses, commands and boxes are metres in the ego frame,
+   whose origin the centred window keeps, so they are copied as they are) and ``Z`` layers. With
+   `ground_layer` the layers follow the ground (:mod:`occworlds.data.ground`): by default each column
+   starts where the ground under it lands on that layer, so a road on a slope or a ramp lies on the
+   model's ground layer all along and what stands on it is kept; ``align="scene"`` shifts each scene
+   rigidly instead, its road surface on that layer. Heights are then counted from the ground, as in the
+   model's training data, and the new index takes the reference range (a model's, with
+   :func:`crop_like`). A window larger than the source is padded with free, unobserved voxels.
+
+Whatever lies in the window's columns but outside its layers, below the road's layer or above the top,
+is counted per class and reported (``index.provenance["crop"]``); above `max_dropped` of the occupied
+voxels it is a warning, or with `strict` an error.
+
+    occworlds data crop data/occ3d-mini data/occ3d-mini-64 --like cascadeocc-tiny.synthetic
 """
 
 from __future__ import annotations
 
+import warnings
+from collections import Counter
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from ..contract import OccupancySpec
+from .ground import ground_height, road_surface
+from .ground import ground_layer as lowest_road_layer
 from .index import SceneIndex, SceneRecord
-from .occ3d import FRAME_KEYS, read_frame, write_frame
-from .stats import ground_layer as measure_ground_layer
+from .labels import LabelScheme, describe_mapping, get_scheme, remap_frame, same_labels, scheme_of_grid
+from .occ3d import write_frame
 
-__all__ = ["crop_dataset", "crop_frame", "crop_like", "resample_frame"]
+__all__ = ["MAX_DROPPED", "CropError", "crop_dataset", "crop_frame", "crop_like", "resample_frame"]
+
+MAX_DROPPED = 0.05  # of the occupied voxels in the window's columns, beyond which a crop warns
+GROUND_FRAMES = 8  # frames per scene the road surface is measured on
+
+
+class CropError(ValueError):
+    """A crop that cannot be made as asked, or (with strict) that would leave out too much."""
 
 
 def _window(source: int, size: int, start: int) -> tuple[slice, slice]:
@@ -33,19 +58,23 @@ def _window(source: int, size: int, start: int) -> tuple[slice, slice]:
     return slice(lo, max(hi, lo)), slice(lo - start, lo - start + max(hi - lo, 0))
 
 
+def _columns(shape: tuple[int, ...], size: tuple[int, int, int]) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
+    """The x and y windows of a centred crop of `size` from a frame of `shape`."""
+    return _window(shape[0], size[0], (shape[0] - size[0]) // 2), _window(shape[1], size[1], (shape[1] - size[1]) // 2)
+
+
 def crop_frame(
     arrays: dict[str, np.ndarray], size: tuple[int, int, int], *, z_offset: int = 0, free_class: int = 17
 ) -> dict[str, np.ndarray]:
-    """The central ``size[0] x size[1]`` columns of a frame's ``(X, Y, Z)`` arrays, layers ``z_offset``
-    to ``z_offset + size[2]``; voxels outside the source are free (semantics) and unobserved (masks)."""
-    X, Y, Z = arrays["semantics"].shape
-    x = _window(X, size[0], (X - size[0]) // 2)
-    y = _window(Y, size[1], (Y - size[1]) // 2)
-    z = _window(Z, size[2], z_offset)
+    """The central ``size[0] x size[1]`` columns of a frame's ``(X, Y, Z, ...)`` arrays, layers ``z_offset``
+    to ``z_offset + size[2]``; voxels outside the source are free (semantics), unobserved (masks) and still
+    (fields)."""
+    x, y = _columns(arrays["semantics"].shape, size)
+    z = _window(arrays["semantics"].shape[2], size[2], z_offset)
     out = {}
     for key, array in arrays.items():
         fill = free_class if key == "semantics" else 0
-        window = np.full(size, fill, dtype=array.dtype)
+        window = np.full(tuple(size) + array.shape[3:], fill, dtype=array.dtype)
         window[x[1], y[1], z[1]] = array[x[0], y[0], z[0]]
         out[key] = window
     return out
@@ -54,36 +83,155 @@ def crop_frame(
 def resample_frame(
     arrays: dict[str, np.ndarray], factor: int | float, *, free_class: int = 17
 ) -> dict[str, np.ndarray]:
-    """A frame's ``(X, Y, Z)`` arrays at voxels `factor` times larger (a whole number: blocks of factor^3
-    become one voxel, the most frequent occupied class, observed if any voxel was) or smaller (1 / a
-    whole number: each voxel repeated)."""
-    if factor >= 1:
-        k = round(factor)
-        if abs(factor - k) > 1e-6 or any(n % k for n in arrays["semantics"].shape):
-            raise ValueError(
-                f"Resampling by {factor} needs a whole factor that divides the grid {arrays['semantics'].shape}."
-            )
-        out = {}
+    """A frame's ``(X, Y, Z, ...)`` arrays at voxels `factor` times larger. A whole factor merges blocks of
+    factor^3 voxels (the most frequent occupied class, observed if any voxel was, the mean motion of the
+    occupied ones); 1 / a whole number repeats each voxel; any other factor takes, for each new voxel,
+    the source voxel its centre falls in (the grid then spans the whole voxels that fit the source's extent)."""
+    semantics = arrays["semantics"]
+    k = round(factor)
+    if factor >= 1 and abs(factor - k) < 1e-6:
+        if any(n % k for n in semantics.shape):
+            raise CropError(f"Resampling by {factor:g} needs a factor that divides the grid {semantics.shape}.")
+        if k == 1:
+            return dict(arrays)
+        X, Y, Z = (n // k for n in semantics.shape)
+
+        def blocks(array: np.ndarray) -> np.ndarray:  # (X, Y, Z, k^3, ...)
+            split = array.reshape(X, k, Y, k, Z, k, *array.shape[3:])
+            return np.moveaxis(split, (1, 3, 5), (3, 4, 5)).reshape(X, Y, Z, k**3, *array.shape[3:])
+
+        labels = blocks(semantics)
+        classes = max(int(semantics.max()) + 1, free_class + 1)
+        counts = np.stack([(labels == c).sum(-1) for c in range(classes)], -1)
+        counts[..., free_class] = 0  # any occupied voxel outvotes free
+        occupied = counts.sum(-1) > 0
+        out = {"semantics": np.where(occupied, counts.argmax(-1), free_class).astype(semantics.dtype)}
+        weight = (labels != free_class)[..., None]  # (X, Y, Z, k^3, 1): the occupied voxels' motion
         for key, array in arrays.items():
-            X, Y, Z = array.shape
-            blocks = (
-                array.reshape(X // k, k, Y // k, k, Z // k, k)
-                .transpose(0, 2, 4, 1, 3, 5)
-                .reshape(X // k, Y // k, Z // k, -1)
-            )
             if key == "semantics":
-                classes = max(int(array.max()) + 1, free_class + 1)
-                counts = np.stack([(blocks == c).sum(-1) for c in range(classes)], -1)
-                counts[..., free_class] = 0  # any occupied voxel outvotes free
-                occupied = counts.sum(-1) > 0
-                out[key] = np.where(occupied, counts.argmax(-1), free_class).astype(array.dtype)
+                continue
+            if array.ndim == 3:  # a mask: observed if any voxel was
+                out[key] = blocks(array).max(-1)
             else:
-                out[key] = blocks.max(-1)
+                out[key] = ((blocks(array) * weight).sum(3) / np.maximum(weight.sum(3), 1)).astype(array.dtype)
         return out
-    k = round(1 / factor)
-    if abs(1 / factor - k) > 1e-6:
-        raise ValueError(f"Resampling by {factor} needs 1 / factor to be a whole number.")
-    return {key: a.repeat(k, 0).repeat(k, 1).repeat(k, 2) for key, a in arrays.items()}
+    inverse = round(1 / factor)
+    if abs(1 / factor - inverse) < 1e-6:
+        return {key: a.repeat(inverse, 0).repeat(inverse, 1).repeat(inverse, 2) for key, a in arrays.items()}
+    # Nearest source voxel of each new voxel's centre, axis by axis (the scaling is separable).
+    index = [np.floor((np.arange(int(n / factor + 1e-6)) + 0.5) * factor).astype(np.int64) for n in semantics.shape]
+    return {key: a[np.ix_(*index)] for key, a in arrays.items()}
+
+
+def _layers(array: np.ndarray, first: np.ndarray, Z: int, fill: float) -> np.ndarray:
+    """``Z`` layers of each column of a ``(X, Y, Z_source, ...)`` array, from ``first`` ``(X, Y)`` on; layers
+    outside the source are `fill`."""
+    index = first[..., None] + np.arange(Z)  # (X, Y, Z) source layers
+    inside = (index >= 0) & (index < array.shape[2])
+    index = np.clip(index, 0, array.shape[2] - 1)
+    extra = (1,) * (array.ndim - 3)  # the components of a field
+    taken = np.take_along_axis(array, index.reshape(*index.shape, *extra), 2)
+    return np.where(inside.reshape(*inside.shape, *extra), taken, np.array(fill, array.dtype))
+
+
+def _metres(value: float) -> float:
+    """A coordinate rounded to the micrometre: -0.2, not -0.19999999999999996."""
+    return round(float(value), 6) + 0.0
+
+
+class _Frames:
+    """The frames of a source index as the crop sees them: relabelled, then resampled."""
+
+    def __init__(self, index: SceneIndex, target: LabelScheme, factor: float) -> None:
+        self.index, self.source, self.target, self.factor = index, index.labels, target, factor
+        self.relabel = not same_labels(self.source, target)
+        self.ignored = np.zeros(self.source.num_classes, np.int64)  # voxels of each source class the labels drop
+
+    def read(self, scene: SceneRecord, t: int, *, count: bool = True) -> dict[str, np.ndarray]:
+        arrays = self.index.read_frame(scene, t, fields=True)
+        if self.relabel:
+            arrays, ignored = remap_frame(arrays, self.source, self.target)
+            if count:
+                self.ignored += ignored
+        return resample_frame(arrays, self.factor, free_class=self.target.free) if self.factor != 1.0 else arrays
+
+
+def _scene_offsets(
+    frames: _Frames, size: tuple[int, int, int], ground_layer: int, progress: bool
+) -> tuple[list[int], list[int | None]]:
+    """Per scene, the first source layer that puts its road surface on `ground_layer`, and the surface's
+    layer (None for a scene without road, which takes the most common offset of the others)."""
+    road = frames.target.road_id
+    surfaces: list[int | None] = []
+    scenes = frames.index.scenes
+    for scene in tqdm(scenes, desc="measuring the road", unit="scene", disable=not progress or len(scenes) < 2):
+        picks = np.linspace(0, len(scene) - 1, min(len(scene), GROUND_FRAMES)).round().astype(int)
+        columns = []
+        for t in sorted(set(picks.tolist())):
+            semantics = frames.read(scene, t, count=False)["semantics"]
+            x, y = _columns(semantics.shape, size)
+            columns.append(road_surface(semantics[x[0], y[0]], road))
+        surfaces.append(lowest_road_layer(columns))
+    measured = [g - ground_layer for g in surfaces if g is not None]
+    if not measured:
+        raise CropError(
+            f"{frames.index.root} shows no {frames.target.road} in the window's columns, so its ground layer "
+            "cannot be measured; give the first layer to keep instead (--z-offset)."
+        )
+    fallback = Counter(measured).most_common(1)[0][0]
+    return [fallback if g is None else g - ground_layer for g in surfaces], surfaces
+
+
+def _report(
+    kept: np.ndarray, below: np.ndarray, above: np.ndarray, frames: _Frames, max_dropped: float
+) -> dict[str, Any]:
+    """What the window left out, per class and in all (fractions of the occupied voxels in its columns),
+    and the voxels the relabelling dropped."""
+    target, free = frames.target, frames.target.free
+    occupied = [c for c in range(target.num_classes) if c != free]
+    total = (kept + below + above)[occupied]
+
+    def share(part: np.ndarray) -> float:
+        return float(part[occupied].sum() / max(total.sum(), 1))
+
+    per_class = {
+        target.class_names[c]: round(float((below[c] + above[c]) / n), 4)
+        for c, n in zip(occupied, total)
+        if n and below[c] + above[c]
+    }
+    report: dict[str, Any] = {
+        "dropped": round(share(below) + share(above), 4),
+        "below": round(share(below), 4),
+        "above": round(share(above), 4),
+        "classes": dict(sorted(per_class.items(), key=lambda kv: -kv[1])),
+        "max_dropped": max_dropped,
+    }
+    if frames.relabel:
+        report["labels"] = {
+            "from": frames.source.name,
+            "to": target.name,
+            "mapping": describe_mapping(frames.source, target),
+            "ignored": {frames.source.class_names[c]: int(n) for c, n in enumerate(frames.ignored) if n},
+        }
+    return report
+
+
+def describe_crop(report: dict[str, Any]) -> list[str]:
+    """The crop report of :func:`crop_dataset` in sentences, for the command line."""
+    lines = []
+    if "labels" in report:
+        labels = report["labels"]
+        ignored = ", ".join(f"{name} {n}" for name, n in labels["ignored"].items()) or "none"
+        lines.append(
+            f"labels {labels['from']} -> {labels['to']}: {'; '.join(labels['mapping'])} (voxels ignored: {ignored})"
+        )
+    classes = ", ".join(f"{name} {100 * f:.1f} %" for name, f in list(report["classes"].items())[:6])
+    lines.append(
+        f"left out {100 * report['dropped']:.1f} % of the occupied voxels in the window's columns "
+        f"({100 * report['below']:.1f} % below its layers, {100 * report['above']:.1f} % above)"
+        + (f"; by class: {classes}" if classes else "")
+    )
+    return lines
 
 
 def crop_dataset(
@@ -94,75 +242,161 @@ def crop_dataset(
     z_offset: int | None = None,
     ground_layer: int | None = None,
     voxel_size: float | None = None,
+    labels: str | LabelScheme | None = None,
+    align: Literal["column", "scene"] = "column",
+    reference_range: tuple[float, ...] | None = None,
+    max_dropped: float = MAX_DROPPED,
+    strict: bool = False,
     progress: bool = True,
 ) -> SceneIndex:
-    """Write `source`'s frames cropped to `size` (:func:`crop_frame`) and their index into `out`.
+    """Write `source`'s frames relabelled to `labels`, resampled to `voxel_size` (metres) and cropped to
+    `size` (see the module docstring), with their index, into `out`.
 
-    `z_offset` is the first source layer kept; or give `ground_layer`, the layer the road should land on
-    (a model's ``occupancy.ground_layer``), and the offset is measured from the source's road. Neither:
-    layers from 0. `voxel_size` (metres) resamples each frame first (:func:`resample_frame`); the offsets
-    and the ground layer are then in the resampled layers.
+    `z_offset` is the first source layer kept (default 0); or give `ground_layer`, the layer the ground
+    should land on (a model's ``occupancy.ground_layer``): with ``align="column"`` each column is shifted by
+    the ground under it (:func:`~occworlds.data.ground.ground_height`), with ``"scene"`` each scene rigidly
+    by its road surface (:func:`~occworlds.data.ground.ground_layer`); the offsets and the ground layer
+    count resampled layers. An aligned crop takes the z of
+    `reference_range` (``(x0, y0, z0, x1, y1, z1)``, a model's ``point_cloud_range``; default: the
+    source's lowest z) for its lowest layer. Above `max_dropped` of the occupied voxels left out, it
+    warns, or with `strict` raises a :class:`CropError` before writing the index.
     """
     index = source if isinstance(source, SceneIndex) else SceneIndex.load(source)
+    out = Path(out)
     if z_offset is not None and ground_layer is not None:
-        raise ValueError("Give z_offset or ground_layer, not both.")
+        raise CropError("Give z_offset or ground_layer, not both.")
+    if align not in ("column", "scene"):
+        raise CropError(f"align is 'column' (the ground under each column) or 'scene' (one shift), got {align!r}.")
     if len(size) != 3 or min(size) < 1:
-        raise ValueError(f"size is (X, Y, Z) voxels, each >= 1; got {size}.")
+        raise CropError(f"size is (X, Y, Z) voxels, each >= 1; got {size}.")
+    if out.resolve() == index.root.resolve():
+        raise CropError(f"The crop would overwrite its source {index.root}: write it into another folder.")
+    target = scheme_of_grid(index.grid) if labels is None else get_scheme(labels)
     source_voxel = index.grid.get("voxel_size", 0.4)
     factor = 1.0 if voxel_size is None else voxel_size / source_voxel
-    found = measure_ground_layer(index)
-    if found is not None and factor != 1.0:
-        found = int(found // factor) if factor > 1 else int(found * round(1 / factor))
-    if ground_layer is not None:
-        if found is None:
-            raise ValueError(
-                f"{index.root} shows no road voxels (or has no driveable_surface class), so its ground layer "
-                "cannot be measured; pass z_offset instead."
-            )
-        z_offset = found - ground_layer
-    z_offset = z_offset or 0
-    out = Path(out)
-    grid = index.grid
-    free, voxel = grid["free_class"], source_voxel * factor
+    voxel = source_voxel * factor
+    frames = _Frames(index, target, factor)
+    by_column = ground_layer is not None and align == "column"
+    if by_column:  # measured frame by frame below
+        offsets, surfaces = [0] * len(index.scenes), [None] * len(index.scenes)
+    elif ground_layer is not None:
+        offsets, surfaces = _scene_offsets(frames, size, ground_layer, progress)
+    else:
+        offsets, surfaces = [z_offset or 0] * len(index.scenes), [None] * len(index.scenes)
     X, Y, Z = size
-    z_min = grid.get("range", [0, 0, -1.0])[2] + z_offset * voxel
-    scenes = []
-    work = [(scene, t) for scene in index.scenes for t in range(len(scene))]
-    for scene, t in tqdm(work, desc="cropping frames", unit="frame", disable=not progress):
-        arrays = read_frame(index.frame_path(scene, t), grid_size=index.grid_size, num_classes=grid["num_classes"])
-        if factor != 1.0:
-            arrays = resample_frame(arrays, factor, free_class=free)
-        cropped = crop_frame(arrays, size, z_offset=z_offset, free_class=free)
+    K = target.num_classes
+    kept, below, above = (np.zeros(K, np.int64) for _ in range(3))
+    scenes, shifts = [], []
+    work = [(s, t) for s, scene in enumerate(index.scenes) for t in range(len(scene))]
+    for s, t in tqdm(work, desc="cropping frames", unit="frame", disable=not progress):
+        scene = index.scenes[s]
+        arrays = frames.read(scene, t)
+        columns = crop_frame(arrays, (X, Y, arrays["semantics"].shape[2]), free_class=target.free)  # every layer
+        if by_column:
+            height = ground_height(columns["semantics"], target.ground_ids)
+            if height is None and not shifts:
+                ground = ", ".join(target.class_names[c] for c in target.ground_ids)
+                raise CropError(
+                    f"{index.frame_path(scene, t)} shows no ground ({ground}) in the window's columns to align on: "
+                    "crop with align='scene' (--align scene) or give the first layer to keep (--z-offset)."
+                )
+            # (X, Y) the first layer of each column; a frame without ground keeps the previous frame's
+            first = shifts[-1] if height is None else height - ground_layer
+        else:
+            first = np.full((X, Y), offsets[s])
+        shifts.append(first)
+        layer = np.arange(columns["semantics"].shape[2])
+        for counts, part in (
+            (below, layer < first[..., None]),
+            (kept, (layer >= first[..., None]) & (layer < first[..., None] + Z)),
+            (above, layer >= first[..., None] + Z),
+        ):
+            counts += np.bincount(columns["semantics"][part], minlength=K)[:K]
+        cropped = {
+            key: _layers(array, first, Z, target.free if key == "semantics" else 0) for key, array in columns.items()
+        }
         path = Path("gts") / scene.name / scene.frames[t]["token"] / "labels.npz"
-        write_frame(out / path, *(cropped[k] for k in FRAME_KEYS))
+        write_frame(
+            out / path, cropped["semantics"], cropped["mask_lidar"], cropped["mask_camera"], flow=cropped.get("flow")
+        )
         if t == len(scene) - 1:
-            frames = [{**f, "path": str(Path("gts") / scene.name / f["token"] / "labels.npz")} for f in scene.frames]
-            scenes.append(SceneRecord(scene.name, frames, scene.arrays, scene.token))
+            records = [{**f, "path": str(Path("gts") / scene.name / f["token"] / "labels.npz")} for f in scene.frames]
+            layers = np.stack(shifts)
+            shifts = []
+            crop = {"z_offset": int(np.median(layers))}
+            if by_column:
+                crop["z_offset_range"] = [int(layers.min()), int(layers.max())]
+            if surfaces[s] is not None:
+                crop["road_layer"] = surfaces[s]
+            scenes.append(SceneRecord(scene.name, records, scene.arrays, scene.token, {**scene.info, "crop": crop}))
+    report = _report(kept, below, above, frames, max_dropped)
+    if report["dropped"] > max_dropped:
+        parts = [f"{100 * report['above']:.1f} % lie above its {Z} layers ({Z * voxel:g} m)"] if report["above"] else []
+        if report["below"]:
+            parts.append(f"{100 * report['below']:.1f} % below them")
+        message = (
+            f"The crop of {index.root} leaves out {100 * report['dropped']:.1f} % of the occupied voxels in the "
+            f"window's columns, more than {100 * max_dropped:g} % (max_dropped): {' and '.join(parts)}"
+        )
+        if strict:
+            raise CropError(f"{message}. Choose other layers (--z-offset), a taller grid, or drop --strict.")
+        warnings.warn(message + ".", stacklevel=2)
+    low = index.grid.get("range", [-X * voxel / 2, -Y * voxel / 2, -1.0])
+    if reference_range is not None:
+        x0, y0, z0 = reference_range[:3]
+    elif ground_layer is not None:
+        x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low[2]
+    else:
+        x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low[2] + offsets[0] * voxel
+    if by_column:
+        low_, high_ = (f(sc.info["crop"]["z_offset_range"][i] for sc in scenes) for f, i in ((min, 0), (max, 1)))
+        how = f"the ground under each column on layer {ground_layer}: columns shifted by {low_} to {high_} layers"
+    else:
+        layers = Counter(f"{o}..{o + Z - 1}" for o in offsets)
+        spans = ", ".join(f"{span} ({n} scene{'s' * (n > 1)})" for span, n in layers.most_common())
+        how = (
+            f"the road on layer {ground_layer}: source layers {spans}"
+            if ground_layer is not None
+            else f"layers {spans}"
+        )
     cropped_index = SceneIndex(
         root=out,
         scenes=scenes,
         dataset=index.dataset,
         grid={
-            **grid,
+            **index.grid,
+            **target.grid_entry(),
             "size": list(size),
-            "voxel_size": voxel,
-            "range": [-X * voxel / 2, -Y * voxel / 2, z_min, X * voxel / 2, Y * voxel / 2, z_min + Z * voxel],
-            **({"ground_layer": found - z_offset} if found is not None and 0 <= found - z_offset < Z else {}),
+            "voxel_size": _metres(voxel),
+            "range": [_metres(v) for v in (x0, y0, z0, x0 + X * voxel, y0 + Y * voxel, z0 + Z * voxel)],
+            **({"ground_layer": ground_layer} if ground_layer is not None else {}),
         },
         frame_rate_hz=index.frame_rate_hz,
         source=f"{index.root}{f' resampled to {voxel:g} m voxels,' if factor != 1.0 else ''} cropped to "
-        f"{X} x {Y} x {Z} (centred, layers {z_offset} to {z_offset + Z - 1})",
+        f"{X} x {Y} x {Z} (centred; {how})",
+        external_frames=False,
+        poses=index.poses,
+        provenance={**index.provenance, "crop": report},
     )
+    if ground_layer is None:
+        cropped_index.grid.pop("ground_layer", None)
     cropped_index.save(out)
     return cropped_index
 
 
-def crop_like(
-    source: SceneIndex | str | Path, out: str | Path, spec: OccupancySpec, *, progress: bool = True
-) -> SceneIndex:
-    """`source` resampled to the voxels and cropped to the grid of `spec` (a model's ``occupancy``), its
-    road moved onto the spec's ground layer where both are known, else kept from layer 0."""
-    index = source if isinstance(source, SceneIndex) else SceneIndex.load(source)
-    movable = spec.ground_layer is not None and measure_ground_layer(index) is not None
-    ground = spec.ground_layer if movable else None
-    return crop_dataset(index, out, spec.grid_size, ground_layer=ground, voxel_size=spec.voxel_size, progress=progress)
+def crop_like(source: SceneIndex | str | Path, out: str | Path, spec: OccupancySpec, **options: Any) -> SceneIndex:
+    """`source` in the labels, voxels, grid and range of `spec` (a model's ``occupancy``), each scene's road
+    moved onto the spec's ground layer where the spec records one (:func:`crop_dataset` `options`)."""
+    labels = scheme_of_grid(
+        {"num_classes": spec.num_classes, "free_class": spec.free_class, "class_names": spec.class_names}
+    )
+    return crop_dataset(
+        source,
+        out,
+        spec.grid_size,
+        ground_layer=spec.ground_layer,
+        voxel_size=spec.voxel_size,
+        labels=labels,
+        reference_range=spec.point_cloud_range if spec.ground_layer is not None else None,
+        **options,
+    )

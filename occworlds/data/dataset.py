@@ -23,7 +23,7 @@ from torch.utils.data import Dataset
 from .cache import FrameCache
 from .geometry import future_positions, step_yaws
 from .index import BOX_FIELDS, SceneIndex
-from .occ3d import OccupancyFileError, read_frame
+from .occ3d import OccupancyFileError
 
 __all__ = ["OccupancyWindows", "collate_windows"]
 
@@ -79,6 +79,8 @@ class OccupancyWindows(Dataset):
             raise ValueError(f"mode must be 'random' or 'sequential', got {mode!r}.")
         self.window, self.mode, self.draws, self.seed, self.epoch = window, mode, draws_per_scene, seed, 0
         self.occworld_windows = occworld_windows
+        # Whether every window has the frame after it (what the planning target needs).
+        self.next_frame = mode == "sequential" and (next_frame or occworld_windows)
         self.cache = FrameCache(self.index, cache, skip_bad=skip_bad) if cache is not None else None
         bad = dict(self.cache.bad) if self.cache is not None else (self._scan() if skip_bad else {})
         self.skipped = [
@@ -140,11 +142,8 @@ class OccupancyWindows(Dataset):
         return s, starts[int(rng.integers(len(starts)))]
 
     def _read_npz(self, s: int, start: int, stop: int) -> dict[str, np.ndarray]:
-        scene, grid = self.index.scenes[s], self.index
-        frames = [
-            read_frame(grid.frame_path(scene, t), grid_size=grid.grid_size, num_classes=grid.grid["num_classes"])
-            for t in range(start, stop)
-        ]
+        scene = self.index.scenes[s]
+        frames = [self.index.read_frame(scene, t) for t in range(start, stop)]
         return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
 
     def __getitem__(self, item: int) -> dict[str, Any]:

@@ -11,6 +11,7 @@ import numpy as np
 
 __all__ = [
     "FUTURE_STEPS",
+    "NUSCENES_LIDAR_AXES",
     "TURN_THRESHOLD_M",
     "ego_motion",
     "future_positions",
@@ -22,6 +23,11 @@ __all__ = [
     "yaw_of",
 ]
 
+# LIDAR_TOP's axes in the ego frame (x right, y forward: a turn of -90 degrees about z), without its
+# offset: the nominal mounting of nuScenes' lidar, and the lidar frame of sources that have none.
+NUSCENES_LIDAR_AXES = np.array(
+    [[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)
 FUTURE_STEPS = 6  # 3 s at 2 Hz: the horizon of the driving command and of agents' future trajectories
 TURN_THRESHOLD_M = 2.0  # VAD: lateral offset of the 3 s endpoint beyond +-2 m is a turn
 

@@ -36,6 +36,8 @@ import numpy as np
 
 from .._io import atomic_write
 from ..contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES, OCC3D_NUSCENES
+from .labels import LabelScheme, scheme_of_grid
+from .occ3d import FRAME_KEYS, read_frame
 
 __all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "empty_boxes", "locate_scene"]
 
@@ -87,6 +89,7 @@ class SceneRecord:
     frames: list[dict[str, Any]]  # {"token", "path" (relative to the index folder), "timestamp"}
     arrays: dict[str, np.ndarray]
     token: str = ""
+    info: dict[str, Any] = field(default_factory=dict)  # JSON notes on how the scene was made (a crop's layers)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -112,6 +115,7 @@ class SceneIndex:
             "num_classes": OCC3D_NUSCENES.num_classes,
             "free_class": OCC3D_NUSCENES.free_class,
             "class_names": list(OCC3D_CLASS_NAMES),
+            "labels": "occ3d-nuscenes",
         }
     )
     frame_rate_hz: float = FRAME_RATE_HZ
@@ -122,6 +126,9 @@ class SceneIndex:
     # False for frames indexed without their ego poses (``occworlds data index-frames``): good for
     # reconstruction and pictures; forecasting and world-model training refuse them.
     poses: bool = True
+    # How the dataset was made from another, as JSON: a crop's layers and what it left out, a conversion's
+    # source format and label mapping. Printed by `occworlds data check`.
+    provenance: dict[str, Any] = field(default_factory=dict)
 
     def require_poses(self, what: str) -> None:
         """Raise unless the frames carry their ego poses, which `what` needs."""
@@ -135,6 +142,22 @@ class SceneIndex:
     @property
     def grid_size(self) -> tuple[int, int, int]:
         return tuple(self.grid["size"])  # type: ignore[return-value]
+
+    @property
+    def labels(self) -> LabelScheme:
+        """The label scheme of the frames (:mod:`occworlds.data.labels`)."""
+        return scheme_of_grid(self.grid)
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The per-voxel fields the frames carry beside labels and masks (``("flow",)`` for OpenOcc's)."""
+        return tuple(self.grid.get("fields", {}))
+
+    def read_frame(self, scene: SceneRecord, t: int, *, fields: bool = False) -> dict[str, np.ndarray]:
+        """Frame t of `scene`, checked against the index's grid and labels (:func:`~occworlds.data.read_frame`);
+        with `fields`, its per-voxel fields too."""
+        keys = FRAME_KEYS + (self.fields if fields else ())
+        return read_frame(self.frame_path(scene, t), grid_size=self.grid_size, labels=self.labels, keys=keys)
 
     def scene(self, name: str) -> SceneRecord:
         for scene in self.scenes:
@@ -162,12 +185,16 @@ class SceneIndex:
             "frame_rate_hz": self.frame_rate_hz,
             "external_frames": self.external_frames,
             "poses": self.poses,
+            "provenance": self.provenance,
             "grid": self.grid,
             "conventions": {
                 "voxel_grid": "ego frame: x forward, y left, z up (Occ3D)",
                 "rel_poses_commands_boxes": "LIDAR_TOP frame: x right, y forward, z up (VAD / OccWorld)",
             },
-            "scenes": [{"name": sc.name, "token": sc.token, "frames": sc.frames} for sc in self.scenes],
+            "scenes": [
+                {"name": sc.name, "token": sc.token, "frames": sc.frames, **({"info": sc.info} if sc.info else {})}
+                for sc in self.scenes
+            ],
         }
         atomic_write(root / "index.npz", lambda tmp: _save_npz(tmp, arrays), suffix=".npz")
         atomic_write(root / "index.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
@@ -218,13 +245,22 @@ class SceneIndex:
             source=meta.get("source", ""),
             external_frames=bool(meta.get("external_frames", False)),
             poses=bool(meta.get("poses", True)),
+            provenance=meta.get("provenance") or {},
         )
+        try:
+            index.labels  # noqa: B018  (a named scheme must be known, and agree with the class count)
+        except ValueError as error:
+            raise SceneIndexError(f"{meta_path}: {error}") from None
         for s, entry in enumerate(entries):
             missing = [k for k in SCENE_ARRAYS if f"s{s}/{k}" not in arrays]
             if missing:
                 raise SceneIndexError(f"{npz_path} lacks {missing} for scene {entry['name']!r}.")
             scene = SceneRecord(
-                entry["name"], entry["frames"], {k: arrays[f"s{s}/{k}"] for k in SCENE_ARRAYS}, entry.get("token", "")
+                entry["name"],
+                entry["frames"],
+                {k: arrays[f"s{s}/{k}"] for k in SCENE_ARRAYS},
+                entry.get("token", ""),
+                entry.get("info", {}),
             )
             try:
                 cls._check_scene(scene)

@@ -1,8 +1,11 @@
-"""Occ3D-nuScenes frames on disk: ``gts/<scene>/<sample_token>/labels.npz``, read and written safely.
+"""Frames on disk in the Occ3D layout: ``gts/<scene>/<sample_token>/labels.npz``, read and written safely.
 
-Each ``labels.npz`` holds ``semantics``, ``mask_lidar`` and ``mask_camera``, each ``(200, 200, 16)``
-uint8 in the ego frame; classes 0..16, 17 = free. Files are read with ``allow_pickle=False``, so a
-doctored file cannot run code.
+Each ``labels.npz`` holds ``semantics``, ``mask_lidar`` and ``mask_camera``, each ``(X, Y, Z)`` uint8 in
+the ego frame (Occ3D-nuScenes: 200 x 200 x 16; classes 0..16, 17 = free), and where the source had it
+``flow`` ``(X, Y, Z, C)`` float32, each voxel's motion in metres per second along the grid's x, y (and z).
+Files are read with ``allow_pickle=False``, so a doctored file cannot run code, and their labels are
+checked against the dataset's label scheme (:mod:`occworlds.data.labels`), so that another source's
+ids are refused rather than read as the wrong classes.
 """
 
 from __future__ import annotations
@@ -14,25 +17,28 @@ from pathlib import Path
 import numpy as np
 
 from .._io import atomic_write
+from .labels import OCC3D_NUSCENES, LabelError, LabelScheme, check_labels
 
-__all__ = ["FRAME_KEYS", "OccupancyFileError", "read_frame", "write_frame"]
+__all__ = ["FIELDS", "FRAME_KEYS", "OccupancyFileError", "load_npz", "read_frame", "write_frame"]
 
 FRAME_KEYS = ("semantics", "mask_lidar", "mask_camera")
+FIELDS = ("flow",)  # optional per-voxel fields a frame may carry beside its labels and masks
 
 
 class OccupancyFileError(ValueError):
     """An occupancy file that is missing, corrupt, or not in the Occ3D layout. Names the file."""
 
 
-def read_frame(
+def load_npz(
     path: str | Path,
+    keys: tuple[str, ...],
     *,
-    grid_size: tuple[int, int, int] | None = (200, 200, 16),
-    num_classes: int = 18,
-    keys: tuple[str, ...] = FRAME_KEYS,
+    optional: tuple[str, ...] = (),
+    layout: str = "an Occ3D labels.npz",
 ) -> dict[str, np.ndarray]:
-    """The arrays of one ``labels.npz`` as uint8, checked: present, readable, right shape (any (X, Y, Z)
-    with ``grid_size=None``), ids in range."""
+    """The arrays `keys` (and those of `optional` it holds) of an ``.npz``, or the one array of an
+    ``.npy`` under ``keys[0]``, read without pickle; a missing, truncated or corrupt file, or a missing
+    key, is an :class:`OccupancyFileError` naming the file and what `layout` holds."""
     path = Path(path)
     if not path.is_file():
         if path.is_symlink():
@@ -43,31 +49,59 @@ def read_frame(
             f"{path}: the occupancy file is missing (the index names it, the disk does not have it)."
         )
     try:
+        if path.suffix == ".npy":
+            return {keys[0]: np.load(path, allow_pickle=False)}
         with np.load(path, allow_pickle=False) as npz:
             missing = [k for k in keys if k not in npz.files]
             if missing:
-                raise OccupancyFileError(f"{path}: lacks {missing}; an Occ3D labels.npz holds {list(FRAME_KEYS)}.")
-            arrays = {k: npz[k] for k in keys}
+                raise OccupancyFileError(f"{path}: lacks {missing}; {layout} holds {list(keys)} (it has {npz.files}).")
+            return {k: npz[k] for k in (*keys, *optional) if k in npz.files}
     except OccupancyFileError:
         raise
     except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, KeyError) as error:
-        raise OccupancyFileError(f"{path}: corrupt or truncated npz ({type(error).__name__}: {error}).") from error
+        kind = path.suffix.lstrip(".") or "file"
+        raise OccupancyFileError(f"{path}: corrupt or truncated {kind} ({type(error).__name__}: {error}).") from error
+
+
+def read_frame(
+    path: str | Path,
+    *,
+    grid_size: tuple[int, int, int] | None = (200, 200, 16),
+    labels: LabelScheme = OCC3D_NUSCENES,
+    keys: tuple[str, ...] = FRAME_KEYS,
+) -> dict[str, np.ndarray]:
+    """The arrays of one ``labels.npz``, checked: present, readable, the right shape (any (X, Y, Z) with
+    ``grid_size=None``), integer labels that fit `labels` (:func:`~occworlds.data.labels.check_labels`).
+    Labels and masks come back as uint8, ``flow`` as float32."""
+    path = Path(path)
+    arrays = load_npz(path, keys)
+    grid = tuple(grid_size) if grid_size is not None else arrays[keys[0]].shape[:3]
     for key, array in arrays.items():
-        expected = tuple(grid_size) if grid_size is not None else array.shape
-        if array.ndim != 3 or tuple(array.shape) != expected:
-            raise OccupancyFileError(f"{path}: {key} has shape {array.shape}, expected {grid_size or '(X, Y, Z)'}.")
-        if array.dtype.kind not in "uib":
-            raise OccupancyFileError(f"{path}: {key} has dtype {array.dtype}, expected uint8 labels.")
-    semantics = arrays.get("semantics")
-    if semantics is not None and semantics.size and (semantics.min() < 0 or semantics.max() >= num_classes):
-        raise OccupancyFileError(
-            f"{path}: semantics holds class ids up to {int(semantics.max())}, outside [0, {num_classes - 1}]."
-        )
-    return {k: a.astype(np.uint8, copy=False) for k, a in arrays.items()}
+        field = key in FIELDS
+        if array.shape[:3] != grid or array.ndim != (4 if field else 3):
+            expected = f"{grid or '(X, Y, Z)'}{' + (components,)' if field else ''}"
+            raise OccupancyFileError(f"{path}: {key} has shape {array.shape}, expected {expected}.")
+        if array.dtype.kind not in ("f" if field else "uib"):
+            expected = "floating-point motion" if field else "integer labels (uint8 in the Occ3D layout)"
+            raise OccupancyFileError(f"{path}: {key} has dtype {array.dtype}, expected {expected}.")
+    if "semantics" in arrays:
+        try:
+            check_labels(arrays["semantics"], labels, str(path))
+        except LabelError as error:
+            raise OccupancyFileError(str(error)) from None
+    return {k: a.astype(np.float32 if k in FIELDS else np.uint8, copy=False) for k, a in arrays.items()}
 
 
-def write_frame(path: str | Path, semantics: np.ndarray, mask_lidar: np.ndarray, mask_camera: np.ndarray) -> None:
-    """Write one frame in the Occ3D layout (compressed npz, atomically)."""
+def write_frame(
+    path: str | Path,
+    semantics: np.ndarray,
+    mask_lidar: np.ndarray,
+    mask_camera: np.ndarray,
+    *,
+    flow: np.ndarray | None = None,
+) -> None:
+    """Write one frame in the Occ3D layout (compressed npz, atomically); `flow` ``(X, Y, Z, C)`` where given."""
+    fields = {} if flow is None else {"flow": flow.astype(np.float32)}
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
@@ -76,6 +110,7 @@ def write_frame(path: str | Path, semantics: np.ndarray, mask_lidar: np.ndarray,
                 semantics=semantics.astype(np.uint8),
                 mask_lidar=mask_lidar.astype(np.uint8),
                 mask_camera=mask_camera.astype(np.uint8),
+                **fields,
             )
 
     atomic_write(Path(path), write, suffix=".npz")

@@ -10,7 +10,7 @@ output with false alarms of the rare classes.
     occworlds data stats data/synthetic-v1/train     # the table and a `class_weights:` line for a recipe
 
 :func:`data_occupancy` gives the :class:`~occworlds.contract.OccupancySpec` of a dataset, the layer its
-road lies in measured, which a checkpoint records and a model compares new data against.
+road lies in measured (:mod:`occworlds.data.ground`), which a checkpoint records and a model compares new data against.
 """
 
 from __future__ import annotations
@@ -21,12 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from ..contract import OccupancySpec
+from .ground import ground_layer, road_surface
 from .index import SceneIndex
-from .occ3d import read_frame
 
-__all__ = ["balanced_class_weights", "class_frequencies", "data_occupancy", "ground_layer"]
-
-ROAD = "driveable_surface"
+__all__ = ["balanced_class_weights", "class_frequencies", "data_occupancy", "measure_ground"]
 
 
 def class_frequencies(index: SceneIndex | str | Path) -> np.ndarray:
@@ -36,30 +34,26 @@ def class_frequencies(index: SceneIndex | str | Path) -> np.ndarray:
     counts = np.zeros(K, np.int64)
     for scene in index.scenes:
         for t in range(len(scene)):
-            frame = read_frame(index.frame_path(scene, t), grid_size=index.grid_size, num_classes=K)
+            frame = index.read_frame(scene, t)
             counts += np.bincount(frame["semantics"].reshape(-1), minlength=K)
     return counts / max(counts.sum(), 1)
 
 
-def ground_layer(index: SceneIndex, frames: int = 16) -> int | None:
-    """The z layer holding most road voxels (the lowest of equals) over up to `frames` frames spread
-    over the scenes; None when the label set has no road class or no frame shows road."""
-    names = index.grid.get("class_names") or []
-    if ROAD not in names:
-        return None
-    road, counts = names.index(ROAD), np.zeros(index.grid_size[2], np.int64)
+def measure_ground(index: SceneIndex, frames: int = 16) -> int | None:
+    """The ground layer (:func:`~occworlds.data.ground.ground_layer`: the lowest layer holding the road
+    surface of at least 5 % of the road's columns) over up to `frames` frames spread over the scenes;
+    None when no frame shows road."""
+    road = index.labels.road_id
     picks = [(scene, t) for scene in index.scenes for t in range(len(scene))]
-    for scene, t in picks[:: max(1, len(picks) // frames)][:frames]:
-        frame = read_frame(index.frame_path(scene, t), grid_size=index.grid_size, num_classes=len(names))
-        counts += (frame["semantics"] == road).sum((0, 1))
-    return int(counts.argmax()) if counts.any() else None
+    sample = picks[:: max(1, len(picks) // frames)][:frames]
+    return ground_layer([road_surface(index.read_frame(scene, t)["semantics"], road) for scene, t in sample])
 
 
 def data_occupancy(index: SceneIndex | str | Path) -> OccupancySpec:
     """The occupancy a dataset holds: its index's grid, voxels and classes, and its measured ground layer."""
     index = index if isinstance(index, SceneIndex) else SceneIndex.load(index)
     spec = OccupancySpec.from_grid(index.grid)
-    return spec if spec.ground_layer is not None else replace(spec, ground_layer=ground_layer(index))
+    return spec if spec.ground_layer is not None else replace(spec, ground_layer=measure_ground(index))
 
 
 def balanced_class_weights(frequencies: np.ndarray, power: float = 0.5) -> tuple[float, ...]:

@@ -122,13 +122,23 @@ class EvaluationReport:
         return [*cells, _fmt(self.fps), _fmt(self.memory_mb, digits=0)]
 
     def protocol(self) -> str:
-        """The windows and the planning target the table was measured on, in one line."""
+        """The windows, the frames observed, what was scored and the planning target, in one line."""
         notes = self.notes
-        rule = "OccWorld's traverse" if notes.get("occworld_windows") else "every window with its next frame"
-        target = notes.get("planning_target", "occworld")
-        target = TARGET_NAMES.get(target, target)
+        planned = notes.get("planning", True)
+        if notes.get("occworld_windows"):
+            rule = "OccWorld's traverse"
+        else:
+            rule = "every window with its next frame" if planned else "every window, to each scene's last frame"
         scenes = f" from {notes['scenes']} scenes" if "scenes" in notes else ""
-        line = f"Windows: {notes.get('windows', '?')}{scenes} ({rule}); planning target: {target}."
+        frames = f" of {notes['history']} observed + {notes['steps']} forecast frames" if "history" in notes else ""
+        line = f"Windows: {notes.get('windows', '?')}{scenes}{frames} ({rule})"
+        if notes.get("mask", "none") != "none":
+            line += f"; scored inside mask_{notes['mask']}"
+        if planned:
+            target = notes.get("planning_target", "occworld")
+            line += f"; planning target: {TARGET_NAMES.get(target, target)}."
+        else:
+            line += "; planning not scored: no scene holds the frame after a window, which its target needs."
         if notes.get("trajectory") == "ground_truth":
             line += " GT trajectory: the model was fed the true future ego steps (not comparable with planned rows)."
         dropped = notes.get("dropped_scenes") or {}

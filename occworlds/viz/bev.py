@@ -9,6 +9,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from ..contract import OCC3D_CLASS_NAMES, OCC3D_PALETTE
+from ..data.geometry import NUSCENES_LIDAR_AXES
 
 __all__ = [
     "EGO_SIZE",
@@ -23,7 +24,7 @@ __all__ = [
 
 # The lidar frame (x right, y forward) -> the ego frame (x forward, y left) of nuScenes, rotation
 # only: the trajectories of the contract are lidar-frame offsets; the grid is in the ego frame.
-NUSCENES_LIDAR2EGO = np.array([[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+NUSCENES_LIDAR2EGO = NUSCENES_LIDAR_AXES  # where a picture has no lidar2ego of its own
 EGO_SIZE = (4.084, 1.85)  # length, width in metres (ST-P3's ego box, as the planning metric)
 TRAJECTORY_COLOURS = {"ground truth": (0, 160, 0), "planned": (0, 0, 0)}
 

@@ -9,6 +9,8 @@ import numpy as np
 
 from ..contract import FRAME_RATE_HZ
 from ..data import SceneIndex, locate_scene, read_frame
+from ..data.formats import read_source_frame
+from ..data.labels import OCC3D_NUSCENES, LabelScheme, remap_frame
 from .animation import forecast_animation, save_gif
 from .bev import NUSCENES_LIDAR2EGO, draw_bev
 from .panels import forecast_panel, scene_sheet, tile, titled
@@ -17,30 +19,38 @@ from .voxels import render_voxels
 __all__ = ["draw_forecast", "render_path"]
 
 
+def _drawn(semantics: np.ndarray, scheme: LabelScheme) -> np.ndarray:
+    """The Occ3D-nuScenes ids that the palettes colour, for labels of any scheme."""
+    return remap_frame({"semantics": semantics}, scheme, OCC3D_NUSCENES)[0]["semantics"]
+
+
 def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     """Draw `path` and return the files written:
 
-    - a ``labels.npz``: its bird's-eye view, 3D view, side and front cuts, into `out` when it names a
-      ``.png`` file, else into the folder `out` as ``<name>.png`` (default: ``PATH.png`` beside it);
+    - a frame file of any known format (``labels.npz``, OpenOcc's, Waymo's, a SurroundOcc ``.npy``...): its
+      bird's-eye view, 3D view, side and front cuts, into `out` when it names a ``.png`` file, else into
+      the folder `out` as ``<name>.png`` (default: ``PATH.png`` beside it);
     - a folder written by ``occworlds forecast``: its panel, GIF and 3D views, again (into `out`, default
       the folder itself), with the ground truth when the dataset it names is still there;
     - a dataset folder (its first scene) or a scene folder inside one: a GIF of the scene and the sheet of
       its first frame (into `out`, default ``./<scene>-viz``).
     """
     path = Path(path)
-    if out is not None and Path(out).suffix and not (path.suffix == ".npz" and Path(out).suffix == ".png"):
+    single = path.suffix in (".npz", ".npy")
+    if out is not None and Path(out).suffix and not (single and Path(out).suffix == ".png"):
         raise ValueError(
             f"--out {out}: a labels.npz is drawn into one .png file or a folder; a forecast or a scene into a "
             "folder (it writes several files). Give a folder, or a .png for a labels.npz."
         )
-    if path.suffix == ".npz":
+    if single:
         if out is None:
             target = path.with_suffix(".png")
         else:
             name = path.parent.name if path.stem == "labels" and path.parent.name else path.stem  # <token>/labels.npz
             target = Path(out) if Path(out).suffix == ".png" else Path(out) / f"{name}.png"
         target.parent.mkdir(parents=True, exist_ok=True)
-        scene_sheet(read_frame(path, grid_size=None)["semantics"]).save(target)
+        arrays, fmt, scheme = read_source_frame(path)
+        scene_sheet(_drawn(arrays["semantics"], scheme), voxel_size=fmt.voxel_size).save(target)
         return [target]
     if (path / "trajectory.json").is_file():
         meta = json.loads((path / "trajectory.json").read_text())
@@ -54,7 +64,7 @@ def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
             tokens = {f["token"]: t for t, f in enumerate(scene.frames)}
 
             def frame(t: int) -> np.ndarray:
-                return read_frame(index.frame_path(scene, t), grid_size=index.grid_size)["semantics"]
+                return _drawn(index.read_frame(scene, t)["semantics"], index.labels)
 
             observed = [frame(tokens[token]) for token in meta["observed"]]
             future = [tokens.get(f["token"]) for f in meta["forecast"]]
@@ -72,7 +82,7 @@ def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     scene = index.scenes[s]
     target = Path(out) if out else Path.cwd() / f"{scene.name}-viz"
     target.mkdir(parents=True, exist_ok=True)
-    frames = [read_frame(index.frame_path(scene, t), grid_size=index.grid_size)["semantics"] for t in range(len(scene))]
+    frames = [_drawn(index.read_frame(scene, t)["semantics"], index.labels) for t in range(len(scene))]
     voxel_size = index.grid["voxel_size"]
     scale = max(1, 256 // max(index.grid_size[:2]))
     views = [

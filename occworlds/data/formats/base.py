@@ -1,0 +1,265 @@
+"""What a source format is to the converter, and the conversion itself: from a folder of that format to
+the library's index and Occ3D-layout frames.
+
+A format (:class:`OccupancyFormat`) says where its frames are (``find``: the frames of each scene in
+time order), how to read one into the library's layout (``read``: dense ``(X, Y, Z)`` labels in its own
+scheme, masks where it has them, per-voxel fields such as flow, all on ego axes: x forward, y left),
+its grid, frame rate and label scheme, and whether its files hold the ego pose. :func:`convert_format`
+does the rest for every format alike: every ``stride``-th frame, the source's "no label" voxels made
+free and unobserved, labels mapped to another scheme if asked, the frames written, and the poses taken
+from the files, from another index (``poses_from``: matched by frame token, lidar token or timestamp),
+or marked absent.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..geometry import NUSCENES_LIDAR_AXES, ego_motion, invert
+from ..index import BOX_FIELDS, SceneIndex, SceneIndexError, SceneRecord, empty_boxes
+from ..labels import LabelError, LabelScheme, check_labels, describe_mapping, get_scheme, remap_frame, same_labels
+from ..occ3d import FIELDS, OccupancyFileError, write_frame
+
+__all__ = ["OccupancyFormat", "SourceFrame", "convert_format", "placeholder_poses"]
+
+TARGET_RATE_HZ = 2.0  # the rate of nuScenes key frames, which every world model here is trained at
+
+
+@dataclass(frozen=True)
+class SourceFrame:
+    """One frame of a source dataset: its scene, token, file and time (microseconds; 0 where unknown)."""
+
+    scene: str
+    token: str
+    path: Path
+    timestamp: int = 0
+
+
+@dataclass(frozen=True)
+class OccupancyFormat:
+    """A public occupancy format, as :func:`convert_format` reads it (see the module docstring)."""
+
+    name: str
+    title: str
+    labels: str  # its label scheme (occworlds.data.labels)
+    layout: str  # where its files are, for messages and the docs
+    grid_size: tuple[int, int, int]
+    voxel_size: float
+    point_cloud_range: tuple[float, float, float, float, float, float]
+    find: Callable[[Path], list[SourceFrame]]
+    read: Callable[[Path], dict[str, np.ndarray]]
+    frame_rate_hz: float | Callable[[Path], float] = TARGET_RATE_HZ  # or from the folder (UniOcc's "-10Hz-")
+    masks: tuple[str, ...] = ("lidar", "camera")  # the visibility masks its files hold
+    fields: dict[str, dict[str, Any]] = field(default_factory=dict)  # per-voxel fields: {"flow": {...}}
+    pose: Callable[[Path], np.ndarray] | None = None  # a frame's ego2global, where the files hold it
+    lidar_centred: bool = False  # the grid is centred on the lidar, not the ego (SurroundOcc, OpenOccupancy)
+    order_known: bool = True  # whether file names give the time order (OpenOccupancy's do not)
+
+    @property
+    def scheme(self) -> LabelScheme:
+        return get_scheme(self.labels)
+
+    def rate(self, source: Path) -> float:
+        return self.frame_rate_hz(source) if callable(self.frame_rate_hz) else self.frame_rate_hz
+
+    def grid_entry(self, scheme: LabelScheme, fields: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "size": list(self.grid_size),
+            "voxel_size": self.voxel_size,
+            "range": list(self.point_cloud_range),
+            **scheme.grid_entry(),
+            "masks": list(self.masks),
+            **({"fields": fields} if fields else {}),
+            "origin": "lidar" if self.lidar_centred else "ego",
+        }
+
+
+def placeholder_poses(frames: int) -> dict[str, np.ndarray]:
+    """The arrays of a scene whose poses are unknown (an index with ``poses=False``): the ego standing still."""
+    return {
+        "rel_poses": np.zeros((frames, 2), np.float32),
+        "commands": np.tile(np.eye(3, dtype=np.float32)[2], (frames, 1)),  # go straight: a placeholder
+        "ego2global": np.tile(np.eye(4), (frames, 1, 1)),
+        "lidar2ego": np.tile(NUSCENES_LIDAR_AXES, (frames, 1, 1)),
+        **empty_boxes(frames),
+    }
+
+
+def _poses_of(ego2global: np.ndarray) -> dict[str, np.ndarray]:
+    """A scene's arrays from the ego poses alone: the lidar frame taken at the ego with nuScenes' axes."""
+    lidar2ego = np.tile(NUSCENES_LIDAR_AXES, (len(ego2global), 1, 1))
+    rel_poses, commands = ego_motion(ego2global @ lidar2ego)
+    return {"rel_poses": rel_poses, "commands": commands, "ego2global": ego2global, "lidar2ego": lidar2ego}
+
+
+def _match_poses(
+    scenes: dict[str, list[SourceFrame]], poses: SceneIndex, lidar_centred: bool
+) -> tuple[list[tuple[str, list[SourceFrame], dict[str, np.ndarray], str]], list[SourceFrame]]:
+    """The converted scenes rebuilt on the scenes of `poses`: each frame matched by its token, a lidar
+    token or its timestamp, in the pose index's order; and the frames that matched none."""
+    where: dict[Any, tuple[int, int]] = {}
+    for s, scene in enumerate(poses.scenes):
+        for t, frame in enumerate(scene.frames):
+            for key in (frame.get("timestamp"), frame.get("lidar_token"), frame["token"]):
+                if key:
+                    where[key] = (s, t)
+    matched: dict[int, list[tuple[int, SourceFrame]]] = defaultdict(list)
+    unmatched = []
+    for frame in (f for frames in scenes.values() for f in frames):
+        hit = where.get(frame.token) or where.get(frame.timestamp or None)
+        if hit is None:
+            unmatched.append(frame)
+        else:
+            matched[hit[0]].append((hit[1], frame))
+    out = []
+    for s, rows in sorted(matched.items()):
+        rows.sort(key=lambda row: row[0])
+        scene, ts = poses.scenes[s], [t for t, _ in rows]
+        a = scene.arrays
+        ego2global, lidar2ego = a["ego2global"][ts], a["lidar2ego"][ts]
+        if lidar_centred:  # the grid's frame: the lidar's position with ego axes (x forward, y left)
+            ego2global = ego2global @ lidar2ego @ invert(NUSCENES_LIDAR_AXES)
+            lidar2ego = np.tile(NUSCENES_LIDAR_AXES, (len(ts), 1, 1))
+        if ts == list(range(len(scene))):
+            rel_poses, commands = a["rel_poses"], a["commands"]  # every frame: the source's own steps
+        else:
+            rel_poses, commands = ego_motion(ego2global @ lidar2ego)
+        boxes = [scene.boxes_of(t) for t in ts]
+        arrays = {
+            "rel_poses": rel_poses,
+            "commands": commands,
+            "ego2global": ego2global,
+            "lidar2ego": lidar2ego,
+            "box_offsets": np.concatenate([[0], np.cumsum([len(b["boxes"]) for b in boxes])]).astype(np.int64),
+            **{k: np.concatenate([b[k] for b in boxes]) for k in BOX_FIELDS},
+        }
+        out.append((scene.name, [f for _, f in rows], arrays, scene.token))
+    return out, unmatched
+
+
+def convert_format(
+    fmt: OccupancyFormat,
+    source: str | Path,
+    out: str | Path,
+    *,
+    labels: str | LabelScheme | None = None,
+    stride: int | None = None,
+    poses_from: SceneIndex | str | Path | None = None,
+    progress: bool = True,
+) -> SceneIndex:
+    """Convert the `fmt` dataset at `source` (a folder, or one file) into an index and frames in `out`.
+
+    `labels` maps the classes onto another scheme (default: the format's own); `stride` keeps every
+    stride-th frame (default: what brings the source to 2 Hz, 5 for Occ3D-Waymo's 10 Hz); `poses_from`
+    is an index of the same frames with their poses (``data convert-infos`` or ``build-index``), for the
+    formats whose files hold none.
+    """
+    source, out = Path(source), Path(out)
+    if not source.exists():
+        raise FileNotFoundError(f"{source}: no such file or folder ({fmt.title}: {fmt.layout}).")
+    if out.resolve() == (source if source.is_dir() else source.parent).resolve():
+        raise SceneIndexError(f"Converting {source} into itself would overwrite it: write into another folder.")
+    native = fmt.scheme
+    target = native if labels is None else get_scheme(labels)
+    rate = fmt.rate(source)
+    stride = stride if stride is not None else max(1, round(rate / TARGET_RATE_HZ))
+    if stride < 1:
+        raise ValueError(f"stride keeps every stride-th frame: it must be >= 1, got {stride}.")
+    found = fmt.find(source)
+    if not found:
+        raise OccupancyFileError(f"{source} holds no {fmt.title} frames ({fmt.layout}).")
+    scenes: dict[str, list[SourceFrame]] = defaultdict(list)
+    for frame in found:
+        scenes[frame.scene].append(frame)
+    scenes = {name: frames[::stride] for name, frames in scenes.items()}
+    pose_index = (
+        None
+        if poses_from is None
+        else (poses_from if isinstance(poses_from, SceneIndex) else SceneIndex.load(poses_from))
+    )
+    if pose_index is not None:
+        built, unmatched = _match_poses(scenes, pose_index, fmt.lidar_centred)
+        if not built:
+            raise SceneIndexError(
+                f"None of the {len(found)} frames of {source} is in {pose_index.root} (by token, lidar token or "
+                "timestamp): index the same frames' poses, e.g. with occworlds data convert-infos."
+            )
+    else:
+        unmatched = []
+        built = [(name, frames, None, "") for name, frames in scenes.items()]
+    components = {}  # field -> its component count, seen in the frames
+    dropped = np.zeros(native.num_classes, np.int64)
+    records = []
+    work = [(scene, t) for scene in built for t in range(len(scene[1]))]
+    for (name, frames, arrays, token), t in tqdm(
+        work, desc=f"converting {fmt.title}", unit="frame", disable=not progress
+    ):
+        frame = frames[t]
+        data = fmt.read(frame.path)
+        try:
+            check_labels(data["semantics"], native, str(frame.path))
+        except LabelError as error:
+            raise OccupancyFileError(f"{error} (read as {fmt.title}: {fmt.layout})") from None
+        data, ignored = remap_frame(data, native, target)  # also makes the source's "no label" voxels unobserved
+        dropped += ignored
+        for key in FIELDS:
+            if key in data:
+                components[key] = data[key].shape[-1]
+        path = Path("gts") / name / frame.token / "labels.npz"
+        write_frame(out / path, data["semantics"], data["mask_lidar"], data["mask_camera"], flow=data.get("flow"))
+        if t < len(frames) - 1:
+            continue
+        entries = [
+            {"token": f.token, "path": str(Path("gts") / name / f.token / "labels.npz"), "timestamp": f.timestamp}
+            for f in frames
+        ]
+        if arrays is None:
+            arrays = (
+                _poses_of(np.stack([fmt.pose(f.path) for f in frames])) if fmt.pose else placeholder_poses(len(frames))
+            )
+            arrays = {**empty_boxes(len(frames)), **arrays}
+        records.append(SceneRecord(name, entries, arrays, token))
+    fields = {k: {**fmt.fields[k], "components": c} for k, c in components.items()}
+    has_poses = pose_index is not None or fmt.pose is not None
+    poses_note = (
+        f"from {pose_index.root}" if pose_index is not None else "from the files" if fmt.pose else "none in the files"
+    )
+    provenance = {
+        "convert": {
+            "from": fmt.name,
+            "path": str(source),
+            "stride": stride,
+            "frame_rate_hz": rate,
+            "poses": poses_note,
+            "unmatched_frames": [str(f.path) for f in unmatched[:10]] + (["..."] if len(unmatched) > 10 else []),
+            **(
+                {
+                    "labels": describe_mapping(native, target),
+                    "ignored": {
+                        native.class_names[c]: int(n) for c, n in enumerate(dropped) if n and c < native.num_classes
+                    },
+                }
+                if not same_labels(native, target)
+                else {}
+            ),
+        }
+    }
+    index = SceneIndex(
+        root=out,
+        scenes=records,
+        dataset=fmt.name,
+        grid=fmt.grid_entry(target, fields),
+        frame_rate_hz=rate / stride,
+        source=f"{fmt.title} at {source}" + (f", every {stride}th frame" if stride > 1 else ""),
+        poses=has_poses,
+        provenance=provenance,
+    )
+    index.save(out)
+    return index
