@@ -155,3 +155,31 @@ def test_every_option_of_every_command_has_a_help_text():
         return missing
 
     assert walk(build_parser(), "occworlds") == []
+
+
+def test_data_check_groups_missing_frames_and_rounds_the_range(tmp_path, capsys):
+    from occworlds.data import SceneIndex, SynthConfig, synthesize
+    from occworlds.data.crop import crop_dataset
+
+    index = synthesize(tmp_path / "d", 1, config=SynthConfig(grid_size=(16, 16, 4), frames=8), progress=False)
+    raised = crop_dataset(index, tmp_path / "r", (16, 16, 4), z_offset=2, max_dropped=1, progress=False)  # z from -0.2
+    for t in range(8):
+        raised.frame_path(raised.scenes[0], t).unlink()
+    assert main(["data", "check", str(raised.root)]) == 1
+    out = capsys.readouterr().out
+    assert "8 of 8 frames are missing, e.g." in out and out.count("labels.npz") == 3  # three named, the rest counted
+    assert f"ln -s /path/to/gts {raised.root / 'gts'}" in out
+    assert "z -0.2..1.4 m" in out and "0.19999" not in out
+    assert SceneIndex.load(raised.root).grid["range"][2] == -0.2
+
+
+def test_eval_scores_inside_either_mask(tmp_path, capsys):
+    from occworlds.data import SynthConfig, synthesize
+
+    synthesize(tmp_path / "d", 1, config=SynthConfig(grid_size=(64, 64, 8), frames=2), progress=False)
+    scores = {}
+    for mask in ("none", "camera", "lidar"):
+        args = ["eval", "--checkpoint", "cascadeocc-tiny.synthetic", "--task", "recon", "--data", str(tmp_path / "d")]
+        assert main([*args, "--mask", mask, "--json", str(tmp_path / f"{mask}.json")]) == 0
+        scores[mask] = json.loads((tmp_path / f"{mask}.json").read_text())["reconstruction"]["iou"][0]
+    assert len(set(scores.values())) == 3  # three different sets of voxels scored

@@ -7,7 +7,16 @@ import pytest
 
 import occworlds
 from occworlds.cli import main
-from occworlds.data import OccupancyWindows, SceneIndex, SynthConfig, data_occupancy, read_frame, synthesize
+from occworlds.data import (
+    OccupancyWindows,
+    SceneIndex,
+    SceneRecord,
+    SynthConfig,
+    data_occupancy,
+    read_frame,
+    synthesize,
+    write_frame,
+)
 from occworlds.data.crop import crop_dataset, crop_frame
 
 
@@ -32,7 +41,7 @@ def test_a_crop_is_the_centre_of_every_array_and_a_pad_is_free_and_unobserved():
 
 
 def test_crop_dataset_keeps_poses_and_records_the_new_grid_and_ground(data, tmp_path):
-    out = crop_dataset(data, tmp_path / "small", (32, 32, 4), progress=False)
+    out = crop_dataset(data, tmp_path / "small", (32, 32, 4), max_dropped=1, progress=False)
     assert out.grid_size == (32, 32, 4) and out.grid["range"] == pytest.approx([-6.4, -6.4, -1.0, 6.4, 6.4, 0.6])
     for key in ("semantics", "mask_lidar", "mask_camera"):
         assert np.array_equal(frame(out)[key], frame(data)[key][4:36, 4:36, :4])
@@ -42,7 +51,9 @@ def test_crop_dataset_keeps_poses_and_records_the_new_grid_and_ground(data, tmp_
 
 
 def test_the_road_moves_to_the_layer_asked_for(data, tmp_path):
-    raised = crop_dataset(data, tmp_path / "raised", (40, 40, 8), z_offset=-2, progress=False)  # road at 2
+    raised = crop_dataset(
+        data, tmp_path / "raised", (40, 40, 8), z_offset=-2, max_dropped=1, progress=False
+    )  # road at 2
     assert data_occupancy(raised).ground_layer == 2
     back = crop_dataset(raised, tmp_path / "back", (40, 40, 8), ground_layer=0, progress=False)
     assert np.array_equal(frame(back)["semantics"][..., :6], frame(data)["semantics"][..., :6])
@@ -138,3 +149,72 @@ def test_resampling_by_a_whole_factor_keeps_occupied_blocks_and_the_road(data, t
     out = crop_dataset(data, tmp_path / "coarse", (20, 20, 4), voxel_size=0.8, progress=False)
     assert out.grid["voxel_size"] == pytest.approx(0.8) and out.grid["range"] == pytest.approx([-8, -8, -1, 8, 8, 2.2])
     assert data_occupancy(out).ground_layer == 0
+
+
+def test_the_ground_layer_is_the_lowest_layer_under_enough_of_the_road():
+    from occworlds.data.ground import ground_height, ground_layer, road_surface
+
+    slope = np.full((10, 1, 6), 17, np.uint8)
+    rising = [0, 0, 1, 1, 1, 1, 1, 2, 2, 2]  # a road on a slope, one layer a column or so
+    for x, z in enumerate(rising):
+        slope[x, 0, z] = 11
+    slope[0, 0, 5] = 11  # a stray road voxel higher up does not move the surface
+    surface = road_surface(slope, 11)
+    assert surface[:, 0].tolist() == rising
+    assert ground_layer([surface]) == 0 and ground_layer([surface], min_share=0.25) == 1
+    assert ground_layer([np.full((2, 2), -1)]) is None
+    ground = np.full((5, 1, 4), 17, np.uint8)
+    ground[0, 0, 1] = 13  # a sidewalk at layer 1, then columns without ground (under a building, say)
+    ground[4, 0, 2] = 14
+    assert ground_height(ground, [11, 13, 14])[:, 0].tolist() == [1, 1, 1, 2, 2]  # the nearest column's
+    assert ground_height(np.full((3, 3, 2), 17), [11]) is None
+
+
+def test_a_crop_following_the_ground_counts_what_it_leaves_out_and_strict_refuses(data, tmp_path):
+    from occworlds.data.crop import CropError
+
+    raised = crop_dataset(
+        data, tmp_path / "raised", (40, 40, 8), z_offset=-2, max_dropped=1, progress=False
+    )  # road at 2
+    with pytest.warns(UserWarning, match=r"leaves out .* more than 5 % \(max_dropped\): .* above its 3 layers"):
+        low = crop_dataset(raised, tmp_path / "low", (32, 32, 3), ground_layer=0, progress=False)
+    report = low.provenance["crop"]
+    assert report["below"] == 0 and report["above"] > 0.05 and set(report["classes"]) <= set(low.labels.class_names)
+    assert (frame(low)["semantics"][..., 0] != 17).mean() > 0.9  # the ground on layer 0 under (nearly) every column
+    with pytest.raises(CropError, match="leaves out .* drop --strict"):
+        crop_dataset(raised, tmp_path / "strict", (32, 32, 3), ground_layer=0, strict=True, progress=False)
+    with pytest.raises(CropError, match="would overwrite its source"):
+        crop_dataset(raised, raised.root, (32, 32, 3), progress=False)
+
+
+def test_a_crop_carries_the_flow_and_resamples_it_with_the_labels(tmp_path):
+    semantics = np.full((8, 8, 4), 17, np.uint8)
+    semantics[:, :, 0] = 11
+    semantics[2:4, 2:4, 1] = 4  # a car moving at 3 m/s along x
+    flow = np.zeros((8, 8, 4, 2), np.float32)
+    flow[2:4, 2:4, 1, 0] = 3.0
+    ones = np.ones_like(semantics)
+    write_frame(tmp_path / "src" / "gts" / "s" / "t0" / "labels.npz", semantics, ones, ones, flow=flow)
+    from occworlds.data.formats.base import placeholder_poses
+
+    grid = {**SceneIndex(tmp_path, []).grid, "size": [8, 8, 4], "range": [-1.6, -1.6, -1.0, 1.6, 1.6, 0.6]}
+    grid["fields"] = {"flow": {"unit": "m/s", "components": 2}}
+    source = SceneIndex(
+        tmp_path / "src",
+        [SceneRecord("s", [{"token": "t0", "path": "gts/s/t0/labels.npz"}], placeholder_poses(1))],
+        grid=grid,
+    )
+    source.save()
+    coarse = crop_dataset(source, tmp_path / "coarse", (4, 4, 2), voxel_size=0.8, progress=False)
+    out = coarse.read_frame(coarse.scenes[0], 0, fields=True)
+    assert out["semantics"][1, 1, 0] == 4 and out["flow"].shape == (4, 4, 2, 2)
+    assert out["flow"][1, 1, 0, 0] == pytest.approx(3.0)  # the motion of the car, not of the road under it
+
+
+def test_resampling_by_any_factor_takes_the_voxel_under_each_centre():
+    from occworlds.data.crop import resample_frame
+
+    semantics = np.arange(10, dtype=np.uint8).reshape(10, 1, 1) % 17  # 10 voxels of 0.5 m = 5 m
+    finer = resample_frame({"semantics": semantics}, 0.8)["semantics"]  # to 0.4 m: 12 voxels (4.8 m) fit
+    centres = (np.arange(12) + 0.5) * 0.4
+    assert finer[:, 0, 0].tolist() == (centres // 0.5).astype(int).tolist()

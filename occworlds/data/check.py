@@ -12,6 +12,7 @@ short to forecast, and, given a model's occupancy, every difference with the com
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -99,8 +100,6 @@ def check_dataset(
     """The report of a dataset (see the module docstring) and whether every frame could be read.
     `expected` is a model's occupancy (`model` its name, for the advice); `window` the frames a
     forecasting window shows (5 observed + 6 forecast)."""
-    from .stats import data_occupancy
-
     scheme = index.labels
     missing, problems, surfaces = [], [], {}
     frames = [(s, t) for s in index.scenes for t in range(len(s))]
@@ -128,7 +127,10 @@ def check_dataset(
         )
     bad = len(missing) + len(problems)
     lines.append(f"{len(index.scenes)} scenes, {len(frames)} frames, {bad} unreadable")
-    spec = data_occupancy(index)
+    all_surfaces = [s for scene in surfaces.values() for s in scene]
+    spec = OccupancySpec.from_grid(index.grid)  # its ground measured on the frames just read
+    if spec.ground_layer is None:
+        spec = replace(spec, ground_layer=ground_layer(all_surfaces))
     lines.append(f"grid {describe_grid(spec.grid_size, spec.voxel_size, spec.point_cloud_range)}")
     lines.append(
         f"labels {scheme.describe()}"
@@ -136,7 +138,6 @@ def check_dataset(
         + (f"; fields: {', '.join(index.fields)}" if index.fields else "")
         + ("" if index.poses else "; no ego poses (reconstruction and pictures only)")
     )
-    all_surfaces = [s for scene in surfaces.values() for s in scene]
     per_scene = Counter(ground_layer(s) for s in surfaces.values())
     road = _road(all_surfaces)
     if len(per_scene) > 1:

@@ -85,7 +85,7 @@ def resample_frame(
 ) -> dict[str, np.ndarray]:
     """A frame's ``(X, Y, Z, ...)`` arrays at voxels `factor` times larger. A whole factor merges blocks of
     factor^3 voxels (the most frequent occupied class, observed if any voxel was, the mean motion of the
-    occupied ones); 1 / a whole number repeats each voxel; any other factor takes, for each new voxel,
+    voxels of that class); 1 / a whole number repeats each voxel; any other factor takes, for each new voxel,
     the source voxel its centre falls in (the grid then spans the whole voxels that fit the source's extent)."""
     semantics = arrays["semantics"]
     k = round(factor)
@@ -106,7 +106,7 @@ def resample_frame(
         counts[..., free_class] = 0  # any occupied voxel outvotes free
         occupied = counts.sum(-1) > 0
         out = {"semantics": np.where(occupied, counts.argmax(-1), free_class).astype(semantics.dtype)}
-        weight = (labels != free_class)[..., None]  # (X, Y, Z, k^3, 1): the occupied voxels' motion
+        weight = (labels == out["semantics"][..., None])[..., None]  # (X, Y, Z, k^3, 1): the winners' motion
         for key, array in arrays.items():
             if key == "semantics":
                 continue
@@ -333,7 +333,7 @@ def crop_dataset(
     if report["dropped"] > max_dropped:
         parts = [f"{100 * report['above']:.1f} % lie above its {Z} layers ({Z * voxel:g} m)"] if report["above"] else []
         if report["below"]:
-            parts.append(f"{100 * report['below']:.1f} % below them")
+            parts.append(f"{100 * report['below']:.1f} % lie below its lowest layer")
         message = (
             f"The crop of {index.root} leaves out {100 * report['dropped']:.1f} % of the occupied voxels in the "
             f"window's columns, more than {100 * max_dropped:g} % (max_dropped): {' and '.join(parts)}"

@@ -34,8 +34,9 @@ def index_frames(folder: str | Path, out: str | Path | None = None, *, voxel_siz
     fmt = detect_format(frames[0].path)
     if fmt is not OCC3D_NUSCENES:
         raise SceneIndexError(
-            f"{frames[0].path} is a {fmt.title} frame ({fmt.scheme.describe()} labels), not an Occ3D one: convert "
-            f"the folder instead, occworlds data convert {folder} OUT --from {fmt.name}."
+            f"{frames[0].path} is a frame of {fmt.title} (labels {fmt.scheme.describe()}), not of Occ3D-nuScenes "
+            f"(17 = free), which index-frames indexes in place: convert the folder instead, occworlds data convert "
+            f"{folder} OUT --from {fmt.name}."
         )
     grid = read_frame(frames[0].path, grid_size=None)["semantics"].shape
     spec = OccupancySpec.for_grid(grid, voxel_size=voxel_size)

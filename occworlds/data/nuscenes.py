@@ -149,7 +149,15 @@ def build_index(
             lidar2ego.append(pose_matrix(calib["translation"], calib["rotation"]))
             boxes.append(_agents(sample["token"], invert(ego2global[-1] @ lidar2ego[-1]), db))
             path = f"{occ_root}/{scene['name']}/{sample['token']}/labels.npz"
-            frames.append({"token": sample["token"], "path": path, "timestamp": int(sample["timestamp"])})
+            # The lidar token names the frame in OpenOccupancy's files (data convert --poses-from).
+            frames.append(
+                {
+                    "token": sample["token"],
+                    "lidar_token": sd["token"],
+                    "path": path,
+                    "timestamp": int(sample["timestamp"]),
+                }
+            )
         ego2global, lidar2ego = np.stack(ego2global), np.stack(lidar2ego)
         rel_poses, commands = ego_motion(ego2global @ lidar2ego)
         arrays = {"rel_poses": rel_poses, "commands": commands, "ego2global": ego2global, "lidar2ego": lidar2ego}

@@ -50,6 +50,12 @@ def load_npz(
         )
     try:
         if path.suffix == ".npy":
+            if len(keys) > 1:
+                raise OccupancyFileError(
+                    f"{path}: one array (.npy), where {layout} holds {list(keys)}. A sparse voxel list is "
+                    "SurroundOcc's or OpenOccupancy's: occworlds data convert SOURCE OUT --from surroundocc (or "
+                    "openoccupancy)."
+                )
             return {keys[0]: np.load(path, allow_pickle=False)}
         with np.load(path, allow_pickle=False) as npz:
             missing = [k for k in keys if k not in npz.files]
