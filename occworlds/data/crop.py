@@ -183,7 +183,7 @@ def _scene_offsets(
 
 
 def _report(
-    kept: np.ndarray, below: np.ndarray, above: np.ndarray, frames: _Frames, max_dropped: float
+    below: np.ndarray, kept: np.ndarray, above: np.ndarray, frames: _Frames, max_dropped: float
 ) -> dict[str, Any]:
     """What the window left out, per class and in all (fractions of the occupied voxels in its columns),
     and the voxels the relabelling dropped."""
@@ -232,6 +232,37 @@ def describe_crop(report: dict[str, Any]) -> list[str]:
         + (f"; by class: {classes}" if classes else "")
     )
     return lines
+
+
+def _ground_layers(
+    semantics: np.ndarray, scheme: LabelScheme, ground_layer: int, previous: np.ndarray | None
+) -> np.ndarray | None:
+    """``(X, Y)`` the first source layer of each column that puts the ground under it on `ground_layer`; a
+    frame without ground keeps the `previous` frame's (None where there is none)."""
+    height = ground_height(semantics, scheme.ground_ids)
+    return previous if height is None else height - ground_layer
+
+
+def _tally(semantics: np.ndarray, first: np.ndarray, Z: int, K: int) -> np.ndarray:
+    """``(3, K)`` the voxels of each class below, inside and above the `Z` layers from `first` of each column."""
+    layer = np.arange(semantics.shape[2])
+    start = first[..., None]  # (X, Y, 1)
+    parts = (layer < start, (layer >= start) & (layer < start + Z), layer >= start + Z)
+    return np.stack([np.bincount(semantics[part], minlength=K)[:K] for part in parts])
+
+
+def _left_out_too_much(report: dict[str, Any], root: Path, height: float, Z: int, strict: bool) -> None:
+    """Warn, or with `strict` raise, that a crop left out more than its ``max_dropped``."""
+    parts = [f"{100 * report['above']:.1f} % lie above its {Z} layers ({height:g} m)"] if report["above"] else []
+    if report["below"]:
+        parts.append(f"{100 * report['below']:.1f} % lie below its lowest layer")
+    message = (
+        f"The crop of {root} leaves out {100 * report['dropped']:.1f} % of the occupied voxels in the window's "
+        f"columns, more than {100 * report['max_dropped']:g} % (max_dropped): {' and '.join(parts)}"
+    )
+    if strict:
+        raise CropError(f"{message}. Choose other layers (--z-offset), a taller grid, or drop --strict.")
+    warnings.warn(message + ".", stacklevel=3)
 
 
 def crop_dataset(
@@ -284,73 +315,52 @@ def crop_dataset(
     else:
         offsets, surfaces = [z_offset or 0] * len(index.scenes), [None] * len(index.scenes)
     X, Y, Z = size
-    K = target.num_classes
-    kept, below, above = (np.zeros(K, np.int64) for _ in range(3))
+    tally = np.zeros((3, target.num_classes), np.int64)  # (below, kept, above) voxels of each class
     scenes, shifts = [], []
     work = [(s, t) for s, scene in enumerate(index.scenes) for t in range(len(scene))]
     for s, t in tqdm(work, desc="cropping frames", unit="frame", disable=not progress):
         scene = index.scenes[s]
         arrays = frames.read(scene, t)
         columns = crop_frame(arrays, (X, Y, arrays["semantics"].shape[2]), free_class=target.free)  # every layer
-        if by_column:
-            height = ground_height(columns["semantics"], target.ground_ids)
-            if height is None and not shifts:
-                ground = ", ".join(target.class_names[c] for c in target.ground_ids)
+        if by_column:  # (X, Y) the first layer of each column: the ground under it on ground_layer
+            first = _ground_layers(columns["semantics"], target, ground_layer, shifts[-1] if shifts else None)
+            if first is None:
                 raise CropError(
-                    f"{index.frame_path(scene, t)} shows no ground ({ground}) in the window's columns to align on: "
-                    "crop with align='scene' (--align scene) or give the first layer to keep (--z-offset)."
+                    f"{index.frame_path(scene, t)} shows no ground in the window's columns to align on: crop with "
+                    "align='scene' (--align scene) or give the first layer to keep (--z-offset)."
                 )
-            # (X, Y) the first layer of each column; a frame without ground keeps the previous frame's
-            first = shifts[-1] if height is None else height - ground_layer
         else:
             first = np.full((X, Y), offsets[s])
         shifts.append(first)
-        layer = np.arange(columns["semantics"].shape[2])
-        for counts, part in (
-            (below, layer < first[..., None]),
-            (kept, (layer >= first[..., None]) & (layer < first[..., None] + Z)),
-            (above, layer >= first[..., None] + Z),
-        ):
-            counts += np.bincount(columns["semantics"][part], minlength=K)[:K]
-        cropped = {
-            key: _layers(array, first, Z, target.free if key == "semantics" else 0) for key, array in columns.items()
-        }
+        tally += _tally(columns["semantics"], first, Z, target.num_classes)
+        cropped = {k: _layers(a, first, Z, target.free if k == "semantics" else 0) for k, a in columns.items()}
         path = Path("gts") / scene.name / scene.frames[t]["token"] / "labels.npz"
         write_frame(
             out / path, cropped["semantics"], cropped["mask_lidar"], cropped["mask_camera"], flow=cropped.get("flow")
         )
         if t == len(scene) - 1:
             records = [{**f, "path": str(Path("gts") / scene.name / f["token"] / "labels.npz")} for f in scene.frames]
-            layers = np.stack(shifts)
-            shifts = []
+            layers, shifts = np.stack(shifts), []
             crop = {"z_offset": int(np.median(layers))}
             if by_column:
                 crop["z_offset_range"] = [int(layers.min()), int(layers.max())]
             if surfaces[s] is not None:
                 crop["road_layer"] = surfaces[s]
             scenes.append(SceneRecord(scene.name, records, scene.arrays, scene.token, {**scene.info, "crop": crop}))
-    report = _report(kept, below, above, frames, max_dropped)
+    report = _report(*tally, frames, max_dropped)
     if report["dropped"] > max_dropped:
-        parts = [f"{100 * report['above']:.1f} % lie above its {Z} layers ({Z * voxel:g} m)"] if report["above"] else []
-        if report["below"]:
-            parts.append(f"{100 * report['below']:.1f} % lie below its lowest layer")
-        message = (
-            f"The crop of {index.root} leaves out {100 * report['dropped']:.1f} % of the occupied voxels in the "
-            f"window's columns, more than {100 * max_dropped:g} % (max_dropped): {' and '.join(parts)}"
-        )
-        if strict:
-            raise CropError(f"{message}. Choose other layers (--z-offset), a taller grid, or drop --strict.")
-        warnings.warn(message + ".", stacklevel=2)
-    low = index.grid.get("range", [-X * voxel / 2, -Y * voxel / 2, -1.0])
+        _left_out_too_much(report, index.root, Z * voxel, Z, strict)
     if reference_range is not None:
         x0, y0, z0 = reference_range[:3]
-    elif ground_layer is not None:
-        x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low[2]
     else:
-        x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low[2] + offsets[0] * voxel
+        low = index.grid.get("range", [0.0, 0.0, -1.0])[2]
+        x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low + (0 if ground_layer is not None else offsets[0] * voxel)
     if by_column:
-        low_, high_ = (f(sc.info["crop"]["z_offset_range"][i] for sc in scenes) for f, i in ((min, 0), (max, 1)))
-        how = f"the ground under each column on layer {ground_layer}: columns shifted by {low_} to {high_} layers"
+        spans = [sc.info["crop"]["z_offset_range"] for sc in scenes]
+        how = (
+            f"the ground under each column on layer {ground_layer}: columns shifted by "
+            f"{min(a for a, _ in spans)} to {max(b for _, b in spans)} layers"
+        )
     else:
         layers = Counter(f"{o}..{o + Z - 1}" for o in offsets)
         spans = ", ".join(f"{span} ({n} scene{'s' * (n > 1)})" for span, n in layers.most_common())

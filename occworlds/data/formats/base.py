@@ -144,6 +144,17 @@ def _match_poses(
     return out, unmatched
 
 
+def _frame_path(scene: str, frame: SourceFrame) -> Path:
+    return Path("gts") / scene / frame.token / "labels.npz"
+
+
+def _scene_arrays(fmt: OccupancyFormat, frames: list[SourceFrame]) -> dict[str, np.ndarray]:
+    """A converted scene's arrays without a pose index: from the ego poses its files hold, or placeholders."""
+    if fmt.pose is None:
+        return placeholder_poses(len(frames))
+    return {**empty_boxes(len(frames)), **_poses_of(np.stack([fmt.pose(f.path) for f in frames]))}
+
+
 def convert_format(
     fmt: OccupancyFormat,
     source: str | Path,
@@ -209,48 +220,29 @@ def convert_format(
             raise OccupancyFileError(f"{error} (read as {fmt.title}: {fmt.layout})") from None
         data, ignored = remap_frame(data, native, target)  # also makes the source's "no label" voxels unobserved
         dropped += ignored
-        for key in FIELDS:
-            if key in data:
-                components[key] = data[key].shape[-1]
-        path = Path("gts") / name / frame.token / "labels.npz"
-        write_frame(out / path, data["semantics"], data["mask_lidar"], data["mask_camera"], flow=data.get("flow"))
-        if t < len(frames) - 1:
-            continue
-        entries = [
-            {"token": f.token, "path": str(Path("gts") / name / f.token / "labels.npz"), "timestamp": f.timestamp}
-            for f in frames
-        ]
-        if arrays is None:
-            arrays = (
-                _poses_of(np.stack([fmt.pose(f.path) for f in frames])) if fmt.pose else placeholder_poses(len(frames))
-            )
-            arrays = {**empty_boxes(len(frames)), **arrays}
-        records.append(SceneRecord(name, entries, arrays, token))
+        components.update({key: data[key].shape[-1] for key in FIELDS if key in data})
+        write_frame(
+            out / _frame_path(name, frame),
+            data["semantics"],
+            data["mask_lidar"],
+            data["mask_camera"],
+            flow=data.get("flow"),
+        )
+        if t == len(frames) - 1:
+            entries = [{"token": f.token, "path": str(_frame_path(name, f)), "timestamp": f.timestamp} for f in frames]
+            records.append(SceneRecord(name, entries, arrays or _scene_arrays(fmt, frames), token))
+    made = {"from": fmt.name, "path": str(source), "stride": stride, "frame_rate_hz": rate}
+    if pose_index is not None:
+        made["poses"] = f"from {pose_index.root}"
+    else:
+        made["poses"] = "from the files" if fmt.pose else "none in the files"
+        if not fmt.order_known:
+            made["order"] = "the files' names, not time: --poses-from orders the frames"
+    made["unmatched_frames"] = [str(f.path) for f in unmatched[:10]] + (["..."] if len(unmatched) > 10 else [])
+    if not same_labels(native, target):
+        made["labels"] = describe_mapping(native, target)
+        made["ignored"] = {native.class_names[c]: int(n) for c, n in enumerate(dropped) if n}
     fields = {k: {**fmt.fields[k], "components": c} for k, c in components.items()}
-    has_poses = pose_index is not None or fmt.pose is not None
-    poses_note = (
-        f"from {pose_index.root}" if pose_index is not None else "from the files" if fmt.pose else "none in the files"
-    )
-    provenance = {
-        "convert": {
-            "from": fmt.name,
-            "path": str(source),
-            "stride": stride,
-            "frame_rate_hz": rate,
-            "poses": poses_note,
-            "unmatched_frames": [str(f.path) for f in unmatched[:10]] + (["..."] if len(unmatched) > 10 else []),
-            **(
-                {
-                    "labels": describe_mapping(native, target),
-                    "ignored": {
-                        native.class_names[c]: int(n) for c, n in enumerate(dropped) if n and c < native.num_classes
-                    },
-                }
-                if not same_labels(native, target)
-                else {}
-            ),
-        }
-    }
     index = SceneIndex(
         root=out,
         scenes=records,
@@ -258,8 +250,8 @@ def convert_format(
         grid=fmt.grid_entry(target, fields),
         frame_rate_hz=rate / stride,
         source=f"{fmt.title} at {source}" + (f", every {stride}th frame" if stride > 1 else ""),
-        poses=has_poses,
-        provenance=provenance,
+        poses=pose_index is not None or fmt.pose is not None,
+        provenance={"convert": made},
     )
     index.save(out)
     return index
