@@ -268,6 +268,10 @@ def check_labels(semantics: np.ndarray, scheme: LabelScheme, where: str) -> None
     """Raise a :class:`LabelError` unless `semantics` can be `scheme`'s labels: every id a class of it,
     and, where its free id is absent, no other known scheme that explains the frame (OpenOcc's free 16
     read as Occ3D-nuScenes is vegetation everywhere, and must not pass)."""
+    if not semantics.size:
+        return
+    if int(semantics.min()) >= 0 and int(semantics.max()) < scheme.num_classes and (semantics == scheme.free).any():
+        return  # every id a class, free present: the common case, without counting every id
     counts = _counts(semantics)
     beyond = (bool(semantics.size) and int(semantics.min()) < 0) or _outside(counts, scheme).any()
     absent_free = semantics.size > 0 and (len(counts) <= scheme.free or counts[scheme.free] == 0)
