@@ -207,6 +207,16 @@ def test_a_sparse_file_of_the_wrong_shape_or_extent_is_refused_by_name(tmp_path)
         FORMATS["surroundocc"].read(tmp_path / "outside.npy")
 
 
+def test_a_frame_of_another_grid_than_its_format_is_refused_by_name(tmp_path):
+    semantics = np.full((100, 100, 8), 16, np.int32)  # OpenOcc's labels on a grid that is not OpenOcc's
+    semantics[..., 0] = 10
+    np.savez(tmp_path / "small.npz", semantics=semantics)
+    with pytest.raises(
+        OccupancyFileError, match=r"small\.npz: a grid of \(100, 100, 8\), where OpenOcc's is \(200, 200, 16\)"
+    ):
+        convert_dataset(tmp_path / "small.npz", tmp_path / "out", fmt="openocc", progress=False)
+
+
 def test_lidar_to_ego_axes_is_a_quarter_turn():
     grid = np.zeros((4, 4, 1), int)
     grid[3, 2, 0] = 1  # lidar x > 0 (right), y just forward of the centre

@@ -214,6 +214,11 @@ def convert_format(
     ):
         frame = frames[t]
         data = fmt.read(frame.path)
+        if data["semantics"].shape != tuple(fmt.grid_size):
+            raise OccupancyFileError(
+                f"{frame.path}: a grid of {data['semantics'].shape}, where {fmt.title}'s is {fmt.grid_size} "
+                f"({fmt.layout}); convert only those files, or name the right format (--from)."
+            )
         try:
             check_labels(data["semantics"], native, str(frame.path))
         except LabelError as error:
