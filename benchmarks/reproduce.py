@@ -290,7 +290,7 @@ def run(args: argparse.Namespace) -> dict:
         benchmark.check(data)
     else:
         print(f"generating {benchmark.name} into {data}", flush=True)
-        benchmark.generate(data, progress=not args.smoke)
+        benchmark.generate(data, overwrite=True, progress=not args.smoke)  # no manifest: nothing complete there
     train_root = data / "train"
     common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
     setting = Setting(Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device, args.jobs == 1)

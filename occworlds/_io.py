@@ -9,11 +9,14 @@ final file, and :func:`storage_advice` says in one line what to do about it.
 from __future__ import annotations
 
 import errno
+import glob
+import hashlib
 import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator, Mapping
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -21,7 +24,16 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import save_file
 
-__all__ = ["atomic_folder", "atomic_write", "save_safetensors", "storage_advice"]
+__all__ = [
+    "atomic_folder",
+    "atomic_write",
+    "check_output",
+    "save_safetensors",
+    "sha256_file",
+    "storage_advice",
+    "sweep_stale",
+    "temporary_name",
+]
 
 # What to do when the operating system refuses a file operation, by errno: (a write, for sure?, advice).
 _STORAGE_ADVICE = {
@@ -30,6 +42,8 @@ _STORAGE_ADVICE = {
     errno.EFBIG: (True, "a file-size limit stops the write (ulimit -f): raise it or write somewhere else"),
     errno.EROFS: (True, "the file system is read-only: write somewhere else"),
     errno.EACCES: (False, "fix its permissions or use another place"),
+    errno.ENOTDIR: (False, "a part of the path is a file, not a folder: use another place"),
+    errno.ENAMETOOLONG: (False, "a name in the path is too long for the file system: use a shorter one"),
     errno.EPERM: (False, "fix its permissions or use another place"),
 }
 
@@ -43,6 +57,15 @@ def storage_advice(error: OSError) -> str | None:
     where = error.filename or "a file"
     problem = error.strerror or os.strerror(error.errno)
     return f"{'cannot write ' if write else ''}{where}: {problem}; {advice}."
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    """The sha256 hex digest of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def save_safetensors(tensors: Mapping[str, torch.Tensor], path: Path, metadata: dict[str, str] | None = None) -> None:
@@ -99,13 +122,72 @@ def atomic_write(path: Path, write: Callable[[Path], object], suffix: str = "") 
         raise
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: alive
+        return True
+    return True
+
+
+def temporary_name(prefix: str) -> str:
+    """``<prefix><pid>-<random>``: a temporary file or folder name that :func:`sweep_stale` can tell is
+    left over (its process is gone)."""
+    return f"{prefix}{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def sweep_stale(parent: Path, prefix: str) -> list[Path]:
+    """Remove what a killed process left under `parent`: the entries named by :func:`temporary_name` with
+    `prefix` whose process no longer runs. Returns what it removed."""
+    removed = []
+    for path in Path(parent).glob(f"{glob.escape(prefix)}*"):
+        pid = path.name[len(prefix) :].split("-", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+def check_output(out: Path, sources: Iterable[Path] = (), *, overwrite: bool = False, what: str = "dataset") -> Path:
+    """`out` if a command may write a `what` there: never its own source (the same folder, one inside it,
+    or one that holds it), and a folder with content only with `overwrite`. Raises ``FileExistsError``
+    or ``ValueError`` naming the folder and the fix."""
+    out = Path(out)
+    target = out.resolve()
+    for source in sources:
+        held = Path(source).resolve()
+        inside = held.is_dir() and target.is_relative_to(held)  # a file's siblings are not read: no clash
+        if target == held or inside or held.is_relative_to(target):
+            relation = "is" if target == held else "lies inside" if inside else "holds"
+            raise ValueError(
+                f"{out} {relation} the source {source}: writing the {what} there would overwrite what it reads. "
+                "Write it into another folder."
+            )
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not a folder: write the {what} somewhere else.")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise FileExistsError(
+            f"{out} is not empty: pass --overwrite (overwrite=True) to replace it whole, or write into another folder."
+        )
+    return out
+
+
 @contextmanager
 def atomic_folder(folder: Path) -> Iterator[Path]:
     """Yield a temporary folder to fill; on success it replaces `folder` (fsynced, permissions as a
-    plain ``mkdir`` would give), on any error it is removed and `folder` is left as it was."""
+    plain ``mkdir`` would give), on any error it is removed and `folder` is left as it was. A killed
+    process leaves its temporary sibling behind, which the next write beside it sweeps away."""
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+    prefix = f".{folder.name}.tmp-"
+    sweep_stale(folder.parent, prefix)
+    tmp = folder.parent / temporary_name(prefix)
+    tmp.mkdir()
     try:
         yield tmp
         mask = _umask()
@@ -113,8 +195,8 @@ def atomic_folder(folder: Path) -> Iterator[Path]:
             if path.is_file():
                 _fsync(path)
                 path.chmod(0o666 & ~mask)
-        tmp.chmod(0o777 & ~mask)  # mkdtemp makes folders private (0700)
-        if folder.exists():
+        tmp.chmod(0o777 & ~mask)
+        if folder.exists():  # killed between the renames: `.<name>.old` is the previous copy, whole
             old = folder.with_name(f".{folder.name}.old")
             shutil.rmtree(old, ignore_errors=True)
             folder.rename(old)

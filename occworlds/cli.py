@@ -47,7 +47,9 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     from .data import SynthConfig, synthesize
 
     config = SynthConfig(grid_size=tuple(args.grid), voxel_size=args.voxel_size, frames=args.frames)
-    index = synthesize(args.out, args.scenes, seed=args.seed, config=config, first_scene=args.first_scene)
+    index = synthesize(
+        args.out, args.scenes, seed=args.seed, config=config, first_scene=args.first_scene, overwrite=args.overwrite
+    )
     commands = sum(s.arrays["commands"].sum(0) for s in index.scenes)
     print(f"wrote {len(index.scenes)} scenes, {sum(len(s) for s in index.scenes)} frames to {args.out}")
     print(f"commands (right, left, straight): {commands.astype(int).tolist()}; {index.source}")
@@ -59,7 +61,7 @@ def _cmd_benchmark_data(args: argparse.Namespace) -> int:
 
     benchmark = get_benchmark(args.name)
     out = args.out or f"data/{benchmark.name}"
-    benchmark.generate(out)
+    benchmark.generate(out, overwrite=args.overwrite)
     splits = ", ".join(f"{split} {count} scenes from {first}" for split, (first, count) in benchmark.splits().items())
     print(f"wrote {benchmark.name} to {out}: {splits}, {benchmark.frames} frames each, grid {benchmark.grid_size}")
     return 0
@@ -68,7 +70,7 @@ def _cmd_benchmark_data(args: argparse.Namespace) -> int:
 def _cmd_convert_infos(args: argparse.Namespace) -> int:
     from .data import convert_infos
 
-    index = convert_infos(args.infos, args.out, occ_root=args.occ_root)
+    index = convert_infos(args.infos, args.out, occ_root=args.occ_root, overwrite=args.overwrite)
     print(f"wrote {args.out}/index.json: {len(index.scenes)} scenes, {sum(len(s) for s in index.scenes)} frames")
     missing = index.missing_files()
     if missing:
@@ -79,7 +81,7 @@ def _cmd_convert_infos(args: argparse.Namespace) -> int:
 def _cmd_build_index(args: argparse.Namespace) -> int:
     from .data import build_index
 
-    index = build_index(args.dataroot, args.out, version=args.version, occ_root=args.occ_root)
+    index = build_index(args.dataroot, args.out, version=args.version, occ_root=args.occ_root, overwrite=args.overwrite)
     print(f"wrote {args.out}/index.json: {len(index.scenes)} scenes, {sum(len(s) for s in index.scenes)} frames")
     return 0
 
@@ -112,13 +114,21 @@ def _cmd_convert(args: argparse.Namespace) -> int:
         from .data import SceneIndex
 
         index = SceneIndex.load(args.source)
-        index = _report_warnings(lambda: crop_dataset(index, args.out, index.grid_size, labels=args.labels))
+        index = _report_warnings(
+            lambda: crop_dataset(index, args.out, index.grid_size, labels=args.labels, overwrite=args.overwrite)
+        )
         print(f"wrote {args.out}: {len(index.scenes)} scenes relabelled to {index.labels.describe()}")
         for line in describe_crop(index.provenance["crop"])[:1]:
             print(line)
         return 0
     index = convert_dataset(
-        args.source, args.out, fmt=args.fmt, labels=args.labels, stride=args.stride, poses_from=args.poses_from
+        args.source,
+        args.out,
+        fmt=args.fmt,
+        labels=args.labels,
+        stride=args.stride,
+        poses_from=args.poses_from,
+        overwrite=args.overwrite,
     )
     made = index.provenance["convert"]
     frames = sum(len(s) for s in index.scenes)
@@ -136,7 +146,7 @@ def _cmd_convert(args: argparse.Namespace) -> int:
 def _cmd_index_frames(args: argparse.Namespace) -> int:
     from .data import index_frames
 
-    index = index_frames(args.folder, args.out, voxel_size=args.voxel_size)
+    index = index_frames(args.folder, args.out, voxel_size=args.voxel_size, overwrite=args.overwrite)
     frames = sum(len(s) for s in index.scenes)
     print(
         f"wrote {index.root / 'index.json'}: {len(index.scenes)} scenes, {frames} frames of "
@@ -187,6 +197,7 @@ def _cmd_crop(args: argparse.Namespace) -> int:
             reference_range=reference,
             max_dropped=args.max_dropped,
             strict=args.strict,
+            overwrite=args.overwrite,
         )
     )
     print(f"wrote {args.out}: {len(index.scenes)} scenes at {' x '.join(map(str, size))}; {index.source}")
@@ -432,6 +443,11 @@ def _cmd_viz(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_overwrite(parser: argparse.ArgumentParser, what: str = "dataset") -> None:
+    replaced = "an index already there" if what == "index" else "OUT whole where it holds anything"
+    parser.add_argument("--overwrite", action="store_true", help=f"replace {replaced} (default: refuse)")
+
+
 def _add_window(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument("--history", type=int, default=5, help=f"observed frames of {what} (default 5)")
     parser.add_argument("--steps", type=int, default=6, help=f"forecast frames of {what} (default 6: 3 s)")
@@ -467,16 +483,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--grid", type=int, nargs=3, default=[200, 200, 16], metavar=("X", "Y", "Z"), help="voxels (default Occ3D's)"
     )
     synth.add_argument("--voxel-size", type=float, default=0.4, help="metres per voxel (default 0.4)")
+    _add_overwrite(synth)
     synth.set_defaults(func=_cmd_synth)
     bench = data.add_parser("benchmark", help="generate a named, versioned synthetic benchmark (train/ and val/)")
     bench.add_argument("name", help="e.g. synthetic-v1 (see docs/results.md)")
     bench.add_argument("--out", help="output folder (default: data/NAME)")
+    _add_overwrite(bench)
     bench.set_defaults(func=_cmd_benchmark_data)
 
     convert = data.add_parser("convert-infos", help="an OccWorld / VAD info pickle -> a safe scene index")
     convert.add_argument("infos", help="the .pkl file (read with a restricted unpickler)")
     convert.add_argument("out", help="folder for index.json and index.npz")
     convert.add_argument("--occ-root", default="gts", help="the Occ3D gts folder, relative to OUT or absolute")
+    _add_overwrite(convert, "index")
     convert.set_defaults(func=_cmd_convert_infos)
 
     build = data.add_parser("build-index", help="a nuScenes dataroot's tables -> a scene index")
@@ -484,6 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--version", default="v1.0-trainval", help="the tables' folder (default v1.0-trainval)")
     build.add_argument("--out", required=True, help="folder for index.json and index.npz")
     build.add_argument("--occ-root", default="gts", help="the Occ3D gts folder, relative to OUT or absolute")
+    _add_overwrite(build, "index")
     build.set_defaults(func=_cmd_build_index)
 
     check = data.add_parser(
@@ -508,12 +528,14 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument(
         "--poses-from", help="an index of the same frames with their poses (data convert-infos / build-index)"
     )
+    _add_overwrite(convert)
     convert.set_defaults(func=_cmd_convert)
 
     frames = data.add_parser("index-frames", help="index a folder of bare labels.npz frames (no poses needed)")
     frames.add_argument("folder", help="a folder of <scene>/<token>/labels.npz or of loose .npz frames")
     frames.add_argument("--out", help="folder for index.json and index.npz (default: FOLDER)")
     frames.add_argument("--voxel-size", type=float, default=0.4, help="metres per voxel (default 0.4)")
+    _add_overwrite(frames, "index")
     frames.set_defaults(func=_cmd_index_frames)
 
     crop = data.add_parser("crop", help="a dataset cropped to another grid, centred on the ego (docs/data.md)")
@@ -539,6 +561,7 @@ def build_parser() -> argparse.ArgumentParser:
     where = crop.add_mutually_exclusive_group()
     where.add_argument("--z-offset", type=int, help="the first source layer kept (default 0)")
     where.add_argument("--ground-layer", type=int, help="the layer each scene's road surface should land on")
+    _add_overwrite(crop)
     crop.set_defaults(func=_cmd_crop)
 
     stats = data.add_parser("stats", help="class frequencies of a dataset and balanced cross-entropy weights")

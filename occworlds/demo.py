@@ -58,11 +58,13 @@ def run_demo(
     if scene is None:
         grid = tuple(world_model.tokenizer.grid_size)
         config = SynthConfig(grid_size=grid, frames=frames)
+        # out/data is the demo's own: a rerun replaces it whole
+        data = out / "data"
         index = synthesize(
-            out / "data", scenes, seed=seed, config=config, first_scene=FIRST_DEMO_SCENE, progress=progress
+            data, scenes, seed=seed, config=config, first_scene=FIRST_DEMO_SCENE, overwrite=True, progress=progress
         )
     elif crop:
-        index = crop_like(scene, out / "data", world_model.occupancy, progress=progress)
+        index = crop_like(scene, out / "data", world_model.occupancy, overwrite=True, progress=progress)
     else:
         index = SceneIndex.load(scene)
     windows = forecast_windows(index, history=history)

@@ -15,7 +15,6 @@ that architecture's default. The dot is the zoo's alone: plugin namespaces use a
 from __future__ import annotations
 
 import fnmatch
-import hashlib
 import json
 import re
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ from typing import Any, Literal
 
 import model_zoo  # the catalogue's package, installed next to occworlds (see pyproject.toml)
 
+from ._io import sha256_file
 from ._utils import did_you_mean
 from .config import Config, ConfigError
 from .hub import hub_download, hub_snapshot
@@ -104,16 +104,6 @@ class ZooEntry(Config):
         if self.status == "hub":
             return f"hf.co/{self.repo_id}@{self.revision[:7]}"
         return f"not hosted: {self.convert}"
-
-
-def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
-    """The sha256 hex digest of a file, read in chunks."""
-
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class Zoo:

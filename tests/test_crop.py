@@ -183,7 +183,7 @@ def test_a_crop_following_the_ground_counts_what_it_leaves_out_and_strict_refuse
     assert (frame(low)["semantics"][..., 0] != 17).mean() > 0.9  # the ground on layer 0 under (nearly) every column
     with pytest.raises(CropError, match="leaves out .* drop --strict"):
         crop_dataset(raised, tmp_path / "strict", (32, 32, 3), ground_layer=0, strict=True, progress=False)
-    with pytest.raises(CropError, match="would overwrite its source"):
+    with pytest.raises(ValueError, match="is the source .* would overwrite what it reads"):
         crop_dataset(raised, raised.root, (32, 32, 3), progress=False)
 
 

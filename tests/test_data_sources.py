@@ -311,6 +311,11 @@ def test_index_arrays_that_do_not_fit_name_the_file_and_the_scene(tmp_path):
     arrays = dict(np.load(tmp_path / "index.npz"))
     arrays["s0/rel_poses"] = arrays["s0/rel_poses"][:2]
     np.savez(tmp_path / "index.npz", **arrays)
+    with pytest.raises(SceneIndexError, match=r"index\.npz is not the one index\.json was written with"):
+        SceneIndex.load(tmp_path)  # an npz put in place of the index's: the pair is refused as such
+    meta = json.loads((tmp_path / "index.json").read_text())
+    del meta["npz_sha256"]  # an index written before the pair was checked: its arrays are
+    (tmp_path / "index.json").write_text(json.dumps(meta))
     with pytest.raises(
         SceneIndexError, match=r"index\.json: scene 'a': rel_poses must have shape \(3, 2\), got \(2, 2\)"
     ):

@@ -15,7 +15,7 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from .._io import atomic_write
+from .._io import atomic_folder, check_output
 from .._utils import did_you_mean
 from .index import SceneIndex
 from .synthetic import SynthConfig, synthesize
@@ -50,22 +50,24 @@ class SyntheticBenchmark:
         """The same benchmark at another size (scenes, frames), no longer pinned to the fingerprint."""
         return replace(self, fingerprint=None, **changes)
 
-    def generate(self, root: str | Path, *, progress: bool = True) -> Path:
-        """Write ``root/train``, ``root/val`` and ``root/benchmark.json``; raise if the frames differ
-        from the pinned fingerprint."""
-        root = Path(root)
+    def generate(self, root: str | Path, *, overwrite: bool = False, progress: bool = True) -> Path:
+        """Write ``root/train``, ``root/val`` and ``root/benchmark.json``, all at once (beside `root`, then
+        renamed into place; a `root` with content is replaced only with `overwrite`); raise, writing
+        nothing, if the frames differ from the pinned fingerprint."""
+        root = check_output(Path(root), overwrite=overwrite, what="benchmark")
         config = SynthConfig(grid_size=self.grid_size, frames=self.frames)
-        for split, (first, count) in self.splits().items():
-            synthesize(root / split, count, seed=self.seed, config=config, first_scene=first, progress=progress)
-        digest = fingerprint(root)
-        if self.fingerprint is not None and digest != self.fingerprint:
-            raise BenchmarkError(
-                f"The frames generated for {self.name} have sha256 {digest}, the benchmark's are {self.fingerprint}: "
-                "this version of the synthetic world (or of numpy) draws other scenes, so results on them cannot "
-                "be compared with tables made on the published benchmark."
-            )
-        manifest = {"benchmark": asdict(self), "fingerprint": digest}
-        atomic_write(root / MANIFEST, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2)))
+        with atomic_folder(root) as tmp:
+            for split, (first, count) in self.splits().items():
+                synthesize(tmp / split, count, seed=self.seed, config=config, first_scene=first, progress=progress)
+            digest = fingerprint(tmp)
+            if self.fingerprint is not None and digest != self.fingerprint:
+                raise BenchmarkError(
+                    f"The frames generated for {self.name} have sha256 {digest}, the benchmark's are "
+                    f"{self.fingerprint}: this version of the synthetic world (or of numpy) draws other scenes, so "
+                    "results on them cannot be compared with tables made on the published benchmark."
+                )
+            manifest = {"benchmark": asdict(self), "fingerprint": digest}
+            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
         return root
 
     def check(self, root: str | Path) -> Path:

@@ -3,7 +3,8 @@ that fits it to a model.
 
 :func:`check_dataset` reads every frame an index names, against its grid and label scheme, and reports
 the unreadable ones (missing files grouped, with the first few named), the grid rounded to its voxels,
-the labels, the road's layer per scene (:mod:`occworlds.data.ground`), how the dataset was made
+the labels, frames that are not those the index was written with (their sha256, where the index
+records it), the road's layer per scene (:mod:`occworlds.data.ground`), how the dataset was made
 (``provenance``: a conversion's source and mapping, a crop's layers and what it left out), scenes too
 short to forecast, and, given a model's occupancy, every difference with the command that removes them.
 :func:`check_frame` does the same for a single file of any known format.
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from .._io import sha256_file
 from ..contract import OccupancySpec
 from .crop import describe_crop
 from .formats import OCC3D_NUSCENES, read_source_frame
@@ -107,6 +109,13 @@ def check_dataset(
         path = index.frame_path(scene, t)
         if not path.is_file() and not path.is_symlink():
             missing.append(path)
+            continue
+        recorded = scene.frames[t].get("sha256")
+        if recorded and sha256_file(path) != recorded:  # the index was written with another file there
+            problems.append(
+                f"{path} is not the frame this index was written with (its sha256 differs): the dataset was changed "
+                "or mixed with another since; write it again."
+            )
             continue
         try:
             semantics = index.read_frame(scene, t)["semantics"]

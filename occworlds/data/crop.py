@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 from tqdm.auto import tqdm
 
+from .._io import atomic_folder, check_output
 from ..contract import OccupancySpec
 from .ground import ground_height, road_surface
 from .ground import ground_layer as lowest_road_layer
@@ -265,6 +266,76 @@ def _left_out_too_much(report: dict[str, Any], root: Path, height: float, Z: int
     warnings.warn(message + ".", stacklevel=3)
 
 
+class _Window:
+    """Writes the frames of a crop, scene by scene, and counts what its layers leave out."""
+
+    def __init__(
+        self,
+        frames: _Frames,
+        size: tuple[int, int, int],
+        ground_layer: int | None,
+        by_column: bool,
+        offsets: list[int],
+        surfaces: list[int | None],
+    ) -> None:
+        self.frames, self.size, self.ground_layer = frames, size, ground_layer
+        self.column_ground = ground_layer if by_column else None  # the layer each column's ground lands on
+        self.offsets, self.surfaces = offsets, surfaces
+        self.tally = np.zeros((3, frames.target.num_classes), np.int64)  # (below, kept, above) voxels per class
+
+    def _first_layers(self, s: int, t: int, semantics: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+        """``(X, Y)`` the first source layer of each column: the ground under it on the ground layer, or
+        the scene's one offset."""
+        if self.column_ground is None:
+            return np.full(self.size[:2], self.offsets[s])
+        first = _ground_layers(semantics, self.frames.target, self.column_ground, previous)
+        if first is None:
+            path = self.frames.index.frame_path(self.frames.index.scenes[s], t)
+            raise CropError(
+                f"{path} shows no ground in the window's columns to align on: crop with align='scene' "
+                "(--align scene) or give the first layer to keep (--z-offset)."
+            )
+        return first
+
+    def write(self, s: int, folder: Path, progress: bool) -> SceneRecord:
+        """Scene `s` cropped into `folder`: its frames written (their sha256 recorded), its record returned."""
+        scene, (X, Y, Z), free = self.frames.index.scenes[s], self.size, self.frames.target.free
+        records, shifts = [], []
+        for t in tqdm(range(len(scene)), desc=f"cropping {scene.name}", unit="frame", disable=not progress):
+            arrays = self.frames.read(scene, t)
+            columns = crop_frame(arrays, (X, Y, arrays["semantics"].shape[2]), free_class=free)  # every layer
+            first = self._first_layers(s, t, columns["semantics"], shifts[-1] if shifts else None)
+            shifts.append(first)
+            self.tally += _tally(columns["semantics"], first, Z, self.frames.target.num_classes)
+            cropped = {k: _layers(a, first, Z, free if k == "semantics" else 0) for k, a in columns.items()}
+            path = Path("gts") / scene.name / scene.frames[t]["token"] / "labels.npz"
+            keys = ("semantics", "mask_lidar", "mask_camera")
+            digest = write_frame(folder / path, *(cropped[k] for k in keys), flow=cropped.get("flow"))
+            records.append({**scene.frames[t], "path": str(path), "sha256": digest})
+        layers = np.stack(shifts)
+        crop = {"z_offset": int(np.median(layers))}
+        if self.column_ground is not None:
+            crop["z_offset_range"] = [int(layers.min()), int(layers.max())]
+        if self.surfaces[s] is not None:
+            crop["road_layer"] = self.surfaces[s]
+        return SceneRecord(scene.name, records, scene.arrays, scene.token, {**scene.info, "crop": crop})
+
+    def describe(self, scenes: list[SceneRecord]) -> str:
+        """How the layers were chosen, for the index's ``source``."""
+        Z = self.size[2]
+        if self.column_ground is not None:
+            spans = [sc.info["crop"]["z_offset_range"] for sc in scenes]
+            return (
+                f"the ground under each column on layer {self.column_ground}: columns shifted by "
+                f"{min(a for a, _ in spans)} to {max(b for _, b in spans)} layers"
+            )
+        layers = Counter(f"{o}..{o + Z - 1}" for o in self.offsets)
+        spans = ", ".join(f"{span} ({n} scene{'s' * (n > 1)})" for span, n in layers.most_common())
+        if self.ground_layer is None:
+            return f"layers {spans}"
+        return f"the road on layer {self.ground_layer}: source layers {spans}"
+
+
 def crop_dataset(
     source: SceneIndex | str | Path,
     out: str | Path,
@@ -278,6 +349,7 @@ def crop_dataset(
     reference_range: tuple[float, ...] | None = None,
     max_dropped: float = MAX_DROPPED,
     strict: bool = False,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> SceneIndex:
     """Write `source`'s frames relabelled to `labels`, resampled to `voxel_size` (metres) and cropped to
@@ -290,7 +362,9 @@ def crop_dataset(
     count resampled layers. An aligned crop takes the z of
     `reference_range` (``(x0, y0, z0, x1, y1, z1)``, a model's ``point_cloud_range``; default: the
     source's lowest z) for its lowest layer. Above `max_dropped` of the occupied voxels left out, it
-    warns, or with `strict` raises a :class:`CropError` before writing the index.
+    warns, or with `strict` raises a :class:`CropError` before writing the index. `out` must not be, hold
+    or lie inside the source, and is replaced whole where it exists only with `overwrite`: the crop is
+    written beside it and renamed into place.
     """
     index = source if isinstance(source, SceneIndex) else SceneIndex.load(source)
     out = Path(out)
@@ -300,8 +374,7 @@ def crop_dataset(
         raise CropError(f"align is 'column' (the ground under each column) or 'scene' (one shift), got {align!r}.")
     if len(size) != 3 or min(size) < 1:
         raise CropError(f"size is (X, Y, Z) voxels, each >= 1; got {size}.")
-    if out.resolve() == index.root.resolve():
-        raise CropError(f"The crop would overwrite its source {index.root}: write it into another folder.")
+    check_output(out, [index.root], overwrite=overwrite)
     target = scheme_of_grid(index.grid) if labels is None else get_scheme(labels)
     source_voxel = index.grid.get("voxel_size", 0.4)
     factor = 1.0 if voxel_size is None else voxel_size / source_voxel
@@ -315,82 +388,37 @@ def crop_dataset(
     else:
         offsets, surfaces = [z_offset or 0] * len(index.scenes), [None] * len(index.scenes)
     X, Y, Z = size
-    tally = np.zeros((3, target.num_classes), np.int64)  # (below, kept, above) voxels of each class
-    scenes, shifts = [], []
-    work = [(s, t) for s, scene in enumerate(index.scenes) for t in range(len(scene))]
-    for s, t in tqdm(work, desc="cropping frames", unit="frame", disable=not progress):
-        scene = index.scenes[s]
-        arrays = frames.read(scene, t)
-        columns = crop_frame(arrays, (X, Y, arrays["semantics"].shape[2]), free_class=target.free)  # every layer
-        if by_column:  # (X, Y) the first layer of each column: the ground under it on ground_layer
-            first = _ground_layers(columns["semantics"], target, ground_layer, shifts[-1] if shifts else None)
-            if first is None:
-                raise CropError(
-                    f"{index.frame_path(scene, t)} shows no ground in the window's columns to align on: crop with "
-                    "align='scene' (--align scene) or give the first layer to keep (--z-offset)."
-                )
+    with atomic_folder(out) as tmp:  # a crop killed half-way leaves the old dataset (or none), never a mix
+        window = _Window(frames, size, ground_layer, by_column, offsets, surfaces)
+        scenes = [window.write(s, tmp, progress) for s in range(len(index.scenes))]
+        report = _report(*window.tally, frames, max_dropped)
+        if report["dropped"] > max_dropped:
+            _left_out_too_much(report, index.root, Z * voxel, Z, strict)
+        if reference_range is not None:
+            x0, y0, z0 = reference_range[:3]
         else:
-            first = np.full((X, Y), offsets[s])
-        shifts.append(first)
-        tally += _tally(columns["semantics"], first, Z, target.num_classes)
-        cropped = {k: _layers(a, first, Z, target.free if k == "semantics" else 0) for k, a in columns.items()}
-        path = Path("gts") / scene.name / scene.frames[t]["token"] / "labels.npz"
-        write_frame(
-            out / path, cropped["semantics"], cropped["mask_lidar"], cropped["mask_camera"], flow=cropped.get("flow")
-        )
-        if t == len(scene) - 1:
-            records = [{**f, "path": str(Path("gts") / scene.name / f["token"] / "labels.npz")} for f in scene.frames]
-            layers, shifts = np.stack(shifts), []
-            crop = {"z_offset": int(np.median(layers))}
-            if by_column:
-                crop["z_offset_range"] = [int(layers.min()), int(layers.max())]
-            if surfaces[s] is not None:
-                crop["road_layer"] = surfaces[s]
-            scenes.append(SceneRecord(scene.name, records, scene.arrays, scene.token, {**scene.info, "crop": crop}))
-    report = _report(*tally, frames, max_dropped)
-    if report["dropped"] > max_dropped:
-        _left_out_too_much(report, index.root, Z * voxel, Z, strict)
-    if reference_range is not None:
-        x0, y0, z0 = reference_range[:3]
-    else:
-        low = index.grid.get("range", [0.0, 0.0, -1.0])[2]
-        x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low + (0 if ground_layer is not None else offsets[0] * voxel)
-    if by_column:
-        spans = [sc.info["crop"]["z_offset_range"] for sc in scenes]
-        how = (
-            f"the ground under each column on layer {ground_layer}: columns shifted by "
-            f"{min(a for a, _ in spans)} to {max(b for _, b in spans)} layers"
-        )
-    else:
-        layers = Counter(f"{o}..{o + Z - 1}" for o in offsets)
-        spans = ", ".join(f"{span} ({n} scene{'s' * (n > 1)})" for span, n in layers.most_common())
-        how = (
-            f"the road on layer {ground_layer}: source layers {spans}"
-            if ground_layer is not None
-            else f"layers {spans}"
-        )
-    cropped_index = SceneIndex(
-        root=out,
-        scenes=scenes,
-        dataset=index.dataset,
-        grid={
-            **index.grid,
+            low = index.grid.get("range", [0.0, 0.0, -1.0])[2]
+            x0, y0, z0 = -X * voxel / 2, -Y * voxel / 2, low + (0 if ground_layer is not None else offsets[0] * voxel)
+        grid = {
+            **{k: v for k, v in index.grid.items() if k != "ground_layer"},
             **target.grid_entry(),
             "size": list(size),
             "voxel_size": _metres(voxel),
             "range": [_metres(v) for v in (x0, y0, z0, x0 + X * voxel, y0 + Y * voxel, z0 + Z * voxel)],
             **({"ground_layer": ground_layer} if ground_layer is not None else {}),
-        },
-        frame_rate_hz=index.frame_rate_hz,
-        source=f"{index.root}{f' resampled to {voxel:g} m voxels,' if factor != 1.0 else ''} cropped to "
-        f"{X} x {Y} x {Z} (centred; {how})",
-        external_frames=False,
-        poses=index.poses,
-        provenance={**index.provenance, "crop": report},
-    )
-    if ground_layer is None:
-        cropped_index.grid.pop("ground_layer", None)
-    cropped_index.save(out)
+        }
+        resampled = f" resampled to {voxel:g} m voxels," if factor != 1.0 else ""
+        cropped_index = SceneIndex(
+            root=out,
+            scenes=scenes,
+            dataset=index.dataset,
+            grid=grid,
+            frame_rate_hz=index.frame_rate_hz,
+            source=f"{index.root}{resampled} cropped to {X} x {Y} x {Z} (centred; {window.describe(scenes)})",
+            poses=index.poses,
+            provenance={**index.provenance, "crop": report},
+        )
+        cropped_index.save(tmp)
     return cropped_index
 
 

@@ -14,20 +14,28 @@ import os
 from collections import defaultdict
 from pathlib import Path
 
+from .._io import sha256_file
+from .._utils import positive_finite
 from ..contract import OccupancySpec
 from .formats import OCC3D_NUSCENES, detect_format
 from .formats.base import placeholder_poses
-from .index import SceneIndex, SceneIndexError, SceneRecord
+from .index import SceneIndex, SceneIndexError, SceneRecord, refuse_existing_index
 from .labels import get_scheme
 from .occ3d import read_frame
 
 __all__ = ["index_frames"]
 
 
-def index_frames(folder: str | Path, out: str | Path | None = None, *, voxel_size: float = 0.4) -> SceneIndex:
-    """Index every Occ3D ``.npz`` frame under `folder` (into `out`, default `folder`); `voxel_size` in metres."""
+def index_frames(
+    folder: str | Path, out: str | Path | None = None, *, voxel_size: float = 0.4, overwrite: bool = False
+) -> SceneIndex:
+    """Index every Occ3D ``.npz`` frame under `folder` (into `out`, default `folder`); `voxel_size` in metres.
+    An index already in `out` is replaced only with `overwrite`. Each frame's sha256 is recorded, so that
+    ``data check`` can tell when one is changed."""
     folder = Path(folder)
     out = Path(out) if out is not None else folder
+    refuse_existing_index(out, overwrite)
+    positive_finite(voxel_size, "voxel_size")
     frames = OCC3D_NUSCENES.find(folder) if folder.exists() else []
     if not frames:
         raise SceneIndexError(f"{folder} holds no .npz frames.")
@@ -46,7 +54,7 @@ def index_frames(folder: str | Path, out: str | Path | None = None, *, voxel_siz
     scenes = []
     for name, members in groups.items():
         entries = [
-            {"token": f.token, "path": os.path.relpath(f.path.resolve(), out.resolve()), "timestamp": 0}
+            {"token": f.token, "path": os.path.relpath(f.path.resolve(), out.resolve()), "sha256": sha256_file(f.path)}
             for f in members
         ]
         scenes.append(SceneRecord(name, entries, placeholder_poses(len(members))))

@@ -34,12 +34,20 @@ from typing import Any
 
 import numpy as np
 
-from .._io import atomic_write
+from .._io import atomic_write, sha256_file
 from ..contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES, OCC3D_NUSCENES
 from .labels import LabelScheme, scheme_of_grid
 from .occ3d import FRAME_KEYS, read_frame
 
-__all__ = ["INDEX_FORMAT", "SceneIndex", "SceneIndexError", "SceneRecord", "empty_boxes", "locate_scene"]
+__all__ = [
+    "INDEX_FORMAT",
+    "SceneIndex",
+    "SceneIndexError",
+    "SceneRecord",
+    "empty_boxes",
+    "locate_scene",
+    "refuse_existing_index",
+]
 
 INDEX_FORMAT = "occworlds-scene-index"
 INDEX_VERSION = 1
@@ -197,6 +205,9 @@ class SceneIndex:
             ],
         }
         atomic_write(root / "index.npz", lambda tmp: _save_npz(tmp, arrays), suffix=".npz")
+        # The two files are renamed one after the other: the json names the npz it goes with, so that a
+        # write killed in between leaves a pair that loading refuses rather than mixes.
+        meta["npz_sha256"] = sha256_file(root / "index.npz")
         atomic_write(root / "index.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=1)))
         return root / "index.json"
 
@@ -227,6 +238,11 @@ class SceneIndex:
             )
         entries = _scene_entries(meta, meta_path)
         npz_path = root / "index.npz"
+        if "npz_sha256" in meta and npz_path.is_file() and sha256_file(npz_path) != meta["npz_sha256"]:
+            raise SceneIndexError(
+                f"{npz_path} is not the one {meta_path.name} was written with: a write of the index was interrupted, "
+                "or one of the two files was copied over. Regenerate the index."
+            )
         try:
             with np.load(npz_path, allow_pickle=False) as npz:
                 arrays = {k: npz[k] for k in npz.files}
@@ -334,6 +350,17 @@ class SceneIndex:
             raise SceneIndexError(
                 f"scene {scene.name!r}: an ego step of {step:.1f} m in 0.5 s is absurd; check the poses."
             )
+
+
+def refuse_existing_index(folder: str | Path, overwrite: bool) -> None:
+    """Raise a ``FileExistsError`` if `folder` already holds an index and `overwrite` is not given: a new
+    index over it would lose its poses, commands and boxes."""
+    existing = Path(folder) / "index.json"
+    if existing.is_file() and not overwrite:
+        raise FileExistsError(
+            f"{existing} exists: writing a new index there would replace it (its poses, commands and boxes with it). "
+            "Write into another folder (--out), or pass --overwrite (overwrite=True) to replace it."
+        )
 
 
 def _scene_entries(meta: dict[str, Any], meta_path: Path) -> list[dict[str, Any]]:

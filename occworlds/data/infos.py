@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .geometry import FUTURE_STEPS, ego_motion, pose_matrix
-from .index import SceneIndex, SceneRecord, empty_boxes, escapes
+from .index import SceneIndex, SceneRecord, empty_boxes, escapes, refuse_existing_index
 
 __all__ = [
     "ALLOWED_GLOBALS",
@@ -184,9 +184,13 @@ def index_from_infos(infos: Any, root: str | Path, *, occ_root: str = "gts", sou
     return SceneIndex(root=Path(root), scenes=scenes, source=source, external_frames=escapes(occ_root))
 
 
-def convert_infos(pkl: str | Path, out_dir: str | Path, *, occ_root: str = "gts") -> SceneIndex:
+def convert_infos(
+    pkl: str | Path, out_dir: str | Path, *, occ_root: str = "gts", overwrite: bool = False
+) -> SceneIndex:
     """Convert an info pickle to ``out_dir/index.{json,npz}``. `occ_root` is where the Occ3D ``gts``
-    folder is, relative to `out_dir` or absolute."""
+    folder is, relative to `out_dir` or absolute; an index already in `out_dir` is replaced only with
+    `overwrite`."""
+    refuse_existing_index(out_dir, overwrite)
     index = index_from_infos(load_infos(pkl), out_dir, occ_root=occ_root, source=f"converted from {Path(pkl).name}")
     index.save()
     return index

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .geometry import FUTURE_STEPS, ego_motion, invert, pose_matrix, quaternion_matrix, yaw_of
-from .index import SceneIndex, SceneRecord, empty_boxes, escapes
+from .index import SceneIndex, SceneRecord, empty_boxes, escapes, refuse_existing_index
 
 __all__ = ["NUSCENES_TO_OCC3D", "build_index", "occ3d_class"]
 
@@ -110,9 +110,12 @@ def build_index(
     version: str = "v1.0-trainval",
     occ_root: str = "gts",
     scenes: list[str] | None = None,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> SceneIndex:
-    """Build and save the index of a nuScenes dataroot; frame paths are ``{occ_root}/{scene}/{token}/labels.npz``."""
+    """Build and save the index of a nuScenes dataroot; frame paths are ``{occ_root}/{scene}/{token}/labels.npz``.
+    An index already in `out_dir` is replaced only with `overwrite`."""
+    refuse_existing_index(out_dir, overwrite)
     tables = _load_tables(Path(dataroot), version)
     by_token = {name: {row["token"]: row for row in tables[name]} for name in TABLES if name != "sensor"}
     channel_of = {row["token"]: row["channel"] for row in tables["sensor"]}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_write
+from .._io import atomic_write, sha256_file
 from .labels import OCC3D_NUSCENES, LabelError, LabelScheme, check_labels
 
 __all__ = ["FIELDS", "FRAME_KEYS", "OccupancyFileError", "load_npz", "read_frame", "write_frame"]
@@ -105,11 +105,15 @@ def write_frame(
     mask_camera: np.ndarray,
     *,
     flow: np.ndarray | None = None,
-) -> None:
-    """Write one frame in the Occ3D layout (compressed npz, atomically); `flow` ``(X, Y, Z, C)`` where given."""
+) -> str:
+    """Write one frame in the Occ3D layout (compressed npz, atomically); `flow` ``(X, Y, Z, C)`` where
+    given. Returns the file's sha256, which an index records so that ``data check`` can tell the frames
+    it was written with from others put in their place."""
     fields = {} if flow is None else {"flow": flow.astype(np.float32)}
+    digest = ""
 
     def write(tmp: Path) -> None:
+        nonlocal digest
         with open(tmp, "wb") as f:
             np.savez_compressed(
                 f,
@@ -118,5 +122,7 @@ def write_frame(
                 mask_camera=mask_camera.astype(np.uint8),
                 **fields,
             )
+        digest = sha256_file(tmp)
 
     atomic_write(Path(path), write, suffix=".npz")
+    return digest

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..._io import atomic_folder, check_output
 from ..geometry import NUSCENES_LIDAR_AXES, ego_motion, invert
 from ..index import BOX_FIELDS, SceneIndex, SceneIndexError, SceneRecord, empty_boxes
 from ..labels import LabelError, LabelScheme, check_labels, describe_mapping, get_scheme, remap_frame, same_labels
@@ -144,6 +145,21 @@ def _match_poses(
     return out, unmatched
 
 
+def _read_checked(fmt: OccupancyFormat, path: Path) -> dict[str, np.ndarray]:
+    """One frame of `fmt`, its grid and labels checked against the format's."""
+    data = fmt.read(path)
+    if data["semantics"].shape != tuple(fmt.grid_size):
+        raise OccupancyFileError(
+            f"{path}: a grid of {data['semantics'].shape}, where {fmt.title}'s is {fmt.grid_size} "
+            f"({fmt.layout}); convert only those files, or name the right format (--from)."
+        )
+    try:
+        check_labels(data["semantics"], fmt.scheme, str(path))
+    except LabelError as error:
+        raise OccupancyFileError(f"{error} (read as {fmt.title}: {fmt.layout})") from None
+    return data
+
+
 def _frame_path(scene: str, frame: SourceFrame) -> Path:
     return Path("gts") / scene / frame.token / "labels.npz"
 
@@ -163,6 +179,7 @@ def convert_format(
     labels: str | LabelScheme | None = None,
     stride: int | None = None,
     poses_from: SceneIndex | str | Path | None = None,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> SceneIndex:
     """Convert the `fmt` dataset at `source` (a folder, or one file) into an index and frames in `out`.
@@ -170,13 +187,13 @@ def convert_format(
     `labels` maps the classes onto another scheme (default: the format's own); `stride` keeps every
     stride-th frame (default: what brings the source to 2 Hz, 5 for Occ3D-Waymo's 10 Hz); `poses_from`
     is an index of the same frames with their poses (``data convert-infos`` or ``build-index``), for the
-    formats whose files hold none.
+    formats whose files hold none. `out` must not be, hold or lie inside `source`; it is replaced whole
+    where it exists only with `overwrite` (the dataset is written beside it and renamed into place).
     """
     source, out = Path(source), Path(out)
     if not source.exists():
         raise FileNotFoundError(f"{source}: no such file or folder ({fmt.title}: {fmt.layout}).")
-    if out.resolve() == (source if source.is_dir() else source.parent).resolve():
-        raise SceneIndexError(f"Converting {source} into itself would overwrite it: write into another folder.")
+    check_output(out, [source], overwrite=overwrite)
     native = fmt.scheme
     target = native if labels is None else get_scheme(labels)
     rate = fmt.rate(source)
@@ -208,55 +225,42 @@ def convert_format(
     components = {}  # field -> its component count, seen in the frames
     dropped = np.zeros(native.num_classes, np.int64)
     records = []
-    work = [(scene, t) for scene in built for t in range(len(scene[1]))]
-    for (name, frames, arrays, token), t in tqdm(
-        work, desc=f"converting {fmt.title}", unit="frame", disable=not progress
-    ):
-        frame = frames[t]
-        data = fmt.read(frame.path)
-        if data["semantics"].shape != tuple(fmt.grid_size):
-            raise OccupancyFileError(
-                f"{frame.path}: a grid of {data['semantics'].shape}, where {fmt.title}'s is {fmt.grid_size} "
-                f"({fmt.layout}); convert only those files, or name the right format (--from)."
-            )
-        try:
-            check_labels(data["semantics"], native, str(frame.path))
-        except LabelError as error:
-            raise OccupancyFileError(f"{error} (read as {fmt.title}: {fmt.layout})") from None
-        data, ignored = remap_frame(data, native, target)  # also makes the source's "no label" voxels unobserved
-        dropped += ignored
-        components.update({key: data[key].shape[-1] for key in FIELDS if key in data})
-        write_frame(
-            out / _frame_path(name, frame),
-            data["semantics"],
-            data["mask_lidar"],
-            data["mask_camera"],
-            flow=data.get("flow"),
-        )
-        if t == len(frames) - 1:
-            entries = [{"token": f.token, "path": str(_frame_path(name, f)), "timestamp": f.timestamp} for f in frames]
+    with atomic_folder(out) as tmp:  # a conversion killed half-way leaves the old dataset (or none)
+        bar = tqdm(total=sum(len(f) for _, f, _, _ in built), desc=f"converting {fmt.title}", disable=not progress)
+        for name, frames, arrays, token in built:
+            entries = []
+            for frame in frames:
+                data, ignored = remap_frame(_read_checked(fmt, frame.path), native, target)  # "no label": unobserved
+                dropped += ignored
+                components.update({key: data[key].shape[-1] for key in FIELDS if key in data})
+                keys = ("semantics", "mask_lidar", "mask_camera")
+                digest = write_frame(tmp / _frame_path(name, frame), *(data[k] for k in keys), flow=data.get("flow"))
+                path = str(_frame_path(name, frame))
+                entries.append({"token": frame.token, "path": path, "timestamp": frame.timestamp, "sha256": digest})
+                bar.update()
             records.append(SceneRecord(name, entries, arrays or _scene_arrays(fmt, frames), token))
-    made = {"from": fmt.name, "path": str(source), "stride": stride, "frame_rate_hz": rate}
-    if pose_index is not None:
-        made["poses"] = f"from {pose_index.root}"
-    else:
-        made["poses"] = "from the files" if fmt.pose else "none in the files"
-        if not fmt.order_known:
-            made["order"] = "the files' names, not time: --poses-from orders the frames"
-    made["unmatched_frames"] = [str(f.path) for f in unmatched[:10]] + (["..."] if len(unmatched) > 10 else [])
-    if not same_labels(native, target):
-        made["labels"] = describe_mapping(native, target)
-        made["ignored"] = {native.class_names[c]: int(n) for c, n in enumerate(dropped) if n}
-    fields = {k: {**fmt.fields[k], "components": c} for k, c in components.items()}
-    index = SceneIndex(
-        root=out,
-        scenes=records,
-        dataset=fmt.name,
-        grid=fmt.grid_entry(target, fields),
-        frame_rate_hz=rate / stride,
-        source=f"{fmt.title} at {source}" + (f", every {stride}th frame" if stride > 1 else ""),
-        poses=pose_index is not None or fmt.pose is not None,
-        provenance={"convert": made},
-    )
-    index.save(out)
+        bar.close()
+        made = {"from": fmt.name, "path": str(source), "stride": stride, "frame_rate_hz": rate}
+        if pose_index is not None:
+            made["poses"] = f"from {pose_index.root}"
+        else:
+            made["poses"] = "from the files" if fmt.pose else "none in the files"
+            if not fmt.order_known:
+                made["order"] = "the files' names, not time: --poses-from orders the frames"
+        made["unmatched_frames"] = [str(f.path) for f in unmatched[:10]] + (["..."] if len(unmatched) > 10 else [])
+        if not same_labels(native, target):
+            made["labels"] = describe_mapping(native, target)
+            made["ignored"] = {native.class_names[c]: int(n) for c, n in enumerate(dropped) if n}
+        fields = {k: {**fmt.fields[k], "components": c} for k, c in components.items()}
+        index = SceneIndex(
+            root=out,
+            scenes=records,
+            dataset=fmt.name,
+            grid=fmt.grid_entry(target, fields),
+            frame_rate_hz=rate / stride,
+            source=f"{fmt.title} at {source}" + (f", every {stride}th frame" if stride > 1 else ""),
+            poses=pose_index is not None or fmt.pose is not None,
+            provenance={"convert": made},
+        )
+        index.save(tmp)
     return index
