@@ -170,6 +170,9 @@ def check_output(out: Path, sources: Iterable[Path] = (), *, overwrite: bool = F
             )
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out} is a file, not a folder: write the {what} somewhere else.")
+    existing = next((p for p in out.parents if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise FileExistsError(f"{existing}, a part of {out}, is a file, not a folder: write the {what} somewhere else.")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(
             f"{out} is not empty: pass --overwrite (overwrite=True) to replace it whole, or write into another folder."

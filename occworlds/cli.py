@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import os
 import sys
 from collections.abc import Sequence
@@ -11,6 +12,7 @@ from typing import Any
 
 import torch
 
+from ._utils import printable
 from ._version import __version__
 from .data.crop import MAX_DROPPED
 from .data.formats import FORMATS
@@ -163,7 +165,7 @@ def _report_warnings(make: Any) -> Any:
         warnings.simplefilter("always")
         result = make()
     for warning in caught:
-        print(f"warning: {warning.message}", file=sys.stderr)
+        print(f"warning: {printable(str(warning.message))}", file=sys.stderr)
     return result
 
 
@@ -252,6 +254,9 @@ def _load_for_inference(args: argparse.Namespace) -> torch.nn.Module:
     return from_pretrained(args.checkpoint).to(device).eval()
 
 
+FITTED_PREFIX = "occworlds-crop-"  # the temporary datasets of --crop, named with their process id
+
+
 def _fitted(path: str, model: torch.nn.Module) -> str:
     """`path`'s dataset fitted to `model` (``data crop --like``: its labels, voxels, grid and road layer) in a
     temporary folder, removed at exit, what the crop left out said on stderr; `path` itself for a scene
@@ -261,11 +266,14 @@ def _fitted(path: str, model: torch.nn.Module) -> str:
     import tempfile
     from pathlib import Path
 
+    from ._io import sweep_stale, temporary_name
     from .data import locate_scene
     from .data.crop import crop_like, describe_crop
 
     index, scene = locate_scene(path)
-    out = Path(tempfile.mkdtemp(prefix="occworlds-crop-"))
+    temp = Path(tempfile.gettempdir())
+    sweep_stale(temp, FITTED_PREFIX)  # what a killed run left: its process is gone
+    out = temp / temporary_name(FITTED_PREFIX)
     atexit.register(shutil.rmtree, out, ignore_errors=True)
     fitted = _report_warnings(lambda: crop_like(index, out, model.occupancy, progress=False))
     for line in describe_crop(fitted.provenance["crop"]):
@@ -722,7 +730,7 @@ def _user_message(error: BaseException) -> str | None:
 
     if isinstance(error, UnknownComponentError):  # a KeyError: str() would quote its sentence
         return str(error.args[0])
-    if isinstance(error, (ValueError, FileNotFoundError, TrainingError, pickle.UnpicklingError)):
+    if isinstance(error, (ValueError, FileNotFoundError, FileExistsError, TrainingError, pickle.UnpicklingError)):
         return str(error)
     if isinstance(error, OSError):
         return storage_advice(error)
@@ -737,14 +745,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    stdout, sys.stdout = sys.stdout, _Printable(sys.stdout)  # names read from files print escaped
     try:
         return int(args.func(args) or 0)
     except Exception as error:
         message = _user_message(error)
         if message is None or args.traceback or os.environ.get("OCCWORLDS_DEBUG"):
             raise
-        print(f"error: {message}", file=sys.stderr)
+        print(f"error: {printable(message)}", file=sys.stderr)
         return 2
+    finally:
+        sys.stdout = stdout
+
+
+class _Printable(io.TextIOBase):
+    """A text stream that writes into another with control characters escaped (:func:`printable`): a
+    scene or folder named with terminal escapes shows its name, rather than clear the screen."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> int:
+        self.stream.write(printable(text))
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+    def isatty(self) -> bool:
+        return self.stream.isatty()
 
 
 if __name__ == "__main__":  # pragma: no cover

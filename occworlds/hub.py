@@ -41,11 +41,12 @@ from huggingface_hub.errors import (
     RevisionNotFoundError,
 )
 from huggingface_hub.repocard_data import EvalResult
+from packaging.version import InvalidVersion, Version
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
 from ._io import atomic_write, save_safetensors
-from ._utils import did_you_mean
+from ._utils import did_you_mean, printable, shell_command
 from ._version import __version__
 from .config import build
 from .contract import OccupancySpec
@@ -197,6 +198,14 @@ def _info(document: dict[str, Any], source: Path, card: dict[str, Any]) -> Check
         spec = None if occupancy is None else OccupancySpec.from_dict(occupancy)
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{source}: its occupancy spec is invalid ({error}).") from error
+    components = meta.get("components", [])
+    if not isinstance(components, list) or not all(
+        isinstance(c, dict) and isinstance(c.get("kind"), str) and isinstance(c.get("type"), str) for c in components
+    ):
+        raise CheckpointError(
+            f"{source}: its list of components is damaged (each must name a kind and a type); save or download it "
+            "again."
+        )
     return CheckpointInfo(
         kind=meta["kind"],
         config=config,
@@ -204,7 +213,7 @@ def _info(document: dict[str, Any], source: Path, card: dict[str, Any]) -> Check
         card=card,
         format_version=meta.get("format_version", 1),
         library_version=meta.get("library_version", "?"),
-        components=tuple(meta.get("components", ())),
+        components=tuple(components),
     )
 
 
@@ -257,6 +266,30 @@ def load_weights(model: torch.nn.Module, weights: str | Path | Mapping[str, torc
 
 
 # ---- names --------------------------------------------------------------------------------------
+# A branch, tag or commit as git and the Hub allow, and nothing that could lead out of a cache folder:
+# components of letters, digits, '.', '_' and '-' starting with a letter or digit, joined by single '/'
+# (refs/pr/1); no '..', no leading '/' or '-', no backslash, no control character.
+REVISION = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*(/[A-Za-z0-9][A-Za-z0-9._-]*)*")
+REPO_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*")
+DISTRIBUTION = re.compile(r"[A-Za-z0-9]([A-Za-z0-9._-]*[A-Za-z0-9])?")  # PEP 508's name
+
+
+def check_revision(revision: str | None) -> str | None:
+    """`revision` if it is a branch, tag or commit the Hub allows (or None); otherwise a ``ValueError``
+    before anything is asked of the Hub or written to the cache (``..`` in a revision would lead the
+    cache's ref file out of its folder)."""
+    if revision is None:
+        return None
+    if not isinstance(revision, str) or not REVISION.fullmatch(revision) or ".." in revision or len(revision) > 255:
+        raise ValueError(
+            f"The revision {printable(repr(revision))} is not a branch, tag or commit: use a name of letters, digits, "
+            "'.', '_', '-' and '/' without '..' (main, v1.0, refs/pr/1) or a 40-character commit hash."
+        )
+    if revision.endswith((".lock", ".")):
+        raise ValueError(f"The revision {revision!r} cannot be a git ref (it ends in '.lock' or '.').")
+    return revision
+
+
 def hub_download(
     repo_id: str,
     filename: str,
@@ -269,6 +302,7 @@ def hub_download(
 ) -> Path:
     """One file of a Hugging Face repo, from the local cache when it is there (with a pinned 40-hex
     revision, without any network call), else downloaded. Errors say what is missing and what to do."""
+    check_revision(revision)
     where = f"{repo_id}@{revision or 'main'}/{filename}"
     try:
         path = hf_hub_download(
@@ -285,9 +319,9 @@ def hub_download(
     except LocalEntryNotFoundError as error:  # offline (HF_HUB_OFFLINE=1, local_files_only or no network)
         raise CheckpointError(
             f"{where} is not in the Hugging Face cache and the Hub cannot be reached. On a machine with a "
-            f"network run `hf download {repo_id} {filename} --revision {revision or 'main'}` (or `occworlds zoo "
-            "download NAME`) and copy its cache folder (~/.cache/huggingface/hub) here, or point HF_HUB_CACHE "
-            "at a cache that has it."
+            f"network run `{shell_command('hf', 'download', repo_id, filename, '--revision', revision or 'main')}` "
+            "(or `occworlds zoo download NAME`) and copy its cache folder (~/.cache/huggingface/hub) here, or "
+            "point HF_HUB_CACHE at a cache that has it."
         ) from error
     except RevisionNotFoundError as error:
         raise CheckpointError(f"{repo_id} has no revision {revision!r}; check the commit on the Hub.") from error
@@ -315,9 +349,12 @@ def parse_hub_name(name: str) -> tuple[str, str | None]:
     """``hf-hub:org/name[@revision]`` -> (repo id, revision or None)."""
     body = name[len(HUB_PREFIX) :]
     repo_id, _, revision = body.partition("@")
-    if repo_id.count("/") != 1 or not all(repo_id.split("/")):
-        raise ValueError(f"{name!r} is not a Hub name: write hf-hub:org/name or hf-hub:org/name@revision.")
-    return repo_id, revision or None
+    if not REPO_ID.fullmatch(repo_id):
+        raise ValueError(
+            f"{printable(repr(name))} is not a Hub name: write hf-hub:org/name or hf-hub:org/name@revision (org and "
+            "name of letters, digits, '.', '_' and '-')."
+        )
+    return repo_id, check_revision(revision or None)
 
 
 def resolve(
@@ -339,6 +376,7 @@ def resolve(
     name = str(name_or_path)
     if isinstance(name_or_path, str) and name.startswith(HUB_PREFIX):
         repo_id, pinned = parse_hub_name(name)
+        check_revision(revision)
         if pinned and revision and pinned != revision:
             raise ValueError(f"{name!r} pins revision {pinned!r} but revision={revision!r} was passed: give one.")
         return hub_snapshot(repo_id, pinned or revision, token=token, **download)
@@ -544,6 +582,7 @@ class HubMixin(
         """Save as :meth:`save_pretrained` does and upload to `repo_id` (created if needed) on the branch
         `revision` (default main), as a pull request with `create_pr`. An existing README on the Hub is
         kept unless `overwrite_card`. Returns the commit: pin it as ``hf-hub:repo@commit`` or in a zoo entry."""
+        check_revision(revision)
         api = HfApi(token=token)
         api.create_repo(repo_id, private=private, exist_ok=True)
         keep_readme = not overwrite_card and api.file_exists(repo_id, "README.md", revision=revision)
@@ -600,10 +639,31 @@ def _check_plugins(info: CheckpointInfo, path: Path) -> None:
     missing = [p for p in info.components if p["type"] not in list_components(p["kind"])]
     if not missing:
         return
-    parts = ", ".join(f"{p['kind']} {p['type']!r} ({p.get('distribution') or 'local code'})" for p in missing)
-    packages = sorted({f'"{p["distribution"]}>={p["version"]}"' for p in missing if p.get("distribution")})
-    advice = f"Install them: pip install {' '.join(packages)}" if packages else "Register them before loading"
+    parts = ", ".join(
+        f"{p['kind']} {printable(repr(p['type']))} ({printable(str(p.get('distribution') or 'local code'))})"
+        for p in missing
+    )
+    named = [p for p in missing if p.get("distribution")]
+    requirements = sorted({requirement(p["distribution"], p.get("version")) for p in named} - {None})
+    if len(requirements) < len({p["distribution"] for p in named}):  # a name from the file is not a package's
+        advice = "Some of the packages it names are not valid package names: install the plugins by hand"
+    elif requirements:
+        advice = f"Install them: {shell_command('pip', 'install', *requirements)}"
+    else:
+        advice = "Register them before loading"
     raise CheckpointError(f"{path} needs parts that are not registered here: {parts}. {advice}, then load it again.")
+
+
+def requirement(distribution: object, version: object) -> str | None:
+    """``name>=version`` for pip, or None unless `distribution` is a package name and `version` a version
+    as the packaging standards write them (PEP 508, PEP 440): names read from a checkpoint are printed
+    for a person to paste, and must not carry anything else."""
+    if not isinstance(distribution, str) or not DISTRIBUTION.fullmatch(distribution):
+        return None
+    try:
+        return f"{distribution}>={Version(str(version))}" if version else distribution
+    except InvalidVersion:
+        return None
 
 
 DOWNLOAD_OPTIONS = ("revision", "cache_dir", "force_download", "local_files_only", "token")  # resolve()'s

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from .._io import atomic_folder, check_output
-from .._utils import did_you_mean
+from .._utils import did_you_mean, shell_command
 from .index import SceneIndex
 from .synthetic import SynthConfig, synthesize
 
@@ -73,7 +73,7 @@ class SyntheticBenchmark:
     def check(self, root: str | Path) -> Path:
         """Raise unless `root` holds this benchmark as :meth:`generate` wrote it; return `root`."""
         root = Path(root)
-        hint = f"generate it with `occworlds data benchmark {self.name} --out {root}`"
+        hint = f"generate it with `{shell_command('occworlds', 'data', 'benchmark', self.name, '--out', root)}`"
         path = root / MANIFEST
         if not path.is_file():
             raise BenchmarkError(f"{root} holds no benchmark ({MANIFEST} is missing): {hint}.")

@@ -20,6 +20,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .._io import sha256_file
+from .._utils import shell_command
 from ..contract import OccupancySpec
 from .crop import describe_crop
 from .formats import OCC3D_NUSCENES, read_source_frame
@@ -85,9 +86,12 @@ def check_frame(path: str | Path, labels: str | None = None) -> list[str]:
     ]
     folder = path.parent.parent if path.name == "labels.npz" else path.parent
     if fmt is OCC3D_NUSCENES:
-        lines.append(f"to index it (and its folder's other frames): occworlds data index-frames {folder} --out DATASET")
+        command = shell_command("occworlds", "data", "index-frames", folder, "--out", "DATASET")
+        lines.append(f"to index it (and its folder's other frames): {command}")
     else:
-        lines.append(f"to bring it in: occworlds data convert {path} DATASET --from {fmt.name}")
+        lines.append(
+            f"to bring it in: {shell_command('occworlds', 'data', 'convert', path, 'DATASET', '--from', fmt.name)}"
+        )
     return lines
 
 
@@ -132,7 +136,7 @@ def check_dataset(
         more = " ..." if len(missing) > SHOWN else ""
         lines.append(
             f"{len(missing)} of {len(frames)} frames are missing, e.g. {shown}{more}: the index expects them under "
-            f"{where}; link the occupancy there (ln -s /path/to/gts {index.root / 'gts'})"
+            f"{where}; link the occupancy there ({shell_command('ln', '-s', '/path/to/gts', index.root / 'gts')})"
         )
     bad = len(missing) + len(problems)
     lines.append(f"{len(index.scenes)} scenes, {len(frames)} frames, {bad} unreadable")
@@ -178,7 +182,7 @@ def _fit(index: SceneIndex, data: OccupancySpec, expected: OccupancySpec, model:
         differences.append(f"the road at layer {data.ground_layer} instead of {expected.ground_layer}")
     if not differences:
         return [f"fits {model}"]
-    fix = f"occworlds data crop {index.root} {index.root}-fit --like {model}"
+    fix = shell_command("occworlds", "data", "crop", index.root, f"{index.root}-fit", "--like", model)
     return [f"warning: against {model}: {what}" for what in differences] + [
         f"to fit it (labels, voxels, grid and road layer at once): {fix}"
     ]

@@ -36,6 +36,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .._io import atomic_folder, check_output
+from .._utils import check_allocation, positive_finite
 from ..contract import OccupancySpec
 from .ground import ground_height, road_surface
 from .ground import ground_layer as lowest_road_layer
@@ -374,11 +375,15 @@ def crop_dataset(
         raise CropError(f"align is 'column' (the ground under each column) or 'scene' (one shift), got {align!r}.")
     if len(size) != 3 or min(size) < 1:
         raise CropError(f"size is (X, Y, Z) voxels, each >= 1; got {size}.")
+    source_voxel = index.grid.get("voxel_size", 0.4)
+    factor = 1.0 if voxel_size is None else positive_finite(voxel_size, "voxel_size") / source_voxel
+    voxel = source_voxel * factor
+    resampled = [n / factor for n in index.grid_size]
+    # Per voxel of a window's columns: the frame's arrays, the layer indices (int64) and the masks of the tally.
+    X, Y, Z = size
+    check_allocation(X * Y * max(Z, resampled[2]) + np.prod(resampled), 40, f"A crop to {X} x {Y} x {Z} voxels")
     check_output(out, [index.root], overwrite=overwrite)
     target = scheme_of_grid(index.grid) if labels is None else get_scheme(labels)
-    source_voxel = index.grid.get("voxel_size", 0.4)
-    factor = 1.0 if voxel_size is None else voxel_size / source_voxel
-    voxel = source_voxel * factor
     frames = _Frames(index, target, factor)
     by_column = ground_layer is not None and align == "column"
     if by_column:  # measured frame by frame below
@@ -387,7 +392,6 @@ def crop_dataset(
         offsets, surfaces = _scene_offsets(frames, size, ground_layer, progress)
     else:
         offsets, surfaces = [z_offset or 0] * len(index.scenes), [None] * len(index.scenes)
-    X, Y, Z = size
     with atomic_folder(out) as tmp:  # a crop killed half-way leaves the old dataset (or none), never a mix
         window = _Window(frames, size, ground_layer, by_column, offsets, surfaces)
         scenes = [window.write(s, tmp, progress) for s in range(len(index.scenes))]

@@ -15,7 +15,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from .._io import sha256_file
-from .._utils import positive_finite
+from .._utils import positive_finite, shell_command
 from ..contract import OccupancySpec
 from .formats import OCC3D_NUSCENES, detect_format
 from .formats.base import placeholder_poses
@@ -43,8 +43,8 @@ def index_frames(
     if fmt is not OCC3D_NUSCENES:
         raise SceneIndexError(
             f"{frames[0].path} is a frame of {fmt.title} (labels {fmt.scheme.describe()}), not of Occ3D-nuScenes "
-            f"(17 = free), which index-frames indexes in place: convert the folder instead, occworlds data convert "
-            f"{folder} OUT --from {fmt.name}."
+            "(17 = free), which index-frames indexes in place: convert the folder instead, "
+            f"{shell_command('occworlds', 'data', 'convert', folder, 'OUT', '--from', fmt.name)}."
         )
     grid = read_frame(frames[0].path, grid_size=None)["semantics"].shape
     spec = OccupancySpec.for_grid(grid, voxel_size=voxel_size)

@@ -22,6 +22,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from einops import rearrange
 
+from .._utils import check_allocation
 from ..component import Component
 from ..config import Config, ConfigError
 from ..registry import register_base
@@ -48,6 +49,10 @@ class QuantizerConfig(Config):
     def __post_init__(self) -> None:
         if self.codebook_size < 1 or self.dim < 1:
             raise ConfigError(f"codebook_size and dim must be >= 1, got {self.codebook_size} and {self.dim}.")
+        try:  # a codebook and the statistics kept beside it, float32, several copies (EMA, restarts)
+            check_allocation(self.codebook_size * self.dim, 4 * 4, f"A codebook of {self.codebook_size} x {self.dim}")
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
 
 
 class QuantizerOutput(NamedTuple):

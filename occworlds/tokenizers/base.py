@@ -23,6 +23,7 @@ from typing import Any, ClassVar, NamedTuple
 import torch
 from einops import rearrange
 
+from .._utils import check_allocation
 from ..component import Component
 from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_occupancy
@@ -102,6 +103,13 @@ class TokenizerConfig(Config):
     def __post_init__(self) -> None:
         if not 0 <= self.free_class < self.num_classes:
             raise ConfigError(f"free_class {self.free_class} must be a class id below num_classes {self.num_classes}.")
+        if len(self.grid_size) != 3 or min(self.grid_size) < 1:
+            raise ConfigError(f"grid_size is (X, Y, Z) voxels, each >= 1; got {self.grid_size}.")
+        try:  # one frame's class logits, float32: the decoder's output, and the least the tokenizer holds
+            X, Y, Z = self.grid_size
+            check_allocation(X * Y * Z * self.num_classes, 4, f"A grid of {X} x {Y} x {Z} voxels")
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
         if self.class_weights is not None and len(self.class_weights) != self.num_classes:
             raise ConfigError(
                 f"class_weights has {len(self.class_weights)} entries; expected num_classes = {self.num_classes}."

@@ -437,6 +437,8 @@ class Trainer:
         bar = tqdm(total=target, initial=self.step, desc=f"train {cfg.stage}", unit="step", disable=not self.progress)
         log_path = self.out / "metrics.jsonl"
         self.out.mkdir(parents=True, exist_ok=True)
+        if ctx.main:  # a run killed before its first checkpoint left lines of steps this one redoes
+            self._truncate_metrics(self.step)
         writer = self._tensorboard()
         started, samples, window_loss = time.perf_counter(), 0, []
         last_loss: float | None = None

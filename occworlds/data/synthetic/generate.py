@@ -16,6 +16,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..._io import atomic_folder, check_output
+from ..._utils import check_allocation, positive_finite
 from ...contract import OCC3D_CLASS_NAMES
 from ..geometry import FUTURE_STEPS, ego_motion, invert, pose_matrix, yaw_matrix, yaw_of
 from ..index import SceneIndex, SceneRecord
@@ -39,6 +40,16 @@ class SynthConfig:
     voxel_size: float = 0.4
     frames: int = 40  # per scene: 20 s at 2 Hz, as a nuScenes scene
     world_size: float = 420.0  # metres, the side of the square city
+
+    def __post_init__(self) -> None:
+        if len(self.grid_size) != 3 or min(self.grid_size) < 1 or self.frames < 1:
+            raise ValueError(
+                f"grid_size is (X, Y, Z) voxels, each >= 1, and frames >= 1; got {self.grid_size}, {self.frames}."
+            )
+        positive_finite(self.voxel_size, "voxel_size")
+        positive_finite(self.world_size, "world_size")
+        X, Y, Z = self.grid_size  # the renderer's and the visibility sweeps' arrays, about 24 bytes a voxel
+        check_allocation(X * Y * Z, 24, f"A synthetic grid of {X} x {Y} x {Z} voxels")
 
 
 def _token(seed: int, scene: int, frame: int) -> str:
