@@ -171,6 +171,32 @@ def _scene_arrays(fmt: OccupancyFormat, frames: list[SourceFrame]) -> dict[str, 
     return {**empty_boxes(len(frames)), **_poses_of(np.stack([fmt.pose(f.path) for f in frames]))}
 
 
+def _scenes_of(
+    fmt: OccupancyFormat, source: Path, stride: int, poses_from: SceneIndex | str | Path | None
+) -> tuple[
+    list[tuple[str, list[SourceFrame], dict[str, np.ndarray] | None, str, SceneIndex | None]], list[SourceFrame]
+]:
+    """The scenes to convert, every `stride`-th frame of each: (name, frames, arrays or None, token, the pose
+    index), rebuilt on the scenes of `poses_from` where it is given; and the frames it does not hold."""
+    found = fmt.find(source)
+    if not found:
+        raise OccupancyFileError(f"{source} holds no {fmt.title} frames ({fmt.layout}).")
+    scenes: dict[str, list[SourceFrame]] = defaultdict(list)
+    for frame in found:
+        scenes[frame.scene].append(frame)
+    scenes = {name: frames[::stride] for name, frames in scenes.items()}
+    if poses_from is None:
+        return [(name, frames, None, "", None) for name, frames in scenes.items()], []
+    poses = poses_from if isinstance(poses_from, SceneIndex) else SceneIndex.load(poses_from)
+    built, unmatched = _match_poses(scenes, poses, fmt.lidar_centred)
+    if not built:
+        raise SceneIndexError(
+            f"None of the {len(found)} frames of {source} is in {poses.root} (by token, lidar token or timestamp): "
+            "index the same frames' poses, e.g. with occworlds data convert-infos."
+        )
+    return [(*scene, poses) for scene in built], unmatched
+
+
 def convert_format(
     fmt: OccupancyFormat,
     source: str | Path,
@@ -200,34 +226,14 @@ def convert_format(
     stride = stride if stride is not None else max(1, round(rate / TARGET_RATE_HZ))
     if stride < 1:
         raise ValueError(f"stride keeps every stride-th frame: it must be >= 1, got {stride}.")
-    found = fmt.find(source)
-    if not found:
-        raise OccupancyFileError(f"{source} holds no {fmt.title} frames ({fmt.layout}).")
-    scenes: dict[str, list[SourceFrame]] = defaultdict(list)
-    for frame in found:
-        scenes[frame.scene].append(frame)
-    scenes = {name: frames[::stride] for name, frames in scenes.items()}
-    pose_index = (
-        None
-        if poses_from is None
-        else (poses_from if isinstance(poses_from, SceneIndex) else SceneIndex.load(poses_from))
-    )
-    if pose_index is not None:
-        built, unmatched = _match_poses(scenes, pose_index, fmt.lidar_centred)
-        if not built:
-            raise SceneIndexError(
-                f"None of the {len(found)} frames of {source} is in {pose_index.root} (by token, lidar token or "
-                "timestamp): index the same frames' poses, e.g. with occworlds data convert-infos."
-            )
-    else:
-        unmatched = []
-        built = [(name, frames, None, "") for name, frames in scenes.items()]
+    built, unmatched = _scenes_of(fmt, source, stride, poses_from)
+    pose_index = None if poses_from is None else built[0][4]
     components = {}  # field -> its component count, seen in the frames
     dropped = np.zeros(native.num_classes, np.int64)
     records = []
     with atomic_folder(out) as tmp:  # a conversion killed half-way leaves the old dataset (or none)
-        bar = tqdm(total=sum(len(f) for _, f, _, _ in built), desc=f"converting {fmt.title}", disable=not progress)
-        for name, frames, arrays, token in built:
+        bar = tqdm(total=sum(len(s[1]) for s in built), desc=f"converting {fmt.title}", disable=not progress)
+        for name, frames, arrays, token, _ in built:
             entries = []
             for frame in frames:
                 data, ignored = remap_frame(_read_checked(fmt, frame.path), native, target)  # "no label": unobserved

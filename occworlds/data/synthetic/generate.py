@@ -103,50 +103,13 @@ def synthesize(
     Returns the index; ``index.source`` records the seed, the config and the frames per second.
     """
     out_dir = check_output(Path(out_dir), overwrite=overwrite)
+    X, Y, Z = config.grid_size
+    v = config.voxel_size
+    started = time.perf_counter()
     with atomic_folder(out_dir) as tmp:  # killed half-way: the old dataset (or none), never a mix
-        X, Y, Z = config.grid_size
-        v = config.voxel_size
-        records = []
-        started, rendered = time.perf_counter(), 0
-        bar = tqdm(total=scenes * config.frames, desc="synthesizing", unit="frame", disable=not progress)
-        for number in range(first_scene, first_scene + scenes):
-            rng = np.random.default_rng([seed, number])
-            world = generate_world(rng, size=config.world_size)
-            ego, agents = simulate(world, rng, config.frames, ("straight", "left", "right")[number % 3])
-            name = f"synth-{number:04d}"
-            ego2global = np.stack(
-                [pose_matrix([*ego.xy[t], 0.0], yaw_matrix(ego.yaw[t])) for t in range(config.frames)]
-            )
-            global_from_lidar = ego2global @ LIDAR2EGO
-            frames, boxes = [], []
-            lidar_xy = (LIDAR2EGO[0, 3], LIDAR2EGO[1, 3])
-            for t in range(config.frames):
-                sem = render_frame(world, ego.xy[t], float(ego.yaw[t]), [(a, t) for a in agents], config.grid_size, v)
-                occupied = sem != 17
-                mask_lidar = visibility(occupied, v, (*lidar_xy, LIDAR2EGO[2, 3]))
-                mask_camera = visibility(occupied, v, (*lidar_xy, CAMERA_HEIGHT))
-                token = _token(seed, number, t)
-                path = f"gts/{name}/{token}/labels.npz"
-                digest = write_frame(tmp / path, sem, mask_lidar, mask_camera)
-                frames.append({"token": token, "path": path, "timestamp": int(t * 500_000), "sha256": digest})
-                boxes.append(
-                    _agent_boxes(agents, t, config.frames, global_from_lidar[t], reach=np.hypot(X, Y) * v / 2 + 20)
-                )
-                rendered += 1
-                bar.update()
-            rel_poses, commands = ego_motion(global_from_lidar)
-            arrays = {
-                "rel_poses": rel_poses,
-                "commands": commands,
-                "ego2global": ego2global,
-                "lidar2ego": np.repeat(LIDAR2EGO[None], config.frames, 0),
-                "box_offsets": np.concatenate([[0], np.cumsum([len(b["boxes"]) for b in boxes])]).astype(np.int64),
-            }
-            for key in ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws"):
-                arrays[key] = np.concatenate([b[key] for b in boxes])
-            records.append(SceneRecord(name, frames, arrays, hashlib.sha1(name.encode()).hexdigest()[:32]))
-        bar.close()
-        fps = rendered / max(time.perf_counter() - started, 1e-9)
+        with tqdm(total=scenes * config.frames, desc="synthesizing", unit="frame", disable=not progress) as bar:
+            records = [_scene(number, seed, config, tmp, bar) for number in range(first_scene, first_scene + scenes)]
+        fps = scenes * config.frames / max(time.perf_counter() - started, 1e-9)
         index = SceneIndex(
             root=out_dir,
             scenes=records,
@@ -164,3 +127,39 @@ def synthesize(
         )
         index.save(tmp)
     return index
+
+
+def _scene(number: int, seed: int, config: SynthConfig, folder: Path, bar: tqdm) -> SceneRecord:
+    """Scene `number` of the world of `seed`: its frames written into `folder`, its record returned."""
+    X, Y, _ = config.grid_size
+    v = config.voxel_size
+    rng = np.random.default_rng([seed, number])
+    world = generate_world(rng, size=config.world_size)
+    ego, agents = simulate(world, rng, config.frames, ("straight", "left", "right")[number % 3])
+    name = f"synth-{number:04d}"
+    ego2global = np.stack([pose_matrix([*ego.xy[t], 0.0], yaw_matrix(ego.yaw[t])) for t in range(config.frames)])
+    global_from_lidar = ego2global @ LIDAR2EGO
+    frames, boxes = [], []
+    lidar_xy = (LIDAR2EGO[0, 3], LIDAR2EGO[1, 3])
+    for t in range(config.frames):
+        sem = render_frame(world, ego.xy[t], float(ego.yaw[t]), [(a, t) for a in agents], config.grid_size, v)
+        occupied = sem != 17
+        mask_lidar = visibility(occupied, v, (*lidar_xy, LIDAR2EGO[2, 3]))
+        mask_camera = visibility(occupied, v, (*lidar_xy, CAMERA_HEIGHT))
+        token = _token(seed, number, t)
+        path = f"gts/{name}/{token}/labels.npz"
+        digest = write_frame(folder / path, sem, mask_lidar, mask_camera)
+        frames.append({"token": token, "path": path, "timestamp": int(t * 500_000), "sha256": digest})
+        boxes.append(_agent_boxes(agents, t, config.frames, global_from_lidar[t], reach=np.hypot(X, Y) * v / 2 + 20))
+        bar.update()
+    rel_poses, commands = ego_motion(global_from_lidar)
+    arrays = {
+        "rel_poses": rel_poses,
+        "commands": commands,
+        "ego2global": ego2global,
+        "lidar2ego": np.repeat(LIDAR2EGO[None], config.frames, 0),
+        "box_offsets": np.concatenate([[0], np.cumsum([len(b["boxes"]) for b in boxes])]).astype(np.int64),
+    }
+    for key in ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut_yaws"):
+        arrays[key] = np.concatenate([b[key] for b in boxes])
+    return SceneRecord(name, frames, arrays, hashlib.sha1(name.encode()).hexdigest()[:32])
