@@ -30,7 +30,7 @@ from occworlds.data.crop import crop_dataset, crop_like
 from occworlds.data.formats import read_source_frame
 from occworlds.data.formats.base import placeholder_poses
 from occworlds.data.ground import road_surface
-from occworlds.data.labels import remap_frame, scheme_of_grid
+from occworlds.data.labels import LabelScheme, remap_frame, scheme_of_spec
 from occworlds.hub import from_pretrained
 from occworlds.metrics import OccupancyIoU
 
@@ -42,10 +42,9 @@ FRAMES = (
 )
 
 
-def one_frame_index(path: Path, root: Path, scheme_grid: dict) -> SceneIndex:
-    """A dataset of the one frame at `path`, its labels mapped onto the scheme of `scheme_grid`."""
+def one_frame_index(path: Path, root: Path, target: LabelScheme) -> SceneIndex:
+    """A dataset of the one frame at `path`, its labels mapped onto `target`."""
     arrays, fmt, scheme = read_source_frame(path)
-    target = scheme_of_grid(scheme_grid)
     arrays, _ = remap_frame(arrays, scheme, target)
     write_frame(
         root / "gts" / "s" / "t" / "labels.npz", arrays["semantics"], arrays["mask_lidar"], arrays["mask_camera"]
@@ -65,8 +64,8 @@ def main() -> None:
     model = from_pretrained(args.model)
     tokenizer = getattr(model, "tokenizer", model).eval()
     spec = model.occupancy
-    grid = {"num_classes": spec.num_classes, "free_class": spec.free_class, "class_names": spec.class_names}
-    road = scheme_of_grid(grid).road_id
+    labels = scheme_of_spec(spec)
+    road = labels.road_id
     print(
         "| frame | ground found by | left below | road surface on the ground layer | IoU | mIoU (present) | road IoU |"
     )
@@ -74,7 +73,7 @@ def main() -> None:
     for path in args.frame or [f for f in FRAMES if f.is_file()]:
         with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the tops left out are reported in the table's terms instead
-            source = one_frame_index(path, Path(tmp) / "source", grid)
+            source = one_frame_index(path, Path(tmp) / "source", labels)
             semantics = source.read_frame(source.scenes[0], 0)["semantics"]
             x0, y0 = ((n - m) // 2 for n, m in zip(semantics.shape[:2], spec.grid_size[:2]))
             counts = (semantics[x0 : x0 + spec.grid_size[0], y0 : y0 + spec.grid_size[1]] == road).sum((0, 1))

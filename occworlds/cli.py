@@ -174,14 +174,11 @@ def _cmd_crop(args: argparse.Namespace) -> int:
 
     size, ground, voxel, labels, reference = args.size, args.ground_layer, args.voxel_size, args.labels, None
     if args.like:
-        from .data.labels import scheme_of_grid
+        from .data.labels import scheme_of_spec
         from .hub import from_pretrained
 
         spec = from_pretrained(args.like).occupancy
-        size, voxel = size or list(spec.grid_size), voxel or spec.voxel_size
-        labels = labels or scheme_of_grid(
-            {"num_classes": spec.num_classes, "free_class": spec.free_class, "class_names": spec.class_names}
-        )
+        size, voxel, labels = size or list(spec.grid_size), voxel or spec.voxel_size, labels or scheme_of_spec(spec)
         if ground is None and args.z_offset is None and spec.ground_layer is not None:
             ground, reference = spec.ground_layer, spec.point_cloud_range
     if size is None:

@@ -91,6 +91,7 @@ def forecast_windows(
     sequence forecasts 6 frames from 5).
     """
     window = history + steps
+    data = data if isinstance(data, SceneIndex) else SceneIndex.load(data)  # loaded once for both attempts
     if planning is not False:
         try:
             return OccupancyWindows(data, window, mode="sequential", occworld_windows=occworld_windows)

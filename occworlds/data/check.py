@@ -73,9 +73,7 @@ def check_frame(path: str | Path, labels: str | None = None) -> list[str]:
     path = Path(path)
     arrays, fmt, scheme = read_source_frame(path)
     semantics = arrays["semantics"]
-    if labels is not None:
-        check_labels(semantics, get_scheme(labels), str(path))
-        scheme = get_scheme(labels)
+    scheme = scheme if labels is None else get_scheme(labels)
     check_labels(semantics, scheme, str(path))
     fields = [k for k in arrays if k not in ("semantics", "mask_lidar", "mask_camera")]
     lines = [
@@ -169,8 +167,8 @@ def check_dataset(
         lines.append(
             f"warning: {len(short)} scene(s) have fewer than {window + 1} frames, too short for a forecasting window "
             f"of {window} frames and the frame after it that planning needs: {', '.join(short[:10])}"
-            f"{' ...' if len(short) > 10 else ''}. With {window} frames or more, eval scores their occupancy alone; "
-            "--history N observes fewer."
+            f"{' ...' if len(short) > 10 else ''}. eval leaves them out where other scenes can be planned on, else "
+            f"scores the occupancy of those of {window} frames or more; --history N observes fewer."
         )
     return lines, bad == 0
 

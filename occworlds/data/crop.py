@@ -41,7 +41,7 @@ from ..contract import OccupancySpec
 from .ground import ground_height, road_surface
 from .ground import ground_layer as lowest_road_layer
 from .index import SceneIndex, SceneRecord
-from .labels import LabelScheme, describe_mapping, get_scheme, remap_frame, same_labels, scheme_of_grid
+from .labels import LabelScheme, describe_mapping, get_scheme, remap_frame, same_labels, scheme_of_grid, scheme_of_spec
 from .occ3d import write_frame
 
 __all__ = ["MAX_DROPPED", "CropError", "crop_dataset", "crop_frame", "crop_like", "resample_frame"]
@@ -236,15 +236,6 @@ def describe_crop(report: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _ground_layers(
-    semantics: np.ndarray, scheme: LabelScheme, ground_layer: int, previous: np.ndarray | None
-) -> np.ndarray | None:
-    """``(X, Y)`` the first source layer of each column that puts the ground under it on `ground_layer`; a
-    frame without ground keeps the `previous` frame's (None where there is none)."""
-    height = ground_height(semantics, scheme.ground_ids)
-    return previous if height is None else height - ground_layer
-
-
 def _tally(semantics: np.ndarray, first: np.ndarray, Z: int, K: int) -> np.ndarray:
     """``(3, K)`` the voxels of each class below, inside and above the `Z` layers from `first` of each column."""
     layer = np.arange(semantics.shape[2])
@@ -285,11 +276,12 @@ class _Window:
         self.tally = np.zeros((3, frames.target.num_classes), np.int64)  # (below, kept, above) voxels per class
 
     def _first_layers(self, s: int, t: int, semantics: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
-        """``(X, Y)`` the first source layer of each column: the ground under it on the ground layer, or
-        the scene's one offset."""
+        """``(X, Y)`` the first source layer of each column: the ground under it on the ground layer (a frame
+        without ground keeps the `previous` frame's), or the scene's one offset."""
         if self.column_ground is None:
             return np.full(self.size[:2], self.offsets[s])
-        first = _ground_layers(semantics, self.frames.target, self.column_ground, previous)
+        height = ground_height(semantics, self.frames.target.ground_ids)
+        first = previous if height is None else height - self.column_ground
         if first is None:
             path = self.frames.index.frame_path(self.frames.index.scenes[s], t)
             raise CropError(
@@ -411,14 +403,14 @@ def crop_dataset(
             "range": [_metres(v) for v in (x0, y0, z0, x0 + X * voxel, y0 + Y * voxel, z0 + Z * voxel)],
             **({"ground_layer": ground_layer} if ground_layer is not None else {}),
         }
-        resampled = f" resampled to {voxel:g} m voxels," if factor != 1.0 else ""
+        resampling = f" resampled to {voxel:g} m voxels," if factor != 1.0 else ""
         cropped_index = SceneIndex(
             root=out,
             scenes=scenes,
             dataset=index.dataset,
             grid=grid,
             frame_rate_hz=index.frame_rate_hz,
-            source=f"{index.root}{resampled} cropped to {X} x {Y} x {Z} (centred; {window.describe(scenes)})",
+            source=f"{index.root}{resampling} cropped to {X} x {Y} x {Z} (centred; {window.describe(scenes)})",
             poses=index.poses,
             provenance={**index.provenance, "crop": report},
         )
@@ -429,16 +421,13 @@ def crop_dataset(
 def crop_like(source: SceneIndex | str | Path, out: str | Path, spec: OccupancySpec, **options: Any) -> SceneIndex:
     """`source` in the labels, voxels, grid and range of `spec` (a model's ``occupancy``), each scene's road
     moved onto the spec's ground layer where the spec records one (:func:`crop_dataset` `options`)."""
-    labels = scheme_of_grid(
-        {"num_classes": spec.num_classes, "free_class": spec.free_class, "class_names": spec.class_names}
-    )
     return crop_dataset(
         source,
         out,
         spec.grid_size,
         ground_layer=spec.ground_layer,
         voxel_size=spec.voxel_size,
-        labels=labels,
+        labels=scheme_of_spec(spec),
         reference_range=spec.point_cloud_range if spec.ground_layer is not None else None,
         **options,
     )

@@ -20,11 +20,11 @@ both masks, as Occ3D marks what it did not observe. :func:`label_mapping` gives 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..contract import OCC3D_CLASS_NAMES
+from ..contract import OCC3D_CLASS_NAMES, OccupancySpec
 
 __all__ = [
     "IGNORED",
@@ -39,6 +39,7 @@ __all__ = [
     "remap_frame",
     "same_labels",
     "scheme_of_grid",
+    "scheme_of_spec",
 ]
 
 IGNORED = -1  # a label_mapping entry: the voxel has no class in the target scheme and is masked out
@@ -145,14 +146,11 @@ SURROUNDOCC = LabelScheme(
     source="SurroundOcc: sparse (x, y, z, label) voxels; 0 empty, 1..16 nuScenes-lidarseg, 255 ignore",
     ignore=255,
 )
-OPENOCCUPANCY = LabelScheme(
-    "openoccupancy",
-    "OpenOccupancy",
-    ("free", *_NUSCENES_LIDARSEG),
-    free=0,
-    road="driveable_surface",
+OPENOCCUPANCY = replace(  # SurroundOcc's ids, under its own name
+    SURROUNDOCC,
+    name="openoccupancy",
+    title="OpenOccupancy",
     source="OpenOccupancy (nuScenes-Occupancy): sparse (z, y, x, label) voxels; 0 empty, 1..16 nuScenes-lidarseg",
-    ignore=255,
 )
 OCC3D_WAYMO = LabelScheme(
     "occ3d-waymo",
@@ -202,6 +200,13 @@ def get_scheme(name: str | LabelScheme) -> LabelScheme:
     return LABEL_SCHEMES[name]
 
 
+def scheme_of_spec(spec: OccupancySpec) -> LabelScheme:
+    """The scheme of the occupancy a model expects (``model.occupancy``), as :func:`scheme_of_grid` finds it."""
+    return scheme_of_grid(
+        {"num_classes": spec.num_classes, "free_class": spec.free_class, "class_names": spec.class_names}
+    )
+
+
 def scheme_of_grid(grid: dict) -> LabelScheme:
     """The scheme of a scene index's ``grid``: the one it names, else the known scheme with its class
     names and free id, else one made from its entries (a dataset of its own classes)."""
@@ -229,11 +234,9 @@ def scheme_of_grid(grid: dict) -> LabelScheme:
 
 
 def _counts(semantics: np.ndarray) -> np.ndarray:
-    """(ids,) voxels per id of an integer array (negative ids are counted at the end, never as a class)."""
+    """(ids,) voxels per id of an integer array; negative ids are not counted (no scheme has them)."""
     flat = semantics.reshape(-1)
-    if flat.size and flat.min() < 0:
-        return np.bincount(np.where(flat < 0, 0, flat + 1))[1:]  # ids shifted by one, the negatives dropped
-    return np.bincount(flat)
+    return np.bincount(flat[flat >= 0] if flat.size and flat.min() < 0 else flat)
 
 
 def _outside(counts: np.ndarray, scheme: LabelScheme) -> np.ndarray:
