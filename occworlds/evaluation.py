@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
@@ -23,6 +24,7 @@ from .ego import ego_steps
 from .metrics import (
     EvaluationReport,
     OccupancyIoU,
+    SceneStatistics,
     PlanningMetric,
     PlanningTarget,
     agent_occupancy,
@@ -173,7 +175,7 @@ def evaluate_forecasting(
         seconds += time.perf_counter() - start
         frames += occ.shape[0] * steps
         future = slice(history, history + steps)
-        occupancy.update(out.occupancy, occ[:, future], _mask_of(batch, mask, future))
+        occupancy.update(out.occupancy, occ[:, future], _mask_of(batch, mask, future), scenes=batch["scene"])
         if not planned:
             continue
         truth = ground_truth_trajectory(
@@ -184,12 +186,13 @@ def evaluate_forecasting(
             valid = agents["valid"][b, history].numpy()
             reference = (agents[k][b, history].numpy()[valid] for k in AGENT_FIELDS)  # the first forecast frame's
             obstacles = agent_occupancy(*reference, steps=steps)
-            planning.update(out.trajectory[b].cpu().numpy(), truth[b].numpy(), obstacles)
+            planning.update(out.trajectory[b].cpu().numpy(), truth[b].numpy(), obstacles, scene=batch["scene"][b])
     return EvaluationReport(
         name=name or model.name,
         forecasting=occupancy.compute(),
         planning=planning.compute() if planned else None,
         fps=frames / seconds if seconds else None,
+        statistics=_statistics(occupancy, planning if planned else None),
         notes={
             "windows": total * batch_size if limit else len(windows),
             "scenes": len(windows.starts),
@@ -256,6 +259,23 @@ def evaluate_reconstruction(
             pred.reshape(frames_as_steps),
             occ.reshape(frames_as_steps),
             None if scored is None else scored.reshape(frames_as_steps),
+            scenes=[scene for scene in batch["scene"] for _ in range(occ.shape[1])],
         )
         frames += occ.shape[0] * occ.shape[1]
-    return EvaluationReport(name=name, reconstruction=metric.compute(), notes={"frames": frames, "mask": mask})
+    return EvaluationReport(
+        name=name,
+        reconstruction=metric.compute(),
+        statistics=_statistics(metric),
+        notes={"frames": frames, "scenes": len(metric.scenes), "mask": mask},
+    )
+
+
+def _statistics(occupancy: OccupancyIoU, planning: PlanningMetric | None = None) -> SceneStatistics:
+    """Each scene's counts and sums, for the report's intervals; planning's scenes are occupancy's."""
+    scenes, counts = occupancy.scene_counts()
+    if planning is None:
+        return SceneStatistics(scenes, counts)
+    planned, keys, sums = planning.scene_sums()
+    by_scene = dict(zip(planned, sums))
+    rows = [by_scene.get(scene, np.zeros(len(keys) + 1)) for scene in scenes]
+    return SceneStatistics(scenes, counts, np.stack(rows) if rows else sums, keys)

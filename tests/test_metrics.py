@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +15,11 @@ from conftest import shared_path
 from occworlds.data import OccupancyWindows
 from occworlds.evaluation import evaluate_forecasting
 from occworlds.metrics import (
+    Bootstrap,
     EvaluationReport,
     OccupancyIoU,
     PlanningMetric,
+    SceneStatistics,
     agent_occupancy,
     occupancy_obstacles,
     time_forecast,
@@ -54,11 +57,14 @@ def test_absent_classes_are_counted_and_a_present_class_mean_sits_beside_occworl
     assert scores.absent == [1] * 6  # class 2: no voxel in the truth, scored 100 by OccWorld's rule
     assert scores.miou_present[0] == pytest.approx(50.0) and scores.miou[0] == pytest.approx(200 / 3)
     text = EvaluationReport(name="m", forecasting=scores).to_markdown()
-    assert "ground truth at 1 / 2 / 3 s: 1 / 1 / 1 of 3" in text and "| m | 50.00 | 50.00 | 50.00 | 50.00 |" in text
+    assert "1 / 1 / 1 of 3 classes have no voxel in the ground truth at 1 / 2 / 3 s" in text
+    assert "read mIoU (present)" in text
+    # OccWorld's mIoU and the present-class one side by side in the one table, never one alone
+    assert "| m | 66.67 | 66.67 | 66.67 | 66.67 | 50.00 | 50.00 | 50.00 | 50.00 |" in text
     everything = OccupancyIoU(6, num_classes=4, free_class=3)
     full = grid([0, 1, 2, 3]).repeat(1, 6, 1, 1, 1)
     everything.update(full, full)
-    assert "present" not in EvaluationReport(forecasting=everything.compute()).to_markdown()  # no such table
+    assert "present" not in EvaluationReport(forecasting=everything.compute()).to_markdown()  # no such columns
 
 
 def test_absent_class_scores_one_even_when_predicted():
@@ -213,6 +219,92 @@ def test_occupancy_based_obstacles():
     assert (rows.tolist(), cols.tolist()) == ([98], [99])
 
 
+# ---- intervals -----------------------------------------------------------------------------------
+
+
+def scene_metric(scenes: list[torch.Tensor], truths: list[torch.Tensor]) -> OccupancyIoU:
+    metric = OccupancyIoU(1, num_classes=4, free_class=3)
+    for i, (pred, truth) in enumerate(zip(scenes, truths)):
+        metric.update(pred, truth, scenes=[f"scene-{i}"] * pred.shape[0])
+    return metric
+
+
+def test_scene_counts_add_up_to_the_dataset_and_score_like_it():
+    g = torch.Generator().manual_seed(0)
+    preds = [torch.randint(0, 4, (2, 1, 5, 1, 1), generator=g) for _ in range(4)]
+    truths = [torch.randint(0, 4, (2, 1, 5, 1, 1), generator=g) for _ in range(4)]
+    metric = scene_metric(preds, truths)
+    names, counts = metric.scene_counts()
+    assert names == ["scene-0", "scene-1", "scene-2", "scene-3"] and counts.shape == (4, 1, 4, 3)
+    pooled = OccupancyIoU(1, num_classes=4, free_class=3)
+    pooled.update(torch.cat(preds), torch.cat(truths))
+    assert metric.compute() == pooled.compute()  # per-scene bookkeeping changes no figure
+    # a batch mixing scenes goes to each sample's own scene
+    mixed = OccupancyIoU(1, num_classes=4, free_class=3)
+    mixed.update(torch.cat(preds[:2]), torch.cat(truths[:2]), scenes=["scene-0"] * 2 + ["scene-1"] * 2)
+    assert np.array_equal(mixed.scene_counts()[1], counts[:2])
+    with pytest.raises(ValueError, match="names 1 scenes for a batch of 2"):
+        mixed.update(preds[0], truths[0], scenes=["x"])
+
+
+def test_bootstrap_intervals_cover_the_figure_and_are_repeatable():
+    g = torch.Generator().manual_seed(1)
+    truths = [torch.randint(0, 4, (1, 1, 40, 1, 1), generator=g) for _ in range(12)]
+    noisy = [torch.where(torch.rand(t.shape, generator=g) < 0.3, torch.randint(0, 4, t.shape, generator=g), t) for t in truths]
+    report = EvaluationReport("noisy", reconstruction=scene_metric(noisy, truths).compute())
+    names, counts = scene_metric(noisy, truths).scene_counts()
+    report.statistics = SceneStatistics(names, counts)
+    low, high = report.intervals()["miou"]
+    assert low < report.reconstruction.miou[0] < high and high - low > 1
+    assert report.intervals() == report.intervals()  # a fixed seed: the same table every time
+    alike = SceneStatistics(names, np.repeat(counts[:1], 12, 0))  # twelve copies of one scene: no spread
+    assert EvaluationReport(reconstruction=report.reconstruction, statistics=alike).intervals()["miou"][1] == pytest.approx(
+        EvaluationReport(reconstruction=report.reconstruction, statistics=alike).intervals()["miou"][0]
+    )
+
+
+def test_paired_differences_separate_a_better_row_and_not_an_equal_one():
+    g = torch.Generator().manual_seed(2)
+    truths = [torch.randint(0, 4, (1, 6, 30, 1, 1), generator=g) for _ in range(8)]
+
+    def corrupted(rate: float) -> list[torch.Tensor]:
+        return [torch.where(torch.rand(t.shape, generator=g) < rate, (t + 1) % 4, t) for t in truths]
+
+    def report(name: str, preds: list[torch.Tensor]) -> EvaluationReport:
+        metric = OccupancyIoU(6, num_classes=4, free_class=3)
+        for i, (p, t) in enumerate(zip(preds, truths)):
+            metric.update(p, t, scenes=[f"scene-{i}"])
+        names, counts = metric.scene_counts()
+        return EvaluationReport(name, forecasting=metric.compute(), statistics=SceneStatistics(names, counts))
+
+    good, bad, twin = report("good", corrupted(0.1)), report("bad", corrupted(0.6)), report("twin", corrupted(0.1))
+    ahead = {d.figure: d for d in good.differences(bad)}
+    assert ahead["miou_mean"].beyond and ahead["miou_mean"].value > 0 and ahead["iou_mean"].low > 0
+    same = {d.figure: d for d in good.differences(good)}
+    assert not same["miou_mean"].beyond and same["miou_mean"].value == 0
+    good.references = [bad, twin]
+    table = good.to_markdown()
+    assert "| good minus |" in table and "| bad | **+" in table and "Only 8 scenes" in table
+    saved = json.loads(json.dumps(good.to_dict()))
+    assert saved["differences"]["bad"][0]["beyond"] and set(saved["intervals"]) >= {"miou_mean", "iou_1s"}
+    again = SceneStatistics.from_dict(saved["statistics"])
+    assert again.scenes == good.statistics.scenes and np.array_equal(again.occupancy, good.statistics.occupancy)
+
+
+def test_seeds_cross_the_scenes_and_widen_the_interval():
+    counts = np.random.default_rng(0).uniform(1, 1.1, (10, 3))  # ten similar scenes, one figure: the ratio of two sums
+
+    def ratio(summed: np.ndarray) -> dict[str, np.ndarray]:
+        return {"ratio": summed[:, 0] / summed[:, 1]}
+
+    one = Bootstrap(10).interval([counts], ratio)["ratio"]
+    seeds = [counts, counts * [1.5, 1, 1], counts * [0.7, 1, 1]]  # three seeds scoring far apart
+    crossed = Bootstrap(10, seeds=3).interval(seeds, ratio)["ratio"]
+    assert crossed[1] - crossed[0] > 3 * (one[1] - one[0])
+    with pytest.raises(ValueError, match="2 seeds for a bootstrap over 3"):
+        Bootstrap(10, seeds=3).draws(seeds[:2], ratio)
+
+
 # ---- reports, timing, the whole protocol -------------------------------------------------------------
 
 
@@ -235,7 +327,9 @@ def test_report_tables_and_json(tmp_path):
         f"{miou[5]:.2f}",
         f"{(miou[1] + miou[3] + miou[5]) / 3:.2f}",
     ]
-    assert cells[9:13] == ["0.00", "1.00", "3.00", "1.33"] and cells[-2:] == ["2.50", "-"]
+    header = [c.strip() for c in table.splitlines()[0].strip("|").split("|")]
+    l2 = header.index("L2 1s")
+    assert cells[l2 : l2 + 4] == ["0.00", "1.00", "3.00", "1.33"] and cells[-2:] == ["2.50", "-"]
     assert "| L2 averaged to t (m), ST-P3 | 0.00 | 0.50 | 1.17 | 0.56 |" in table
     path = report.save(tmp_path / "report.json")
     assert path.with_suffix(".md").read_text().startswith("| Method")

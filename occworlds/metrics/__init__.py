@@ -1,6 +1,6 @@
 """Evaluation metrics computed the way OccWorld computes them, reports, and honest timing."""
 
-from .occupancy import OccupancyIoU, OccupancyScores, iou_from_confusion
+from .occupancy import OccupancyIoU, OccupancyScores, occupancy_counts, scores_from_counts
 from .planning import (
     PLANNING_TARGETS,
     PlanningMetric,
@@ -11,11 +11,14 @@ from .planning import (
     occupancy_obstacles,
     trajectory_collisions,
 )
-from .report import EvaluationReport
+from .intervals import Bootstrap, Difference
+from .report import EvaluationReport, SceneStatistics
 from .timing import ForecastTiming, Timing, device_name, peak_memory_mb, time_call, time_forecast
 
 __all__ = [
     "PLANNING_TARGETS",
+    "Bootstrap",
+    "Difference",
     "EvaluationReport",
     "ForecastTiming",
     "OccupancyIoU",
@@ -23,13 +26,15 @@ __all__ = [
     "PlanningMetric",
     "PlanningScores",
     "PlanningTarget",
+    "SceneStatistics",
     "Timing",
     "agent_occupancy",
     "device_name",
     "ground_truth_trajectory",
-    "iou_from_confusion",
+    "occupancy_counts",
     "occupancy_obstacles",
     "peak_memory_mb",
+    "scores_from_counts",
     "time_call",
     "time_forecast",
     "trajectory_collisions",

@@ -14,12 +14,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 import torch.distributed as dist
 
-__all__ = ["OccupancyIoU", "OccupancyScores", "iou_from_confusion"]
+__all__ = ["OccupancyIoU", "OccupancyScores", "occupancy_counts", "scores_from_counts"]
 
 
 @dataclass(frozen=True)
@@ -33,38 +35,75 @@ class OccupancyScores:
     miou_present: list[float] = field(default_factory=list)  # mean over the classes present, per step
 
 
-def iou_from_confusion(confusion: torch.Tensor, classes: list[int]) -> torch.Tensor:
-    """(K, K) confusion (rows ground truth, columns prediction) -> IoU of each class in `classes`.
-
-    A class that never occurs in the ground truth gets IoU 1, as in OccWorld.
-    """
+def occupancy_counts(confusion: torch.Tensor, free_class: int) -> np.ndarray:
+    """(..., K, K) confusions (rows ground truth, columns prediction) -> (..., K, 3) counts: for each
+    semantic class (free left out) and, last, for occupied-vs-free, the voxels of the intersection, of
+    the ground truth and of the prediction. All a dataset-level IoU needs, and what adds over scenes."""
     confusion = confusion.double()
-    correct = confusion.diagonal()[classes]
-    seen = confusion.sum(1)[classes]
-    positive = confusion.sum(0)[classes]
-    iou = correct / (seen + positive - correct).clamp_min(1)
-    return torch.where(seen > 0, iou, torch.ones_like(iou))
+    K = confusion.shape[-1]
+    semantic = [c for c in range(K) if c != free_class]
+    correct = confusion.diagonal(dim1=-2, dim2=-1)[..., semantic]
+    truth, predicted = confusion.sum(-1)[..., semantic], confusion.sum(-2)[..., semantic]
+    occupied = confusion[..., semantic, :][..., :, semantic].sum((-2, -1))
+    binary = torch.stack([occupied, truth.sum(-1), predicted.sum(-1)], -1)
+    return torch.cat([torch.stack([correct, truth, predicted], -1), binary[..., None, :]], -2).numpy()
+
+
+def scores_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
+    """(..., C + 1, 3) counts (:func:`occupancy_counts`) -> percentages: ``per_class`` (..., C),
+    ``miou``, ``iou``, ``miou_present`` and ``absent`` (...). A class without a ground-truth voxel
+    scores 100, as in OccWorld; ``miou_present`` leaves those out. Leading axes are kept, so that one
+    function scores a dataset and every bootstrap resample of it."""
+    correct, truth, predicted = counts[..., 0], counts[..., 1], counts[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(truth > 0, correct / np.maximum(truth + predicted - correct, 1), 1.0) * 100
+    classes, present = iou[..., :-1], truth[..., :-1] > 0
+    count = present.sum(-1)
+    with np.errstate(invalid="ignore"):
+        miou_present = np.where(count > 0, (classes * present).sum(-1) / np.maximum(count, 1), np.nan)
+    return {
+        "per_class": classes,
+        "miou": classes.mean(-1),
+        "iou": iou[..., -1],
+        "miou_present": miou_present,
+        "absent": (~present).sum(-1),
+    }
 
 
 class OccupancyIoU:
-    """Accumulates a confusion matrix per time step and reports OccWorld's IoU and mIoU.
+    """Accumulates a confusion matrix per time step (and per scene) and reports OccWorld's IoU and mIoU.
 
     >>> metric = OccupancyIoU(num_steps=6)
-    >>> metric.update(pred, target)  # doctest: +SKIP  (B, 6, X, Y, Z) each
+    >>> metric.update(pred, target, scenes=["scene-0061"])  # doctest: +SKIP  (B, 6, X, Y, Z) each
     >>> metric.compute().miou  # doctest: +SKIP
+
+    Each scene's counts stay apart (:meth:`scene_counts`): windows of one scene move together, so an
+    interval resamples scenes, not windows (:mod:`occworlds.metrics.intervals`).
     """
 
     def __init__(self, num_steps: int = 1, num_classes: int = 18, free_class: int = 17) -> None:
         self.num_steps, self.num_classes, self.free_class = num_steps, num_classes, free_class
-        self.semantic = [c for c in range(num_classes) if c != free_class]
         self.reset()
 
     def reset(self) -> None:
-        self.confusion = torch.zeros(self.num_steps, self.num_classes, self.num_classes, dtype=torch.float64)
+        self.scenes: dict[str, torch.Tensor] = {}  # scene -> (T, K, K) confusion
+
+    @property
+    def confusion(self) -> torch.Tensor:
+        """(T, K, K) over every scene."""
+        total = torch.zeros(self.num_steps, self.num_classes, self.num_classes, dtype=torch.float64)
+        return sum(self.scenes.values(), total)
 
     @torch.no_grad()
-    def update(self, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> None:
-        """Add ``(B, T, X, Y, Z)`` predictions and targets (T = num_steps); `mask` selects voxels to score."""
+    def update(
+        self,
+        pred: torch.Tensor,
+        target: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        scenes: Sequence[str] | None = None,
+    ) -> None:
+        """Add ``(B, T, X, Y, Z)`` predictions and targets (T = num_steps); `mask` selects voxels to score;
+        `scenes` names each sample's scene (default: one unnamed scene)."""
         if pred.shape != target.shape or pred.dim() != 5 or pred.shape[1] != self.num_steps:
             raise ValueError(
                 f"pred {tuple(pred.shape)} and target {tuple(target.shape)} "
@@ -72,40 +111,43 @@ class OccupancyIoU:
             )
         if mask is not None and mask.shape != target.shape:
             raise ValueError(f"mask {tuple(mask.shape)} must match target {tuple(target.shape)}.")
-        K = self.num_classes
+        B, K = pred.shape[0], self.num_classes
+        scenes = [""] * B if scenes is None else list(scenes)
+        if len(scenes) != B:
+            raise ValueError(f"scenes names {len(scenes)} scenes for a batch of {B}.")
+        sample = torch.arange(B, device=pred.device).view(B, 1, 1, 1)
         for t in range(self.num_steps):
-            p, g = pred[:, t].reshape(-1).long(), target[:, t].reshape(-1).long()
-            if mask is not None:
-                keep = mask[:, t].reshape(-1).bool()
-                p, g = p[keep], g[keep]
+            p, g = pred[:, t].long(), target[:, t].long()
             if p.numel() and (min(int(p.min()), int(g.min())) < 0 or max(int(p.max()), int(g.max())) >= K):
                 raise ValueError(f"Class ids must lie in [0, {K - 1}] at step {t}.")
-            counts = torch.bincount(g * K + p, minlength=K * K).reshape(K, K)
-            self.confusion[t] += counts.to(self.confusion.device, torch.float64).cpu()
+            cells = (sample * K * K + g * K + p).reshape(-1)  # one confusion per sample
+            if mask is not None:
+                cells = cells[mask[:, t].reshape(-1).bool()]
+            counts = torch.bincount(cells, minlength=B * K * K).reshape(B, K, K).cpu().double()
+            for b, scene in enumerate(scenes):
+                if scene not in self.scenes:
+                    self.scenes[scene] = torch.zeros(self.num_steps, K, K, dtype=torch.float64)
+                self.scenes[scene][t] += counts[b]
+
+    def scene_counts(self) -> tuple[list[str], np.ndarray]:
+        """The scenes in the order first seen and their (G, T, C + 1, 3) counts (:func:`occupancy_counts`)."""
+        names = list(self.scenes)
+        stacked = torch.stack([self.scenes[n] for n in names]) if names else self.confusion[None]
+        return names, occupancy_counts(stacked, self.free_class)
 
     def compute(self) -> OccupancyScores:
         """IoU and mIoU per step in percent, summed over processes under ``torch.distributed``."""
-        confusion = self.confusion.clone()
+        confusion = self.confusion
         if dist.is_available() and dist.is_initialized():  # OccWorld reduces unconditionally (its issue #35)
             device = "cuda" if dist.get_backend() == "nccl" else "cpu"
             confusion = confusion.to(device)
             dist.all_reduce(confusion)
             confusion = confusion.cpu()
-        miou, iou, per_class, absent, miou_present = [], [], [], [], []
-        free = self.free_class
-        for conf in confusion:
-            class_iou = iou_from_confusion(conf, self.semantic)
-            occ = self.semantic
-            binary = torch.stack(  # rows ground truth, columns prediction; index 0 free, 1 occupied
-                [
-                    torch.stack([conf[free, free], conf[free, occ].sum()]),
-                    torch.stack([conf[occ, free].sum(), conf[occ][:, occ].sum()]),
-                ]
-            )
-            iou.append(100 * float(iou_from_confusion(binary, [1])[0]))
-            miou.append(100 * float(class_iou.mean()))
-            per_class.append([100 * float(v) for v in class_iou])
-            present = conf.sum(1)[self.semantic] > 0
-            absent.append(int((~present).sum()))
-            miou_present.append(100 * float(class_iou[present].mean()) if present.any() else float("nan"))
-        return OccupancyScores(miou=miou, iou=iou, per_class=per_class, absent=absent, miou_present=miou_present)
+        scores = scores_from_counts(occupancy_counts(confusion, self.free_class))
+        return OccupancyScores(
+            miou=scores["miou"].tolist(),
+            iou=scores["iou"].tolist(),
+            per_class=scores["per_class"].tolist(),
+            absent=[int(a) for a in scores["absent"]],
+            miou_present=scores["miou_present"].tolist(),
+        )

@@ -49,6 +49,7 @@ __all__ = [
     "fill_polygon",
     "ground_truth_trajectory",
     "occupancy_obstacles",
+    "planning_means",
     "trajectory_collisions",
 ]
 
@@ -279,11 +280,12 @@ class PlanningScores:
 
 
 class PlanningMetric:
-    """Accumulates OccWorld's per-sample planning metrics over a dataset.
+    """Accumulates OccWorld's per-sample planning metrics over a dataset, each scene's sums apart (the
+    bootstrap over scenes resamples them: :mod:`occworlds.metrics.intervals`).
 
     >>> metric = PlanningMetric()
-    >>> metric.update(planned, ground_truth, occupancy)  # doctest: +SKIP  (6, 2), (6, 2), (6, 200, 200)
-    >>> metric.compute()["l2_at_3s"]  # doctest: +SKIP
+    >>> metric.update(planned, ground_truth, occupancy, scene="scene-0061")  # doctest: +SKIP  (6, 2), (6, 2), (6, 200, 200)
+    >>> metric.compute().values["l2_at_3s"]  # doctest: +SKIP
     """
 
     def __init__(self, prefix: str = "") -> None:
@@ -291,14 +293,17 @@ class PlanningMetric:
         self.reset()
 
     def reset(self) -> None:
-        self.sums: dict[str, float] = {}
-        self.samples = 0
+        self.scenes: dict[str, dict[str, float]] = {}  # scene -> {metric: sum over its samples, "samples": n}
 
     def update(
-        self, planned: np.ndarray | torch.Tensor, ground_truth: np.ndarray | torch.Tensor, occupancy: np.ndarray
+        self,
+        planned: np.ndarray | torch.Tensor,
+        ground_truth: np.ndarray | torch.Tensor,
+        occupancy: np.ndarray,
+        scene: str = "",
     ) -> dict[str, float]:
-        """Add one sample: (6, 2) planned and ground-truth positions (cumulative, reference lidar frame)
-        and (6, 200, 200) obstacles. Returns that sample's values."""
+        """Add one sample of `scene`: (6, 2) planned and ground-truth positions (cumulative, reference
+        lidar frame) and (6, 200, 200) obstacles. Returns that sample's values."""
         planned, ground_truth = (
             np.asarray(torch.as_tensor(a).detach().cpu(), np.float64) for a in (planned, ground_truth)
         )
@@ -317,24 +322,40 @@ class PlanningMetric:
             sample[f"{self.prefix}l2_avg_{seconds}s"] = float(error[:n].mean())
             sample[f"{self.prefix}collision_at_{seconds}s"] = float(hit[n - 1])
             sample[f"{self.prefix}collision_avg_{seconds}s"] = float(hit[:n].mean())
+        sums = self.scenes.setdefault(scene, {"samples": 0.0})
         for key, value in sample.items():
-            self.sums[key] = self.sums.get(key, 0.0) + value
-        self.samples += 1
+            sums[key] = sums.get(key, 0.0) + value
+        sums["samples"] += 1
         return sample
+
+    def scene_sums(self) -> tuple[list[str], list[str], np.ndarray]:
+        """The scenes in the order first seen, the metric keys, and (G, keys + 1) sums, the sample count last."""
+        names = list(self.scenes)
+        keys = sorted({k for sums in self.scenes.values() for k in sums if k != "samples"})
+        rows = [[self.scenes[n].get(k, 0.0) for k in keys] + [self.scenes[n]["samples"]] for n in names]
+        return names, keys, np.asarray(rows, np.float64).reshape(len(names), len(keys) + 1)
 
     def compute(self) -> PlanningScores:
         """Means over samples (summed over processes under ``torch.distributed``), with 1-3 s averages."""
-        keys = sorted(self.sums)
-        totals = torch.tensor([self.sums[k] for k in keys] + [self.samples], dtype=torch.float64)
+        _, keys, sums = self.scene_sums()
+        totals = torch.from_numpy(sums.sum(0))
         if dist.is_available() and dist.is_initialized():
             device = "cuda" if dist.get_backend() == "nccl" else "cpu"
             totals = totals.to(device)
             dist.all_reduce(totals)
             totals = totals.cpu()
-        count = max(float(totals[-1]), 1.0)
-        values = {k: float(v) / count for k, v in zip(keys, totals[:-1])}
-        for name in ("l2_at", "l2_avg", "collision_at", "collision_avg"):
-            parts = [values.get(f"{self.prefix}{name}_{s}s") for s in HORIZONS]
-            if all(p is not None for p in parts):
-                values[f"{self.prefix}{name}_mean"] = sum(parts) / len(parts)  # type: ignore[arg-type]
+        values = {k: float(v) for k, v in planning_means(totals.numpy(), keys, self.prefix).items()}
         return PlanningScores(values, int(totals[-1]))
+
+
+def planning_means(sums: np.ndarray, keys: list[str], prefix: str = "") -> dict[str, np.ndarray]:
+    """(..., keys + 1) sums, the sample count last (:meth:`PlanningMetric.scene_sums`) -> the means over
+    samples of each key, with the mean of 1, 2 and 3 s of each metric; leading axes are kept (the
+    bootstrap's resamples)."""
+    count = np.maximum(sums[..., -1], 1.0)
+    values = {k: sums[..., i] / count for i, k in enumerate(keys)}
+    for name in ("l2_at", "l2_avg", "collision_at", "collision_avg"):
+        parts = [values.get(f"{prefix}{name}_{s}s") for s in HORIZONS]
+        if all(p is not None for p in parts):
+            values[f"{prefix}{name}_mean"] = sum(parts) / len(parts)  # type: ignore[operator]
+    return values

@@ -1,4 +1,5 @@
-"""Evaluation results in the papers' table layout (Markdown) and as JSON."""
+"""Evaluation results in the papers' table layout (Markdown) and as JSON, each figure with its 95 %
+interval and each model row's paired differences from the rows it is read against."""
 
 from __future__ import annotations
 
@@ -7,11 +8,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..contract import OCC3D_CLASS_NAMES
-from .occupancy import OccupancyScores
-from .planning import HORIZONS, PlanningScores
+import numpy as np
 
-__all__ = ["PLANNING_CONVENTIONS", "EvaluationReport"]
+from ..contract import OCC3D_CLASS_NAMES
+from .intervals import FEW_SCENES, Bootstrap, Difference, Figures
+from .occupancy import OccupancyScores, scores_from_counts
+from .planning import HORIZONS, PlanningScores, planning_means
+
+__all__ = ["PLANNING_CONVENTIONS", "EvaluationReport", "SceneStatistics", "horizon_figures"]
 
 # Future steps at 2 Hz that the 1 s / 2 s / 3 s columns read: indices 1, 3, 5 (OccWorld eval_metric_stp3.py).
 STEP_OF_SECOND = {1: 1, 2: 3, 3: 5}
@@ -22,8 +26,84 @@ PLANNING_CONVENTIONS = (
     ("collision_at", "Collision at t (%), UniAD", 100.0),
     ("collision_avg", "Collision averaged to t (%), ST-P3", 100.0),
 )
+COLUMNS = [f"{s}s" for s in HORIZONS] + ["mean"]  # the 1s / 2s / 3s / Avg. cells of each metric
+LABELS = {"miou": "mIoU", "miou_present": "mIoU (present)", "iou": "IoU", "l2_at": "L2", "collision_at": "Col."}
+SCALES = {"collision_at": 100.0}  # fractions shown as percentages
 
 TARGET_NAMES = {"occworld": "occworld (OccWorld's unrotated sum of steps)", "exact": "exact (the composed poses)"}
+
+
+@dataclass
+class SceneStatistics:
+    """What each scene adds to an evaluation: its occupancy counts (G, T, C + 1, 3)
+    (:func:`~occworlds.metrics.occupancy_counts`) and its planning sums (G, keys + 1), the sample count
+    last. Sums over scenes give the figures; the bootstrap resamples scenes (:mod:`.intervals`)."""
+
+    scenes: list[str]
+    occupancy: np.ndarray
+    planning: np.ndarray | None = None
+    planning_keys: list[str] = field(default_factory=list)
+
+    def flat(self) -> np.ndarray:
+        """(G, F): each scene's statistics in one row, what :class:`~.intervals.Bootstrap` draws."""
+        parts = [self.occupancy.reshape(len(self.scenes), -1)]
+        if self.planning is not None:
+            parts.append(self.planning)
+        return np.concatenate(parts, 1)
+
+    def figures(self, reconstruction: bool = False) -> Figures:
+        """The function from summed flat statistics (R, F) to each figure (R,) of a report's tables."""
+        shape, size = self.occupancy.shape[1:], int(np.prod(self.occupancy.shape[1:]))
+
+        def figures(flat: np.ndarray) -> dict[str, np.ndarray]:
+            scores = scores_from_counts(flat[:, :size].reshape(-1, *shape))
+            out = reconstruction_figures(scores) if reconstruction else horizon_figures(scores)
+            if self.planning is not None:
+                out.update(planning_means(flat[:, size:], self.planning_keys))
+            return out
+
+        return figures
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scenes": self.scenes,
+            "occupancy": self.occupancy.tolist(),
+            "planning": None if self.planning is None else self.planning.tolist(),
+            "planning_keys": self.planning_keys,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SceneStatistics:
+        planning = data.get("planning")
+        return cls(
+            list(data["scenes"]),
+            np.asarray(data["occupancy"], np.float64),
+            None if planning is None else np.asarray(planning, np.float64),
+            list(data.get("planning_keys", [])),
+        )
+
+
+def horizon_figures(scores: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-step scores (..., T) -> the 1 s / 2 s / 3 s values and their mean of each metric: the keys
+    ``miou_1s`` ... ``iou_mean`` of every table and JSON."""
+    out = {}
+    for metric in ("miou", "miou_present", "iou"):
+        values = scores.get(metric)
+        if values is None or values.shape[-1] == 0:
+            continue
+        picked = [values[..., STEP_OF_SECOND[s]] for s in HORIZONS if STEP_OF_SECOND[s] < values.shape[-1]]
+        out.update({f"{metric}_{s}s": v for s, v in zip(HORIZONS, picked)})
+        if len(picked) == len(HORIZONS):
+            out[f"{metric}_mean"] = sum(picked) / len(picked)
+    return out
+
+
+def reconstruction_figures(scores: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """One pooled step's scores -> ``iou``, ``miou``, ``miou_present`` and ``class_<c>`` per class."""
+    out = {metric: scores[metric][..., 0] for metric in ("iou", "miou", "miou_present")}
+    per_class = scores["per_class"][..., 0, :]
+    out.update({f"class_{c}": per_class[..., c] for c in range(per_class.shape[-1])})
+    return out
 
 
 @dataclass
@@ -38,88 +118,163 @@ class EvaluationReport:
     memory_mb: float | None = None
     notes: dict[str, Any] = field(default_factory=dict)  # samples, device, protocol options
     references: list[EvaluationReport] = field(default_factory=list)  # rows to read this one against
+    statistics: SceneStatistics | None = None  # per scene, for the intervals
+
+    # ---- figures ----------------------------------------------------------------------------
+    def forecast_row(self) -> dict[str, float]:
+        """mIoU, mIoU over the present classes and IoU at 1, 2, 3 s and their mean, in percent."""
+        if self.forecasting is None:
+            return {}
+        scores = {k: np.asarray(getattr(self.forecasting, k), np.float64) for k in ("miou", "miou_present", "iou")}
+        return {k: float(v) for k, v in horizon_figures(scores).items()}
+
+    def _bootstrap(self) -> Bootstrap | None:
+        """Resamples of this report's scenes; None with fewer than two (nothing to resample)."""
+        if self.statistics is None or len(self.statistics.scenes) < 2:
+            return None
+        return Bootstrap(len(self.statistics.scenes))
+
+    def _figures(self) -> Figures:
+        assert self.statistics is not None
+        return self.statistics.figures(reconstruction=self.reconstruction is not None)
+
+    def intervals(self) -> dict[str, tuple[float, float]]:
+        """The 95 % interval of every figure, from a bootstrap over scenes; {} without two scenes."""
+        boot = self._bootstrap()
+        return {} if boot is None else boot.interval([self.statistics.flat()], self._figures())
+
+    def differences(self, other: EvaluationReport) -> list[Difference]:
+        """This row minus `other` (scored on the same scenes) on the headline figures, paired over scenes."""
+        boot = self._bootstrap()
+        if boot is None or other.statistics is None or other.statistics.scenes != self.statistics.scenes:
+            return []
+        miou = "miou_present" if any(self._absent_classes()) else "miou"
+        names = [f"{m}_{c}" for m in (miou, "iou") for c in COLUMNS] + ["l2_at_mean", "collision_at_mean"]
+        return boot.differences([self.statistics.flat()], [other.statistics.flat()], self._figures(), names)
+
+    def _absent_classes(self) -> list[int]:
+        """Classes without a ground-truth voxel at 1 / 2 / 3 s (forecasting) or in the frames."""
+        if self.reconstruction is not None:
+            return self.reconstruction.absent[:1]
+        absent = self.forecasting.absent if self.forecasting is not None else []
+        return [absent[STEP_OF_SECOND[s]] for s in HORIZONS if STEP_OF_SECOND[s] < len(absent)]
 
     # ---- tables -----------------------------------------------------------------------------
-    def forecast_row(self) -> dict[str, float]:
-        """mIoU / IoU at 1, 2, 3 s and their mean, in percent."""
-        row: dict[str, float] = {}
-        if self.forecasting is None:
-            return row
-        for metric in ("miou", "iou"):
-            values = getattr(self.forecasting, metric)
-            picked = [values[STEP_OF_SECOND[s]] for s in HORIZONS if STEP_OF_SECOND[s] < len(values)]
-            for s, v in zip(HORIZONS, picked):
-                row[f"{metric}_{s}s"] = v
-            if len(picked) == len(HORIZONS):
-                row[f"{metric}_mean"] = sum(picked) / len(picked)
-        return row
-
     def to_markdown(self) -> str:
-        """The forecasting-and-planning table (CascadeOcc's Table 2 layout) with the reference rows under
-        this one, the planning metrics in both conventions, and the reconstruction table with per-class
-        IoU, as available."""
+        """The forecasting-and-planning table (CascadeOcc's Table 2 layout), the reference rows under this
+        one, each row's 95 % intervals under it, the paired differences from the reference rows, the
+        planning metrics in both conventions, and the reconstruction table with per-class IoU."""
         lines = []
         if self.forecasting is not None or self.planning is not None:
-            head = ["Method", "mIoU 1s", "2s", "3s", "Avg.", "IoU 1s", "2s", "3s", "Avg."]
-            head += ["L2 1s", "2s", "3s", "Avg.", "Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
-            lines += [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
-            lines += [_row(report._table_cells()) for report in (self, *self.references)]
-            lines += ["", self.protocol(), ""]
-            lines += self._present_classes_table()
+            lines += self._forecast_table()
         if self.planning is not None:
             target = self.notes.get("planning_target", "occworld")
             lines += [f"| Planning (target: {target}) | 1s | 2s | 3s | Avg. |", "|---|---:|---:|---:|---:|"]
+            intervals = self.intervals()
             for key, label, scale in PLANNING_CONVENTIONS:
-                cells = [_fmt(self._plan(f"{key}_{s}s"), scale) for s in HORIZONS] + [
-                    _fmt(self._plan(f"{key}_mean"), scale)
-                ]
-                lines.append(_row([label, *cells]))
+                lines.append(_row([label, *[_fmt(self._plan(f"{key}_{c}"), scale) for c in COLUMNS]]))
+                if intervals:
+                    lines.append(_row(["(95 % interval)", *[_span(intervals.get(f"{key}_{c}"), scale) for c in COLUMNS]]))
             lines.append("")
         if self.reconstruction is not None:
-            names = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
-            lines += [_row(["Method", "IoU", "mIoU", *names]), _row(["---"] + ["---:"] * (len(names) + 2))]
-            rec = self.reconstruction
-            lines += [_row([self.name, _fmt(rec.iou[0]), _fmt(rec.miou[0]), *[_fmt(v) for v in rec.per_class[0]]]), ""]
-            if rec.absent and rec.absent[0]:
-                lines += [
-                    f"{rec.absent[0]} of {len(names)} classes have no voxel in the ground truth and score 100 by "
-                    f"OccWorld's rule; mIoU over the present classes: {_fmt(rec.miou_present[0])}.",
-                    "",
-                ]
+            lines += self._reconstruction_table()
         return "\n".join(lines)
 
-    def _present_classes_table(self) -> list[str]:
-        """Where classes are absent from the ground truth (OccWorld scores each 100), how many, and every
-        row's mIoU over the present classes beside it."""
-        scores = self.forecasting
-        steps = [STEP_OF_SECOND[s] for s in HORIZONS]
-        if scores is None or not scores.absent or not any(scores.absent[t] for t in steps if t < len(scores.absent)):
-            return []
-        absent = " / ".join(str(scores.absent[t]) for t in steps if t < len(scores.absent))
-        lines = [
-            f"Classes without a voxel in the ground truth at 1 / 2 / 3 s: {absent} of {len(scores.per_class[0])}; "
-            "OccWorld's mIoU above scores each 100. Over the present classes only:",
-            "",
-            _row(["Method", "mIoU (present) 1s", "2s", "3s", "Avg."]),
-            _row(["---", "---:", "---:", "---:", "---:"]),
-        ]
+    def _forecast_table(self) -> list[str]:
+        absent = self._absent_classes()
+        metrics = ["miou", *(["miou_present"] if any(absent) else []), "iou"]
+        head = ["Method"]
+        for metric in [*metrics, "l2_at", "collision_at"]:
+            head += [f"{LABELS[metric]} 1s", "2s", "3s", "Avg."]
+        head += ["FPS", "Memory (MB)"]
+        lines = [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
         for report in (self, *self.references):
-            values = report.forecasting.miou_present if report.forecasting is not None else []
-            picked = [values[t] for t in steps if t < len(values)]
-            mean = sum(picked) / len(picked) if len(picked) == len(steps) else None
-            lines.append(_row([report.name, *[_fmt(v) for v in picked], _fmt(mean)]))
-        return [*lines, ""]
+            lines += report._table_rows(metrics)
+        lines += ["", self.protocol(), ""]
+        lines += self._reading_notes(absent)
+        lines += self._differences_table()
+        return lines
 
-    def _table_cells(self) -> list[str]:
-        """This report's row of the forecasting-and-planning table."""
-        row = self.forecast_row()
-        cells = [self.name]
-        for metric in ("miou", "iou"):
-            cells += [_fmt(row.get(f"{metric}_{s}s")) for s in HORIZONS] + [_fmt(row.get(f"{metric}_mean"))]
-        for metric, scale in (("l2_at", 1.0), ("collision_at", 100.0)):
-            cells += [_fmt(self._plan(f"{metric}_{s}s"), scale) for s in HORIZONS]
-            cells.append(_fmt(self._plan(f"{metric}_mean"), scale))
-        return [*cells, _fmt(self.fps), _fmt(self.memory_mb, digits=0)]
+    def _table_rows(self, metrics: list[str]) -> list[str]:
+        """This report's row of the forecasting-and-planning table, and its row of intervals."""
+        row, intervals = self.forecast_row(), self.intervals()
+        cells, spans = [self.name], ["(95 % interval)"]
+        for metric in [*metrics, "l2_at", "collision_at"]:
+            scale = SCALES.get(metric, 1.0)
+            for c in COLUMNS:
+                key = f"{metric}_{c}"
+                cells.append(_fmt(row.get(key) if metric in ("miou", "miou_present", "iou") else self._plan(key), scale))
+                spans.append(_span(intervals.get(key), scale))
+        cells += [_fmt(self.fps), _fmt(self.memory_mb, digits=0)]
+        return [_row(cells)] + ([_row([*spans, "", ""])] if intervals else [])
+
+    def _reading_notes(self, absent: list[int]) -> list[str]:
+        """What to read and what not: how intervals were made, too few scenes, absent classes."""
+        lines = []
+        scenes = len(self.statistics.scenes) if self.statistics is not None else 0
+        if scenes >= 2:
+            line = (
+                f"Intervals: 95 %, a bootstrap over the {scenes} scenes (windows of one scene move together; "
+                "docs/evaluation.md)."
+            )
+            if scenes < FEW_SCENES:
+                line += (
+                    f" Only {scenes} scenes: a sample this small gives intervals that are too narrow and rows it "
+                    "cannot separate; evaluate more scenes before reading a difference."
+                )
+            lines.append(line)
+        elif self.statistics is not None:
+            lines.append("One scene: no interval (a bootstrap resamples scenes); evaluate more scenes.")
+        if any(absent):
+            counts = " / ".join(map(str, absent))
+            at = "at 1 / 2 / 3 s " if len(absent) > 1 else ""
+            classes = len((self.forecasting or self.reconstruction).per_class[0])  # type: ignore[union-attr]
+            lines.append(
+                f"{counts} of {classes} classes have no voxel in the ground truth {at}and score 100 by OccWorld's "
+                "rule, which lifts every row alike: read mIoU (present), the mean over the classes present."
+            )
+        return [*lines, ""] if lines else []
+
+    def _differences_table(self) -> list[str]:
+        """This row minus each reference row, paired over scenes; bold where beyond the interval."""
+        compared = [(r.name, self.differences(r)) for r in self.references]
+        compared = [(name, d) for name, d in compared if d]
+        if not compared:
+            return []
+        head, previous = [f"{self.name} minus"], None
+        for d in compared[0][1]:
+            metric, column = d.figure.rsplit("_", 1)
+            column = "Avg." if column == "mean" else column
+            head.append(column if metric == previous else f"{LABELS[metric]} {column}")
+            previous = metric
+        lines = [_row(head), _row(["---"] + ["---:"] * (len(head) - 1))]
+        for name, diffs in compared:
+            cells = [name]
+            for d in diffs:
+                scale = SCALES.get(d.figure.rsplit("_", 1)[0], 1.0)
+                text = f"{d.value * scale:+.2f} ({d.low * scale:+.2f}, {d.high * scale:+.2f})"
+                cells.append(f"**{text}**" if d.beyond else text)
+            lines.append(_row(cells))
+        beyond = [f"{name} on {sum(d.beyond for d in diffs)} of {len(diffs)}" for name, diffs in compared]
+        if any(d.beyond for _, diffs in compared for d in diffs):
+            said = "Differences beyond their 95 % interval (paired over scenes) are in bold: against " + ", ".join(beyond)
+            said += "; the others are within it, no difference at this sample's size."
+        else:
+            said = "No difference is beyond its 95 % interval (paired over scenes): this evaluation cannot separate these rows."
+        return [*lines, "", said, ""]
+
+    def _reconstruction_table(self) -> list[str]:
+        rec = self.reconstruction
+        assert rec is not None
+        names = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
+        lines = [_row(["Method", "IoU", "mIoU", "mIoU (present)", *names]), _row(["---"] + ["---:"] * (len(names) + 3))]
+        values = [rec.iou[0], rec.miou[0], rec.miou_present[0] if rec.miou_present else None, *rec.per_class[0]]
+        lines.append(_row([self.name, *[_fmt(v) for v in values]]))
+        intervals = self.intervals()
+        if intervals:
+            keys = ["iou", "miou", "miou_present", *[f"class_{c}" for c in range(len(rec.per_class[0]))]]
+            lines.append(_row(["(95 % interval)", *[_span(intervals.get(k)) for k in keys]]))
+        return [*lines, "", *self._reading_notes(self._absent_classes())]
 
     def protocol(self) -> str:
         """The windows, the frames observed, what was scored and the planning target, in one line."""
@@ -159,7 +314,10 @@ class EvaluationReport:
             "planning": None if self.planning is None else {**self.planning.values, "samples": self.planning.samples},
             "fps": self.fps,
             "memory_mb": self.memory_mb,
+            "intervals": {k: list(v) for k, v in self.intervals().items()},
+            "differences": {r.name: [asdict(d) | {"beyond": d.beyond} for d in self.differences(r)] for r in self.references},
             "notes": self.notes,
+            "statistics": None if self.statistics is None else self.statistics.to_dict(),
             "references": [r.to_dict() for r in self.references],
         }
 
@@ -173,7 +331,14 @@ class EvaluationReport:
 
 
 def _fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
-    return "-" if value is None else f"{value * scale:.{digits}f}"
+    return "-" if value is None or value != value else f"{value * scale:.{digits}f}"
+
+
+def _span(interval: tuple[float, float] | None, scale: float = 1.0) -> str:
+    """An interval's cell: low–high, in the unit shown."""
+    if interval is None or any(v != v for v in interval):
+        return "-"
+    return f"{interval[0] * scale:.2f}–{interval[1] * scale:.2f}"
 
 
 def _row(cells: list[str]) -> str:
