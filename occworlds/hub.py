@@ -40,7 +40,6 @@ from huggingface_hub.errors import (
     RepositoryNotFoundError,
     RevisionNotFoundError,
 )
-from huggingface_hub.repocard_data import EvalResult
 from packaging.version import InvalidVersion, Version
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
@@ -48,6 +47,7 @@ from safetensors.torch import load_file
 from ._io import atomic_write, save_safetensors
 from ._utils import did_you_mean, printable, shell_command
 from ._version import __version__
+from .cards import CITATION, eval_results, results_markdown
 from .config import build
 from .contract import OccupancySpec
 from .registry import UnknownComponentError, entry_of, list_components, service
@@ -397,38 +397,6 @@ def resolve(
 
 
 # ---- cards --------------------------------------------------------------------------------------
-def _eval_results(metrics: Mapping[str, Any], name: str, dataset: str) -> list[EvalResult]:
-    """Metrics as the Hub's model-index. A number is one result; a list is named by as many of its key's
-    last words: ``forecast_miou_1s_2s_3s_avg: [a, b, c, d]`` gives forecast_miou_1s ... forecast_miou_avg."""
-    results = []
-    for key, value in metrics.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float, list)):
-            continue
-        values = value if isinstance(value, list) else [value]
-        words = key.split("_")
-        if isinstance(value, list) and len(words) > len(values):
-            stem = "_".join(words[: -len(values)])
-            names = [f"{stem}_{w}" for w in words[-len(values) :]]
-        elif isinstance(value, list):
-            names = [f"{key}_{i}" for i in range(len(values))]
-        else:
-            names = [key]
-        for metric, number in zip(names, values):
-            if isinstance(number, (int, float)) and not isinstance(number, bool):
-                results.append(
-                    EvalResult(
-                        task_type="occupancy-forecasting",
-                        task_name="3D occupancy forecasting",
-                        dataset_type=dataset,
-                        dataset_name=dataset,
-                        metric_type=metric,
-                        metric_name=metric,
-                        metric_value=float(number),
-                    )
-                )
-    return results
-
-
 def _licence(text: str) -> dict[str, str]:
     """The card's licence fields: an SPDX-like id as it is, any other text as ``other`` with a slug."""
     if SPDX.match(text):
@@ -442,36 +410,37 @@ def model_card(info: CheckpointInfo, load_name: str) -> ModelCard:
     card = info.card
     name = card.get("name") or info.config.get("preset") or info.config["type"]
     datasets = list(card.get("datasets", []))
-    metrics = card.get("metrics", {})
+    results = card.get("results", [])
     licence = card.get("license", "apache-2.0")
     data = ModelCardData(
         library_name="occworlds",
         tags=["occupancy", "world-model", "autonomous-driving", "occworlds", info.kind],
         datasets=datasets or None,
         model_name=name,
-        eval_results=_eval_results(metrics, name, datasets[0] if datasets else "unspecified") or None,
+        eval_results=eval_results(results) or None,
         **_licence(licence),
     )
-    spec = info.occupancy
     return ModelCard.from_template(
         card_data=data,
         template_str=CARD_TEMPLATE,
         name=name,
+        title=card.get("title") or name,
         description=card.get("description", f"An occworlds {info.kind}."),
         load_name=load_name,
         kind=info.kind,
         architecture=info.config["type"],
         preset=info.config.get("preset"),
-        occupancy=spec,
+        occupancy=info.occupancy,
         library_version=info.library_version,
         format_version=info.format_version,
         licence=licence,
         training_data=card.get("training_data"),
-        training=card.get("training"),
-        metrics={k: v for k, v in metrics.items() if not isinstance(v, (dict, bool))},
+        training={k: v for k, v in card.get("training", {}).items() if not isinstance(v, dict)},
+        results=results_markdown(results, name),
+        limitations=card.get("limitations", []),
+        citation=CITATION,
         components=info.components,
         plugins=info.plugins,
-        references=metrics.get("references", {}),
     )
 
 

@@ -25,7 +25,22 @@ CARD = {
     "license": "OccWorld's terms (not stated: ask its authors)",  # a colon broke the old front matter
     "datasets": ["synthetic-v1"],
     "training": {"steps": 3, "recipe": {"lr": 0.001}},
-    "metrics": {"miou": 12.5, "forecast_iou_1s_2s_3s_avg": [1.0, 2.0, 3.0, 2.0], "data": "val"},
+    "results": [
+        {
+            "task": "occupancy-forecasting",
+            "dataset": {"name": "synthetic-v1", "split": "val", "version": "d5f34585"},
+            "protocol": "Windows: 4 from 2 scenes.",
+            "measured_at": {"step": 3, "epoch": 1.0},
+            "metrics": {"miou_1s": {"value": 12.5, "interval": [10.25, 14.0]}, "iou_mean": {"value": 2.0}},
+            "references": {"copy-last": {"miou_1s": {"value": 9.5}}},
+        },
+        {
+            "task": "occupancy-reconstruction",
+            "dataset": {"name": "synthetic-v1", "split": "val"},
+            "metrics": {"miou": {"value": 80.0, "interval": [78.0, 82.0]}},
+        },
+    ],
+    "limitations": ["Trained on three frames."],
 }
 
 
@@ -80,8 +95,20 @@ def test_the_card_is_a_valid_hub_card_with_metrics_and_the_real_name(model, tmp_
     card = parses_as_a_hub_card(folder / "README.md")
     assert card.data.library_name == "occworlds" and card.data.datasets == ["synthetic-v1"]
     assert card.data.license == "other" and card.data.license_name  # free text is not an SPDX id
-    results = {r.metric_type: r.metric_value for r in card.data.eval_results}
-    assert results["miou"] == 12.5 and results["forecast_iou_1s"] == 1.0 and results["forecast_iou_avg"] == 2.0
+    results = {(r.task_type, r.metric_type): r for r in card.data.eval_results}
+    assert set(results) == {  # each metric under its own task, the reference rows' figures not among the model's
+        ("occupancy-forecasting", "miou_1s"),
+        ("occupancy-forecasting", "iou_mean"),
+        ("occupancy-reconstruction", "miou"),
+    }
+    forecast = results["occupancy-forecasting", "miou_1s"]
+    assert forecast.metric_value == 12.5 and forecast.metric_name == "mIoU 1s (%)"
+    assert (forecast.dataset_name, forecast.dataset_split, forecast.dataset_revision) == ("synthetic-v1", "val", "d5f34585")
+    # a table a person reads: one row per figure, its interval, the reference row beside it
+    assert "| mIoU 1s (%) | 12.50 | 10.25–14.00 | 9.50 |" in card.text
+    assert "Measured at training step 3 (epoch 1.0)." in card.text
+    assert "## Limitations" in card.text and "- Trained on three frames." in card.text
+    assert "@inproceedings{zheng2024occworld" in card.text and "CascadeOcc: Rethinking" in card.text
     assert f'occworlds.from_pretrained("{folder}")' in card.text and "PATH_OR_REPO_ID" not in card.text
     assert "64 x 64 x 8 voxels of 0.4 m" in card.text
 

@@ -149,6 +149,23 @@ def test_tokenizer_stage_learns_and_logs_codebook_statistics(data, tmp_path):
     assert "optimizer steps" in summary.table()
 
 
+def test_the_last_step_is_validated_whatever_the_schedule_and_the_card_says_when(data, tmp_path):
+    """2 epochs of 3 steps with validation every epoch: the run's end (step 6) is validated, not only
+    the first epoch's (step 3), and the summary and the card name the step their figures come from."""
+    summary = trainer(data, tmp_path, epochs=2, val_every=1, **{"data.val_root": str(data), "data.val_limit": 2}).fit()
+    validated = [r for r in metrics(tmp_path) if "val_recon_miou" in r]
+    assert [(r["step"], r["epoch"]) for r in validated] == [(3, 1.0), (6, 2.0)]
+    assert summary.validated_at == (6, 2.0) and "step 6 (epoch 2.00)" in summary.table()
+    card = read_checkpoint(tmp_path / "final").card
+    (result,) = card["results"]
+    assert result["task"] == "occupancy-reconstruction" and result["measured_at"] == {"step": 6, "epoch": 2.0}
+    assert result["metrics"]["miou"]["value"] == round(summary.validation["recon_miou"], 2)
+    assert card["title"] == "vqvae2 tokenizer of cascadeocc-tiny, trained on occworlds-synthetic"
+    assert card["name"] == "vqvae2.occworlds-synthetic" and card["limitations"]
+    readme = (tmp_path / "final" / "README.md").read_text()
+    assert "Measured at training step 6 (epoch 2.0)." in readme and "world-model world-model" not in readme
+
+
 def test_world_model_stage_freezes_the_tokenizer_and_learns(data, tmp_path, tokenizer_run):
     tokenizer = from_pretrained(tokenizer_run / "final")
     run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=14)

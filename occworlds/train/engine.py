@@ -31,11 +31,14 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from .._io import atomic_write
+from .._version import __version__
+from ..cards import card_results, dataset_of, limitations
 from ..config import build
 from ..data import OccupancyWindows, SceneIndexError, collate_windows, data_occupancy
 from ..ego import ego_steps
 from ..hub import CheckpointError, load_weights, read_checkpoint, save_pretrained
 from ..layers import set_activation_checkpointing
+from ..metrics import EvaluationReport
 from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
 from ..precision import autocast
@@ -69,6 +72,7 @@ class TrainSummary:
     exported: str | None
     stopped_early: bool = False
     validation: dict[str, float] = field(default_factory=dict)
+    validated_at: tuple[int, float] | None = None  # (step, epoch) of `validation`
 
     def table(self) -> str:
         rows = [
@@ -81,6 +85,9 @@ class TrainSummary:
             ("checkpoint", self.checkpoint or "-"),
             ("exported model", self.exported or "-"),
         ]
+        if self.validated_at is not None:
+            step, epoch = self.validated_at
+            rows.append(("validated at", f"step {step} (epoch {epoch:.2f})"))
         rows += [(f"val {k}", f"{v:.2f}") for k, v in self.validation.items()]
         if self.stopped_early:
             rows.append(("stopped", "on a signal; resume with --resume"))
@@ -444,6 +451,7 @@ class Trainer:
         last_loss: float | None = None
         checkpoint: Path | None = None
         validation: dict[str, float] = {}
+        self.validated: tuple[EvaluationReport, int, float] | None = None  # the last validation, where and when
         with self._signals(), bar:  # the bar ends its line before any error is printed
             while self.step < target and not self._stop:
                 self.windows.set_epoch(self.epoch)
@@ -503,12 +511,16 @@ class Trainer:
                         break
                 else:
                     self.epoch, self.position = self.epoch + 1, 0
-                    if cfg.val_every and cfg.data.val_root and self.epoch % cfg.val_every == 0:
+                    if self._validating and self.epoch % cfg.val_every == 0:
                         validation = self._validate(writer)
+            # Reaching the last step ends the loop before the epoch's end above: the model a run exports
+            # is validated whatever its schedule.
+            if self._validating and not self._stop and (self.validated is None or self.validated[1] != self.step):
+                validation = self._validate(writer)
         checkpoint = self.save() or checkpoint
         exported = None
         if ctx.main and not self._stop:
-            exported = str(self._export(validation))
+            exported = str(self._export())
         if ctx.world_size > 1:
             dist.barrier()  # the other ranks wait for rank 0's checkpoint and export
         seconds = time.perf_counter() - started
@@ -523,7 +535,12 @@ class Trainer:
             exported,
             self._stop,
             validation,
+            None if self.validated is None else self.validated[1:],
         )
+
+    @property
+    def _validating(self) -> bool:
+        return bool(self.cfg.val_every and self.cfg.data.val_root)
 
     def _any_rank(self, flag: bool) -> bool:
         """True on every process when it is on one: a signal reaching one rank stops them all at the same step."""
@@ -573,6 +590,7 @@ class Trainer:
         return SummaryWriter(str(self.out / "tensorboard"))
 
     def _validate(self, writer: Any) -> dict[str, float]:
+        """Score the model on ``data.val_root``; logged with its step and epoch, and kept for the card."""
         from ..evaluation import evaluate_forecasting, evaluate_reconstruction
 
         if not self.ctx.main:
@@ -593,33 +611,53 @@ class Trainer:
                 "l2_at_mean": report.planning["l2_at_mean"],
             }
         module.train()  # a world model keeps its tokenizer in eval mode
+        epoch = self.step / self.steps_per_epoch
+        self.validated = (report, self.step, epoch)
         with open(self.out / "metrics.jsonl", "a") as f:
-            f.write(
-                json.dumps({"step": self.step, "epoch": self.epoch, **{f"val_{k}": v for k, v in result.items()}})
-                + "\n"
-            )
+            f.write(json.dumps({"step": self.step, "epoch": epoch, **{f"val_{k}": v for k, v in result.items()}}) + "\n")
         if writer is not None:
             for key, value in result.items():
                 writer.add_scalar(f"val/{key}", value, self.step)
         return result
 
-    def _export(self, validation: dict[str, float]) -> Path:
-        """The trained model (EMA weights when kept) in the pretrained format, at ``<out>/final``."""
+    def _export(self) -> Path:
+        """The trained model (EMA weights when kept) in the pretrained format, at ``<out>/final``, with a
+        card naming what it is, what it was trained on and its last validation (at which step)."""
         module = self.ema.module if self.ema is not None else self.module
+        trained_on = dataset_of(self.cfg.data.root)
+        preset = self.model_config.get("preset") or self.model_config["type"]
+        if self.cfg.stage == "tokenizer":
+            part = self.model_config["tokenizer"]["type"]
+            name, title = f"{part}.{trained_on['name']}", f"{part} tokenizer of {preset}, trained on {trained_on['name']}"
+        else:
+            name, title = f"{preset}.{trained_on['name']}", f"{preset} world model, trained on {trained_on['name']}"
+        epochs = self.step / self.steps_per_epoch
+        results = []
+        if self.validated is not None:
+            report, step, epoch = self.validated
+            results = card_results(report, dataset_of(self.cfg.data.val_root), {"step": step, "epoch": round(epoch, 2)})
         card = {
-            "name": f"{self.model_config['type']} {self.cfg.stage}",
-            "description": f"Trained by occworlds ({self.cfg.stage} stage) on {self.cfg.data.root}.",
-            "training_data": self.cfg.data.root,
-            "datasets": [self.windows.index.dataset or Path(self.cfg.data.root).name],
+            "name": name,
+            "title": title,
+            "description": (
+                f"Trained by occworlds {__version__}: {self.step} optimizer steps ({epochs:.2f} epochs) of the "
+                f"{self.cfg.stage} stage."
+            ),
+            "training_data": f"{' '.join(v for k, v in trained_on.items() if k != 'version')} ({self.cfg.data.root})",
+            "datasets": [trained_on["name"]],
             "training": {
                 "stage": self.cfg.stage,
                 "steps": self.step,
-                "epochs": self.step / self.steps_per_epoch,
+                "epochs": round(epochs, 2),
                 "recipe": self.cfg.to_dict(),
                 **({"recipe_changed_on_resume": self.recipe_changes} if self.recipe_changes else {}),
                 "ema": self.ema is not None,
             },
-            "metrics": validation,
+            "results": results,
+            "limitations": limitations(
+                " ".join(v for k, v in trained_on.items() if k != "version"),
+                f"{sum(p.numel() for p in module.parameters()) / 1e6:.1f} M parameters and {self.step} steps",
+            ),
         }
         try:
             return save_pretrained(module, self.out / "final", card=card, overwrite_card=True)
