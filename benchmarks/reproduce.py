@@ -50,14 +50,17 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from occworlds._io import json_text
 from occworlds.contract import OCC3D_CLASS_NAMES
 from occworlds.data import OccupancyWindows, get_benchmark
 from occworlds.ego import ego_steps
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
 from occworlds.hub import from_pretrained
-from occworlds.metrics import EvaluationReport, peak_memory_mb
+from occworlds.metrics import Bootstrap, EvaluationReport, SceneStatistics, peak_memory_mb
+from occworlds.metrics.intervals import percentile_interval
 from occworlds.metrics.report import PLANNING_CONVENTIONS
 from occworlds.models import build_model
 from occworlds.train import Trainer, load_recipe
@@ -362,19 +365,34 @@ def _commit(ignore: Path) -> str:
 
 
 # ---- tables ----------------------------------------------------------------------------------
-def spread(values: list[float | None]) -> tuple[float, float] | None:
-    """Mean and half range over seeds."""
+@dataclass
+class Summary:
+    """One row of the tables: each figure's mean over seeds with its 95 % interval (low, high), and the
+    bootstrap's draws of each figure. A row saved before evaluations kept their scene statistics has no
+    draws: its interval is then the mean +- half the range over seeds, and it says so."""
+
+    cells: dict[str, tuple[float, float, float] | None]  # figure -> (mean, low, high)
+    draws: dict[str, np.ndarray] | None = None
+    scenes: list[str] | None = None
+
+
+def spread(values: list[float | None]) -> tuple[float, float, float] | None:
+    """Mean, and mean -+ half the range over seeds."""
     values = [v for v in values if v is not None]
     if not values:
         return None
-    return statistics.fmean(values), (max(values) - min(values)) / 2
+    mean, half = statistics.fmean(values), (max(values) - min(values)) / 2
+    return mean, mean - half, mean + half
 
 
-def cell(stat: tuple[float, float] | None, scale: float = 1.0) -> str:
+def cell(summary: Summary, key: str, scale: float = 1.0) -> str:
+    stat = summary.cells.get(key)
     if stat is None:
         return "-"
-    mean, half = stat
-    return f"{mean * scale:.2f} ± {half * scale:.2f}"
+    mean, low, high = (v * scale for v in stat)
+    if summary.draws is None or key not in summary.draws:
+        return f"{mean:.2f} ± {(high - low) / 2:.2f}"
+    return f"{mean:.2f} ({low:.2f}–{high:.2f})"
 
 
 def forecast_metrics(report: dict) -> dict[str, float | None]:
@@ -390,26 +408,46 @@ def forecast_metrics(report: dict) -> dict[str, float | None]:
     return values
 
 
-def summarize(
-    reports: list[dict], metrics: Callable[[dict], dict[str, float | None]]
-) -> dict[str, tuple[float, float] | None]:
-    per_seed = [metrics(r) for r in reports]
-    return {key: spread([m[key] for m in per_seed]) for key in per_seed[0]}
+CLASSES = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
 
 
 def reconstruction_metrics(report: dict) -> dict[str, float]:
     rec = report["reconstruction"]
-    names = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
-    return {"iou": rec["iou"][0], "miou": rec["miou"][0], **dict(zip(names, rec["per_class"][0]))}
+    return {"iou": rec["iou"][0], "miou": rec["miou"][0], **dict(zip(CLASSES, rec["per_class"][0]))}
 
 
-def verdict(a: tuple[float, float] | None, b: tuple[float, float] | None, higher_is_better: bool) -> str:
-    """Is row a better, worse or tied with row b, given their intervals?"""
-    if a is None or b is None:
+def summarize(reports: list[dict], metrics: Callable[[dict], dict[str, float | None]]) -> Summary:
+    """A row over its seeds: the bootstrap over scenes crossed with seeds where every seed's evaluation
+    kept its scene statistics (docs/evaluation.md), else the half range over seeds."""
+    per_seed = [metrics(r) for r in reports]
+    cells = {key: spread([m[key] for m in per_seed]) for key in per_seed[0]}
+    if not all(r.get("statistics") for r in reports):
+        return Summary(cells)
+    saved = [SceneStatistics.from_dict(r["statistics"]) for r in reports]
+    figures = saved[0].figures(reconstruction=reports[0].get("reconstruction") is not None)
+    draws = Bootstrap(len(saved[0].scenes)).draws([s.flat() for s in saved], figures)
+    draws = {(CLASSES[int(k[6:])] if k.startswith("class_") else k): v for k, v in draws.items()}
+    for key, values in draws.items():
+        if cells.get(key) is not None:
+            cells[key] = (cells[key][0], *percentile_interval(values))
+    return Summary(cells, draws, saved[0].scenes)
+
+
+def verdict(a: Summary, b: Summary, key: str, higher_is_better: bool) -> str:
+    """Is row a better, worse or tied with row b on `key`: by the interval of their paired difference
+    (the same scene draws) where both have draws, else by whether their intervals overlap."""
+    if a.cells.get(key) is None or b.cells.get(key) is None:
         return "-"
-    if abs(a[0] - b[0]) <= a[1] + b[1]:
+    paired = a.draws is not None and b.draws is not None and a.scenes == b.scenes and key in a.draws and key in b.draws
+    if paired:
+        low, high = percentile_interval(a.draws[key] - b.draws[key])
+        if low <= 0 <= high:
+            return "tie"
+        return "better" if (low > 0) == higher_is_better else "worse"
+    (mean_a, low_a, high_a), (mean_b, low_b, high_b) = a.cells[key], b.cells[key]
+    if low_a <= high_b and low_b <= high_a:
         return "tie"
-    return "better" if (a[0] > b[0]) == higher_is_better else "worse"
+    return "better" if (mean_a > mean_b) == higher_is_better else "worse"
 
 
 AVERAGES = (("miou_mean", True), ("iou_mean", True), ("l2_at_mean", False), ("collision_at_mean", False))
@@ -417,7 +455,7 @@ HORIZON_COLUMNS = tuple((f"{m}_{h}", True) for m in ("miou", "iou") for h in HOR
 
 
 def comparison(
-    rows: dict[str, dict[str, tuple[float, float] | None]],
+    rows: dict[str, Summary],
     base: str,
     keys: tuple[tuple[str, bool], ...] = AVERAGES,
 ) -> list[str]:
@@ -427,11 +465,21 @@ def comparison(
     for key, _ in keys:
         metric, horizon = key.rsplit("_", 1)
         head.append(f"{labels[metric]} {'Avg.' if horizon == 'mean' else horizon}")
-    lines = ["", f"Each row against `{base}` (better / worse / tie, by non-overlapping intervals):", ""]
+    drawn = [s.draws is not None for s in rows.values()]
+    if all(drawn):
+        rule = "by the 95 % interval of the paired difference"
+    elif any(drawn):
+        rule = (
+            "by the 95 % interval of the paired difference where both rows have scene statistics, "
+            "else by overlapping ranges"
+        )
+    else:
+        rule = "by whether the ranges over seeds overlap"
+    lines = ["", f"Each row against `{base}` (better / worse / tie, {rule}):", ""]
     lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
     for name, s in rows.items():
         if name != base:
-            lines.append(f"| {name} | " + " | ".join(verdict(s[k], rows[base][k], up) for k, up in keys) + " |")
+            lines.append(f"| {name} | " + " | ".join(verdict(s, rows[base], k, up) for k, up in keys) + " |")
     return lines
 
 
@@ -441,27 +489,24 @@ def tables(report: dict) -> str:
         f"# Reproduction on {report['benchmark']}",
         "",
         f"Command: `{report['command']}`; commit {report['commit']}; torch {report['torch']}; "
-        f"seeds {', '.join(map(str, report['seeds'])) or 'none'}{families_seeds(report)}. "
-        "Cells: mean ± half range over seeds.",
+        f"seeds {', '.join(map(str, report['seeds'])) or 'none'}{families_seeds(report)}. {cells_line(results)}",
         *kept_lines(report),
         "",
         "## 3D occupancy reconstruction",
         "",
     ]
     recon = {name: summarize(reports, reconstruction_metrics) for name, reports in results["reconstruction"].items()}
-    classes = [n for i, n in enumerate(OCC3D_CLASS_NAMES) if i != 17]
     lines += ["| tokenizer | IoU | mIoU |", "|---|---:|---:|"]
-    lines += [f"| {name} | {cell(s['iou'])} | {cell(s['miou'])} |" for name, s in recon.items()]
-    lines += ["", "Per-class IoU (mean over seeds):", "", "| tokenizer | " + " | ".join(classes) + " |"]
-    lines += ["|---|" + "---:|" * len(classes)]
-    lines += [f"| {name} | " + " | ".join(f"{s[c][0]:.1f}" for c in classes) + " |" for name, s in recon.items()]
+    lines += [f"| {name} | {cell(s, 'iou')} | {cell(s, 'miou')} |" for name, s in recon.items()]
+    lines += ["", "Per-class IoU (mean over seeds):", "", "| tokenizer | " + " | ".join(CLASSES) + " |"]
+    lines += ["|---|" + "---:|" * len(CLASSES)]
+    lines += [f"| {name} | " + " | ".join(f"{s.cells[c][0]:.1f}" for c in CLASSES) + " |" for name, s in recon.items()]
 
     rows = {name: summarize(reports, forecast_metrics) for name, reports in results["forecasting"].items()}
     # A reference computes nothing, so its speed and memory say nothing: no FPS or memory cells.
-    reference = {
-        name: {**summarize(reports, forecast_metrics), "fps": None, "memory_mb": None}
-        for name, reports in results.get("reference", {}).items()
-    }
+    reference = {name: summarize(reports, forecast_metrics) for name, reports in results.get("reference", {}).items()}
+    for summary in reference.values():
+        summary.cells.update(fps=None, memory_mb=None)
     everything = {**rows, **reference}
     notes = next(iter(results["forecasting"].values()))[0]["notes"] if results["forecasting"] else {}
     lines += ["", "## 4D occupancy forecasting and planning", ""]
@@ -470,15 +515,15 @@ def tables(report: dict) -> str:
     head += ["Col. 1s", "2s", "3s", "Avg.", "FPS", "Memory (MB)"]
     lines += ["| method | " + " | ".join(head) + " |", "|---|" + "---:|" * len(head)]
     for name, s in everything.items():
-        cells = [cell(s[f"{m}_{h}"]) for m in ("miou", "iou", "l2_at") for h in HORIZONS]
-        cells += [cell(s[f"collision_at_{h}"], 100) for h in HORIZONS]
-        cells += [cell(s["fps"]), cell(s["memory_mb"])]
+        cells = [cell(s, f"{m}_{h}") for m in ("miou", "iou", "l2_at") for h in HORIZONS]
+        cells += [cell(s, f"collision_at_{h}", 100) for h in HORIZONS]
+        cells += [cell(s, "fps"), cell(s, "memory_mb")]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Planning in both conventions:", ""]
     lines += ["| method | metric | 1s | 2s | 3s | Avg. |", "|---|---|---:|---:|---:|---:|"]
     for name, s in everything.items():
         for key, label, scale in PLANNING_CONVENTIONS:
-            lines.append(f"| {name} | {label} | " + " | ".join(cell(s[f"{key}_{h}"], scale) for h in HORIZONS) + " |")
+            lines.append(f"| {name} | {label} | " + " | ".join(cell(s, f"{key}_{h}", scale) for h in HORIZONS) + " |")
 
     lines += ["", "## Ablation: Cascade x TimeMixer", ""]
     lines += ["| Cascade | TimeMixer | preset | mIoU Avg. | IoU Avg. | L2 Avg. | Col. Avg. | FPS |"]
@@ -488,8 +533,8 @@ def tables(report: dict) -> str:
             continue
         _, cascade, timemixer = ROWS[name]
         marks = ["x" if cascade else "", "x" if timemixer else ""]
-        values = [cell(s["miou_mean"]), cell(s["iou_mean"]), cell(s["l2_at_mean"]), cell(s["collision_at_mean"], 100)]
-        lines.append(f"| {marks[0]} | {marks[1]} | {name} | " + " | ".join([*values, cell(s["fps"])]) + " |")
+        values = [cell(s, "miou_mean"), cell(s, "iou_mean"), cell(s, "l2_at_mean"), cell(s, "collision_at_mean", 100)]
+        lines.append(f"| {marks[0]} | {marks[1]} | {name} | " + " | ".join([*values, cell(s, "fps")]) + " |")
     if any(name in FAMILIES for name in rows):
         lines += families_table(report, everything)
     if "occworld" in rows:
@@ -498,9 +543,31 @@ def tables(report: dict) -> str:
         lines += comparison({**rows, base: reference[base]}, base, HORIZON_COLUMNS)
     if "vqvae" in recon and "vqvae2" in recon:
         pairs = (("IoU", "iou"), ("mIoU", "miou"))
-        said = ", ".join(f"{label} {verdict(recon['vqvae2'][k], recon['vqvae'][k], True)}" for label, k in pairs)
+        said = ", ".join(f"{label} {verdict(recon['vqvae2'], recon['vqvae'], k, True)}" for label, k in pairs)
         lines += ["", f"Reconstruction, vqvae2 against vqvae: {said}."]
     return "\n".join(lines) + "\n"
+
+
+def cells_line(results: dict[str, dict[str, list[dict]]]) -> str:
+    """How the cells were made: the bootstrap where evaluations kept their scene statistics, else seeds' half range."""
+    entries = [e for section in results.values() for reports in section.values() for e in reports]
+    bootstrap = [bool(e.get("statistics")) for e in entries]
+    crossed = (
+        "mean over seeds (95 % interval: a bootstrap over the validation scenes crossed with the seeds, "
+        "docs/evaluation.md); verdicts by the interval of each paired difference"
+    )
+    halves = "mean ± half range over seeds; verdicts by whether those ranges overlap"
+    if all(bootstrap):
+        return f"Cells: {crossed}."
+    if not any(bootstrap):
+        return (
+            f"Cells: {halves} (these evaluations predate the scene statistics that scene-level intervals need: "
+            "rerun the reproduction for them)."
+        )
+    return (
+        f"Cells: where a cell shows an interval, {crossed}; where it shows ±, {halves} "
+        "(evaluated before scene statistics)."
+    )
 
 
 def keep(report: dict, earlier: dict) -> dict:
@@ -568,7 +635,7 @@ def families_seeds(report: dict) -> str:
     return f" (other families: seeds {', '.join(map(str, seeds))})" if seeds else ""
 
 
-def families_table(report: dict, rows: dict[str, dict[str, tuple[float, float] | None]]) -> list[str]:
+def families_table(report: dict, rows: dict[str, Summary]) -> list[str]:
     """Every row side by side: forecasting per horizon, planning, speed, memory and size."""
     tokenizer = {**{row: t for row, (t, _, _) in ROWS.items()}, **FAMILIES}
     seeds = {name: len(reports) for name, reports in report["results"]["forecasting"].items()}
@@ -576,8 +643,8 @@ def families_table(report: dict, rows: dict[str, dict[str, tuple[float, float] |
     lines = ["", "## Families side by side", "", "| method | tokenizer | seeds | " + " | ".join(head) + " |"]
     lines += ["|---|---|---:|" + "---:|" * len(head)]
     for name, s in rows.items():
-        cells = [cell(s[f"{m}_{h}"]) for m in ("miou", "iou") for h in HORIZONS[:3]]
-        cells += [cell(s["l2_at_mean"]), cell(s["fps"]), cell(s["memory_mb"])]
+        cells = [cell(s, f"{m}_{h}") for m in ("miou", "iou") for h in HORIZONS[:3]]
+        cells += [cell(s, "l2_at_mean"), cell(s, "fps"), cell(s, "memory_mb")]
         size = report["parameters"].get(name)
         cells.append("-" if size is None else f"{size / 1e6:.2f}")
         used = tokenizer.get(name.removesuffix(GT_SUFFIX), "-")
@@ -609,7 +676,7 @@ def main() -> None:
     folder = tables_folder(args)
     folder.mkdir(parents=True, exist_ok=True)
     name = report["benchmark"].split()[0]
-    (folder / f"{name}.json").write_text(json.dumps(report, indent=2))
+    (folder / f"{name}.json").write_text(json_text(report))
     (folder / f"{name}.md").write_text(tables(report))
     print(tables(report))
     print(f"wrote {folder / name}.md and .json")

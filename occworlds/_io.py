@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import glob
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -46,6 +47,15 @@ _STORAGE_ADVICE = {
     errno.ENAMETOOLONG: (False, "a name in the path is too long for the file system: use a shorter one"),
     errno.EPERM: (False, "fix its permissions or use another place"),
 }
+
+
+_NUMBERS = re.compile(r"\[\s*(-?[\d.eE+-]+(?:,\s*-?[\d.eE+-]+)*)\s*\]")
+
+
+def json_text(data: object) -> str:
+    """Indented JSON with each innermost list of numbers on one line: an evaluation's per-scene counts
+    stay readable and a tenth of their size."""
+    return _NUMBERS.sub(lambda m: "[" + ", ".join(m[1].replace(",", " ").split()) + "]", json.dumps(data, indent=2))
 
 
 def storage_advice(error: OSError) -> str | None:

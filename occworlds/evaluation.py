@@ -24,9 +24,9 @@ from .ego import ego_steps
 from .metrics import (
     EvaluationReport,
     OccupancyIoU,
-    SceneStatistics,
     PlanningMetric,
     PlanningTarget,
+    SceneStatistics,
     agent_occupancy,
     device_name,
     ground_truth_trajectory,

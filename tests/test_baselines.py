@@ -90,8 +90,9 @@ def test_a_report_shows_its_references_under_its_row(driving):
     spec = OccupancySpec.from_grid(windows.index.grid)
     report = evaluate_forecasting(CopyLast(spec), windows, progress=False, name="model")
     report.references = evaluate_references(windows, progress=False)
-    rows = [line.split(" |")[0] for line in report.to_markdown().splitlines() if line.startswith("| ")]
-    assert rows[2:5] == ["| model", "| copy-last", "| copy-warped"]
+    table = report.to_markdown().split("\n\n")[0].splitlines()  # the forecasting table
+    rows = [line.split(" |")[0] for line in table[2:] if not line.startswith("| (95 % interval)")]
+    assert rows == ["| model", "| copy-last", "| copy-warped"]
     assert [r["name"] for r in report.to_dict()["references"]] == ["copy-last", "copy-warped"]
 
 

@@ -9,8 +9,11 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 import torch
+
+from occworlds.metrics import SceneStatistics
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -152,16 +155,48 @@ def test_reproduction_pipeline_at_toy_size(tmp_path):
 
 
 def test_reproduction_calls_a_difference_only_beyond_the_spread():
+    """Rows saved without scene statistics: by whether their ranges over seeds overlap."""
     reproduce = benchmark("reproduce")
-    assert reproduce.spread([1.0, 3.0, None]) == (2.0, 1.0)
-    assert reproduce.verdict((2.0, 0.5), (1.0, 0.4), higher_is_better=True) == "better"
-    assert reproduce.verdict((2.0, 0.5), (1.0, 0.4), higher_is_better=False) == "worse"
-    assert reproduce.verdict((2.0, 0.5), (1.0, 0.5), higher_is_better=True) == "tie"  # intervals touch
+    assert reproduce.spread([1.0, 3.0, None]) == (2.0, 1.0, 3.0)
+
+    def row(**cells):
+        return reproduce.Summary({k: None if v is None else (v[0], v[0] - v[1], v[0] + v[1]) for k, v in cells.items()})
+
+    a, b = row(miou_mean=(2.0, 0.5)), row(miou_mean=(1.0, 0.4))
+    assert reproduce.verdict(a, b, "miou_mean", higher_is_better=True) == "better"
+    assert reproduce.verdict(a, b, "miou_mean", higher_is_better=False) == "worse"
+    assert reproduce.verdict(a, row(miou_mean=(1.0, 0.5)), "miou_mean", True) == "tie"  # ranges touch
+    assert reproduce.cell(a, "miou_mean") == "2.00 ± 0.50"
     rows = {
-        "a": {"miou_mean": (20.0, 0.1), "iou_mean": (70.0, 1.0), "l2_at_mean": (3.0, 0.1), "collision_at_mean": None},
-        "b": {"miou_mean": (21.0, 0.1), "iou_mean": (70.5, 1.0), "l2_at_mean": (2.0, 0.1), "collision_at_mean": None},
+        "a": row(miou_mean=(20.0, 0.1), iou_mean=(70.0, 1.0), l2_at_mean=(3.0, 0.1), collision_at_mean=None),
+        "b": row(miou_mean=(21.0, 0.1), iou_mean=(70.5, 1.0), l2_at_mean=(2.0, 0.1), collision_at_mean=None),
     }
     assert reproduce.comparison(rows, "a")[-1] == "| b | better | tie | better | - |"
+
+
+def test_reproduction_tables_pair_rows_over_scenes_and_cross_the_seeds():
+    """Rows whose evaluations kept their scene statistics: intervals from the bootstrap over scenes and
+    seeds, verdicts from the paired difference, even where the rows' own intervals overlap."""
+    reproduce = benchmark("reproduce")
+    rng = np.random.default_rng(0)
+    truth = rng.uniform(10, 1000, (12, 6, 18, 1))  # 12 scenes whose sizes differ widely
+
+    def evaluation(recall: float) -> dict:
+        found = truth * recall * rng.uniform(0.98, 1.02, truth.shape)  # every scene about as well
+        counts = np.concatenate([found, truth, found], -1)  # intersection = prediction: no false positive
+        stats = SceneStatistics([f"s{i}" for i in range(12)], counts)
+        return {"statistics": stats.to_dict(), "reconstruction": None, "miou_mean": 100 * recall}
+
+    def figures(report: dict) -> dict:
+        return {"miou_mean": report["miou_mean"]}
+
+    better = reproduce.summarize([evaluation(0.62), evaluation(0.63)], figures)  # two seeds
+    worse = reproduce.summarize([evaluation(0.60), evaluation(0.61)], figures)
+    mean, low, high = better.cells["miou_mean"]
+    assert low < mean < high and "(" in reproduce.cell(better, "miou_mean")
+    assert reproduce.verdict(better, worse, "miou_mean", True) == "better"
+    assert reproduce.verdict(better, better, "miou_mean", True) == "tie"
+    assert "paired difference" in reproduce.comparison({"a": worse, "b": better}, "a")[1]
 
 
 def test_reproduction_starts_each_row_after_its_tokenizer_and_the_paper_before_the_families():

@@ -129,10 +129,11 @@ def _ddp_worker(rank, world, path, preds, targets, plans, truths, out):
     dist.init_process_group("gloo", init_method=f"file://{path}", rank=rank, world_size=world)
     occupancy, planning = OccupancyIoU(1, num_classes=4, free_class=3), PlanningMetric()
     empty = np.zeros((6, 200, 200), bool)
-    for i in range(rank, len(preds), world):
-        occupancy.update(preds[i], targets[i])
-        planning.update(plans[i], truths[i], empty)
-    out[rank] = (occupancy.compute(), planning.compute().values)
+    for i in range(rank, len(preds), world):  # scene-0 and scene-1 are seen by both processes
+        occupancy.update(preds[i], targets[i], scenes=[f"scene-{i // 2}"])
+        planning.update(plans[i], truths[i], empty, scene=f"scene-{i // 2}")
+    names, counts = occupancy.scene_counts()
+    out[rank] = (occupancy.compute(), planning.compute().values, names, counts, planning.scene_sums()[2])
     dist.destroy_process_group()
 
 
@@ -143,13 +144,17 @@ def test_accumulation_is_distributed_safe(tmp_path):
     plans = [np.cumsum(np.random.default_rng(i).normal(size=(6, 2)), 0) for i in range(4)]
     truths = [np.cumsum(np.random.default_rng(10 + i).normal(size=(6, 2)), 0) for i in range(4)]
     single, planning = OccupancyIoU(1, num_classes=4, free_class=3), PlanningMetric()
-    for p, t, a, b in zip(preds, targets, plans, truths):
-        single.update(p, t)
-        planning.update(a, b, np.zeros((6, 200, 200), bool))
+    for i, (p, t, a, b) in enumerate(zip(preds, targets, plans, truths)):
+        single.update(p, t, scenes=[f"scene-{i // 2}"])
+        planning.update(a, b, np.zeros((6, 200, 200), bool), scene=f"scene-{i // 2}")
     out = mp.Manager().dict()
     mp.spawn(_ddp_worker, args=(2, str(tmp_path / "rdv"), preds, targets, plans, truths, out), nprocs=2, join=True)
     assert out[0][0] == out[1][0] == single.compute()
     assert out[0][1] == pytest.approx(planning.compute().values)
+    # each scene's counts whole on every process, for the intervals: a scene split between them added up
+    names, counts = single.scene_counts()
+    assert out[0][2] == out[1][2] == names and np.array_equal(out[0][3], counts) and np.array_equal(out[1][3], counts)
+    assert np.allclose(out[1][4], planning.scene_sums()[2])
 
 
 # ---- planning ------------------------------------------------------------------------------------
@@ -250,7 +255,10 @@ def test_scene_counts_add_up_to_the_dataset_and_score_like_it():
 def test_bootstrap_intervals_cover_the_figure_and_are_repeatable():
     g = torch.Generator().manual_seed(1)
     truths = [torch.randint(0, 4, (1, 1, 40, 1, 1), generator=g) for _ in range(12)]
-    noisy = [torch.where(torch.rand(t.shape, generator=g) < 0.3, torch.randint(0, 4, t.shape, generator=g), t) for t in truths]
+    noisy = [
+        torch.where(torch.rand(t.shape, generator=g) < 0.3, torch.randint(0, 4, t.shape, generator=g), t)
+        for t in truths
+    ]
     report = EvaluationReport("noisy", reconstruction=scene_metric(noisy, truths).compute())
     names, counts = scene_metric(noisy, truths).scene_counts()
     report.statistics = SceneStatistics(names, counts)
@@ -258,9 +266,9 @@ def test_bootstrap_intervals_cover_the_figure_and_are_repeatable():
     assert low < report.reconstruction.miou[0] < high and high - low > 1
     assert report.intervals() == report.intervals()  # a fixed seed: the same table every time
     alike = SceneStatistics(names, np.repeat(counts[:1], 12, 0))  # twelve copies of one scene: no spread
-    assert EvaluationReport(reconstruction=report.reconstruction, statistics=alike).intervals()["miou"][1] == pytest.approx(
-        EvaluationReport(reconstruction=report.reconstruction, statistics=alike).intervals()["miou"][0]
-    )
+    assert EvaluationReport(reconstruction=report.reconstruction, statistics=alike).intervals()["miou"][
+        1
+    ] == pytest.approx(EvaluationReport(reconstruction=report.reconstruction, statistics=alike).intervals()["miou"][0])
 
 
 def test_paired_differences_separate_a_better_row_and_not_an_equal_one():
@@ -287,8 +295,8 @@ def test_paired_differences_separate_a_better_row_and_not_an_equal_one():
     assert "| good minus |" in table and "| bad | **+" in table and "Only 8 scenes" in table
     saved = json.loads(json.dumps(good.to_dict()))
     assert saved["differences"]["bad"][0]["beyond"] and set(saved["intervals"]) >= {"miou_mean", "iou_1s"}
-    again = SceneStatistics.from_dict(saved["statistics"])
-    assert again.scenes == good.statistics.scenes and np.array_equal(again.occupancy, good.statistics.occupancy)
+    again = EvaluationReport.from_dict(saved)  # what is measured comes back; the rest is computed again
+    assert again.to_markdown() == table and again.to_dict() == saved
 
 
 def test_seeds_cross_the_scenes_and_widen_the_interval():
@@ -299,10 +307,10 @@ def test_seeds_cross_the_scenes_and_widen_the_interval():
 
     one = Bootstrap(10).interval([counts], ratio)["ratio"]
     seeds = [counts, counts * [1.5, 1, 1], counts * [0.7, 1, 1]]  # three seeds scoring far apart
-    crossed = Bootstrap(10, seeds=3).interval(seeds, ratio)["ratio"]
+    crossed = Bootstrap(10).interval(seeds, ratio)["ratio"]
     assert crossed[1] - crossed[0] > 3 * (one[1] - one[0])
-    with pytest.raises(ValueError, match="2 seeds for a bootstrap over 3"):
-        Bootstrap(10, seeds=3).draws(seeds[:2], ratio)
+    with pytest.raises(ValueError, match="Statistics of 9 scenes for a bootstrap over 10"):
+        Bootstrap(10).draws([counts[:9]], ratio)
 
 
 # ---- reports, timing, the whole protocol -------------------------------------------------------------

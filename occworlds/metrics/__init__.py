@@ -1,5 +1,6 @@
 """Evaluation metrics computed the way OccWorld computes them, reports, and honest timing."""
 
+from .intervals import Bootstrap, Difference
 from .occupancy import OccupancyIoU, OccupancyScores, occupancy_counts, scores_from_counts
 from .planning import (
     PLANNING_TARGETS,
@@ -11,7 +12,6 @@ from .planning import (
     occupancy_obstacles,
     trajectory_collisions,
 )
-from .intervals import Bootstrap, Difference
 from .report import EvaluationReport, SceneStatistics
 from .timing import ForecastTiming, Timing, device_name, peak_memory_mb, time_call, time_forecast
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FEW_SCENES", "LEVEL", "Bootstrap", "Difference"]
+__all__ = ["FEW_SCENES", "LEVEL", "Bootstrap", "Difference", "percentile_interval"]
 
 LEVEL = 0.95
 RESAMPLES = 2000
@@ -50,21 +50,27 @@ class Difference:
 
 
 class Bootstrap:
-    """The resamples of `scenes` scenes (and `seeds` seeds): one draw per resample, the same for every row
-    scored with it, so that rows on the same scenes are paired. Deterministic for a given `seed`.
+    """The resamples of `scenes` scenes: one draw per resample, the same for every row scored with it, so
+    that rows on the same scenes are paired; rows with as many seeds share their seeds' draws too (seed
+    i of one row paired with seed i of the other). Deterministic for a given `seed`.
 
     >>> boot = Bootstrap(scenes=8)
     >>> boot.interval([counts], figures)  # doctest: +SKIP  counts (8, ...) per seed; {figure: (low, high)}
     """
 
-    def __init__(self, scenes: int, seeds: int = 1, *, resamples: int = RESAMPLES, seed: int = 0) -> None:
-        if scenes < 1 or seeds < 1:
-            raise ValueError(f"A bootstrap needs a scene and a seed at least, got {scenes} scenes and {seeds} seeds.")
-        rng = np.random.default_rng(seed)
-        self.scenes, self.seeds = scenes, seeds
-        # How often each scene (seed) is drawn in each resample: (R, G) and (R, S), rows summing to G and S.
-        self.scene_draws = rng.multinomial(scenes, np.full(scenes, 1 / scenes), size=resamples).astype(np.float64)
-        self.seed_draws = rng.multinomial(seeds, np.full(seeds, 1 / seeds), size=resamples) / seeds
+    def __init__(self, scenes: int, *, resamples: int = RESAMPLES, seed: int = 0) -> None:
+        if scenes < 1:
+            raise ValueError(f"A bootstrap needs one scene at least, got {scenes}.")
+        self.scenes, self.resamples, self.seed = scenes, resamples, seed
+        # How often each scene is drawn in each resample: (R, G), each row summing to G.
+        uniform = np.full(scenes, 1 / scenes)
+        self.scene_draws = np.random.default_rng(seed).multinomial(scenes, uniform, size=resamples).astype(np.float64)
+
+    def seed_draws(self, seeds: int) -> np.ndarray:
+        """(R, S) weights of each seed in each resample (how often it is drawn, over S): the mean of the
+        drawn seeds' figures. The same for every row with `seeds` seeds."""
+        rng = np.random.default_rng([self.seed, seeds])
+        return rng.multinomial(seeds, np.full(seeds, 1 / seeds), size=self.resamples) / seeds
 
     def draws(self, per_seed: list[np.ndarray], figures: Figures) -> dict[str, np.ndarray]:
         """Each figure over the resamples: (R,). `per_seed` holds a (G, ...) array of each scene's
@@ -75,13 +81,12 @@ class Bootstrap:
         scored = [figures(np.tensordot(self.scene_draws, s, axes=1)) for s in per_seed]  # each {figure: (R,)}
         if len(scored) == 1:
             return scored[0]
-        if len(scored) != self.seeds:
-            raise ValueError(f"Statistics of {len(scored)} seeds for a bootstrap over {self.seeds}.")
-        return {k: sum(self.seed_draws[:, i] * s[k] for i, s in enumerate(scored)) for k in scored[0]}
+        weights = self.seed_draws(len(scored))
+        return {k: sum(weights[:, i] * s[k] for i, s in enumerate(scored)) for k in scored[0]}
 
     def interval(self, per_seed: list[np.ndarray], figures: Figures) -> dict[str, tuple[float, float]]:
         """The 95 % percentile interval of each figure."""
-        return {k: _percentiles(v) for k, v in self.draws(per_seed, figures).items()}
+        return {k: percentile_interval(v) for k, v in self.draws(per_seed, figures).items()}
 
     def differences(
         self, row: list[np.ndarray], other: list[np.ndarray], figures: Figures, names: list[str] | None = None
@@ -92,7 +97,7 @@ class Bootstrap:
         out = []
         for name in names or list(ours):
             if name in ours and name in theirs:
-                low, high = _percentiles(ours[name] - theirs[name])
+                low, high = percentile_interval(ours[name] - theirs[name])
                 out.append(Difference(name, float(total[0][name] - total[1][name]), low, high))
         return out
 
@@ -103,7 +108,8 @@ def _point(per_seed: list[np.ndarray], figures: Figures) -> dict[str, float]:
     return {k: float(np.mean([s[k][0] for s in scored])) for k in scored[0]}
 
 
-def _percentiles(values: np.ndarray) -> tuple[float, float]:
+def percentile_interval(values: np.ndarray) -> tuple[float, float]:
+    """The 95 % percentile interval of resampled values (those that are not finite left out)."""
     tail = (1 - LEVEL) / 2 * 100
     finite = values[np.isfinite(values)]
     if finite.size == 0:

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 import torch.distributed as dist
 
-__all__ = ["OccupancyIoU", "OccupancyScores", "occupancy_counts", "scores_from_counts"]
+__all__ = ["OccupancyIoU", "OccupancyScores", "gather_scenes", "occupancy_counts", "scores_from_counts"]
 
 
 @dataclass(frozen=True)
@@ -130,20 +131,19 @@ class OccupancyIoU:
                 self.scenes[scene][t] += counts[b]
 
     def scene_counts(self) -> tuple[list[str], np.ndarray]:
-        """The scenes in the order first seen and their (G, T, C + 1, 3) counts (:func:`occupancy_counts`)."""
-        names = list(self.scenes)
-        stacked = torch.stack([self.scenes[n] for n in names]) if names else self.confusion[None]
+        """The scenes in the order first seen and their (G, T, C + 1, 3) counts (:func:`occupancy_counts`),
+        gathered from every process under ``torch.distributed``."""
+        scenes = gather_scenes(self.scenes)
+        names = list(scenes)
+        K = self.num_classes
+        stacked = torch.stack([scenes[n] for n in names]) if names else torch.zeros(0, self.num_steps, K, K)
         return names, occupancy_counts(stacked, self.free_class)
 
     def compute(self) -> OccupancyScores:
-        """IoU and mIoU per step in percent, summed over processes under ``torch.distributed``."""
-        confusion = self.confusion
-        if dist.is_available() and dist.is_initialized():  # OccWorld reduces unconditionally (its issue #35)
-            device = "cuda" if dist.get_backend() == "nccl" else "cpu"
-            confusion = confusion.to(device)
-            dist.all_reduce(confusion)
-            confusion = confusion.cpu()
-        scores = scores_from_counts(occupancy_counts(confusion, self.free_class))
+        """IoU and mIoU per step in percent, over every scene of every process (OccWorld reduces
+        unconditionally, which crashes a single process: its issue #35)."""
+        _, counts = self.scene_counts()
+        scores = scores_from_counts(counts.sum(0))
         return OccupancyScores(
             miou=scores["miou"].tolist(),
             iou=scores["iou"].tolist(),
@@ -151,3 +151,22 @@ class OccupancyIoU:
             absent=[int(a) for a in scores["absent"]],
             miou_present=scores["miou_present"].tolist(),
         )
+
+
+def gather_scenes(scenes: dict[str, Any]) -> dict[str, Any]:
+    """Per-scene sums (tensors or dicts of numbers) of every process under ``torch.distributed``, those
+    of one scene seen by several processes added; `scenes` itself without it."""
+    if not (dist.is_available() and dist.is_initialized()):
+        return scenes
+    parts: list[dict[str, Any]] = [{} for _ in range(dist.get_world_size())]
+    dist.all_gather_object(parts, scenes)  # our own processes' sums, not a user's file
+    merged: dict[str, Any] = {}
+    for part in parts:
+        for name, value in part.items():
+            if name not in merged:
+                merged[name] = value
+            elif isinstance(value, dict):
+                merged[name] = {k: merged[name].get(k, 0.0) + v for k, v in value.items()}
+            else:
+                merged[name] = merged[name] + value
+    return merged

@@ -35,7 +35,8 @@ from typing import Literal, get_args
 
 import numpy as np
 import torch
-import torch.distributed as dist
+
+from .occupancy import gather_scenes
 
 __all__ = [
     "HUMAN_CLASSES",
@@ -284,7 +285,7 @@ class PlanningMetric:
     bootstrap over scenes resamples them: :mod:`occworlds.metrics.intervals`).
 
     >>> metric = PlanningMetric()
-    >>> metric.update(planned, ground_truth, occupancy, scene="scene-0061")  # doctest: +SKIP  (6, 2), (6, 2), (6, 200, 200)
+    >>> metric.update(planned, truth, obstacles, scene="scene-0061")  # doctest: +SKIP  (6, 2), (6, 2), (6, 200, 200)
     >>> metric.compute().values["l2_at_3s"]  # doctest: +SKIP
     """
 
@@ -329,22 +330,19 @@ class PlanningMetric:
         return sample
 
     def scene_sums(self) -> tuple[list[str], list[str], np.ndarray]:
-        """The scenes in the order first seen, the metric keys, and (G, keys + 1) sums, the sample count last."""
-        names = list(self.scenes)
-        keys = sorted({k for sums in self.scenes.values() for k in sums if k != "samples"})
-        rows = [[self.scenes[n].get(k, 0.0) for k in keys] + [self.scenes[n]["samples"]] for n in names]
+        """The scenes in the order first seen, the metric keys, and (G, keys + 1) sums, the sample count
+        last, gathered from every process under ``torch.distributed``."""
+        scenes = gather_scenes(self.scenes)
+        names = list(scenes)
+        keys = sorted({k for sums in scenes.values() for k in sums if k != "samples"})
+        rows = [[scenes[n].get(k, 0.0) for k in keys] + [scenes[n]["samples"]] for n in names]
         return names, keys, np.asarray(rows, np.float64).reshape(len(names), len(keys) + 1)
 
     def compute(self) -> PlanningScores:
-        """Means over samples (summed over processes under ``torch.distributed``), with 1-3 s averages."""
+        """Means over the samples of every process, with 1-3 s averages."""
         _, keys, sums = self.scene_sums()
-        totals = torch.from_numpy(sums.sum(0))
-        if dist.is_available() and dist.is_initialized():
-            device = "cuda" if dist.get_backend() == "nccl" else "cpu"
-            totals = totals.to(device)
-            dist.all_reduce(totals)
-            totals = totals.cpu()
-        values = {k: float(v) for k, v in planning_means(totals.numpy(), keys, self.prefix).items()}
+        totals = sums.sum(0)
+        values = {k: float(v) for k, v in planning_means(totals, keys, self.prefix).items()}
         return PlanningScores(values, int(totals[-1]))
 
 

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from .._io import json_text
+from ..cards import TASKS
 from ..contract import OCC3D_CLASS_NAMES
 from .intervals import FEW_SCENES, Bootstrap, Difference, Figures
 from .occupancy import OccupancyScores, scores_from_counts
@@ -67,7 +69,7 @@ class SceneStatistics:
     def to_dict(self) -> dict[str, Any]:
         return {
             "scenes": self.scenes,
-            "occupancy": self.occupancy.tolist(),
+            "occupancy": self.occupancy.astype(np.int64).tolist(),  # voxel counts: whole numbers
             "planning": None if self.planning is None else self.planning.tolist(),
             "planning_keys": self.planning_keys,
         }
@@ -174,7 +176,9 @@ class EvaluationReport:
             for key, label, scale in PLANNING_CONVENTIONS:
                 lines.append(_row([label, *[_fmt(self._plan(f"{key}_{c}"), scale) for c in COLUMNS]]))
                 if intervals:
-                    lines.append(_row(["(95 % interval)", *[_span(intervals.get(f"{key}_{c}"), scale) for c in COLUMNS]]))
+                    lines.append(
+                        _row(["(95 % interval)", *[_span(intervals.get(f"{key}_{c}"), scale) for c in COLUMNS]])
+                    )
             lines.append("")
         if self.reconstruction is not None:
             lines += self._reconstruction_table()
@@ -191,8 +195,8 @@ class EvaluationReport:
         for report in (self, *self.references):
             lines += report._table_rows(metrics)
         lines += ["", self.protocol(), ""]
-        lines += self._reading_notes(absent)
-        lines += self._differences_table()
+        lines += _paragraphs(self.reading_notes())
+        lines += self.differences_table()
         return lines
 
     def _table_rows(self, metrics: list[str]) -> list[str]:
@@ -203,13 +207,17 @@ class EvaluationReport:
             scale = SCALES.get(metric, 1.0)
             for c in COLUMNS:
                 key = f"{metric}_{c}"
-                cells.append(_fmt(row.get(key) if metric in ("miou", "miou_present", "iou") else self._plan(key), scale))
+                cells.append(
+                    _fmt(row.get(key) if metric in ("miou", "miou_present", "iou") else self._plan(key), scale)
+                )
                 spans.append(_span(intervals.get(key), scale))
         cells += [_fmt(self.fps), _fmt(self.memory_mb, digits=0)]
         return [_row(cells)] + ([_row([*spans, "", ""])] if intervals else [])
 
-    def _reading_notes(self, absent: list[int]) -> list[str]:
-        """What to read and what not: how intervals were made, too few scenes, absent classes."""
+    def reading_notes(self) -> list[str]:
+        """What to read and what not, one sentence or two each: how the intervals were made (and that too few
+        scenes make them rough), and the classes absent from the ground truth with the figure to read instead."""
+        absent = self._absent_classes()
         lines = []
         scenes = len(self.statistics.scenes) if self.statistics is not None else 0
         if scenes >= 2:
@@ -219,8 +227,9 @@ class EvaluationReport:
             )
             if scenes < FEW_SCENES:
                 line += (
-                    f" Only {scenes} scenes: a sample this small gives intervals that are too narrow and rows it "
-                    "cannot separate; evaluate more scenes before reading a difference."
+                    f" Only {scenes} scenes: a sample this small gives rough intervals, too narrow if anything "
+                    "(a bootstrap cannot see scenes unlike these few); evaluate more scenes before trusting a "
+                    "difference."
                 )
             lines.append(line)
         elif self.statistics is not None:
@@ -233,12 +242,32 @@ class EvaluationReport:
                 f"{counts} of {classes} classes have no voxel in the ground truth {at}and score 100 by OccWorld's "
                 "rule, which lifts every row alike: read mIoU (present), the mean over the classes present."
             )
-        return [*lines, ""] if lines else []
+        return lines
 
-    def _differences_table(self) -> list[str]:
-        """This row minus each reference row, paired over scenes; bold where beyond the interval."""
+    def comparisons(self) -> list[tuple[str, list[Difference]]]:
+        """This row minus each reference row, paired over scenes (references without statistics left out)."""
         compared = [(r.name, self.differences(r)) for r in self.references]
-        compared = [(name, d) for name, d in compared if d]
+        return [(name, d) for name, d in compared if d]
+
+    def differences_sentence(self) -> str:
+        """One line: against which rows, on how many figures, the paired difference is beyond its interval."""
+        compared = self.comparisons()
+        if not compared:
+            return ""
+        if not any(d.beyond for _, diffs in compared for d in diffs):
+            return (
+                "No difference is beyond its 95 % interval (paired over scenes): this evaluation cannot separate "
+                "these rows."
+            )
+        counts = ", ".join(f"{name} on {sum(d.beyond for d in diffs)} of {len(diffs)}" for name, diffs in compared)
+        return (
+            f"Differences beyond their 95 % interval (paired over scenes) are in bold: against {counts}; the "
+            "others are within it, no difference at this sample's size."
+        )
+
+    def differences_table(self) -> list[str]:
+        """This row minus each reference row, paired over scenes; bold where beyond the interval."""
+        compared = self.comparisons()
         if not compared:
             return []
         head, previous = [f"{self.name} minus"], None
@@ -255,13 +284,7 @@ class EvaluationReport:
                 text = f"{d.value * scale:+.2f} ({d.low * scale:+.2f}, {d.high * scale:+.2f})"
                 cells.append(f"**{text}**" if d.beyond else text)
             lines.append(_row(cells))
-        beyond = [f"{name} on {sum(d.beyond for d in diffs)} of {len(diffs)}" for name, diffs in compared]
-        if any(d.beyond for _, diffs in compared for d in diffs):
-            said = "Differences beyond their 95 % interval (paired over scenes) are in bold: against " + ", ".join(beyond)
-            said += "; the others are within it, no difference at this sample's size."
-        else:
-            said = "No difference is beyond its 95 % interval (paired over scenes): this evaluation cannot separate these rows."
-        return [*lines, "", said, ""]
+        return [*lines, "", self.differences_sentence(), ""]
 
     def _reconstruction_table(self) -> list[str]:
         rec = self.reconstruction
@@ -274,7 +297,7 @@ class EvaluationReport:
         if intervals:
             keys = ["iou", "miou", "miou_present", *[f"class_{c}" for c in range(len(rec.per_class[0]))]]
             lines.append(_row(["(95 % interval)", *[_span(intervals.get(k)) for k in keys]]))
-        return [*lines, "", *self._reading_notes(self._absent_classes())]
+        return [*lines, "", *_paragraphs(self.reading_notes())]
 
     def protocol(self) -> str:
         """The windows, the frames observed, what was scored and the planning target, in one line."""
@@ -315,19 +338,109 @@ class EvaluationReport:
             "fps": self.fps,
             "memory_mb": self.memory_mb,
             "intervals": {k: list(v) for k, v in self.intervals().items()},
-            "differences": {r.name: [asdict(d) | {"beyond": d.beyond} for d in self.differences(r)] for r in self.references},
+            "differences": {
+                r.name: [asdict(d) | {"beyond": d.beyond} for d in self.differences(r)] for r in self.references
+            },
             "notes": self.notes,
             "statistics": None if self.statistics is None else self.statistics.to_dict(),
             "references": [r.to_dict() for r in self.references],
         }
 
+    # ---- model cards ------------------------------------------------------------------------
+    def headline(self) -> dict[str, float]:
+        """The figures a card reports: reconstruction IoU / mIoU / mIoU (present), or the forecasting
+        row and every planning value."""
+        if self.reconstruction is not None:
+            rec = self.reconstruction
+            present = {"miou_present": rec.miou_present[0]} if rec.miou_present else {}
+            return {"iou": rec.iou[0], "miou": rec.miou[0], **present}
+        return {**self.forecast_row(), **(self.planning.values if self.planning is not None else {})}
+
+    def card_results(
+        self, dataset: dict[str, str], measured_at: dict[str, float] | None = None
+    ) -> list[dict[str, Any]]:
+        """This evaluation as model-card results (:mod:`occworlds.cards`): one per task it measured, each
+        figure rounded to 2 decimals in the unit shown with its 95 % interval, the reference rows' figures
+        beside the model's. `dataset` is its name, split and version (:func:`occworlds.data.dataset_of`),
+        `measured_at` the training step (and epoch) it was made at."""
+        figures, intervals = self.headline(), self.intervals()
+        references = {r.name: (r.headline(), r.intervals()) for r in self.references}
+        if self.reconstruction is None:
+            protocol = self.protocol()
+        else:
+            scenes = f" from {self.notes['scenes']} scenes" if "scenes" in self.notes else ""
+            protocol = f"Frames: {self.notes.get('frames', '?')}{scenes}, each encoded and decoded."
+        results = []
+        for task, (_, metrics) in TASKS.items():
+            present = [(key, scale) for key, _, scale in metrics if figures.get(key) is not None]
+            if not present:
+                continue
+            result: dict[str, Any] = {
+                "task": task,
+                "dataset": dataset,
+                "protocol": protocol,
+                "metrics": {key: _card_value(figures[key], intervals.get(key), scale) for key, scale in present},
+            }
+            if measured_at:
+                result["measured_at"] = measured_at
+            if references:
+                result["references"] = {
+                    name: {
+                        key: _card_value(values[key], spans.get(key), scale) for key, scale in present if key in values
+                    }
+                    for name, (values, spans) in references.items()
+                }
+            results.append(result)
+        return results
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EvaluationReport:
+        """A report as :meth:`to_dict` wrote it (its derived figures, intervals and differences are
+        computed again from what was measured)."""
+        fields = OccupancyScores.__dataclass_fields__
+
+        def scores(part: dict[str, Any] | None) -> OccupancyScores | None:
+            return None if part is None else OccupancyScores(**{k: v for k, v in part.items() if k in fields})
+
+        planning = data.get("planning")
+        statistics = data.get("statistics")
+        return cls(
+            name=data["name"],
+            forecasting=scores(data.get("forecasting")),
+            reconstruction=scores(data.get("reconstruction")),
+            planning=None
+            if planning is None
+            else PlanningScores({k: v for k, v in planning.items() if k != "samples"}, planning["samples"]),
+            fps=data.get("fps"),
+            memory_mb=data.get("memory_mb"),
+            notes=data.get("notes", {}),
+            references=[cls.from_dict(r) for r in data.get("references", [])],
+            statistics=None if statistics is None else SceneStatistics.from_dict(statistics),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> EvaluationReport:
+        """A report saved by :meth:`save`."""
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
     def save(self, path: str | Path) -> Path:
         """Write the report as JSON (and the tables as Markdown next to it, ``.md``)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2))
+        path.write_text(json_text(self.to_dict()))
         path.with_suffix(".md").write_text(self.to_markdown() + "\n")
         return path
+
+
+def _card_value(value: float, interval: tuple[float, float] | None, scale: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"value": round(value * scale, 2)}
+    if interval is not None and all(v == v for v in interval):
+        out["interval"] = [round(interval[0] * scale, 2), round(interval[1] * scale, 2)]
+    return out
+
+
+def _paragraphs(notes: list[str]) -> list[str]:
+    return [line for note in notes for line in (note, "")]
 
 
 def _fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
