@@ -1,25 +1,19 @@
 """What a model card says about results: each evaluation as a result of one task on one dataset, its
 figures rounded and with their 95 % intervals, the rows it was read against, and the text every card
-carries (limitations, citation).
+carries (limitations, citation). Plain data in, text out: the hub renders cards with it.
 
 A card's facts are data (``card.json``: see :func:`occworlds.hub.save_pretrained`); ``results`` is a
-list of what :func:`card_results` returns, which :func:`occworlds.hub.model_card` renders as a table
-and as the Hub's ``model-index``.
+list of what :meth:`occworlds.metrics.EvaluationReport.card_results` returns, which
+:func:`occworlds.hub.model_card` renders as a table and as the Hub's ``model-index``.
 """
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any
 
 from huggingface_hub import EvalResult
 
-from .data import SceneIndex
-from .data.benchmarks import MANIFEST
-from .metrics import EvaluationReport
-
-__all__ = ["CITATION", "TASKS", "card_results", "dataset_of", "eval_results", "limitations", "results_markdown"]
+__all__ = ["CITATION", "TASKS", "eval_results", "limitations", "results_markdown"]
 
 # task -> its name on the Hub, and the figures a card reports for it: (key, label, scale to the unit shown).
 TASKS: dict[str, tuple[str, tuple[tuple[str, str, float], ...]]] = {
@@ -35,7 +29,10 @@ TASKS: dict[str, tuple[str, tuple[tuple[str, str, float], ...]]] = {
         "Ego motion planning",
         tuple(
             (f"{metric}_{column}", f"{label} {'Avg.' if column == 'mean' else column}{unit}", scale)
-            for metric, label, unit, scale in (("l2_at", "L2", " (m)", 1.0), ("collision_at", "Collision", " (%)", 100.0))
+            for metric, label, unit, scale in (
+                ("l2_at", "L2", " (m)", 1.0),
+                ("collision_at", "Collision", " (%)", 100.0),
+            )
             for column in ("1s", "2s", "3s", "mean")
         ),
     ),
@@ -44,8 +41,6 @@ TASKS: dict[str, tuple[str, tuple[tuple[str, str, float], ...]]] = {
         (("iou", "IoU (%)", 1.0), ("miou", "mIoU (%)", 1.0), ("miou_present", "mIoU, present classes (%)", 1.0)),
     ),
 }
-
-SPLITS = frozenset({"train", "val", "test", "trainval", "mini_train", "mini_val"})
 
 CITATION = """\
 ```bibtex
@@ -64,52 +59,6 @@ CITATION = """\
   url   = {https://github.com/occworlds/occworlds}
 }
 ```"""
-
-
-def dataset_of(root: str | Path) -> dict[str, str]:
-    """A dataset folder's own name, version and split: a named benchmark's (``synthetic-v1``, its
-    fingerprint's first 8 hex digits) or the index's (``occ3d-nuscenes`` ...); the split is the folder's
-    name where it names one (``val``, ``mini_train`` ...)."""
-    root = Path(root)
-    split = {"split": root.name} if root.name in SPLITS else {}
-    manifest = root.parent / MANIFEST
-    if manifest.is_file():
-        saved = json.loads(manifest.read_text())
-        return {"name": saved["benchmark"]["name"], "version": saved["fingerprint"][:8], **split}
-    index = SceneIndex.load(root)
-    version = index.provenance.get("convert", {}).get("version")
-    return {"name": index.dataset or root.name, **({"version": str(version)} if version else {}), **split}
-
-
-def card_results(
-    report: EvaluationReport, dataset: dict[str, str], measured_at: dict[str, float] | None = None
-) -> list[dict[str, Any]]:
-    """`report` as card results: one per task it measured (forecasting, planning, reconstruction), each
-    figure rounded to 2 decimals in the unit shown with its 95 % interval, and the figures of the
-    reference rows beside the model's. `measured_at` is the training step (and epoch) it was made at."""
-    figures = _figures(report)
-    intervals = report.intervals()
-    references = {r.name: (_figures(r), r.intervals()) for r in report.references}
-    results = []
-    for task, (_, metrics) in TASKS.items():
-        present = [(key, scale) for key, _, scale in metrics if figures.get(key) is not None]
-        if not present:
-            continue
-        result: dict[str, Any] = {
-            "task": task,
-            "dataset": dataset,
-            "protocol": report.protocol() if report.reconstruction is None else _frames(report),
-            "metrics": {key: _value(figures[key], intervals.get(key), scale) for key, scale in present},
-        }
-        if measured_at:
-            result["measured_at"] = measured_at
-        if references:
-            result["references"] = {
-                name: {key: _value(values[key], spans.get(key), scale) for key, scale in present if key in values}
-                for name, (values, spans) in references.items()
-            }
-        results.append(result)
-    return results
 
 
 def limitations(trained_on: str, scale: str) -> list[str]:
@@ -181,24 +130,3 @@ def eval_results(results: list[dict[str, Any]]) -> list[EvalResult]:
 
 def _row(cells: list[str]) -> str:
     return "| " + " | ".join(cells) + " |"
-
-
-def _frames(report: EvaluationReport) -> str:
-    notes = report.notes
-    scenes = f" from {notes['scenes']} scenes" if "scenes" in notes else ""
-    return f"Frames: {notes.get('frames', '?')}{scenes}, each encoded and decoded."
-
-
-def _figures(report: EvaluationReport) -> dict[str, float]:
-    if report.reconstruction is not None:
-        rec = report.reconstruction
-        return {"iou": rec.iou[0], "miou": rec.miou[0], **({"miou_present": rec.miou_present[0]} if rec.miou_present else {})}
-    planning = report.planning.values if report.planning is not None else {}
-    return {**report.forecast_row(), **planning}
-
-
-def _value(value: float, interval: tuple[float, float] | None, scale: float) -> dict[str, Any]:
-    out: dict[str, Any] = {"value": round(value * scale, 2)}
-    if interval is not None and all(v == v for v in interval):
-        out["interval"] = [round(interval[0] * scale, 2), round(interval[1] * scale, 2)]
-    return out

@@ -432,6 +432,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         )
     )
     print(result.report.to_markdown())
+    print(f"scores: {result.saved} (and .md)")
     print(f"pictures: {len(result.pictures)} files under {result.out}/, e.g.")
     for path in result.pictures[:3]:
         print(f"  {path}")

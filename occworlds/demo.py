@@ -26,9 +26,11 @@ FIRST_DEMO_SCENE = 1000
 
 @dataclass
 class DemoResult:
-    """What ``occworlds demo`` produced: the evaluation report and the pictures it wrote."""
+    """What ``occworlds demo`` produced: the evaluation report (also saved as ``report.json``, every figure
+    with its interval, and ``report.md``) and the pictures it wrote."""
 
     report: EvaluationReport
+    saved: Path
     pictures: list[Path]
     out: Path
     seconds: float
@@ -81,4 +83,4 @@ def run_demo(
             progress=progress,
         )
         pictures += [Path(p) for p in written["pictures"]]
-    return DemoResult(report, pictures, out, time.perf_counter() - started)
+    return DemoResult(report, report.save(out / "report.json"), pictures, out, time.perf_counter() - started)

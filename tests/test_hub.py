@@ -103,7 +103,11 @@ def test_the_card_is_a_valid_hub_card_with_metrics_and_the_real_name(model, tmp_
     }
     forecast = results["occupancy-forecasting", "miou_1s"]
     assert forecast.metric_value == 12.5 and forecast.metric_name == "mIoU 1s (%)"
-    assert (forecast.dataset_name, forecast.dataset_split, forecast.dataset_revision) == ("synthetic-v1", "val", "d5f34585")
+    assert (forecast.dataset_name, forecast.dataset_split, forecast.dataset_revision) == (
+        "synthetic-v1",
+        "val",
+        "d5f34585",
+    )
     # a table a person reads: one row per figure, its interval, the reference row beside it
     assert "| mIoU 1s (%) | 12.50 | 10.25–14.00 | 9.50 |" in card.text
     assert "Measured at training step 3 (epoch 1.0)." in card.text

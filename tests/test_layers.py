@@ -28,6 +28,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "ego",
         "precision",
         "layers",
+        "cards",
         "hub",
         "component",
     ),

@@ -11,7 +11,7 @@ Three ways to get a scene index (JSON + npz, never pickle):
 ``crop.crop_dataset`` fits a dataset to another grid.
 """
 
-from .benchmarks import BENCHMARKS, BenchmarkError, SyntheticBenchmark, get_benchmark
+from .benchmarks import BENCHMARKS, BenchmarkError, SyntheticBenchmark, dataset_of, get_benchmark
 from .cache import FrameCache
 from .dataset import OccupancyWindows, collate_windows
 from .frames import index_frames
@@ -41,6 +41,7 @@ __all__ = [
     "collate_windows",
     "convert_infos",
     "data_occupancy",
+    "dataset_of",
     "get_benchmark",
     "index_frames",
     "load_infos",

@@ -120,3 +120,21 @@ def get_benchmark(name: str) -> SyntheticBenchmark:
             f"Unknown benchmark {name!r}.{did_you_mean(name, BENCHMARKS)} Available: {', '.join(BENCHMARKS)}."
         )
     return BENCHMARKS[name]
+
+
+SPLITS = frozenset({"train", "val", "test", "trainval", "mini_train", "mini_val"})
+
+
+def dataset_of(root: str | Path) -> dict[str, str]:
+    """A dataset folder's own name, version and split, as a model card names them: a named benchmark's
+    (``synthetic-v1``, its fingerprint's first 8 hex digits) or the index's (``occ3d-nuscenes`` ...);
+    the split is the folder's name where it names one (``val``, ``mini_train`` ...)."""
+    root = Path(root)
+    split = {"split": root.name} if root.name in SPLITS else {}
+    manifest = root.parent / MANIFEST
+    if manifest.is_file():
+        saved = json.loads(manifest.read_text())
+        return {"name": saved["benchmark"]["name"], "version": saved["fingerprint"][:8], **split}
+    index = SceneIndex.load(root)
+    version = index.provenance.get("convert", {}).get("version")
+    return {"name": index.dataset or root.name, **({"version": str(version)} if version else {}), **split}

@@ -32,9 +32,9 @@ from tqdm.auto import tqdm
 
 from .._io import atomic_write
 from .._version import __version__
-from ..cards import card_results, dataset_of, limitations
+from ..cards import limitations
 from ..config import build
-from ..data import OccupancyWindows, SceneIndexError, collate_windows, data_occupancy
+from ..data import OccupancyWindows, SceneIndexError, collate_windows, data_occupancy, dataset_of
 from ..ego import ego_steps
 from ..hub import CheckpointError, load_weights, read_checkpoint, save_pretrained
 from ..layers import set_activation_checkpointing
@@ -614,7 +614,9 @@ class Trainer:
         epoch = self.step / self.steps_per_epoch
         self.validated = (report, self.step, epoch)
         with open(self.out / "metrics.jsonl", "a") as f:
-            f.write(json.dumps({"step": self.step, "epoch": epoch, **{f"val_{k}": v for k, v in result.items()}}) + "\n")
+            f.write(
+                json.dumps({"step": self.step, "epoch": epoch, **{f"val_{k}": v for k, v in result.items()}}) + "\n"
+            )
         if writer is not None:
             for key, value in result.items():
                 writer.add_scalar(f"val/{key}", value, self.step)
@@ -628,14 +630,17 @@ class Trainer:
         preset = self.model_config.get("preset") or self.model_config["type"]
         if self.cfg.stage == "tokenizer":
             part = self.model_config["tokenizer"]["type"]
-            name, title = f"{part}.{trained_on['name']}", f"{part} tokenizer of {preset}, trained on {trained_on['name']}"
+            name, title = (
+                f"{part}.{trained_on['name']}",
+                f"{part} tokenizer of {preset}, trained on {trained_on['name']}",
+            )
         else:
             name, title = f"{preset}.{trained_on['name']}", f"{preset} world model, trained on {trained_on['name']}"
         epochs = self.step / self.steps_per_epoch
         results = []
         if self.validated is not None:
             report, step, epoch = self.validated
-            results = card_results(report, dataset_of(self.cfg.data.val_root), {"step": step, "epoch": round(epoch, 2)})
+            results = report.card_results(dataset_of(self.cfg.data.val_root), {"step": step, "epoch": round(epoch, 2)})
         card = {
             "name": name,
             "title": title,
