@@ -170,46 +170,49 @@ def percent(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}%"
 
 
-def print_tables(report: dict) -> None:
+def tables(report: dict) -> str:
+    """The run's tables in Markdown (what it prints, and what docs/performance.md quotes from its JSON)."""
     peaks = report["matmul_peak_gflops"]
-    print(
+    lines = [
         f"Forecasting on {report['device']}, grid {report['grid']}, batch 1, {HISTORY} observed -> {STEPS} forecast "
         f"frames, torch {report['torch']}{' with torch.compile' if report['compile'] else ''}; matmul peak "
-        + ", ".join(f"{p} {g:.0f} GFLOP/s" for p, g in peaks.items())
-        + "\n"
-    )
-    print("| preset | params | GFLOP encode / rollout / decode | rollout GFLOP without cache |")
-    print("|---|---:|---:|---:|")
+        + ", ".join(f"{p} {g:.0f} GFLOP/s" for p, g in peaks.items()),
+        "",
+        "| preset | params | GFLOP encode / rollout / decode | rollout GFLOP without cache |",
+        "|---|---:|---:|---:|",
+    ]
     for name, rows in report["presets"].items():
         g = rows[0]["gflop"]
-        print(
+        lines.append(
             f"| {name} | {rows[0]['params']:,} | {g['encode']:.0f} / {g['rollout']:.0f} / {g['decode']:.0f} | "
             f"{g['rollout_uncached']:.0f} |"
         )
-    print()
-    print(
-        "| preset | precision | encode s | rollout s | decode s | forecast s | FPS | peak MB | "
-        "rollout s without cache | % of matmul peak (enc / roll / dec) | tokens = fp32 (step 1 / all) | voxels = fp32 |"
-    )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    lines += [
+        "",
+        "| preset | precision | encode s | rollout s | decode s | forecast s | FPS | peak MB | rollout s without cache "
+        "| % of matmul peak (enc / roll / dec) | tokens = fp32 (step 1 / all) | voxels = fp32 |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for name, rows in report["presets"].items():
         for r in rows:
             s, g, peak = r["seconds"], r["gflop"], peaks[r["precision"]]
             use = " / ".join(f"{100 * g[k] / s[k] / peak:.0f}" for k in ("encode", "rollout", "decode"))
             agree = r["agreement_with_fp32"] or {}
             uncached = f"{s['rollout_uncached']:.2f}" if "rollout_uncached" in s else "-"
-            print(
+            lines.append(
                 f"| {name} | {r['precision']} | {s['encode']:.2f} | {s['rollout']:.2f} | {s['decode']:.2f} | "
                 f"{s['forecast']:.2f} | {r['fps']:.2f} | {r['peak_mb']:,.0f} | {uncached} | {use} | "
                 f"{percent(agree.get('tokens_step1'))} / {percent(agree.get('tokens_all'))} | "
                 f"{percent(agree.get('voxels_all'))} |"
             )
     for precision, agree in report["trained_agreement"].items():
-        print(
-            f"\nTrained {TRAINED}, {precision} vs fp32 over synthetic scenes: tokens equal "
+        lines += [
+            "",
+            f"Trained {TRAINED}, {precision} vs fp32 over synthetic scenes: tokens equal "
             f"{percent(agree['tokens_step1'])} at step 1, {percent(agree['tokens_all'])} over all steps; voxels equal "
-            f"{percent(agree['voxels_all'])}."
-        )
+            f"{percent(agree['voxels_all'])}.",
+        ]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -244,7 +247,7 @@ def main() -> None:
         report["trained_agreement"] = {
             p: trained_agreement(Path(tmp), device, p, args.agreement_scenes) for p in others
         }
-    print_tables(report)
+    print(tables(report))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
 

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import torch
 
-from occworlds.data import OccupancyWindows
+from occworlds.cards import limitations
+from occworlds.data import OccupancyWindows, dataset_of
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
 from occworlds.hub import from_pretrained, read_checkpoint, save_pretrained
 from occworlds.metrics import EvaluationReport
@@ -30,6 +31,7 @@ from occworlds.zoo import ZOO_ROOT, ZooEntry, sha256_file
 NAME = "cascadeocc-tiny.synthetic"
 RECIPES = ("recipes/synthetic-v1/tokenizer.yaml", "recipes/synthetic-v1/world-model.yaml")
 HORIZONS = ("1s", "2s", "3s", "mean")
+EVALUATIONS = Path(__file__).resolve().parents[1] / "docs" / "evaluations"
 
 
 def main() -> None:
@@ -40,20 +42,30 @@ def main() -> None:
 
     training = read_checkpoint(args.model).card["training"]
     source = from_pretrained(args.model)
-    millions = sum(p.numel() for p in source.parameters()) / 1e6
+    parameters = sum(p.numel() for p in source.parameters())
     folder = ZOO_ROOT / "weights" / NAME
     card = {
         "name": NAME,
+        "title": "CascadeOcc-tiny on the synthetic world (synthetic-v1): occworlds' bundled model",
         "description": (
-            f"CascadeOcc at CPU size (cascadeocc-tiny: 64 x 64 x 8 grid, {millions:.1f} M parameters) trained on "
-            "occworlds' synthetic driving world; the package's offline default. Not a model of real driving: a "
-            "working example and a test fixture."
+            f"CascadeOcc at CPU size (cascadeocc-tiny: 64 x 64 x 8 grid, {parameters / 1e6:.1f} M parameters) "
+            "trained on occworlds' synthetic driving world; the package's offline default. Not a model of real "
+            "driving: a working example and a test fixture."
         ),
         "license": "apache-2.0",
-        "training_data": "occworlds synthetic world, scenes 0-23 (seed 0), 40 frames each at 2 Hz",
+        "training_data": "synthetic-v1 train: occworlds' synthetic world, scenes 0-23 (seed 0), 40 frames each at 2 Hz",
         "datasets": ["synthetic-v1"],
+        "parameters": parameters,
         "training": training,
+        "limitations": [
+            *limitations(
+                "synthetic-v1 train (24 synthetic scenes on a 64 x 64 x 8 grid)",
+                f"{parameters / 1e6:.1f} M parameters and {training['steps']} world-model steps on two CPU cores",
+            ),
+            "Not a model of real driving: it has never seen Occ3D, nuScenes or any real sensor data.",
+        ],
     }
+    dataset = dataset_of(args.val)
     with tempfile.TemporaryDirectory() as tmp:
         # Measure what ships: the float16-stored weights, loaded back.
         stored = save_pretrained(source, Path(tmp) / NAME, dtype=torch.float16)
@@ -61,17 +73,19 @@ def main() -> None:
         windows = OccupancyWindows(args.val, 11, mode="sequential")
         frames = OccupancyWindows(args.val, 1, mode="sequential", next_frame=False)
         recon = evaluate_reconstruction(model.tokenizer, frames, progress=False)
-        metrics = {
-            "data": f"{args.val}: every 11-frame window whose next frame exists",
-            "reconstruction_miou_iou": [round(recon.reconstruction.miou[0], 2), round(recon.reconstruction.iou[0], 2)],
-        }
-        # The model, and the reference rows (copy-last, copy-warped) on the same windows beside it: those
-        # go under "references", so that the card's model-index holds the model's own results only.
-        metrics.update(_forecast_metrics(evaluate_forecasting(model, windows, progress=False)))
-        metrics["references"] = {
-            r.name: _forecast_metrics(r) for r in evaluate_references(windows, REFERENCES, progress=False)
-        }
-        save_pretrained(model, folder, card={**card, "metrics": metrics}, dtype=torch.float16, overwrite_card=True)
+        # The model, and the reference rows (copy-last, copy-warped) on the same windows beside it: the
+        # card's model-index holds the model's own results only.
+        forecast = evaluate_forecasting(model, windows, progress=False, name=NAME)
+        forecast.references = evaluate_references(windows, REFERENCES, progress=False)
+        card["results"] = recon.card_results(dataset) + forecast.card_results(dataset)
+        save_pretrained(model, folder, card=card, dtype=torch.float16, overwrite_card=True)
+    forecast.save(EVALUATIONS / f"{NAME}.json")  # every figure, per scene: what the docs quote (docs/tables.py)
+    metrics = {
+        "data": f"{args.val}: every 11-frame window whose next frame exists",
+        "reconstruction_miou_iou": [round(recon.reconstruction.miou[0], 2), round(recon.reconstruction.iou[0], 2)],
+        **_forecast_metrics(forecast),
+        "references": {r.name: _forecast_metrics(r) for r in forecast.references},
+    }
     weights = folder / "model.safetensors"
     entry = ZooEntry(
         name=NAME,

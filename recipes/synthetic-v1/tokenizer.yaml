@@ -1,6 +1,6 @@
 # Stage 1 of the CPU-scale reproduction (docs/results.md): one tokenizer per row family on the
 # synthetic-v1 benchmark. benchmarks/reproduce.py sets `model` (occworld-tiny for the VQ-VAE,
-# cascadeocc-tiny for the VQ-VAE-2), `seed` and `out`; 15-19 min each on 2 CPU cores.
+# cascadeocc-tiny for the VQ-VAE-2), `seed` and `out`; its time on 2 CPU cores is in docs/training.md.
 #   occworlds data benchmark synthetic-v1
 #   occworlds train tokenizer --config recipes/synthetic-v1/tokenizer.yaml --set model=occworld-tiny --set seed=1
 stage: tokenizer

@@ -1,7 +1,7 @@
 # Stage 2 of the CPU-scale reproduction (docs/results.md): each ablation row on its own tokenizer
 # (the same seed's), on windows of 11 frames: OccWorld's evaluation window (5 observed, 6 forecast).
 # benchmarks/reproduce.py sets `model.type` (one of the four -tiny presets), `seed`, `out` and the
-# tokenizer; 6-10 min each on 2 CPU cores.
+# tokenizer; the time on 2 CPU cores is in docs/training.md (`python benchmarks/recipes.py`).
 #   occworlds train world-model --config recipes/synthetic-v1/world-model.yaml \
 #     --set model.type=occworld-tiny --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae/final
 stage: world-model
