@@ -21,9 +21,14 @@ Registration rules, enforced when a component registers:
   quantizer a ``Quantizer``, ...); a ``model`` preset is a function;
 - names without a namespace are occworlds' own: an installed plugin's names carry its namespace before
   a colon (``fsq:fsq``);
-- a namespace belongs to the distribution that registered into it first; another cannot register into
-  it (unless ``override=True``, on purpose). Code that is not an installed distribution (a script, a
-  notebook, a test) may use any free name.
+- a namespace belongs to an installed distribution by its metadata alone, never by the order in which
+  plugins load (which follows ``sys.path``): to the distribution named after it (``occworlds-fsq`` owns
+  ``fsq:``; ``occworlds-`` is dropped, other names as PEP 503 writes them), else to the one
+  distribution whose entry point is named after it (``fsq = "..."`` declares ``fsq:``). A namespace
+  that several declare and none is named after belongs to none of them. A plugin registers only into
+  its own namespaces; code that is not an installed distribution (a script, a notebook, a test) may
+  use any namespace that no installed distribution owns (or one that it does with ``override=True``,
+  on purpose).
 
 The dot is the zoo's, between an architecture and a weight tag (``cascadeocc-tiny.synthetic``). Names
 spelt the old way, with a dot for the namespace, still register and resolve, with a ``DeprecationWarning``.
@@ -131,7 +136,8 @@ class PluginFailure:
 
 _entries: dict[str, dict[str, ComponentEntry]] = {kind: {} for kind in KINDS}
 _bases: dict[str, type] = {}  # kind -> the base class its components subclass (register_base)
-_namespaces: dict[str, str] = {}  # namespace -> the distribution that owns it
+_namespaces: dict[str, str] | None = None  # namespace -> its owner, from the installed metadata (_owners)
+_contested: dict[str, list[str]] = {}  # namespace -> the distributions that declare it, none named after it
 _failures: dict[str, PluginFailure] = {}
 _plugins_loaded = False
 _loading_plugin: tuple[str, str | None, str | None] | None = None  # (entry point, distribution, version)
@@ -197,8 +203,6 @@ def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T
             distribution=distribution,
             version=version,
         )
-        if ":" in name and distribution not in (None, "occworlds"):
-            _namespaces.setdefault(name.partition(":")[0], distribution)
         if isinstance(obj, type):
             obj.registered_name = name  # type: ignore[attr-defined]
         return obj
@@ -242,31 +246,85 @@ def _distributions() -> dict[str, list[str]]:
     return importlib.metadata.packages_distributions()
 
 
+def namespace_of(distribution: str) -> str:
+    """The namespace a distribution's name gives it: ``occworlds-fsq`` -> ``fsq``, ``My_Pkg`` -> ``my-pkg``."""
+    normal = re.sub(r"[-_.]+", "-", distribution).lower()
+    return re.sub(r"[^a-z0-9-]+", "", normal.removeprefix("occworlds-")).strip("-") or "mypkg"
+
+
+def _owners() -> dict[str, str]:
+    """namespace -> the installed distribution that owns it (the module docstring's rule), read from the
+    entry points' metadata without loading any of them; computed once."""
+    global _namespaces
+    if _namespaces is None:
+        claims: dict[str, set[str]] = {}
+        for ep, dist in _plugin_entry_points():
+            for namespace in {namespace_of(dist.name), ep.name.lower()}:
+                claims.setdefault(namespace, set()).add(dist.name)
+        owners: dict[str, str] = {}
+        _contested.clear()
+        for namespace, distributions in claims.items():
+            named = [d for d in distributions if namespace_of(d) == namespace]
+            if len(named) == 1 or len(distributions) == 1:
+                owners[namespace] = (named or sorted(distributions))[0]
+            else:
+                _contested[namespace] = sorted(distributions)
+        _namespaces = owners
+    return _namespaces
+
+
+def _plugin_entry_points() -> list[tuple[importlib.metadata.EntryPoint, importlib.metadata.Distribution]]:
+    """Every distribution's ``occworlds.plugins`` entry points, with the distribution. Read per
+    distribution: ``importlib.metadata.entry_points`` keeps one entry point of a name, so a plugin whose
+    entry point shared another's name, earlier on ``sys.path``, would hide that one altogether."""
+    seen, out = set(), []
+    for dist in importlib.metadata.distributions():
+        name = re.sub(r"[-_.]+", "-", dist.metadata["Name"] or "").lower()  # PEP 503
+        if name in seen:  # the same distribution twice on sys.path: the first, as Python imports it
+            continue
+        seen.add(name)
+        out += [(ep, dist) for ep in dist.entry_points if ep.group == PLUGIN_GROUP]
+    return out
+
+
 def _check_namespace(kind: str, name: str, distribution: str | None, override: bool) -> None:
+    namespace = name.partition(":")[0] if ":" in name else None
+    owner = _owners().get(namespace) if namespace else None
     if distribution in (None, "occworlds"):  # the core, or local code
-        owner = _namespaces.get(name.partition(":")[0]) if ":" in name else None
         if owner is not None and distribution is None and not override:
             raise RegistrationError(
-                f"{kind} {name!r}: the namespace {name.partition(':')[0]!r} belongs to {owner}. Use a namespace "
-                "of your own, or override=True to replace its component on purpose."
+                f"{kind} {name!r}: the namespace {namespace!r} belongs to {owner}, which is installed. Use a "
+                f"namespace of your own, e.g. 'mine:{name.partition(':')[2]}', or override=True to replace its "
+                "component on purpose."
             )
         return
-    namespace = name.partition(":")[0] if ":" in name else None
     if namespace is None:
         raise RegistrationError(
             f"{kind} {name!r} from {distribution}: a plugin's names carry its namespace (names without one are "
-            f"occworlds' own). Register it as '{_suggested_namespace(distribution)}:{name}'."
+            f"occworlds' own). Register it as '{_free_namespace(distribution)}:{name}'."
         )
-    owner = _namespaces.get(namespace)
-    if owner is not None and owner != distribution and not override:
-        raise RegistrationError(
-            f"{kind} {name!r} from {distribution}: the namespace {namespace!r} belongs to {owner}. "
-            f"Register it in your own, e.g. '{_suggested_namespace(distribution)}:{name.partition(':')[2]}'."
-        )
+    if owner == distribution:
+        return
+    if owner is not None:
+        why = f"belongs to {owner}"
+    elif namespace in _contested:
+        why = f"is declared by {' and '.join(_contested[namespace])} and named after none of them: it is no one's"
+    else:
+        why = f"is not {distribution}'s (named neither after it nor after its entry point)"
+    raise RegistrationError(
+        f"{kind} {name!r} from {distribution}: the namespace {namespace!r} {why}. Register it in your own: "
+        f"'{_free_namespace(distribution)}:{name.partition(':')[2]}'."
+    )
 
 
-def _suggested_namespace(distribution: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "-", distribution.lower().removeprefix("occworlds-")).strip("-") or "mypkg"
+def _free_namespace(distribution: str) -> str:
+    """A namespace `distribution` owns (the one named after it first), or one free for it to declare."""
+    owners = _owners()
+    named = namespace_of(distribution)
+    if owners.get(named) in (None, distribution):
+        return named
+    own = sorted(ns for ns, owner in owners.items() if owner == distribution)
+    return own[0] if own else f"{named}-plugin"
 
 
 def _renamed(name: str, where: str) -> str:
@@ -289,12 +347,9 @@ def load_plugins() -> dict[str, PluginFailure]:
     if os.environ.get(DISABLE_AUTOLOAD_ENV, "") not in ("", "0"):
         logger.info("plugin autoload disabled by %s", DISABLE_AUTOLOAD_ENV)
         return {}
-    # Imported here so that tests can monkeypatch importlib.metadata.entry_points.
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group=PLUGIN_GROUP):
-        dist = ep.dist.name if ep.dist is not None else "?"
-        _loading_plugin = (ep.name, dist, ep.dist.version if ep.dist is not None else None)
+    for ep, distribution in _plugin_entry_points():
+        dist = distribution.name
+        _loading_plugin = (ep.name, dist, distribution.version)
         try:
             loaded = ep.load()
             if callable(loaded):

@@ -26,10 +26,12 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .config import build, split_spec
@@ -79,9 +81,18 @@ def _roundtrip(module: nn.Module, kind: str) -> nn.Module:
         return from_pretrained(folder)
 
 
-def _common(component: str, kind: str, make: Callable[[], nn.Module], run: Callable[[nn.Module], Any]) -> None:
-    """Determinism, save/load and config roundtrip: the same for every kind. `run` maps an eval-mode
-    module to a tensor or a list of tensors computed on fixed inputs."""
+def _common(
+    component: str,
+    kind: str,
+    make: Callable[[], nn.Module],
+    run: Callable[[nn.Module], Any],
+    fresh: Callable[[nn.Module], Any],
+    train: Callable[[nn.Module], Any],
+) -> None:
+    """Determinism, fresh inputs, save/load after training and the config roundtrip: the same for every
+    kind. `run` maps an eval-mode module to a tensor or a list of tensors computed on fixed inputs,
+    `fresh` the same on other inputs of the same shapes, and `train` makes one training-mode call (what
+    updates running statistics, an EMA codebook and the like)."""
 
     def same(a: Any, b: Any) -> bool:
         a, b = (x if isinstance(x, (list, tuple)) else [x] for x in (a, b))
@@ -97,15 +108,47 @@ def _common(component: str, kind: str, make: Callable[[], nn.Module], run: Calla
         with torch.no_grad():
             _require(same(run(a), run(a)), "the same input gave different outputs in eval mode")
             _require(same(run(a), run(b)), "two modules built with the same seed compute different outputs")
-    with _check(component, "save/load roundtrip"):
-        loaded = _roundtrip(a, kind)
+    with _check(component, "fresh inputs"), torch.no_grad():
+        _require(
+            same(fresh(a), fresh(_seeded(make, 0).eval())),
+            "after a call, a call on new inputs of the same shapes returned other outputs than a new module "
+            "computes on them: outputs kept from an earlier call (a cache keyed by shape?)",
+        )
+    with _check(component, "save/load after training"):
+        trained = _seeded(make, 0)
         with torch.no_grad():
-            _require(same(run(a), run(loaded)), "outputs changed after save_pretrained and from_pretrained")
+            for step in range(3):  # a few training-mode calls: statistics and EMA codebooks move
+                torch.manual_seed(step)
+                train(trained.train())
+        loaded = _roundtrip(trained.eval(), kind)
+        with torch.no_grad():
+            _require(
+                same(run(trained), run(loaded)),
+                "after training calls, outputs changed across save_pretrained and from_pretrained: state kept "
+                "outside the state dict (a buffer registered with persistent=False, a plain attribute)",
+            )
+            for module in (trained, loaded):  # training goes on alike from the reloaded state
+                torch.manual_seed(9)
+                train(module.train())
+            _require(
+                same(run(trained.eval()), run(loaded.eval())),
+                "one more training call after save_pretrained and from_pretrained gave other outputs than "
+                "without the roundtrip: training state (EMA counts, running statistics) was not saved",
+            )
     with _check(component, "config roundtrip"):
         rebuilt = build(kind, a.config)
         _require(rebuilt.config == a.config, f"build({kind!r}, module.config) has config {rebuilt.config}")
         shapes = {k: tuple(v.shape) for k, v in a.state_dict().items()}
         _require({k: tuple(v.shape) for k, v in rebuilt.state_dict().items()} == shapes, "another state dict")
+
+
+def _autocast_dtype(x: torch.Tensor, what: str) -> None:
+    """Under bf16 autocast a float output is bf16, or float32 where the component computes in it."""
+    _require(
+        x.dtype in (torch.bfloat16, torch.float32),
+        f"{what} is {x.dtype} under bf16 autocast: expected bfloat16 (or float32); the next layer would fail "
+        "with mixed dtypes",
+    )
 
 
 def _gradients(component: str, module: nn.Module, loss: torch.Tensor) -> None:
@@ -179,6 +222,17 @@ def check_quantizer(
                 f"the quantized vectors differ from embed(indices) by {diff:.3g}: the decoder would train on other "
                 "codes than a forecast's tokens give it",
             )
+        with _check(component, "quantized == embed(indices) in training mode"), torch.no_grad():
+            trial = _seeded(make, 0).train()
+            trial(z)  # a first training call: initialisations (k-means) happen here
+            book = trial.codebook.detach().clone()  # the codes before this call's own update
+            trained = trial(z)
+            diff = (trained.quantized - F.embedding(trained.indices, book).movedim(-1, 1)).abs().max()
+            _require(
+                diff <= 1e-4,
+                f"in training mode the quantized vectors differ from the codes of their indices by {diff:.3g}: the "
+                "decoder trains on other vectors than it is given at inference",
+            )
         with _check(component, "batch independence"), torch.no_grad():
             alone = model(z[:1])
             _require(torch.equal(alone.indices, out.indices[:1]), "sample 0's ids changed with the rest of its batch")
@@ -193,7 +247,15 @@ def check_quantizer(
             model.zero_grad(set_to_none=True)
             trained = model(z)
             _gradients(component, model, trained.quantized.square().sum() + trained.loss)
-        _common(component, "quantizer", make, lambda m, z=z: list(m(z)[:2]))
+        other = torch.randn(batch, D, *grid, generator=g)
+        _common(
+            component,
+            "quantizer",
+            make,
+            lambda m, z=z: list(m(z)[:2]),
+            lambda m, z=other: list(m(z)[:2]),
+            lambda m, z=z: m(z),
+        )
         with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
             low = model.eval()(z.bfloat16())
             _require(low.quantized.dtype == torch.bfloat16, f"bf16 input came back as {low.quantized.dtype}")
@@ -256,10 +318,27 @@ def check_tokenizer(
                         f"quantize().codes of scale {k} differ from embed(encode()) by {diff:.3g}: training and "
                         "inference would see different codes",
                     )
+            with _check(component, f"uint8 occupancy at grid {grid}, {T} frames"), torch.no_grad():
+                # What the data gives (uint8) and what users give (int64) are the same occupancy.
+                small = model.encode(occ.to(torch.uint8))
+                _require(all(torch.equal(a, b) for a, b in zip(small, tokens)), "uint8 occupancy gave other tokens")
             with _check(component, f"decode at grid {grid}, {T} frames"), torch.no_grad():
                 logits = model.decode(tokens)
                 _require(tuple(logits.shape) == (batch, T, *grid, K), f"decoded logits: {tuple(logits.shape)}")
                 _finite(logits, "the decoded logits")
+                direct = model.decode_codes(codes)
+                _require(tuple(direct.shape) == tuple(logits.shape), f"decode_codes gave {tuple(direct.shape)}")
+            with _check(component, f"batch independence at grid {grid}, {T} frames"), torch.no_grad():
+                for k, (alone, together) in enumerate(zip(model.encode(occ[:1]), tokens)):
+                    # Convolutions pick kernels by batch size, so a near tie may flip; a leak flips most.
+                    changed = float((alone != together[:1]).float().mean())
+                    _require(
+                        changed <= 0.01,
+                        f"encode: {changed:.0%} of sample 0's tokens of scale {k} changed with its batch",
+                    )
+                # 1e-3: decoding a frame alone or beside others differs by up to 1e-4 (oneDNN's kernels)
+                _batch_independent(model.decode([t[:1] for t in tokens]), logits, 1e-3, "decode")
+                _batch_independent(model.decode_codes([c[:1] for c in codes]), direct, 1e-3, "decode_codes")
             with _check(component, f"training forward at grid {grid}, {T} frames"):
                 model.train()
                 out = model(occ)
@@ -277,12 +356,21 @@ def check_tokenizer(
                 before, after = model.encode(occ), model.encode(changed)
             for k, (a, b) in enumerate(zip(before, after)):
                 _require(torch.equal(a[:, 0], b[:, 0]), f"changing frame 1 changed frame 0's tokens of scale {k}")
-        _common(component, "tokenizer", make, lambda m, occ=occ: m.decode(m.encode(occ)))
+        other = torch.randint(0, K, occ.shape, generator=g, dtype=torch.uint8)
+        _common(
+            component,
+            "tokenizer",
+            make,
+            lambda m, occ=occ: m.decode(m.encode(occ)),
+            lambda m, occ=other: m.decode(m.encode(occ)),
+            lambda m, occ=occ: m(occ),
+        )
         with _check(component, "bf16 autocast"):
             with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
                 tokens = model.eval().encode(occ)
                 logits = model.decode(tokens)
             _require(all(int(t.min()) >= 0 and int(t.max()) < s.codebook_size for t, s in zip(tokens, scales)), "ids")
+            _autocast_dtype(logits, "the decoded logits")
             _finite(logits, "bf16 logits")
 
 
@@ -319,6 +407,13 @@ def check_mixer(
                 _finite(out, "the output")
             with _check(component, f"determinism at {T} frames"), torch.no_grad():
                 _repeatable("mixer(query, context)", mixer, query, context)
+            with _check(component, f"fresh inputs at {T} frames"), torch.no_grad():
+                new = torch.randn(query.shape, generator=g), torch.randn(context.shape, generator=g)
+                _require(
+                    torch.equal(mixer(*new), _seeded(make, 0).eval()(*new)),
+                    "after a call, a call on new inputs of the same shapes returned other outputs than a new module "
+                    "computes on them: outputs kept from an earlier call (a cache keyed by shape?)",
+                )
             with _check(component, f"batch independence at {T} frames"), torch.no_grad():
                 _batch_independent(mixer(query[:1], context[:1]), out, atol, "mixer(query, context)")
             with _check(component, f"causality at {T} frames"), torch.no_grad():
@@ -332,6 +427,8 @@ def check_mixer(
                 cache: dict[str, torch.Tensor] = {}
                 first = mixer.step(query[:, :2], context[:, :2], cache)  # two frames, then one at a time
                 rest = [mixer.step(query[:, t : t + 1], context[:, t : t + 1], cache) for t in range(2, T)]
+                dtypes = {x.dtype for x in (first, *rest)}
+                _require(dtypes == {out.dtype}, f"step() returns {sorted(map(str, dtypes))}, forward() {out.dtype}")
                 diff = (torch.cat([first, *rest], 1) - out).abs().max()
                 _require(diff <= atol, f"step() frame by frame differs from forward() by {diff:.3g}")
         query, context = (
@@ -342,9 +439,26 @@ def check_mixer(
         _gradients(
             component, trained, (trained(query, context) * torch.randn(batch, lengths[-1], dim, generator=g)).sum()
         )
-        _common(component, "mixer", make, lambda m, q=query, c=context: m(q, c))
+        other = torch.randn(query.shape, generator=g), torch.randn(context.shape, generator=g)
+        _common(
+            component,
+            "mixer",
+            make,
+            lambda m, q=query, c=context: m(q, c),
+            lambda m, q=other[0], c=other[1]: m(q, c),
+            lambda m, q=query, c=context: m(q, c),
+        )
         with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
-            _finite(mixer(query, context), "the bf16 output")
+            low = mixer(query, context)
+            _autocast_dtype(low, "the output")
+            _finite(low, "the bf16 output")
+            cache = {}
+            stepped = [
+                mixer.step(query[:, :2], context[:, :2], cache),
+                mixer.step(query[:, 2:3], context[:, 2:3], cache),
+            ]
+            for x in stepped:
+                _autocast_dtype(x, "step()'s output")
 
 
 # ---- forecasters ---------------------------------------------------------------------------------
@@ -456,11 +570,13 @@ def check_forecaster(
                 _batch_independent([*_predictions(alone), alone.poses], together, atol, "the forecast")
             with _check(component, f"causality at {T} frames"), torch.no_grad():
                 _forecaster_causal(forecaster, (codes, guides, poses, commands), out, range(T - 1), g, atol)
-        longest = forecaster.cfg.max_frames
-        inputs = _forecaster_inputs(layout, 1, longest, g)
-        with _check(component, f"causality at its max_frames, {longest}"), torch.no_grad():
-            cuts = sorted({longest // 2, longest - 2} - {-1})  # a few cuts: each costs a full pass
-            _forecaster_causal(forecaster, inputs, _forecast(forecaster, *inputs), cuts, g, atol)
+        # Every other length up to max_frames, each cut at its first, middle and last frame: together the
+        # last cuts visit every position, and a look-ahead that starts at some length is met there.
+        for T in sorted(set(range(2, forecaster.cfg.max_frames + 1)) - set(lengths)):
+            inputs = _forecaster_inputs(layout, 1, T, g)
+            with _check(component, f"causality at {T} frames"), torch.no_grad():
+                cuts = sorted({0, T // 2, T - 2})
+                _forecaster_causal(forecaster, inputs, _forecast(forecaster, *inputs), cuts, g, atol)
         if forecaster.supports_cache:
             codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
             with _check(component, "incremental forward with a RolloutCache"), torch.no_grad():
@@ -491,11 +607,14 @@ def check_forecaster(
             out = _forecast(module, *args)
             return [*_predictions(out), out.poses]
 
-        _common(component, "forecaster", make, run)
+        fresh_inputs = _forecaster_inputs(layout, batch, lengths[-1], g)
+        _common(component, "forecaster", make, run, partial(run, args=fresh_inputs), run)
         with _check(component, "bf16 autocast"), torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
             out = _forecast(forecaster, codes, guides, poses, commands)
             for k, lg in enumerate(_predictions(out)):
+                _autocast_dtype(lg, f"the predictions of scale {k}")
                 _finite(lg, f"the bf16 predictions of scale {k}")
+            _autocast_dtype(out.poses, "the poses")
             _finite(out.poses, "the bf16 poses")
 
 
@@ -516,7 +635,8 @@ def check_model(spec: Spec, *, grid: tuple[int, int, int] = (32, 32, 4), steps: 
     with tempfile.TemporaryDirectory() as tmp:
         index = synthesize(tmp, 1, config=SynthConfig(grid_size=grid, frames=8), progress=False)
         batch = collate_windows([OccupancyWindows(index, 6, mode="sequential")[i] for i in range(2)])
-    occ, poses, commands = batch["occ"].long(), ego_steps(batch, model.pose_dims), batch["commands"]
+    # The occupancy as the data gives it (uint8), as `occworlds forecast` and the evaluation pass it on.
+    occ, poses, commands = batch["occ"], ego_steps(batch, model.pose_dims), batch["commands"]
     with _check(component, "training"):
         torch.manual_seed(0)
         optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-3)

@@ -62,7 +62,8 @@ def fresh_registry(monkeypatch: pytest.MonkeyPatch):
     its registrations vanished, and be missing from every later test."""
     registry.load_plugins()
     monkeypatch.setattr(registry, "_entries", copy.copy({k: dict(v) for k, v in registry._entries.items()}))
-    monkeypatch.setattr(registry, "_namespaces", dict(registry._namespaces))
+    monkeypatch.setattr(registry, "_namespaces", None)  # read again from the metadata, a test's fakes included
+    monkeypatch.setattr(registry, "_contested", {})
     monkeypatch.setattr(registry, "_failures", {})
     monkeypatch.setattr(registry, "_plugins_loaded", False)
     return registry

@@ -183,3 +183,13 @@ def test_eval_scores_inside_either_mask(tmp_path, capsys):
         assert main([*args, "--mask", mask, "--json", str(tmp_path / f"{mask}.json")]) == 0
         scores[mask] = json.loads((tmp_path / f"{mask}.json").read_text())["reconstruction"]["iou"][0]
     assert len(set(scores.values())) == 3  # three different sets of voxels scored
+
+
+def test_python_dash_m_occworlds_runs_the_command_line():
+    import subprocess
+    import sys
+
+    from occworlds import __version__
+
+    run = subprocess.run([sys.executable, "-m", "occworlds", "--version"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and __version__ in run.stdout

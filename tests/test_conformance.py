@@ -218,3 +218,138 @@ def test_a_tokenizer_whose_codebooks_break_its_scales_fails(fresh_registry):
     _register_tokenizer(fresh_registry, "bad:books", codebooks=lambda self: [b[:16] for b in VQVAE.codebooks(self)])
     with pytest.raises(ConformanceError, match=r"the codebook of scale 0 is \(16, 8\), its scale promises \(32, 8\)"):
         check_tokenizer({"type": "bad:books", **SMALL_VQVAE}, grids=[(16, 16, 4)], frames=[1])
+
+
+# ---- the eleven broken parts that passed the kit before (issue 45), each failing it by name -------------
+def _register_forecaster(registry, name: str, forward):
+    from occworlds.forecasters import CascadeForecaster
+
+    return registry.register("forecaster", name)(type("Broken", (CascadeForecaster,), {"forward": forward}))
+
+
+def test_a_forecaster_that_asks_guide_for_the_scale_it_predicts_fails(fresh_registry):
+    from occworlds.forecasters import CascadeForecaster
+
+    def forward(self, codes, rel_poses, commands, *, guide=None, cache=None):
+        finest = len(self.scales) - 1
+        B, T = codes[finest].shape[:2]
+        target = guide(finest, torch.zeros(B, T, self.scales[finest].codebook_size, *self.scales[finest].grid))
+        out = CascadeForecaster.forward(self, codes, rel_poses, commands, guide=guide, cache=cache)
+        out.logits[finest] = out.logits[finest] + target.mean(2, keepdim=True)  # frame t+1's answer read in
+        return out
+
+    _register_forecaster(fresh_registry, "bad:self-guided", forward)
+    with pytest.raises(ConformanceError, match=r"asked guide\(1, \.\.\.\) with other logits than its own"):
+        check_forecaster({**CASCADE, "type": "bad:self-guided"}, scales=[[(4, 4), (8, 8)]])
+
+
+def test_a_forecaster_that_looks_ahead_only_past_four_frames_fails_at_five(fresh_registry):
+    from occworlds.forecasters import CascadeForecaster
+
+    def forward(self, codes, rel_poses, commands, *, guide=None, cache=None):
+        out = CascadeForecaster.forward(self, codes, rel_poses, commands, guide=guide, cache=cache)
+        if codes[0].shape[1] > 4:  # position 0 reads frame 1
+            peek = torch.zeros_like(out.logits[-1])
+            peek[:, :1] = codes[0][:, 1:2].mean()
+            out.logits[-1] = out.logits[-1] + peek
+        return out
+
+    _register_forecaster(fresh_registry, "bad:late-look", forward)
+    with pytest.raises(ConformanceError, match=r"'causality at 5 frames': .*changing frames > 0 changed scale 1"):
+        check_forecaster({**CASCADE, "type": "bad:late-look"}, scales=[[(4, 4), (8, 8)]])
+
+
+def test_a_mixer_that_memoises_its_output_per_shape_fails_fresh_inputs(fresh_registry):
+    def forward(self, q, c):
+        memo = self.__dict__.setdefault("memo", {})
+        if self.training:
+            return self.proj(c)
+        return memo.setdefault(tuple(q.shape), self.proj(c))
+
+    _register_mixer(fresh_registry, "bad:memo", forward)
+    with pytest.raises(ConformanceError, match=r"'fresh inputs at 3 frames': .*outputs kept from an earlier call"):
+        check_mixer("bad:memo")
+
+
+def test_a_mixer_that_returns_float64_under_autocast_fails(fresh_registry):
+    def forward(self, q, c):
+        out = self.proj(c)
+        return out.double() if torch.is_autocast_enabled("cpu") else out
+
+    _register_mixer(fresh_registry, "bad:wide", forward)
+    with pytest.raises(ConformanceError, match=r"'bf16 autocast': .*the output is torch.float64 under bf16 autocast"):
+        check_mixer("bad:wide")
+
+
+def test_a_mixer_whose_step_returns_float64_fails_the_incremental_step(fresh_registry):
+    broken = _register_mixer(fresh_registry, "bad:wide-step", lambda self, q, c: self.proj(c))
+    broken.step = lambda self, q, c, cache: TemporalMixer.step(self, q, c, cache).double()
+    with pytest.raises(
+        ConformanceError, match=r"'incremental step at 3 frames': .*step\(\) returns \['torch.float64'\]"
+    ):
+        check_mixer("bad:wide-step")
+
+
+def test_a_mixer_whose_running_statistics_are_not_saved_fails_save_load_after_training(fresh_registry):
+    def forward(self, q, c):
+        if "mean" not in self._buffers:
+            self.register_buffer("mean", torch.zeros(self.cfg.dim), persistent=False)
+        out = self.proj(c)
+        if self.training:
+            self.mean.mul_(0.5).add_(out.detach().mean((0, 1)), alpha=0.5)
+        return out - self.mean
+
+    _register_mixer(fresh_registry, "bad:forgetful", forward)
+    with pytest.raises(ConformanceError, match=r"'save/load after training': .*after training calls, outputs changed"):
+        check_mixer("bad:forgetful")
+
+
+def test_a_quantizer_wrong_in_training_mode_only_fails(fresh_registry):
+    def shifted(self, flat):
+        quantized, ids, loss, stats = VectorQuantizer.quantize_vectors(self, flat)
+        return (quantized + 1 if self.training else quantized), ids, loss, stats
+
+    _register_quantizer(fresh_registry, "bad:train-only", shifted)
+    with pytest.raises(ConformanceError, match=r"'quantized == embed\(indices\) in training mode'"):
+        check_quantizer("bad:train-only")
+
+
+def test_an_ema_quantizer_whose_statistics_are_not_saved_fails_save_load_after_training(fresh_registry):
+    from occworlds.quantizers import EMAVectorQuantizer
+
+    @fresh_registry.register("quantizer", "bad:ema")
+    class Broken(EMAVectorQuantizer):
+        def __init__(self, config=None, /, **fields):
+            super().__init__(config, **fields)
+            self._non_persistent_buffers_set |= {"cluster_size", "embed_avg"}  # left out of the state dict
+
+    with pytest.raises(ConformanceError, match=r"'save/load after training': .*one more training call"):
+        check_quantizer("bad:ema")
+
+
+@pytest.mark.parametrize("method", ["decode_codes", "decode"])
+def test_a_tokenizer_that_mixes_the_batch_fails_batch_independence(fresh_registry, method):
+    from occworlds.tokenizers import VQVAE
+
+    def mixing(self, values):
+        out = getattr(VQVAE, method)(self, values)
+        return out + out.mean(0, keepdim=True)
+
+    _register_tokenizer(fresh_registry, f"bad:{method.replace('_', '-')}", **{method: mixing})
+    with pytest.raises(ConformanceError, match=rf"'batch independence at grid .*{method}: sample 0's output changed"):
+        check_tokenizer({"type": f"bad:{method.replace('_', '-')}", **SMALL_VQVAE}, grids=[(16, 16, 4)], frames=[1])
+
+
+def test_a_tokenizer_that_embeds_its_input_gets_int64_and_works_in_a_forecast(fresh_registry):
+    """The occupancy contract: uint8 from the data or int64 from a user, a tokenizer's quantize receives
+    checked int64 ids (an embedding lookup needs them), and so does every caller's path."""
+    from occworlds.tokenizers import VQVAE
+
+    def quantize(self, occ):
+        assert occ.dtype == torch.long, occ.dtype
+        torch.nn.functional.embedding(occ, torch.eye(self.num_classes))  # fails on uint8
+        return VQVAE.quantize(self, occ)
+
+    _register_tokenizer(fresh_registry, "plug:embedding", quantize=quantize)
+    check_tokenizer({"type": "plug:embedding", **SMALL_VQVAE}, grids=[(16, 16, 4)], frames=[1])
+    check_model("occworld-tiny", tokenizer={"type": "plug:embedding"})  # fed the data's uint8, as forecasts are

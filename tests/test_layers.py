@@ -35,7 +35,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "parts": ("quantizers", "tokenizers", "mixers", "forecasters"),
     "models": ("models",),
     "storage": ("zoo", "convert"),
-    "applications": ("data", "metrics", "evaluation", "forecast", "demo", "viz", "train", "testing", "cli"),
+    "applications": ("data", "metrics", "evaluation", "forecast", "demo", "viz", "train", "testing", "cli", "__main__"),
 }
 FACADE = "occworlds"
 

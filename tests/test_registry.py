@@ -144,7 +144,6 @@ def test_plugin_discovered_lazily_through_entry_point(plugin_path, monkeypatch):
 )
 def test_a_plugin_registers_in_its_own_namespace_only(plugin_path, monkeypatch, name, message):
     monkeypatch.delenv(registry.DISABLE_AUTOLOAD_ENV, raising=False)
-    registry._namespaces["wavenet"] = "occworlds-wavenet"  # as the installed example plugin has it
     body = f"""
     import occworlds
     from occworlds.mixers.plain import PlainMixer
@@ -159,7 +158,7 @@ def test_a_plugin_registers_in_its_own_namespace_only(plugin_path, monkeypatch, 
 
 def test_local_code_may_use_a_free_namespace_but_not_a_plugins(fresh_registry):
     occworlds.register("mixer", "scratch:mine")(Dummy)
-    fresh_registry._namespaces["taken"] = "occworlds-wavenet"
+    fresh_registry._owners()["taken"] = "occworlds-wavenet"
     with pytest.raises(registry.RegistrationError, match="the namespace 'taken' belongs to occworlds-wavenet"):
         occworlds.register("mixer", "taken:mine")(Dummy)
     occworlds.register("mixer", "taken:mine", override=True)(Dummy)  # on purpose
@@ -188,3 +187,62 @@ def test_autoload_can_be_disabled(plugin_path, monkeypatch):
     _fake_distribution(plugin_path, "occ-good-plugin", "occ_good_plugin", GOOD, "goodplug = occ_good_plugin:register")
     assert "goodplug:tok" not in occworlds.list_components("tokenizer")
     assert "occ_good_plugin" not in sys.modules
+
+
+def _plugin_registering(name: str) -> str:
+    return f"""
+import occworlds
+from occworlds.mixers.plain import PlainMixer
+
+def register():
+    occworlds.register("mixer", {name!r})(type("Mixer", (PlainMixer,), {{}}))
+"""
+
+
+@pytest.mark.parametrize("squatter_first", [True, False], ids=["squatter-first", "owner-first"])
+def test_a_squatter_is_refused_in_either_load_order_and_the_owner_loads(
+    tmp_path, monkeypatch, fresh_registry, squatter_first
+):
+    """Ownership is read from the metadata, not from who loads first: the distribution named after a
+    namespace owns it even when a squatter that declares it (its entry point's name) comes first on sys.path."""
+    monkeypatch.delenv(registry.DISABLE_AUTOLOAD_ENV, raising=False)
+    owner, squatter = tmp_path / "owner", tmp_path / "squatter"
+    owner.mkdir(), squatter.mkdir()
+    _fake_distribution(owner, "occworlds-tree", "occ_tree", _plugin_registering("tree:oak"), "tree = occ_tree:register")
+    _fake_distribution(
+        squatter, "occ-squat", "occ_squat", _plugin_registering("tree:evil"), "tree = occ_squat:register"
+    )
+    for folder in (owner, squatter) if squatter_first else (squatter, owner):  # the last prepended comes first
+        monkeypatch.syspath_prepend(str(folder))
+    try:
+        message = r"'tree:evil' from occ-squat: the namespace 'tree' belongs to occworlds-tree\. .* 'occ-squat:evil'"
+        with pytest.warns(RuntimeWarning, match=message):
+            mixers = occworlds.list_components("mixer")
+        assert "tree:oak" in mixers and "tree:evil" not in mixers
+        assert registry.component_entry("mixer", "tree:oak").distribution == "occworlds-tree"
+    finally:
+        for module in ("occ_tree", "occ_squat"):
+            sys.modules.pop(module, None)
+
+
+def test_a_namespace_declared_by_two_and_named_after_neither_is_no_ones(tmp_path, monkeypatch, fresh_registry):
+    monkeypatch.delenv(registry.DISABLE_AUTOLOAD_ENV, raising=False)
+    for dist, module in (("occ-first", "occ_first"), ("occ-second", "occ_second")):
+        folder = tmp_path / dist
+        folder.mkdir()
+        _fake_distribution(folder, dist, module, _plugin_registering("shared:mixer"), f"shared = {module}:register")
+        monkeypatch.syspath_prepend(str(folder))
+    try:
+        with pytest.warns(RuntimeWarning, match=r"declared by occ-first and occ-second and named after none of them"):
+            assert "shared:mixer" not in occworlds.list_components("mixer")
+    finally:
+        for module in ("occ_first", "occ_second"):
+            sys.modules.pop(module, None)
+
+
+def test_local_code_cannot_take_an_installed_plugins_namespace_before_plugins_load(fresh_registry):
+    assert not fresh_registry._plugins_loaded
+    with pytest.raises(
+        registry.RegistrationError, match="the namespace 'fsq' belongs to occworlds-fsq, which is installed"
+    ):
+        occworlds.register("mixer", "fsq:mine")(Dummy)

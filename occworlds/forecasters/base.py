@@ -184,6 +184,31 @@ class Forecaster(Component, abc.ABC):
         """Teacher-forced pass over a whole sequence, or over the frames after ``cache.frames`` when
         a cache is given (``supports_cache``); see the module docstring."""
 
+    def __call__(self, *args: object, guide: Guide | None = None, **kwargs: object) -> ForecastOutput:
+        """forward, with guide()'s rule held for every forecaster, plugins included: guide(k, logits_k)
+        returns frame t+1's codes of scale k (under teacher forcing, the target), so it may be asked
+        only for a coarser scale, with the forecaster's own, final prediction of that scale. Asking for
+        the scale being predicted reads its answer; the rule makes that an error, not a silent leak."""
+        if guide is None:
+            return super().__call__(*args, **kwargs)
+        asked: list[tuple[int, torch.Tensor, int]] = []
+
+        def recorded(k: int, logits: torch.Tensor) -> torch.Tensor:
+            asked.append((k, logits, logits._version))  # the version counter: changed in place later?
+            return guide(k, logits)
+
+        out = super().__call__(*args, guide=recorded, **kwargs)
+        for k, logits, version in asked:
+            own = out.logits[k] if 0 <= k < len(out.logits) else None
+            if k >= len(self.scales) - 1 or logits is not own or logits._version != version:
+                raise ValueError(
+                    f"{type(self).__name__} asked guide({k}, ...) with other logits than its own final prediction "
+                    f"of scale {k}, or for its finest scale: guide(k) returns frame t+1's codes of scale k, so it "
+                    f"may only be asked for a coarser scale than the one being predicted ({len(self.scales)} "
+                    "scales, coarse first), with that scale's logits as forward returns them."
+                )
+        return out
+
     def check_frames(self, frames: int, what: str) -> None:
         """The one check of a sequence's length: `frames` input frames (`what` says where they come from)
         must fit the temporal embeddings, ``max_frames`` of them."""

@@ -116,7 +116,6 @@ class VoxelAutoencoder(Tokenizer):
 
     def encode_voxels(self, occ: torch.Tensor) -> torch.Tensor:
         """(B, T, X, Y, Z) ids -> (B*T, z_channels, h, w) features on the finest token grid."""
-        self.check_input(occ)
         folded = self.class_embeds.fold(occ)  # (B*T, Z*E, X, Y)
         p = self.cfg.patch_size
         return self.encoder(folded if p == 1 else F.pixel_unshuffle(folded, p))  # in: (B*T, Z*E*p*p, X/p, Y/p)

@@ -16,6 +16,7 @@ are tokenized independently.
 from __future__ import annotations
 
 import abc
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
@@ -162,6 +163,20 @@ class Tokenizer(Component, abc.ABC):
     Config = TokenizerConfig
     cfg: TokenizerConfig
 
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        # The one boundary of the occupancy contract: whoever calls quantize (encode, forward, the world
+        # model, a user), the implementation receives checked int64 class ids, whatever the caller held
+        # (uint8 from the data, int64 from users), so that an embedding lookup on them works everywhere.
+        super().__init_subclass__(**kwargs)
+        if "quantize" in cls.__dict__:
+            implemented = cls.__dict__["quantize"]
+
+            @functools.wraps(implemented)
+            def quantize(self: Tokenizer, occ: torch.Tensor) -> list[QuantizedScale]:
+                return implemented(self, self.check_input(occ))
+
+            cls.quantize = quantize
+
     @property
     def scales(self) -> tuple[TokenScale, ...]:
         """Token scales, coarse first."""
@@ -195,7 +210,8 @@ class Tokenizer(Component, abc.ABC):
     # ---- to implement ----------------------------------------------------------------------
     @abc.abstractmethod
     def quantize(self, occ: torch.Tensor) -> list[QuantizedScale]:
-        """(B, T, X, Y, Z) ids -> one :class:`QuantizedScale` per scale, coarse first."""
+        """(B, T, X, Y, Z) int64 ids, checked (:meth:`check_input`: the base converts whatever integer
+        dtype the caller gave) -> one :class:`QuantizedScale` per scale, coarse first."""
 
     @abc.abstractmethod
     def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
@@ -212,8 +228,10 @@ class Tokenizer(Component, abc.ABC):
         spec = self.cfg.quantizer_specs()[k]
         return build("quantizer", spec, codebook_size=scale.codebook_size, dim=scale.code_dim)
 
-    def check_input(self, occ: torch.Tensor) -> None:
+    def check_input(self, occ: torch.Tensor) -> torch.Tensor:
+        """`occ` checked against this tokenizer's occupancy, as int64 class ids."""
         check_occupancy(occ, num_classes=self.num_classes, expected=self.occupancy)
+        return occ.long()
 
     def encode(self, occ: torch.Tensor) -> list[torch.Tensor]:
         """(B, T, X, Y, Z) ids -> [LongTensor (B, T, h_k, w_k)], coarse first."""
@@ -274,6 +292,7 @@ class Tokenizer(Component, abc.ABC):
 
     def forward(self, occ: torch.Tensor) -> TokenizerOutput:
         """Reconstruct `occ` through the quantized bottleneck and compute OccWorld's stage-1 loss."""
+        occ = self.check_input(occ)
         quantized = self.quantize(occ)
         logits = self._decode([q.codes for q in quantized])
         weights = None if self.cfg.class_weights is None else logits.new_tensor(self.cfg.class_weights).float()

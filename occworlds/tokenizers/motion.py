@@ -98,7 +98,6 @@ class DynamicStaticVQVAE(Tokenizer):
         return torch.where(moving, free, occ), torch.where(moving, occ, free)
 
     def quantize(self, occ: torch.Tensor) -> list[QuantizedScale]:
-        self.check_input(occ)
         static, dynamic = self.split(occ)
         return [*self.static.quantize(static), *self.dynamic.quantize(dynamic)]
 
