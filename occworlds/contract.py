@@ -5,7 +5,9 @@ Axis glossary (used in shape comments across the package)::
     B batch   T time (frames at 2 Hz)   X, Y, Z voxel grid   K classes
     C channels   h, w token grid of one scale   V codebook size   D code dimension   M driving modes
 
-- **Occupancy** is an integer tensor ``(B, T, X, Y, Z)`` of class ids. Occ3D-nuScenes: 200 x 200 x 16
+- **Occupancy** is an integer tensor ``(B, T, X, Y, Z)`` of class ids: uint8 as the data gives it,
+  int64 as users make it; a tokenizer's ``quantize`` receives it checked and as int64, whoever calls it
+  (:class:`occworlds.tokenizers.Tokenizer`, the one place that converts). Occ3D-nuScenes: 200 x 200 x 16
   voxels of 0.4 m over x, y in [-40, 40] m and z in [-1, 5.4] m, 18 classes where 17 is *free*.
   Grid size, class count and the free id are configurable (:class:`OccupancySpec`).
 - **Ego motion** per frame is ``rel_poses (B, T, 2)`` in metres: frame t+1's ego position expressed in
