@@ -16,9 +16,9 @@ from __future__ import annotations
 import argparse
 import copy
 
+from occworlds import from_pretrained
 from occworlds.data import OccupancyWindows
 from occworlds.evaluation import evaluate_forecasting, evaluate_references
-from occworlds.hub import from_pretrained
 
 HISTORY, FRAME_SECONDS = 5, 0.5
 MOVING, STANDING = 1.0, 0.3  # m/s

@@ -25,13 +25,14 @@ from pathlib import Path
 
 import torch
 
+from occworlds import from_pretrained
 from occworlds.data import SceneIndex, SceneRecord, write_frame
-from occworlds.data.crop import crop_dataset, crop_like
+from occworlds.data.crop import crop_dataset
+from occworlds.data.fit import crop_like
 from occworlds.data.formats import read_source_frame
 from occworlds.data.formats.base import placeholder_poses
 from occworlds.data.ground import road_surface
 from occworlds.data.labels import LabelScheme, remap_frame, scheme_of_spec
-from occworlds.hub import from_pretrained
 from occworlds.metrics import OccupancyIoU
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"

@@ -29,9 +29,9 @@ from pathlib import Path
 import torch
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
+from occworlds import from_pretrained
 from occworlds.data import OccupancyWindows, SynthConfig, synthesize
 from occworlds.ego import ego_steps
-from occworlds.hub import from_pretrained
 from occworlds.metrics import device_name, peak_memory_mb, time_call
 from occworlds.models import Forecast, WorldModel, build_model
 from occworlds.precision import DTYPES, PRECISIONS, autocast

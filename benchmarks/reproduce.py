@@ -53,12 +53,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from occworlds import from_pretrained
 from occworlds._io import json_text
 from occworlds.contract import OCC3D_CLASS_NAMES
 from occworlds.data import OccupancyWindows, get_benchmark
 from occworlds.ego import ego_steps
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
-from occworlds.hub import from_pretrained
 from occworlds.metrics import Bootstrap, EvaluationReport, SceneStatistics, peak_memory_mb
 from occworlds.metrics.intervals import percentile_interval
 from occworlds.metrics.report import PLANNING_CONVENTIONS

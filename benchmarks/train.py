@@ -24,8 +24,8 @@ from pathlib import Path
 
 import torch
 
+from occworlds import save_pretrained
 from occworlds.data import SynthConfig, synthesize
-from occworlds.hub import save_pretrained
 from occworlds.metrics import device_name, peak_memory_mb
 from occworlds.models import build_model
 from occworlds.train import TrainConfig, Trainer

@@ -23,12 +23,11 @@ import argparse
 
 import torch
 
+from occworlds import from_pretrained
 from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows
-from occworlds.ego import compose_steps
+from occworlds.ego import compose_steps, move_ids
 from occworlds.evaluation import evaluate_forecasting
-from occworlds.forecasters.base import move_ids
-from occworlds.hub import from_pretrained
 from occworlds.models import WorldModel
 from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
 from occworlds.models.world_model import Forecast

@@ -7,7 +7,7 @@ A figure sits between ``<!-- figure:NAME -->`` and ``<!-- /figure -->`` (inline 
 block of lines), and :data:`FIGURES` says how each NAME is made from which file:
 
 - the bundled model: its card (``model_zoo/weights/<name>/card.json``), the catalogue (size) and its
-  evaluation on synthetic-v1 val (``docs/evaluations/<name>.json``, written by ``python -m model_zoo.bundle``);
+  evaluation on synthetic-v1 val (``docs/evaluations/<name>.json``, written by ``python benchmarks/bundle.py``);
 - the demo: ``docs/evaluations/demo.json``, the ``report.json`` of ``occworlds demo --out demo``;
 - the reproduction: ``docs/reproduction/synthetic-v1.json`` (``benchmarks/reproduce.py``), whose
   ``.md`` is rendered whole;

@@ -25,6 +25,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import save_file
 
+from .errors import InputError, PathTakenError, StorageError
+
 __all__ = [
     "atomic_folder",
     "atomic_write",
@@ -88,7 +90,7 @@ def save_safetensors(tensors: Mapping[str, torch.Tensor], path: Path, metadata: 
         if code is None:
             raise
         number = int(code.group(1))
-        raise OSError(number, os.strerror(number), str(path)) from error
+        raise StorageError(number, os.strerror(number), str(path)) from error
 
 
 def _raise_naming(error: BaseException, target: Path, tmp: Path | None = None) -> None:
@@ -98,9 +100,9 @@ def _raise_naming(error: BaseException, target: Path, tmp: Path | None = None) -
         return
     name = error.filename
     if name is None:
-        raise OSError(error.errno, error.strerror, str(target)) from error
+        raise StorageError(error.errno, error.strerror, str(target)) from error
     if tmp is not None and Path(name).is_relative_to(tmp):
-        raise OSError(error.errno, error.strerror, str(target / Path(name).relative_to(tmp))) from error
+        raise StorageError(error.errno, error.strerror, str(target / Path(name).relative_to(tmp))) from error
 
 
 def _umask() -> int:
@@ -174,17 +176,17 @@ def check_output(out: Path, sources: Iterable[Path] = (), *, overwrite: bool = F
         inside = held.is_dir() and target.is_relative_to(held)  # a file's siblings are not read: no clash
         if target == held or inside or held.is_relative_to(target):
             relation = "is" if target == held else "lies inside" if inside else "holds"
-            raise ValueError(
+            raise InputError(
                 f"{out} {relation} the source {source}: writing the {what} there would overwrite what it reads. "
                 "Write it into another folder."
             )
     if out.exists() and not out.is_dir():
-        raise FileExistsError(f"{out} is a file, not a folder: write the {what} somewhere else.")
+        raise PathTakenError(f"{out} is a file, not a folder: write the {what} somewhere else.")
     existing = next((p for p in out.parents if p.exists()), None)
     if existing is not None and not existing.is_dir():
-        raise FileExistsError(f"{existing}, a part of {out}, is a file, not a folder: write the {what} somewhere else.")
+        raise PathTakenError(f"{existing}, a part of {out}, is a file, not a folder: write the {what} somewhere else.")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise FileExistsError(
+        raise PathTakenError(
             f"{out} is not empty: pass --overwrite (overwrite=True) to replace it whole, or write into another folder."
         )
     return out

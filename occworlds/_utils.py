@@ -10,6 +10,8 @@ import shlex
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+from .errors import InputError
+
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """' Did you mean 'x'?' for the closest of `choices` (``difflib``'s close matches), or '' when none is
@@ -72,7 +74,7 @@ def check_allocation(elements: float, bytes_per_element: float, what: str) -> No
     limit = float(os.environ.get(MEMORY_LIMIT_ENV, DEFAULT_MEMORY_LIMIT_GB))
     needed = float(elements) * bytes_per_element / 1e9
     if not needed <= limit:  # also catches nan and inf
-        raise ValueError(
+        raise InputError(
             f"{what} would need {needed:.3g} GB of memory, above the limit of {limit:g} GB: make it smaller, or "
             f"raise the limit with {MEMORY_LIMIT_ENV}=<GB> if the machine has the memory."
         )
@@ -81,5 +83,5 @@ def check_allocation(elements: float, bytes_per_element: float, what: str) -> No
 def positive_finite(value: float, what: str) -> float:
     """`value` if it is a finite number > 0, else a ``ValueError`` naming `what` and the value."""
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{what} must be a finite number > 0, got {value!r}.")
+        raise InputError(f"{what} must be a finite number > 0, got {value!r}.")
     return float(value)

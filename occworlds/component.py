@@ -8,7 +8,9 @@ from typing import Any, ClassVar
 from torch import nn
 
 from .config import Config
+from .errors import WrongTypeError
 from .hub import HubMixin
+from .registry import UnknownComponentError
 
 __all__ = ["Component"]
 
@@ -35,7 +37,7 @@ class Component(nn.Module, HubMixin):
         """The config fields of the named size, e.g. ``VQVAE2.size("tiny")``; an error lists the sizes."""
         if name not in cls.sizes:
             known = ", ".join(cls.sizes) or "none"
-            raise KeyError(f"{cls.__name__} has no size {name!r} (its sizes: {known}).")
+            raise UnknownComponentError(f"{cls.__name__} has no size {name!r} (its sizes: {known}).")
         return dict(cls.sizes[name])
 
     def __init__(self, config: Config | None = None, /, **fields: Any) -> None:
@@ -45,7 +47,7 @@ class Component(nn.Module, HubMixin):
         elif fields:
             config = config.replace(**fields)
         if not isinstance(config, self.Config):
-            raise TypeError(
+            raise WrongTypeError(
                 f"{type(self).__name__} takes a {self.Config.__qualname__}, got {type(config).__qualname__}."
             )
         self.cfg = config
@@ -55,7 +57,7 @@ class Component(nn.Module, HubMixin):
         """The full spec of this component as JSON-able data, with its registered ``type``."""
         name = type(self).__dict__.get("registered_name")
         if name is None:
-            raise TypeError(
+            raise WrongTypeError(
                 f"{type(self).__name__} is not registered, so its config cannot name a type. "
                 "Register it with @occworlds.register(kind, name)."
             )

@@ -23,14 +23,15 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, Union
 
 from ._utils import deep_merge, did_you_mean
-from .registry import lookup, service
+from .errors import FrozenConfigError, InputError, MissingFileError, WrongTypeError
+from .registry import base_of, lookup
 
 __all__ = ["Config", "ConfigError", "build", "freeze", "load_config_file", "resolve_spec", "split_spec"]
 
 C = TypeVar("C", bound="Config")
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A config that does not fit its component: unknown field, wrong type or value out of range."""
 
 
@@ -48,14 +49,14 @@ class Config:
     # ``__init__`` sets each field once, and setting one again is refused.
     def __setattr__(self, name: str, value: Any) -> None:
         if name in self.__dict__:
-            raise dataclasses.FrozenInstanceError(
+            raise FrozenConfigError(
                 f"{type(self).__qualname__} is frozen: {name!r} cannot change once built, so that a module's "
                 f"config stays what it was built with. Use .replace({name}=...) and build a new one from the copy."
             )
         object.__setattr__(self, name, value)
 
     def __delattr__(self, name: str) -> None:
-        raise dataclasses.FrozenInstanceError(f"{type(self).__qualname__} is frozen: {name!r} cannot be deleted.")
+        raise FrozenConfigError(f"{type(self).__qualname__} is frozen: {name!r} cannot be deleted.")
 
     @classmethod
     def from_dict(cls: type[C], data: Mapping[str, Any], *, owner: str = "") -> C:
@@ -74,6 +75,12 @@ class Config:
         if missing:
             raise ConfigError(f"{owner} needs {', '.join(repr(m) for m in missing)}, which was not given.")
         return cls(**values)
+
+    @classmethod
+    def from_spec(cls: type[C], name: str, fields: Mapping[str, Any], *, owner: str = "") -> C:
+        """The config that the registered `name` builds with `fields`: by default the fields themselves;
+        a kind whose names include presets (``model``) expands them here."""
+        return cls.from_dict(fields, owner=owner)
 
     @classmethod
     def upgrade(cls, data: dict[str, Any]) -> dict[str, Any]:
@@ -115,7 +122,7 @@ class FrozenDict(dict):
     ``isinstance``; copies and pickles rebuild it from its items."""
 
     def _refuse(self, *args: Any, **kwargs: Any) -> None:
-        raise TypeError(
+        raise WrongTypeError(
             "This spec belongs to a frozen config and cannot change. Build from a changed copy instead, "
             "e.g. {**spec, 'field': value}."
         )
@@ -208,7 +215,7 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         if isinstance(value, str):
             return value
     else:  # pragma: no cover - a field type this module does not know is a bug in the component
-        raise TypeError(f"{where}: unsupported config field type {annotation!r}")
+        raise WrongTypeError(f"{where}: unsupported config field type {annotation!r}")
     raise ConfigError(f"{where} = {value!r} is not {_describe(annotation)}.")
 
 
@@ -275,21 +282,22 @@ def _resolved_nested(cls: type[Config], values: Mapping[str, Any]) -> dict[str, 
 def build(kind: str, spec: str | Mapping[str, Any], **overrides: Any) -> Any:
     """Build a registered component from a spec; `overrides` are merged over the spec's fields.
 
+    A name that a preset holds (a ``model`` such as ``cascadeocc``) builds its kind's base class from
+    the preset's config (:meth:`Config.from_spec` expands it).
+
     >>> mixer = build("mixer", {"type": "timemixer", "gate_init": 1.0}, dim=64, context_dim=64, num_heads=4)
     """
-    if kind == "model":  # models compose the other kinds, one layer up: their builder is a service
-        return service("build-model")(spec, **overrides)
     name, fields = split_spec(kind, spec)
-    cls = lookup(kind, name)
-    config = cls.Config.from_dict(deep_merge(fields, overrides), owner=f"{kind} {name!r}")
-    return cls(config)
+    obj = lookup(kind, name)
+    cls = obj if isinstance(obj, type) else base_of(kind)
+    return cls(cls.Config.from_spec(name, deep_merge(fields, overrides), owner=f"{kind} {name!r}"))
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:
     """Read a config from a ``.json``, ``.yaml`` or ``.yml`` file (data only: YAML's safe loader)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"Config file {str(path)!r} does not exist.")
+        raise MissingFileError(f"Config file {str(path)!r} does not exist.")
     text = path.read_text(encoding="utf-8")
     suffix = path.suffix.lower()
     if suffix == ".json":

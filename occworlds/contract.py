@@ -26,6 +26,8 @@ from dataclasses import dataclass, fields, replace
 
 import torch
 
+from .errors import InputError
+
 __all__ = [
     "COMMAND_NAMES",
     "FRAME_RATE_HZ",
@@ -105,7 +107,7 @@ class OccupancySpec:
 
     def __post_init__(self) -> None:
         if len(self.class_names) != self.num_classes or not 0 <= self.free_class < self.num_classes:
-            raise ValueError(
+            raise InputError(
                 f"An occupancy spec of {self.num_classes} classes needs as many class names (got "
                 f"{len(self.class_names)}) and a free class in [0, {self.num_classes - 1}] (got {self.free_class})."
             )
@@ -211,7 +213,7 @@ class OccupancySpec:
         the model's, with how to adapt it; warn when only the road's layer differs."""
         problems = self.differences(data)
         if problems:
-            raise ValueError(
+            raise InputError(
                 f"{source} does not fit this model: it has " + "; ".join(problems) + ". `occworlds data crop DATA "
                 "OUT --like MODEL` fits it all at once (labels, voxels, grid and road layer), as --crop on `occworlds "
                 "eval`, `forecast` and `demo` does."
@@ -245,14 +247,14 @@ def check_occupancy(
     """Raise a ``ValueError`` unless `occ` is an integer ``(B, T, X, Y, Z)`` tensor of ids < num_classes,
     on `grid_size` (or `expected`'s grid, whose voxels and range the error then names)."""
     if not isinstance(occ, torch.Tensor):
-        raise ValueError(f"{name} must be a torch.Tensor of class ids, got {type(occ).__name__}.")
+        raise InputError(f"{name} must be a torch.Tensor of class ids, got {type(occ).__name__}.")
     if occ.dtype.is_floating_point or occ.dtype.is_complex or occ.dtype == torch.bool:
-        raise ValueError(
+        raise InputError(
             f"{name} must hold integer class ids (uint8 or int64), got dtype {occ.dtype}. "
             "Pass labels, not logits or one-hot: e.g. logits.argmax(-1)."
         )
     if occ.dim() != 5:
-        raise ValueError(
+        raise InputError(
             f"{name} must have shape (B, T, X, Y, Z), got {tuple(occ.shape)} ({occ.dim()} dims). "
             "Add the missing axes, e.g. occ[None, None] for one frame."
         )
@@ -266,11 +268,11 @@ def check_occupancy(
                 "to that range at that voxel size (`occworlds data crop`, or --crop on `occworlds eval` and "
                 "`forecast`), or use a model trained on the data's grid"
             )
-        raise ValueError(message + ".")
+        raise InputError(message + ".")
     if occ.numel():
         low, high = int(occ.min()), int(occ.max())
         if low < 0 or high >= num_classes:
-            raise ValueError(
+            raise InputError(
                 f"{name} holds class ids in [{low}, {high}], outside [0, {num_classes - 1}] "
                 f"for {num_classes} classes. Remap the labels, or set num_classes."
             )
@@ -279,12 +281,12 @@ def check_occupancy(
 def check_commands(commands: torch.Tensor) -> None:
     """Raise a ``ValueError`` unless `commands` is exactly one-hot ``(B, T, 3)``."""
     if commands.dim() != 3 or commands.shape[-1] != len(COMMAND_NAMES):
-        raise ValueError(
+        raise InputError(
             f"commands must be one-hot with shape (B, T, 3) [turn right, turn left, go straight], "
             f"got {tuple(commands.shape)}."
         )
     if not ((commands == 0) | (commands == 1)).all() or not (commands.sum(-1) == 1).all():
-        raise ValueError("commands must be exactly one-hot per frame (one 1 and two 0s).")
+        raise InputError("commands must be exactly one-hot per frame (one 1 and two 0s).")
 
 
 def check_ego(
@@ -293,27 +295,27 @@ def check_ego(
     """Raise a ``ValueError`` unless `rel_poses` is finite ``(B, T, pose_dims)`` and `commands` one-hot
     ``(B, T, 3)``; `pose_dims` 2 is (x, y) metres, 3 adds the turn (:mod:`occworlds.ego`)."""
     if rel_poses.dim() != 3 or rel_poses.shape[-1] != pose_dims:
-        raise ValueError(
+        raise InputError(
             f"rel_poses must have shape (B, T, {pose_dims}), got {tuple(rel_poses.shape)}: (x, y) metres per frame, "
             "then the turn in radians for a model with ego_yaw (occworlds.ego.ego_steps(window, 3) gives them)."
         )
     if not rel_poses.dtype.is_floating_point:
-        raise ValueError(f"rel_poses must be floating point metres, got dtype {rel_poses.dtype}.")
+        raise InputError(f"rel_poses must be floating point metres, got dtype {rel_poses.dtype}.")
     if not torch.isfinite(rel_poses).all():
         bad = (~torch.isfinite(rel_poses)).nonzero()[0].tolist()
-        raise ValueError(
+        raise InputError(
             f"rel_poses holds NaN or inf (first at batch {bad[0]}, frame {bad[1]}). Fix or drop that frame."
         )
     if commands.dim() != 3 or commands.shape[-1] != len(COMMAND_NAMES):
-        raise ValueError(
+        raise InputError(
             f"commands must be one-hot with shape (B, T, 3) [turn right, turn left, go straight], "
             f"got {tuple(commands.shape)}."
         )
     if commands.shape[:2] != rel_poses.shape[:2]:
-        raise ValueError(f"rel_poses {tuple(rel_poses.shape)} and commands {tuple(commands.shape)} disagree on (B, T).")
+        raise InputError(f"rel_poses {tuple(rel_poses.shape)} and commands {tuple(commands.shape)} disagree on (B, T).")
     if not ((commands == 0) | (commands == 1)).all() or not (commands.sum(-1) == 1).all():
-        raise ValueError("commands must be exactly one-hot per frame (one 1 and two 0s).")
+        raise InputError("commands must be exactly one-hot per frame (one 1 and two 0s).")
     if frames is not None and rel_poses.shape[1] != frames:
-        raise ValueError(
+        raise InputError(
             f"rel_poses and commands have T = {rel_poses.shape[1]} frames, expected {frames} (the occupancy's T)."
         )

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import torch
 
+from ._io import sha256_file
+from .errors import InputError, MissingFileError
 from .forecasters import occworld
-from .hub import CheckpointError, load_weights, save_pretrained
-from .models import build_model
+from .hub import CheckpointError, load_weights
+from .models import build_model, save_pretrained
 from .tokenizers import VQVAE, vqvae
-from .zoo import sha256_file
 
 __all__ = [
     "OCCWORLD_RULES",
@@ -75,7 +76,7 @@ def convert_occworld(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.
     if state_dict and all(k.startswith("module.") for k in state_dict):
         state_dict = strip_prefix(state_dict, "module.")
     if "transformer.temporal_embeddings.weight" not in state_dict or "vae.vqvae.embedding.weight" not in state_dict:
-        raise ValueError(
+        raise InputError(
             "This is not an OccWorld world-model state dict: 'transformer.temporal_embeddings.weight' and "
             "'vae.vqvae.embedding.weight' are expected. For the VAE alone use convert_occworld_vae."
         )
@@ -103,7 +104,7 @@ def strip_prefix(state_dict: Mapping[str, torch.Tensor], prefix: str) -> dict[st
 def convert_occworld_vae(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """An official OccWorld ``VAERes2D`` state dict (222 tensors) -> the ``vqvae`` tokenizer's."""
     if "vqvae.embedding.weight" not in state_dict:
-        raise ValueError(
+        raise InputError(
             "This is not an OccWorld VAE state dict: 'vqvae.embedding.weight' is missing. "
             "For a full OccWorld checkpoint, take the keys under 'vae.' first."
         )
@@ -119,7 +120,7 @@ def read_torch_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist.")
+        raise MissingFileError(f"{path} does not exist.")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:

@@ -11,12 +11,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data import SceneIndex, SynthConfig, synthesize
-from .data.crop import crop_like
+from .data.fit import crop_like
+from .errors import InputError
 from .evaluation import REFERENCES, evaluate_forecasting, evaluate_references, forecast_windows
 from .forecast import forecast_scene
-from .hub import from_pretrained
 from .metrics import EvaluationReport
-from .models import WorldModel
+from .models import WorldModel, from_pretrained
 
 __all__ = ["DEFAULT_MODEL", "DemoResult", "run_demo"]
 
@@ -56,7 +56,7 @@ def run_demo(
     out = Path(out)
     world_model = from_pretrained(model)
     if not isinstance(world_model, WorldModel):
-        raise ValueError(f"{model} is a tokenizer; the demo needs a world model (see occworlds zoo list).")
+        raise InputError(f"{model} is a tokenizer; the demo needs a world model (see occworlds zoo list).")
     if scene is None:
         grid = tuple(world_model.tokenizer.grid_size)
         config = SynthConfig(grid_size=grid, frames=frames)
@@ -79,7 +79,6 @@ def run_demo(
             index.root / "gts" / record.name,
             out / record.name,
             history=history,
-            future_commands="ground_truth",
             progress=progress,
         )
         pictures += [Path(p) for p in written["pictures"]]

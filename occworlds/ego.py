@@ -11,8 +11,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
+import torch.nn.functional as F
 
-__all__ = ["compose_steps", "ego_steps"]
+from .errors import InputError
+
+__all__ = ["compose_steps", "ego_steps", "move_ids", "to_next_frame"]
 
 
 def ego_steps(window: Mapping[str, torch.Tensor], pose_dims: int) -> torch.Tensor:
@@ -22,7 +25,7 @@ def ego_steps(window: Mapping[str, torch.Tensor], pose_dims: int) -> torch.Tenso
         return window["rel_poses"]
     if pose_dims == 3:
         return torch.cat([window["rel_poses"], window["rel_yaws"][..., None].to(window["rel_poses"].dtype)], -1)
-    raise ValueError(f"pose_dims is 2 (x, y) or 3 (x, y, yaw), got {pose_dims}.")
+    raise InputError(f"pose_dims is 2 (x, y) or 3 (x, y, yaw), got {pose_dims}.")
 
 
 def compose_steps(steps: torch.Tensor) -> torch.Tensor:
@@ -39,3 +42,40 @@ def compose_steps(steps: torch.Tensor) -> torch.Tensor:
     cos, sin = before.cos(), before.sin()
     x, y = steps[..., :1], steps[..., 1:2]
     return torch.cat([(cos * x - sin * y).cumsum(-2), (sin * x + cos * y).cumsum(-2), heading], -1)
+
+
+def to_next_frame(
+    x: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float], mode: str = "bilinear"
+) -> torch.Tensor:
+    """Move every frame's features into the next frame's grid by its ego step.
+
+    x ``(B, T, C, h, w)`` on a grid of `extent` metres along (X forward, Y left) with the ego at its
+    centre; rel_poses ``(B, T, 2)`` the next frame's origin in this frame's lidar axes (x right,
+    y forward; :mod:`occworlds.data.geometry`), or ``(B, T, 3)`` with the next frame's heading too
+    (radians, counter-clockwise; :mod:`occworlds.ego`), which turns the grid as well. Interpolated by
+    `mode` (``grid_sample``'s); cells that come into view repeat the grid's edge (the road goes on), a
+    better first guess than nothing.
+    """
+    B, T, C, h, w = x.shape
+    forward, left = rel_poses[..., 1].reshape(-1), -rel_poses[..., 0].reshape(-1)  # (B T,) metres, ego axes
+    yaw = rel_poses[..., 2].reshape(-1) if rel_poses.shape[-1] == 3 else torch.zeros_like(forward)
+    cos, sin = yaw.cos(), yaw.sin()
+    # A cell of frame t+1 at p (X forward, Y left) lies at R(yaw) p + step in frame t. grid_sample's
+    # coordinates are (Y, X) scaled to [-1, 1] by the half extents, hence the ratios off the diagonal.
+    ratio = extent[0] / extent[1]
+    theta = torch.stack(
+        [
+            torch.stack([cos, sin * ratio, 2 * left / extent[1]], -1),
+            torch.stack([-sin / ratio, cos, 2 * forward / extent[0]], -1),
+        ],
+        1,
+    ).to(x.dtype)  # (B T, 2, 3)
+    grid = F.affine_grid(theta, [B * T, C, h, w], align_corners=False)
+    moved = F.grid_sample(x.reshape(B * T, C, h, w), grid, mode=mode, padding_mode="border", align_corners=False)
+    return moved.view(B, T, C, h, w)
+
+
+def move_ids(ids: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
+    """Integer maps ``(B, T, C, h, w)`` (token or class ids) moved by :func:`to_next_frame` to the
+    nearest cell: still ids, exact in float32 below 2 ** 24."""
+    return to_next_frame(ids.float(), rel_poses, extent, mode="nearest").round().long()

@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 from .contract import OccupancySpec
 from .data import OccupancyWindows, SceneIndex, collate_windows, data_occupancy
 from .ego import ego_steps
+from .errors import InputError
 from .metrics import (
     EvaluationReport,
     OccupancyIoU,
@@ -65,12 +66,12 @@ def _mask_of(batch: dict, mask: Mask, steps: slice) -> torch.Tensor | None:
 
 def _check_mask(windows: OccupancyWindows, mask: Mask) -> None:
     if mask not in MASKS:
-        raise ValueError(f"mask must be one of {', '.join(MASKS)}, got {mask!r}.")
+        raise InputError(f"mask must be one of {', '.join(MASKS)}, got {mask!r}.")
     held = windows.index.grid.get("masks", ["lidar", "camera"])
     if mask != "none" and mask not in held:
         origin = windows.index.provenance.get("convert", {}).get("from", "its source")
         other = f" or inside the {held[0]} mask (--mask {held[0]})" if held else ""
-        raise ValueError(
+        raise InputError(
             f"The frames at {windows.index.root} carry no {mask} mask ({origin}'s files have none, so every voxel "
             f"counts as observed there): score every voxel (--mask none){other}."
         )
@@ -132,7 +133,7 @@ def evaluate_forecasting(
     comparable with planned rows, and its planning scores say nothing). FPS counts future frames per
     second of forecast wall time."""
     if windows.window < history + steps:
-        raise ValueError(
+        raise InputError(
             f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
         )
     windows.index.require_poses("forecasting and planning")
@@ -221,7 +222,7 @@ def evaluate_references(
     reports = []
     for name in names:
         if name not in BASELINES:
-            raise ValueError(f"Unknown reference {name!r}; choose from {', '.join(BASELINES)}.")
+            raise InputError(f"Unknown reference {name!r}; choose from {', '.join(BASELINES)}.")
         report = evaluate_forecasting(BASELINES[name](spec), windows, name=name, **options)
         report.fps = None
         reports.append(report)

@@ -13,7 +13,7 @@ import torch
 from .data import data_occupancy, locate_scene, write_frame
 from .data.geometry import step_yaws
 from .ego import compose_steps, ego_steps
-from .hub import from_pretrained
+from .errors import InputError
 from .models import WorldModel
 from .viz.files import draw_forecast
 
@@ -27,18 +27,20 @@ def _status(progress: bool, line: str) -> None:
 
 @torch.no_grad()
 def forecast_scene(
-    checkpoint: str | Path | WorldModel,
+    model: WorldModel,
     scene: str | Path,
     out: str | Path,
     *,
     start: int = 0,
     history: int = 5,
     steps: int = 6,
-    future_commands: Literal["ground_truth", "hold"] = "hold",
+    future_commands: Literal["ground_truth", "hold"] = "ground_truth",
     pictures: bool = True,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """Observe frames ``start .. start + history - 1`` of a scene and forecast `steps` more.
+    """Observe frames ``start .. start + history - 1`` of a scene with `model` (``occworlds.from_pretrained``
+    loads one) and forecast `steps` more. `future_commands`: the recorded commands of the future frames
+    (OccWorld's protocol, as in the evaluation) or the current one held.
 
     Writes ``out/gts/<scene>/<token>/labels.npz`` per forecast frame (the predicted semantics; masks all
     ones, since a forecast has no sensor), ``out/trajectory.json`` (planned positions, per-mode motions,
@@ -47,14 +49,13 @@ def forecast_scene(
     views of the last forecast frame and its truth). Returns what it wrote. With `progress`, each phase
     says what it does on stderr.
     """
-    model = checkpoint if isinstance(checkpoint, WorldModel) else from_pretrained(checkpoint)
     if not isinstance(model, WorldModel):
-        raise ValueError(f"{checkpoint} is a tokenizer; forecasting needs a world model.")
+        raise InputError(f"forecast_scene needs a world model, got a {type(model).__name__}.")
     index, s = locate_scene(scene)
     index.require_poses("forecasting")
     record = index.scenes[s]
     if start < 0 or start + history > len(record):
-        raise ValueError(f"Scene {record.name} has {len(record)} frames: cannot observe {history} from frame {start}.")
+        raise InputError(f"Scene {record.name} has {len(record)} frames: cannot observe {history} from frame {start}.")
     model.occupancy.check_fits(data_occupancy(index), f"Scene {record.name} of {index.root}")
     device = next(model.parameters()).device
 
@@ -72,7 +73,7 @@ def forecast_scene(
     rel_poses = steps_of[start : start + history][None].to(device)
     commands = torch.from_numpy(arrays["commands"][start:known]).float()[None].to(device)
     if future_commands == "ground_truth" and known < start + history + steps:
-        raise ValueError(
+        raise InputError(
             f"The scene ends before {steps} future frames: use future_commands='hold' to forecast past it."
         )
     _status(progress, f"forecasting {steps} frames of {record.name} from {history} observed ...")

@@ -10,6 +10,8 @@ from einops import rearrange
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
+from .errors import InputError
+
 __all__ = [
     "Attention",
     "Checkpointable",
@@ -110,7 +112,7 @@ class Attention(nn.Module):
     def __init__(self, dim: int, num_heads: int, context_dim: int | None = None) -> None:
         super().__init__()
         if dim % num_heads:
-            raise ValueError(f"Attention width {dim} is not divisible by num_heads {num_heads}.")
+            raise InputError(f"Attention width {dim} is not divisible by num_heads {num_heads}.")
         self.num_heads = num_heads
         self.q_proj = nn.Linear(dim, dim)
         self.kv_proj = nn.Linear(context_dim or dim, 2 * dim)

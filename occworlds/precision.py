@@ -10,6 +10,8 @@ from typing import Literal, get_args
 
 import torch
 
+from .errors import InputError
+
 __all__ = ["DTYPES", "PRECISIONS", "Precision", "autocast", "exact_arithmetic", "is_exact_arithmetic"]
 
 Precision = Literal["fp32", "bf16", "fp16"]
@@ -21,12 +23,12 @@ def autocast(device: torch.device | str, precision: Precision) -> contextlib.Abs
     """fp32: no autocast. bf16 / fp16: ``torch.autocast`` on `device`'s type (fp16 needs CUDA). The
     quantizers' distances stay in float32 either way (see ``occworlds.quantizers``)."""
     if precision not in PRECISIONS:
-        raise ValueError(f"Unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}.")
+        raise InputError(f"Unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}.")
     device = torch.device(device)
     if precision == "fp32":
         return contextlib.nullcontext()
     if precision == "fp16" and device.type != "cuda":
-        raise ValueError("precision fp16 needs CUDA; use bf16 on the CPU.")
+        raise InputError("precision fp16 needs CUDA; use bf16 on the CPU.")
     return torch.autocast(device.type, dtype=DTYPES[precision])
 
 

@@ -1,12 +1,14 @@
 """Registries of interchangeable components, one per kind, and plugin discovery.
 
-Kinds: ``tokenizer``, ``mixer``, ``forecaster`` (classes) and ``model`` (named presets: functions
-that return a model config). Register with the decorator::
+Kinds: ``quantizer``, ``tokenizer``, ``mixer``, ``forecaster`` (classes) and ``model`` (the
+``WorldModel`` class, ``world-model``, and its named presets: functions that return a model config).
+A kind's built-in members register when its package is imported (``import occworlds.models`` imports
+them all). Register with the decorator::
 
     import occworlds
 
     @occworlds.register("tokenizer", "mypkg:fancy_vq")
-    class FancyVQ(occworlds.Tokenizer):
+    class FancyVQ(occworlds.tokenizers.Tokenizer):
         ...
 
 Third-party packages announce themselves through one entry-point group, ``occworlds.plugins``,
@@ -56,6 +58,7 @@ from functools import cache
 from typing import Any, TypeVar
 
 from ._utils import did_you_mean
+from .errors import InputError, OccworldsError
 
 __all__ = [
     "KINDS",
@@ -67,14 +70,13 @@ __all__ = [
     "base_of",
     "component_entry",
     "entry_of",
+    "kind_of",
     "list_components",
     "load_plugins",
     "lookup",
     "plugin_failures",
-    "provide",
     "register",
     "register_base",
-    "service",
 ]
 
 logger = logging.getLogger(__name__)
@@ -89,18 +91,18 @@ _OLD_NAME_RE = re.compile(rf"^{_PART}\.{_PART}$")  # "fsq:fsq": the namespace sp
 T = TypeVar("T")
 
 
-class UnknownComponentError(KeyError):
+class UnknownComponentError(OccworldsError, KeyError):
     """A name that no registry of that kind holds."""
 
     def __str__(self) -> str:  # KeyError would quote the whole message
         return str(self.args[0])
 
 
-class DuplicateComponentError(ValueError):
+class DuplicateComponentError(OccworldsError, ValueError):
     """A second registration under a name that is taken, without ``override=True``."""
 
 
-class RegistrationError(ValueError):
+class RegistrationError(OccworldsError, ValueError):
     """A registration that breaks the rules: the wrong base class, or a plugin outside its own namespace."""
 
 
@@ -145,7 +147,7 @@ _loading_plugin: tuple[str, str | None, str | None] | None = None  # (entry poin
 
 def _check_kind(kind: str) -> None:
     if kind not in KINDS:
-        raise ValueError(f"Unknown component kind {kind!r}.{did_you_mean(kind, KINDS)} Kinds: {', '.join(KINDS)}.")
+        raise InputError(f"Unknown component kind {kind!r}.{did_you_mean(kind, KINDS)} Kinds: {', '.join(KINDS)}.")
 
 
 def register_base(kind: str) -> Callable[[T], T]:
@@ -160,11 +162,16 @@ def register_base(kind: str) -> Callable[[T], T]:
     return decorator
 
 
+def kind_of(cls: type) -> str | None:
+    """The kind whose base class `cls` is or subclasses (``VQVAE`` -> ``tokenizer``); None for another class."""
+    return next((kind for kind, base in _bases.items() if issubclass(cls, base)), None)
+
+
 def base_of(kind: str) -> type:
     """The base class that every component of `kind` subclasses."""
     _check_kind(kind)
     if kind not in _bases:
-        raise UnknownComponentError(f"The {kind} kind has no base class (a model preset is a function).")
+        raise UnknownComponentError(f"The {kind} kind has no base class yet: import occworlds.")
     return _bases[kind]
 
 
@@ -178,7 +185,7 @@ def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T
     if _OLD_NAME_RE.match(name):
         name = _renamed(name, f"register({kind!r}, {name!r})")
     if not _NAME_RE.match(name):
-        raise ValueError(
+        raise InputError(
             f"Invalid {kind} name {name!r}: use lower-case letters, digits, '-' and '_', "
             "with a plugin's namespace before one colon (e.g. 'fsq:fsq')."
         )
@@ -211,8 +218,8 @@ def register(kind: str, name: str, *, override: bool = False) -> Callable[[T], T
 
 
 def _check_base(kind: str, name: str, obj: Any) -> None:
-    if kind == "model":
-        if isinstance(obj, type) or not callable(obj):
+    if kind == "model" and not isinstance(obj, type):  # a preset: a function returning a model config
+        if not callable(obj):
             raise RegistrationError(f"model {name!r}: a model preset is a function returning a config, got {obj!r}.")
         return
     base = _bases.get(kind)
@@ -220,16 +227,17 @@ def _check_base(kind: str, name: str, obj: Any) -> None:
         what = obj.__qualname__ if isinstance(obj, type) else repr(obj)
         raise RegistrationError(
             f"{kind} {name!r}: {what} is not a {base.__module__}.{base.__qualname__}. Subclass it, so that it "
-            f"meets the {kind} protocol (docs/plugins.md)."
+            f"meets the {kind} protocol (docs/plugins.md)"
+            + (", or register a preset: a model preset is a function returning a config." if kind == "model" else ".")
         )
 
 
 def _provider(obj: Any) -> tuple[str | None, str | None, str | None]:
     """(entry point, distribution, version) of the code registering `obj`: the plugin being loaded, or the
     installed distribution its module belongs to, or (None, None, None) for local code."""
-    if _loading_plugin is not None:
-        return _loading_plugin
     top = getattr(obj, "__module__", "").partition(".")[0]
+    if _loading_plugin is not None and top != "occworlds":  # a built-in a plugin's import registers is the core's
+        return _loading_plugin
     distributions = _distributions().get(top)
     if not distributions:
         return None, None, None
@@ -413,34 +421,3 @@ def list_components(kind: str, pattern: str = "*") -> list[str]:
     _check_kind(kind)
     load_plugins()
     return sorted(name for name in _entries[kind] if fnmatch.fnmatchcase(name, pattern))
-
-
-# ---- services -----------------------------------------------------------------------------------
-# A function that a lower layer needs from a higher one: the core builds a ``model`` spec with the
-# models' ``build_model``, and the hub resolves zoo names with the zoo's catalogue. The higher layer
-# provides it when it is imported (``import occworlds`` imports them all), so that no module imports
-# upward (docs/architecture.md, "Layers"). Each service names the module that provides it.
-SERVICES = {"build-model": "occworlds.models.factory", "zoo": "occworlds.zoo"}
-_services: dict[str, Callable[..., Any]] = {}
-
-
-def provide(name: str) -> Callable[[T], T]:
-    """Decorator that makes a function the provider of the service `name` (one of :data:`SERVICES`)."""
-    if name not in SERVICES:
-        raise ValueError(f"Unknown service {name!r}.{did_you_mean(name, SERVICES)} Services: {', '.join(SERVICES)}.")
-
-    def decorator(fn: T) -> T:
-        _services[name] = fn  # type: ignore[assignment]
-        return fn
-
-    return decorator
-
-
-def service(name: str) -> Callable[..., Any]:
-    """The function that provides `name`; an error names the module to import when none does."""
-    try:
-        return _services[name]
-    except KeyError:
-        raise LookupError(
-            f"No module has provided the {name!r} service yet: import {SERVICES[name]} (import occworlds does)."
-        ) from None

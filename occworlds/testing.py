@@ -36,9 +36,11 @@ from torch import nn
 
 from .config import build, split_spec
 from .ego import ego_steps
+from .errors import OccworldsError
 from .forecasters.base import Forecaster, ForecastOutput, RolloutCache
-from .hub import from_pretrained, read_checkpoint
+from .hub import read_checkpoint
 from .mixers.base import TemporalMixer
+from .models import from_pretrained
 from .quantizers import Quantizer, QuantizerOutput
 from .tokenizers.base import Tokenizer, TokenizerOutput, TokenScale
 
@@ -47,7 +49,7 @@ __all__ = ["ConformanceError", "check_forecaster", "check_mixer", "check_model",
 Spec = str | Mapping[str, Any]
 
 
-class ConformanceError(AssertionError):
+class ConformanceError(OccworldsError, AssertionError):
     """A component that breaks its kind's protocol: the message says which check failed and why."""
 
 
@@ -57,13 +59,19 @@ def _check(component: str, name: str) -> Iterator[None]:
         yield
     except ConformanceError:
         raise
+    except _UnmetError as unmet:
+        raise ConformanceError(f"{component} fails '{name}': {unmet}") from None
     except Exception as error:  # any failure inside a check is that check's verdict
         raise ConformanceError(f"{component} fails '{name}': {type(error).__name__}: {error}") from error
 
 
+class _UnmetError(OccworldsError, AssertionError):
+    """A requirement a check found unmet; the check names itself in the ConformanceError it becomes."""
+
+
 def _require(condition: bool, why: str) -> None:
     if not condition:
-        raise AssertionError(why)
+        raise _UnmetError(why)
 
 
 def _seeded(make: Callable[[], nn.Module], seed: int) -> nn.Module:

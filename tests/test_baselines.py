@@ -10,8 +10,8 @@ from occworlds.cli import main
 from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows, SynthConfig, synthesize
 from occworlds.data.geometry import pose_matrix, yaw_matrix
+from occworlds.ego import to_next_frame
 from occworlds.evaluation import evaluate_forecasting, evaluate_references
-from occworlds.forecasters.base import to_next_frame
 from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
 
 SPEC = OccupancySpec(grid_size=(8, 8, 2), voxel_size=1.0, point_cloud_range=(-4.0, -4.0, -1.0, 4.0, 4.0, 1.0))

@@ -193,3 +193,80 @@ def test_python_dash_m_occworlds_runs_the_command_line():
 
     run = subprocess.run([sys.executable, "-m", "occworlds", "--version"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0 and __version__ in run.stdout
+
+
+def test_every_command_describes_itself_with_examples_of_its_own_use():
+    import argparse
+
+    from occworlds.cli import build_parser
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> list[str]:
+        wrong = []
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    command = f"{path} {name}"
+                    examples = (sub.epilog or "").partition("examples:\n")[2].splitlines()
+                    if not sub.description or not examples or not all(command in e for e in examples):
+                        wrong.append(command)
+                    wrong += walk(sub, command)
+        return wrong
+
+    assert walk(build_parser(), "occworlds") == []
+
+
+@pytest.mark.parametrize("command", [["--help"], ["train", "--help"], ["zoo", "info", "--help"]])
+def test_help_starts_without_torch(command):
+    script = (
+        "import sys\nfrom occworlds.cli import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit as exit:\n"
+        "    assert exit.code == 0, exit.code\nassert 'torch' not in sys.modules, 'torch was imported'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script, *command], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("usage: occworlds")
+
+
+def test_python_m_occworlds_is_the_command():
+    done = subprocess.run([sys.executable, "-m", "occworlds", "zoo", "list"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "cascadeocc-tiny.synthetic" in done.stdout
+
+
+def test_the_training_package_imports_where_fcntl_is_missing():
+    script = "import sys\nsys.modules['fcntl'] = None\nimport occworlds.train\nprint(occworlds.train.RunFolder)"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
+def test_recipes_are_listed_copied_and_named_by_config(tmp_path, capsys):
+    from occworlds.train import load_recipe
+
+    assert main(["recipes", "list"]) == 0
+    listed = capsys.readouterr().out
+    assert "synthetic-v1/tokenizer" in listed and "cascadeocc/world-model" in listed
+    assert main(["recipes", "copy", "synthetic-v1", str(tmp_path)]) == 0
+    copied = tmp_path / "synthetic-v1" / "tokenizer.yaml"
+    assert copied.read_text() == (Path(__file__).parents[1] / "recipes/synthetic-v1/tokenizer.yaml").read_text()
+    assert main(["recipes", "copy", "synthetic-v1", str(tmp_path)]) == 2  # never over what is there
+    assert "exists" in capsys.readouterr().err
+    assert load_recipe("synthetic-v1/world-model").stage == "world-model"
+    with pytest.raises(FileNotFoundError, match="Did you mean 'synthetic-v1/tokenizer'"):
+        load_recipe("synthetic-v1/tokeniser")
+
+
+def test_zoo_info_is_a_table_and_its_json_on_request(capsys):
+    assert main(["zoo", "info", "cascadeocc-tiny.synthetic"]) == 0
+    table = capsys.readouterr().out
+    rows = {line.split("  ")[0]: line.split("  ")[-1].strip() for line in table.splitlines() if "  " in line}
+    assert rows["architecture"] == "cascadeocc-tiny" and len(table.splitlines()) < 40
+    assert re.fullmatch(r"[\d.]+ / [\d.]+ / [\d.]+ / [\d.]+", rows["metric forecast_miou_1s_2s_3s_avg"])
+    assert main(["zoo", "info", "cascadeocc-tiny.synthetic", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["name"] == "cascadeocc-tiny.synthetic"
+
+
+def test_an_eval_row_is_named_by_its_model(tmp_path, capsys):
+    from occworlds.data import SynthConfig, synthesize
+
+    synthesize(tmp_path, 2, config=SynthConfig(grid_size=(64, 64, 8), frames=12), progress=False)
+    assert main(["eval", "--checkpoint", "cascadeocc-tiny.synthetic", "--data", str(tmp_path), "--limit", "1"]) == 0
+    assert "| cascadeocc-tiny |" in capsys.readouterr().out

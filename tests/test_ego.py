@@ -10,8 +10,7 @@ from conftest import toy_window
 import occworlds
 from occworlds.data import OccupancyWindows
 from occworlds.data.geometry import future_positions, pose_matrix, step_yaws, yaw_matrix
-from occworlds.ego import compose_steps, ego_steps
-from occworlds.forecasters.base import to_next_frame
+from occworlds.ego import compose_steps, ego_steps, to_next_frame
 from occworlds.models import plan_regression_loss, plan_step_loss
 from occworlds.models.ego_planner import EgoHistoryPlanner
 

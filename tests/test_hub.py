@@ -13,8 +13,9 @@ from huggingface_hub import ModelCard, ModelHubMixin
 from safetensors.torch import load_file, save_file
 
 import occworlds
+from occworlds import from_pretrained, save_pretrained
 from occworlds.contract import OccupancySpec
-from occworlds.hub import CheckpointError, from_pretrained, load_weights, read_checkpoint, save_pretrained
+from occworlds.hub import CheckpointError, load_weights, read_checkpoint
 from occworlds.mixers import TemporalMixer
 from occworlds.models import WorldModel
 from occworlds.tokenizers import Tokenizer

@@ -1,13 +1,15 @@
 """The package's imports run one way, down the layers of docs/architecture.md, and close no circle.
 
-Every import counts: at the top of a module, inside a function, under ``TYPE_CHECKING``. A lower layer
-that needs a higher one's function (the core building a model from its config, the hub resolving zoo
-names) asks the registry for a service (``occworlds.registry.service``) instead of importing it.
+Every import counts: at the top of a module, inside a function, under ``TYPE_CHECKING``. The layers form
+two columns over the core, the models and the data, which meet in the applications; a layer may import
+its own modules and those of the layers it stands on, nothing else. Every installed module is walked:
+the package's folder and the folders installed inside it from elsewhere in the repository (the zoo).
 """
 
 from __future__ import annotations
 
 import ast
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -15,39 +17,54 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "occworlds"
 
-# Bottom to top; a module may import its own layer or those below it. The package's __init__ is the
-# facade above them all, and nothing inside imports it.
-LAYERS: dict[str, tuple[str, ...]] = {
+# name -> (its modules, the layers it stands on). A module belongs to the longest entry that prefixes it
+# (``hub.zoo`` before ``hub``). The package's __init__ is the facade above them all; nothing imports it.
+LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "core": (
-        "_utils",
-        "_io",
-        "_version",
-        "registry",
-        "config",
-        "contract",
-        "ego",
-        "precision",
-        "layers",
-        "cards",
-        "hub",
-        "component",
+        (
+            "_utils",
+            "_io",
+            "_version",
+            "errors",
+            "registry",
+            "config",
+            "contract",
+            "ego",
+            "precision",
+            "layers",
+            "cards",
+            "hub.format",
+            "hub.download",
+        ),
+        (),
     ),
-    "parts": ("quantizers", "tokenizers", "mixers", "forecasters"),
-    "models": ("models",),
-    "storage": ("zoo", "convert"),
-    "applications": ("data", "metrics", "evaluation", "forecast", "demo", "viz", "train", "testing", "cli", "__main__"),
+    "catalogue": (("hub.zoo", "model_zoo", "recipes"), ("core",)),
+    "hub": (("hub.names", "hub.card", "hub.mixin", "hub", "component"), ("core", "catalogue")),
+    "parts": (("quantizers", "tokenizers", "mixers", "forecasters"), ("core", "catalogue", "hub")),
+    "models": (("models", "convert"), ("core", "catalogue", "hub", "parts")),
+    "data": (("data", "metrics", "viz"), ("core",)),
+    "applications": (
+        ("evaluation", "forecast", "demo", "train", "testing", "cli", "__main__"),
+        ("core", "catalogue", "hub", "parts", "models", "data"),
+    ),
 }
 FACADE = "occworlds"
 
 
 def module_names() -> dict[str, Path]:
-    """Dotted name -> file of every module in the package."""
+    """Dotted name -> file of every installed module of the package, mapped folders included."""
+    roots = {"occworlds": PACKAGE}
+    for mapped in ("occworlds.model_zoo", "occworlds.recipes"):
+        spec = importlib.util.find_spec(mapped)
+        if spec is not None and spec.submodule_search_locations:
+            roots[mapped] = Path(next(iter(spec.submodule_search_locations)))
     names = {}
-    for path in PACKAGE.rglob("*.py"):
-        parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
-        if parts[-1] == "__init__":
-            parts.pop()
-        names[".".join(parts)] = path
+    for package, root in roots.items():
+        for path in root.rglob("*.py"):
+            parts = [*package.split("."), *path.relative_to(root).with_suffix("").parts]
+            if parts[-1] == "__init__":
+                parts.pop()
+            names[".".join(parts)] = path
     return names
 
 
@@ -81,31 +98,56 @@ def import_edges() -> set[tuple[str, str]]:
     return edges
 
 
-def layer_of(module: str) -> int:
+def layer_of(module: str) -> str:
     if module == FACADE:
-        return len(LAYERS)
-    top = module.split(".")[1]
-    for rank, members in enumerate(LAYERS.values()):
-        if top in members:
-            return rank
-    raise AssertionError(
-        f"{module} is in no layer: add {top!r} to tests/test_layers.py's LAYERS and docs/architecture.md."
-    )
+        return FACADE
+    inner = module.removeprefix("occworlds.")
+    best = None
+    for layer, (members, _) in LAYERS.items():
+        for member in members:
+            if (inner == member or inner.startswith(member + ".")) and (best is None or len(member) > len(best[1])):
+                best = (layer, member)
+    if best is None:
+        raise AssertionError(
+            f"{module} is in no layer: add it to tests/test_layers.py's LAYERS and docs/architecture.md."
+        )
+    return best[0]
+
+
+def may_import(a: str, b: str) -> bool:
+    """Whether layer `a` may import layer `b`: itself, or a layer it stands on, directly or below that."""
+    if a in (b, FACADE):
+        return True
+    if b == FACADE:
+        return False
+    below, todo = set(), list(LAYERS[a][1])
+    while todo:
+        layer = todo.pop()
+        if layer not in below:
+            below.add(layer)
+            todo += LAYERS[layer][1]
+    return b in below
 
 
 def test_every_module_has_a_layer():
-    for module in module_names():
+    names = module_names()
+    assert "occworlds.model_zoo" in names and "occworlds.hub.zoo" in names  # the walk sees the mapped folders
+    for module in names:
         layer_of(module)
 
 
-def test_no_import_runs_upward():
-    names = list(LAYERS)
-    upward = [
-        f"{a} ({names[layer_of(a)]}) imports {b} ({'the facade' if b == FACADE else names[layer_of(b)]})"
+def test_no_import_runs_up_or_across():
+    wrong = [
+        f"{a} ({layer_of(a)}) imports {b} ({layer_of(b)})"
         for a, b in sorted(import_edges())
-        if layer_of(b) > layer_of(a) or (b == FACADE and a != FACADE)
+        if not may_import(layer_of(a), layer_of(b))
     ]
-    assert not upward, "Imports that run upward:\n" + "\n".join(upward)
+    assert not wrong, "Imports that run upward or across the columns:\n" + "\n".join(wrong)
+
+
+def test_the_columns_stand_apart():
+    """The data stack reads no model and the model stack no dataset: they meet only in the applications."""
+    assert not may_import("data", "models") and not may_import("models", "data")
 
 
 def circles(edges: set[tuple[str, str]]) -> list[list[str]]:

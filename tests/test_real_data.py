@@ -71,7 +71,7 @@ def test_the_ground_follows_each_column_on_the_sloped_frame(frames, tmp_path):
     import warnings
 
     from occworlds import from_pretrained
-    from occworlds.data.crop import crop_like
+    from occworlds.data.fit import crop_like
 
     spec = from_pretrained(MODEL).occupancy
     with warnings.catch_warnings():
@@ -115,7 +115,7 @@ def test_an_11_frame_real_sequence_forecasts_from_the_cli_with_both_reference_ro
     assert main([*args, "--json", str(tmp_path / "eval.json")]) == 0
     out = capsys.readouterr().out
     rows = [line.split(" | ")[0].strip("| ") for line in out.splitlines() if line.startswith("| ")]
-    assert rows[:4] == ["Method", "---", "model", "copy-last"] and "copy-warped" in rows
+    assert rows[:4] == ["Method", "---", "cascadeocc-tiny", "copy-last"] and "copy-warped" in rows
     assert "Windows: 1 from 1 scenes of 5 observed + 6 forecast frames" in out and "planning not scored" in out
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["planning"] is None and len(report["forecasting"]["iou"]) == 6

@@ -171,7 +171,7 @@ def test_good_revisions_pass():
 
 
 def test_install_advice_quotes_what_it_prints_and_names_only_real_package_names(tmp_path):
-    from occworlds.hub import CheckpointInfo, _check_plugins
+    from occworlds.hub.format import CheckpointInfo, check_plugins
 
     def advice(distribution: str, version: str) -> str:
         info = CheckpointInfo(
@@ -184,7 +184,7 @@ def test_install_advice_quotes_what_it_prints_and_names_only_real_package_names(
             ({"kind": "tokenizer", "type": "nope", "distribution": distribution, "version": version},),
         )
         with pytest.raises(CheckpointError) as caught:
-            _check_plugins(info, tmp_path)
+            check_plugins(info, tmp_path)
         return str(caught.value)
 
     assert "pip install 'occworlds-fsq>=0.1.0'" in advice("occworlds-fsq", "0.1.0")

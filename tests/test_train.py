@@ -18,10 +18,11 @@ import yaml
 from conftest import needs_diffusers
 from huggingface_hub import ModelCard
 
+from occworlds import from_pretrained, save_pretrained
 from occworlds.cli import main
 from occworlds.config import ConfigError
 from occworlds.data import SynthConfig, data_occupancy, synthesize
-from occworlds.hub import from_pretrained, read_checkpoint, save_pretrained
+from occworlds.hub import read_checkpoint
 from occworlds.layers import Checkpointable
 from occworlds.models import build_model
 from occworlds.train import (
@@ -310,7 +311,7 @@ def test_the_fused_optimizer_trains_to_the_same_losses_up_to_float_rounding(data
     losses = {}
     for fused in (False, True):  # one after the other: each trainer seeds the global RNG that its run draws from
         run = trainer(data, tmp_path / str(fused), max_steps=4, **{"optim.fused": fused})
-        assert run.optimizer.defaults["fused"] is (True if fused else None)
+        assert run.optimization.optimizer.defaults["fused"] is (True if fused else None)
         run.fit()
         losses[fused] = [r["loss"] for r in metrics(tmp_path / str(fused))]
     assert len(losses[True]) == 4
@@ -321,11 +322,11 @@ def test_the_fused_optimizer_trains_to_the_same_losses_up_to_float_rounding(data
 def _assert_same_state(a: Trainer, b: Trainer) -> None:
     for name, value in a.module.state_dict().items():
         assert torch.equal(value, b.module.state_dict()[name]), name
-    params_a, params_b = a.optimizer.param_groups[0]["params"], b.optimizer.param_groups[0]["params"]
-    for pa, pb in zip(params_a, params_b):
-        sa, sb = a.optimizer.state.get(pa, {}), b.optimizer.state.get(pb, {})
+    opt_a, opt_b = a.optimization.optimizer, b.optimization.optimizer
+    for pa, pb in zip(opt_a.param_groups[0]["params"], opt_b.param_groups[0]["params"]):
+        sa, sb = opt_a.state.get(pa, {}), opt_b.state.get(pb, {})
         assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-    assert a.optimizer.param_groups[0]["lr"] == b.optimizer.param_groups[0]["lr"]
+    assert opt_a.param_groups[0]["lr"] == opt_b.param_groups[0]["lr"]
 
 
 def test_the_learning_rate_follows_occworlds_schedule_step_for_step(data, tmp_path):
@@ -336,7 +337,7 @@ def test_the_learning_rate_follows_occworlds_schedule_step_for_step(data, tmp_pa
     assert ours.total_steps == 2100
     used = []
     for _ in range(ours.total_steps):
-        used.append(ours.optimizer.param_groups[0]["lr"])  # what the optimizer step is about to use
+        used.append(ours.optimization.optimizer.param_groups[0]["lr"])  # what the optimizer step is about to use
         ours._optimizer_step()
     # OccWorld's train.py: optimizer.step(); scheduler.step_update(global_iter); global_iter += 1
     optimizer = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=1e-3, weight_decay=0.01)
@@ -412,7 +413,7 @@ def test_a_signal_saves_a_checkpoint_and_exits_cleanly(data, tmp_path, signum):
     path = tmp_path / "tok.yaml"
     path.write_text(yaml.safe_dump(recipe(data, tmp_path / "run", epochs=200)))
     process = _spawn(
-        [sys.executable, "-m", "occworlds.cli", "train", "tokenizer", "--config", str(path), "--device", "cpu"]
+        [sys.executable, "-m", "occworlds", "train", "tokenizer", "--config", str(path), "--device", "cpu"]
     )
     log = tmp_path / "run" / "metrics.jsonl"
     deadline = time.monotonic() + 120
@@ -421,7 +422,7 @@ def test_a_signal_saves_a_checkpoint_and_exits_cleanly(data, tmp_path, signum):
         time.sleep(0.2)
     process.send_signal(signum)
     output, _ = process.communicate(timeout=120)
-    assert process.returncode == 0, output
+    assert process.returncode == 128 + signum, output  # 130 for Ctrl-C: a shell's `&&` stops there
     assert "on a signal; resume with --resume" in output
     steps = [r["step"] for r in metrics(tmp_path / "run")]
     saved = latest_checkpoint(tmp_path / "run" / "checkpoints")
@@ -437,7 +438,7 @@ def test_two_gloo_processes_match_one_process_with_the_same_global_batch(data, t
         path.write_text(yaml.safe_dump(recipe(data, out, "world-model", batch_size=2 // processes, max_steps=5)))
         cli = [
             "-m",
-            "occworlds.cli",
+            "occworlds",
             "train",
             "world-model",
             "--config",
@@ -621,3 +622,18 @@ def test_a_kill_at_any_stage_of_a_save_leaves_a_complete_checkpoint_found_by_res
         warnings.simplefilter("ignore", RuntimeWarning)  # the corrupt step 2 is skipped, with a warning
         newest = latest_checkpoint(folder)
     assert newest is not None and newest.name == ("step-00000001" if step == 2 else "step-00000002")
+
+
+# ---- the command line's training -----------------------------------------------------------------
+def test_max_steps_shortens_the_schedule_and_a_resumed_run_says_from_where(data, tmp_path, capsys):
+    path = tmp_path / "tok.yaml"
+    path.write_text(yaml.safe_dump(recipe(data, tmp_path / "run", epochs=50, checkpoint_every=1)))
+    args = ["train", "tokenizer", "--config", str(path), "--device", "cpu", "--max-steps", "3"]
+    assert main(args) == 0
+    state = json.loads((latest_checkpoint(tmp_path / "run" / "checkpoints") / "state.json").read_text())
+    assert state["scheduler"]["t_initial"] == 3  # the cosine ends at step 3, not at 50 epochs' end
+    assert [r["lr"] for r in metrics(tmp_path / "run")][-1] < 2e-3 / 2
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 0
+    checkpoint = tmp_path / "run" / "checkpoints" / "step-00000003"
+    assert capsys.readouterr().out.splitlines()[0] == f"resumed from step 3 of 3 ({checkpoint})"

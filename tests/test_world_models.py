@@ -11,9 +11,8 @@ from safetensors.torch import load_model, save_model
 
 import occworlds
 from occworlds.convert import OCCWORLD_RULES, convert_occworld, rename_keys, split_in_proj
-from occworlds.ego import compose_steps
+from occworlds.ego import compose_steps, to_next_frame
 from occworlds.forecasters import OccWorldForecaster
-from occworlds.forecasters.base import to_next_frame
 from occworlds.models import plan_regression_loss, sample_tokens
 from occworlds.tokenizers import TokenScale
 

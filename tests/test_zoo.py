@@ -17,13 +17,14 @@ from huggingface_hub import ModelCard
 from safetensors.torch import load_file
 
 import occworlds
-from occworlds import zoo as zoo_module
+from occworlds import from_pretrained, save_pretrained
+from occworlds._io import sha256_file
 from occworlds.cli import main
 from occworlds.config import ConfigError
 from occworlds.contract import OccupancySpec
 from occworlds.convert import convert_occworld, convert_occworld_vae, import_occworld, strip_prefix
-from occworlds.hub import FORMAT_VERSION, CheckpointError, from_pretrained, read_checkpoint, save_pretrained
-from occworlds.zoo import Zoo, ZooEntry, ZooError, default_zoo, sha256_file
+from occworlds.hub import FORMAT_VERSION, CheckpointError, Zoo, ZooEntry, ZooError, default_zoo, read_checkpoint
+from occworlds.hub import zoo as zoo_module
 
 REPO = Path(__file__).resolve().parents[1]
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
@@ -74,7 +75,7 @@ def hub_zoo(monkeypatch, tmp_path: Path, sha256: str, revision: str = COMMIT) ->
         training_data="none",
     )
     zoo = Zoo([*default_zoo().entries.values(), entry], default_zoo().root)
-    monkeypatch.setattr(zoo_module, "default_zoo", lambda: zoo)
+    monkeypatch.setattr(zoo_module, "_installed", zoo)
     return zoo
 
 
@@ -114,7 +115,7 @@ def test_zoo_cli_lists_describes_and_locates(capsys, hf_offline):
     assert main(["zoo", "list"]) == 0
     out = capsys.readouterr().out
     assert BUNDLED in out and "bundled in the package" in out and "64 x 64 x 8 x 0.4 m" in out
-    assert main(["zoo", "info", BUNDLED]) == 0
+    assert main(["zoo", "info", BUNDLED, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["sha256"] == default_zoo().entry(BUNDLED).sha256
     assert main(["zoo", "download", BUNDLED]) == 0
     assert "sha256 verified" in capsys.readouterr().out
@@ -237,7 +238,7 @@ def test_a_hub_load_fetches_config_json_with_the_weights_and_checks_them_togethe
 
 
 def test_push_to_hub_uploads_the_saved_folder_and_returns_the_commit(monkeypatch, tokenizer):
-    monkeypatch.setattr(occworlds.hub, "HfApi", FakeApi)
+    monkeypatch.setattr(occworlds.hub.mixin, "HfApi", FakeApi)
     FakeApi.reset()
     commit = tokenizer.push_to_hub("me/my-tokenizer", private=True, card={"name": "mine"})
     assert commit == "c" * 40
@@ -250,7 +251,7 @@ def test_push_to_hub_uploads_the_saved_folder_and_returns_the_commit(monkeypatch
 
 
 def test_push_to_hub_keeps_the_hubs_readme_unless_asked_and_takes_a_branch_or_a_pr(monkeypatch, tokenizer):
-    monkeypatch.setattr(occworlds.hub, "HfApi", FakeApi)
+    monkeypatch.setattr(occworlds.hub.mixin, "HfApi", FakeApi)
     FakeApi.reset(existing={("me/tok", "dev", "README.md")})
     tokenizer.push_to_hub("me/tok", revision="dev", create_pr=True)
     tokenizer.push_to_hub("me/tok", revision="dev", overwrite_card=True)

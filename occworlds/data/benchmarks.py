@@ -1,7 +1,7 @@
 """Named, versioned synthetic benchmarks: a fixed grid, seed and scene split, so that every run of a
 comparison trains and evaluates on the same frames, and a change of the generator is noticed.
 
-    occworlds data benchmark synthetic-v1 --out data/synthetic-v1     # train/ and val/, ~1.5 min
+    occworlds data benchmark synthetic-v1 --out data/synthetic-v1     # train/ and val/
 
 A benchmark's ``fingerprint`` is the sha256 of every frame's semantics as this version generates
 them; generating it elsewhere checks that fingerprint, so a table made on ``synthetic-v1`` is only
@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .._io import atomic_folder, check_output
 from .._utils import did_you_mean, shell_command
+from ..errors import OccworldsError
 from .index import SceneIndex
 from .synthetic import SynthConfig, synthesize
 
@@ -25,7 +26,7 @@ __all__ = ["BENCHMARKS", "BenchmarkError", "SyntheticBenchmark", "get_benchmark"
 MANIFEST = "benchmark.json"
 
 
-class BenchmarkError(ValueError):
+class BenchmarkError(OccworldsError, ValueError):
     """A benchmark folder that is missing, of another benchmark, or not the frames it should hold."""
 
 

@@ -37,20 +37,20 @@ from tqdm.auto import tqdm
 
 from .._io import atomic_folder, check_output
 from .._utils import check_allocation, positive_finite
-from ..contract import OccupancySpec
+from ..errors import OccworldsError
 from .ground import ground_height, road_surface
 from .ground import ground_layer as lowest_road_layer
 from .index import SceneIndex, SceneRecord
-from .labels import LabelScheme, describe_mapping, get_scheme, remap_frame, same_labels, scheme_of_grid, scheme_of_spec
+from .labels import LabelScheme, describe_mapping, get_scheme, remap_frame, same_labels, scheme_of_grid
 from .occ3d import write_frame
 
-__all__ = ["MAX_DROPPED", "CropError", "crop_dataset", "crop_frame", "crop_like", "resample_frame"]
+__all__ = ["MAX_DROPPED", "CropError", "crop_dataset", "crop_frame", "describe_crop", "resample_frame"]
 
 MAX_DROPPED = 0.05  # of the occupied voxels in the window's columns, beyond which a crop warns
 GROUND_FRAMES = 8  # frames per scene the road surface is measured on
 
 
-class CropError(ValueError):
+class CropError(OccworldsError, ValueError):
     """A crop that cannot be made as asked, or (with strict) that would leave out too much."""
 
 
@@ -416,18 +416,3 @@ def crop_dataset(
         )
         cropped_index.save(tmp)
     return cropped_index
-
-
-def crop_like(source: SceneIndex | str | Path, out: str | Path, spec: OccupancySpec, **options: Any) -> SceneIndex:
-    """`source` in the labels, voxels, grid and range of `spec` (a model's ``occupancy``), each scene's road
-    moved onto the spec's ground layer where the spec records one (:func:`crop_dataset` `options`)."""
-    return crop_dataset(
-        source,
-        out,
-        spec.grid_size,
-        ground_layer=spec.ground_layer,
-        voxel_size=spec.voxel_size,
-        labels=scheme_of_spec(spec),
-        reference_range=spec.point_cloud_range if spec.ground_layer is not None else None,
-        **options,
-    )

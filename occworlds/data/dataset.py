@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..errors import InputError
 from .cache import FrameCache
 from .geometry import future_positions, step_yaws
 from .index import BOX_FIELDS, SceneIndex
@@ -74,9 +75,9 @@ class OccupancyWindows(Dataset):
     ) -> None:
         self.index = index if isinstance(index, SceneIndex) else SceneIndex.load(index)
         if window < 1:
-            raise ValueError(f"window must be >= 1 frame, got {window}.")
+            raise InputError(f"window must be >= 1 frame, got {window}.")
         if mode not in ("random", "sequential"):
-            raise ValueError(f"mode must be 'random' or 'sequential', got {mode!r}.")
+            raise InputError(f"mode must be 'random' or 'sequential', got {mode!r}.")
         self.window, self.mode, self.draws, self.seed, self.epoch = window, mode, draws_per_scene, seed, 0
         self.occworld_windows = occworld_windows
         # Whether every window has the frame after it (what the planning target needs).
@@ -107,7 +108,7 @@ class OccupancyWindows(Dataset):
             logger.warning("%d scene(s) have no window and are left out, e.g. %s (%s)", len(self.dropped), name, why)
         if not self.starts:
             after = f" (and the {spare} frame(s) an evaluation window needs after it)" if spare else ""
-            raise ValueError(
+            raise InputError(
                 f"No window of {window} frames{after} in {self.index.root}: its {len(self.index.scenes)} scene(s) "
                 f"have at most {max((len(sc) for sc in self.index.scenes), default=0)} usable frames."
             )

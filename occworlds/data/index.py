@@ -36,6 +36,7 @@ import numpy as np
 
 from .._io import atomic_write, sha256_file
 from ..contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES, OCC3D_NUSCENES
+from ..errors import InputError, MissingFileError, OccworldsError, PathTakenError
 from .labels import LabelScheme, scheme_of_grid
 from .occ3d import FRAME_KEYS, read_frame
 
@@ -55,7 +56,7 @@ BOX_FIELDS = ("boxes", "box_classes", "box_fut_trajs", "box_fut_masks", "box_fut
 SCENE_ARRAYS = ("rel_poses", "commands", "ego2global", "lidar2ego", "box_offsets", *BOX_FIELDS)
 
 
-class SceneIndexError(ValueError):
+class SceneIndexError(OccworldsError, ValueError):
     """A scene index that cannot be read or does not describe its files."""
 
 
@@ -357,7 +358,7 @@ def refuse_existing_index(folder: str | Path, overwrite: bool) -> None:
     index over it would lose its poses, commands and boxes."""
     existing = Path(folder) / "index.json"
     if existing.is_file() and not overwrite:
-        raise FileExistsError(
+        raise PathTakenError(
             f"{existing} exists: writing a new index there would replace it (its poses, commands and boxes with it). "
             "Write into another folder (--out), or pass --overwrite (overwrite=True) to replace it."
         )
@@ -399,9 +400,9 @@ def locate_scene(path: str | Path) -> tuple[SceneIndex, int]:
             index = SceneIndex.load(root)
             names = [s.name for s in index.scenes]
             if path.name not in names:
-                raise ValueError(f"{path}: the index at {root} has no scene {path.name!r} (it has {names[:5]}...).")
+                raise InputError(f"{path}: the index at {root} has no scene {path.name!r} (it has {names[:5]}...).")
             return index, names.index(path.name)
-    raise FileNotFoundError(
+    raise MissingFileError(
         f"{path} is neither a dataset folder (with index.json) nor a scene folder inside one. "
         "Make one with `occworlds data synth` or `occworlds data convert-infos`."
     )

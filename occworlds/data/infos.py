@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError, MissingFileError, OccworldsError
 from .geometry import FUTURE_STEPS, ego_motion, pose_matrix
 from .index import SceneIndex, SceneRecord, empty_boxes, escapes, refuse_existing_index
 
@@ -64,7 +65,7 @@ DETECTION_TO_OCC3D = {
 }
 
 
-class UnsafePickleError(pickle.UnpicklingError):
+class UnsafePickleError(OccworldsError, pickle.UnpicklingError):
     """A pickle that asks for something other than plain data."""
 
 
@@ -85,20 +86,20 @@ def load_infos(path: str | Path) -> Any:
     """Read an info pickle with :class:`RestrictedUnpickler`; errors name the file."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such info file.")
+        raise MissingFileError(f"{path}: no such info file.")
     with open(path, "rb") as f:
         try:
             return RestrictedUnpickler(f).load()
         except UnsafePickleError as error:
             raise UnsafePickleError(f"{path}: {error}") from None
         except (EOFError, pickle.UnpicklingError, ValueError, IndexError) as error:
-            raise ValueError(f"{path}: truncated or corrupt pickle ({type(error).__name__}: {error}).") from error
+            raise InputError(f"{path}: truncated or corrupt pickle ({type(error).__name__}: {error}).") from error
 
 
 def scenes_of(infos: Any) -> list[tuple[str, str, list[dict[str, Any]]]]:
     """(name, token, frames in time order) per scene, for either layout."""
     if not isinstance(infos, dict) or "infos" not in infos:
-        raise ValueError("An info file is a dict with an 'infos' entry (OccWorld's or VAD's layout).")
+        raise InputError("An info file is a dict with an 'infos' entry (OccWorld's or VAD's layout).")
     body = infos["infos"]
     if isinstance(body, dict):  # OccWorld: {scene_name: [frames]}
         return [

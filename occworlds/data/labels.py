@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..contract import OCC3D_CLASS_NAMES, OccupancySpec
+from ..errors import InputError, OccworldsError
 
 __all__ = [
     "IGNORED",
@@ -46,7 +47,7 @@ IGNORED = -1  # a label_mapping entry: the voxel has no class in the target sche
 GROUND_WORDS = ("driveable_surface", "other_flat", "sidewalk", "terrain")  # what a crop may align on
 
 
-class LabelError(ValueError):
+class LabelError(OccworldsError, ValueError):
     """Labels that do not fit the scheme they are read under, or a mapping that cannot be made."""
 
 
@@ -80,9 +81,9 @@ class LabelScheme:
             object.__setattr__(self, "vocabulary", self.class_names)
         unknown = sorted(set(self.vocabulary) - set(OCC3D_CLASS_NAMES))
         if len(self.vocabulary) != len(self.class_names) or unknown:
-            raise ValueError(f"{self.name}: vocabulary must give an Occ3D-nuScenes class per id; unknown: {unknown}.")
+            raise InputError(f"{self.name}: vocabulary must give an Occ3D-nuScenes class per id; unknown: {unknown}.")
         if self.vocabulary[self.free] != "free" or self.road not in self.class_names:
-            raise ValueError(f"{self.name}: id {self.free} must be free and {self.road!r} one of its classes.")
+            raise InputError(f"{self.name}: id {self.free} must be free and {self.road!r} one of its classes.")
 
     @property
     def num_classes(self) -> int:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..errors import InputError, MissingFileError
 from .geometry import FUTURE_STEPS, ego_motion, invert, pose_matrix, quaternion_matrix, yaw_of
 from .index import SceneIndex, SceneRecord, empty_boxes, escapes, refuse_existing_index
 
@@ -59,14 +60,14 @@ def occ3d_class(category: str) -> int:
 def _load_tables(dataroot: Path, version: str) -> dict[str, list[dict[str, Any]]]:
     folder = dataroot / version
     if not folder.is_dir():
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"{folder} does not exist: pass the nuScenes dataroot and its version (e.g. v1.0-trainval)."
         )
     tables = {}
     for name in TABLES:
         path = folder / f"{name}.json"
         if not path.is_file():
-            raise FileNotFoundError(f"{path} is missing from the nuScenes tables.")
+            raise MissingFileError(f"{path} is missing from the nuScenes tables.")
         tables[name] = json.loads(path.read_text())
     return tables
 
@@ -145,7 +146,7 @@ def build_index(
         for sample in samples:
             sd = lidar_of_sample.get(sample["token"])
             if sd is None:
-                raise ValueError(f"sample {sample['token']} of {scene['name']} has no LIDAR_TOP key frame.")
+                raise InputError(f"sample {sample['token']} of {scene['name']} has no LIDAR_TOP key frame.")
             ego = by_token["ego_pose"][sd["ego_pose_token"]]
             calib = by_token["calibrated_sensor"][sd["calibrated_sensor_token"]]
             ego2global.append(pose_matrix(ego["translation"], ego["rotation"]))

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import atomic_write, sha256_file
+from ..errors import OccworldsError
 from .labels import OCC3D_NUSCENES, LabelError, LabelScheme, check_labels
 
 __all__ = ["FIELDS", "FRAME_KEYS", "OccupancyFileError", "load_npz", "read_frame", "write_frame"]
@@ -25,7 +26,7 @@ FRAME_KEYS = ("semantics", "mask_lidar", "mask_camera")
 FIELDS = ("flow",)  # optional per-voxel fields a frame may carry beside its labels and masks
 
 
-class OccupancyFileError(ValueError):
+class OccupancyFileError(OccworldsError, ValueError):
     """An occupancy file that is missing, corrupt, or not in the Occ3D layout. Names the file."""
 
 

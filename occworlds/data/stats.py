@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..contract import OccupancySpec
+from ..errors import InputError
 from .ground import ground_layer, road_surface
 from .index import SceneIndex
 
@@ -61,7 +62,7 @@ def balanced_class_weights(frequencies: np.ndarray, power: float = 0.5) -> tuple
     occurs gets the largest weight of the others (it has no voxel to weigh, so the value is moot)."""
     f = np.asarray(frequencies, np.float64)
     if f.ndim != 1 or not (f > 0).any():
-        raise ValueError(f"frequencies must be a (K,) array with some class present, got {f}.")
+        raise InputError(f"frequencies must be a (K,) array with some class present, got {f}.")
     weights = np.where(f > 0, (f.max() / np.where(f > 0, f, 1.0)) ** power, 0.0)
     weights[f == 0] = weights.max()
     return tuple(round(float(w), 2) for w in weights)

@@ -35,54 +35,18 @@ from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
 import torch
-import torch.nn.functional as F
 
 from ..component import Component
 from ..config import Config, ConfigError
 from ..contract import check_ego
+from ..ego import to_next_frame
+from ..errors import InputError
 from ..registry import register_base
 from ..tokenizers.base import TokenScale
 
-__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache", "move_ids", "to_next_frame"]
+__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache"]
 
 Guide = Callable[[int, torch.Tensor], torch.Tensor]
-
-
-def to_next_frame(
-    x: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float], mode: str = "bilinear"
-) -> torch.Tensor:
-    """Move every frame's features into the next frame's grid by its ego step.
-
-    x ``(B, T, C, h, w)`` on a grid of `extent` metres along (X forward, Y left) with the ego at its
-    centre; rel_poses ``(B, T, 2)`` the next frame's origin in this frame's lidar axes (x right,
-    y forward; :mod:`occworlds.data.geometry`), or ``(B, T, 3)`` with the next frame's heading too
-    (radians, counter-clockwise; :mod:`occworlds.ego`), which turns the grid as well. Interpolated by
-    `mode` (``grid_sample``'s); cells that come into view repeat the grid's edge (the road goes on), a
-    better first guess than nothing.
-    """
-    B, T, C, h, w = x.shape
-    forward, left = rel_poses[..., 1].reshape(-1), -rel_poses[..., 0].reshape(-1)  # (B T,) metres, ego axes
-    yaw = rel_poses[..., 2].reshape(-1) if rel_poses.shape[-1] == 3 else torch.zeros_like(forward)
-    cos, sin = yaw.cos(), yaw.sin()
-    # A cell of frame t+1 at p (X forward, Y left) lies at R(yaw) p + step in frame t. grid_sample's
-    # coordinates are (Y, X) scaled to [-1, 1] by the half extents, hence the ratios off the diagonal.
-    ratio = extent[0] / extent[1]
-    theta = torch.stack(
-        [
-            torch.stack([cos, sin * ratio, 2 * left / extent[1]], -1),
-            torch.stack([-sin / ratio, cos, 2 * forward / extent[0]], -1),
-        ],
-        1,
-    ).to(x.dtype)  # (B T, 2, 3)
-    grid = F.affine_grid(theta, [B * T, C, h, w], align_corners=False)
-    moved = F.grid_sample(x.reshape(B * T, C, h, w), grid, mode=mode, padding_mode="border", align_corners=False)
-    return moved.view(B, T, C, h, w)
-
-
-def move_ids(ids: torch.Tensor, rel_poses: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
-    """Integer maps ``(B, T, C, h, w)`` (token or class ids) moved by :func:`to_next_frame` to the
-    nearest cell: still ids, exact in float32 below 2 ** 24."""
-    return to_next_frame(ids.float(), rel_poses, extent, mode="nearest").round().long()
 
 
 class RolloutCache:
@@ -201,7 +165,7 @@ class Forecaster(Component, abc.ABC):
         for k, logits, version in asked:
             own = out.logits[k] if 0 <= k < len(out.logits) else None
             if k >= len(self.scales) - 1 or logits is not own or logits._version != version:
-                raise ValueError(
+                raise InputError(
                     f"{type(self).__name__} asked guide({k}, ...) with other logits than its own final prediction "
                     f"of scale {k}, or for its finest scale: guide(k) returns frame t+1's codes of scale k, so it "
                     f"may only be asked for a coarser scale than the one being predicted ({len(self.scales)} "
@@ -213,7 +177,7 @@ class Forecaster(Component, abc.ABC):
         """The one check of a sequence's length: `frames` input frames (`what` says where they come from)
         must fit the temporal embeddings, ``max_frames`` of them."""
         if frames > self.cfg.max_frames:
-            raise ValueError(
+            raise InputError(
                 f"{what} exceed the forecaster's max_frames = {self.cfg.max_frames} (its temporal embeddings). "
                 "Use a shorter window or fewer steps, or train a forecaster with a larger max_frames."
             )
@@ -224,15 +188,15 @@ class Forecaster(Component, abc.ABC):
         """Raise a ``ValueError`` naming the problem unless the inputs fit this forecaster (`earlier`
         frames already fed through a cache)."""
         if len(codes) != len(self.scales):
-            raise ValueError(
+            raise InputError(
                 f"{type(self).__name__} forecasts {len(self.scales)} scale(s), got codes for {len(codes)}."
             )
         B, T = codes[0].shape[:2]
         for k, (c, scale) in enumerate(zip(codes, self.scales)):
             expected = (B, T, scale.code_dim, *scale.grid)
             if tuple(c.shape) != expected:
-                raise ValueError(f"codes of scale {k} must be {expected} (B, T, D, h, w), got {tuple(c.shape)}.")
+                raise InputError(f"codes of scale {k} must be {expected} (B, T, D, h, w), got {tuple(c.shape)}.")
         self.check_frames(earlier + T, f"{earlier + T} input frames")
         check_ego(rel_poses, commands, frames=T, pose_dims=self.pose_dims)
         if rel_poses.shape[0] != B:
-            raise ValueError(f"rel_poses has batch {rel_poses.shape[0]}, codes have batch {B}.")
+            raise InputError(f"rel_poses has batch {rel_poses.shape[0]}, codes have batch {B}.")

@@ -31,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..errors import InputError
 from ..registry import register
 from ..tokenizers.base import TokenScale
 from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide, RolloutCache
@@ -141,7 +142,7 @@ class CascadeForecaster(Forecaster):
     ) -> ForecastOutput:
         self.check_inputs(codes, rel_poses, commands, earlier=0 if cache is None else cache.frames)
         if guide is None and len(self.scales) > 1:
-            raise ValueError(
+            raise InputError(
                 "The cascade forecaster needs guide(k, logits_k) -> codes of scale k for frames t+1, to guide "
                 "scale k+1; WorldModel provides it (ground-truth codes in training, its own forecast in rollout)."
             )

@@ -30,6 +30,7 @@ from einops import rearrange
 from torch import nn
 
 from ..config import ConfigError, split_spec
+from ..errors import InputError, MissingExtraError
 from ..registry import register
 from .base import Forecaster, ForecasterConfig, ForecastOutput, Guide, RolloutCache
 from .blocks import PoseDecoder, PoseEncoder
@@ -43,7 +44,7 @@ def _transformers() -> Any:
     try:
         import transformers
     except ImportError as error:  # the core install does not need it
-        raise ImportError(f"The llama forecaster needs Hugging Face transformers: {INSTALL}.") from error
+        raise MissingExtraError(f"The llama forecaster needs Hugging Face transformers: {INSTALL}.") from error
     return transformers
 
 
@@ -128,7 +129,7 @@ class LlamaForecaster(Forecaster):
         if state.keys() != ours.keys() or any(v.shape != ours[k].shape for k, v in state.items()):
             shapes = {k: (tuple(v.shape), tuple(ours[k].shape)) for k, v in state.items() if k in ours}
             differ = {k: pair for k, pair in shapes.items() if pair[0] != pair[1]}
-            raise ValueError(
+            raise InputError(
                 f"The weights at {name_or_path!r} do not fit this forecaster's backbone: shapes (theirs, ours) "
                 f"{dict(list(differ.items())[:3])}; {len(state)} tensors against {len(ours)}. Set hidden_size, "
                 "num_layers, num_heads, num_kv_heads and intermediate_size to the pretrained model's."

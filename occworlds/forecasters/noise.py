@@ -17,6 +17,8 @@ from typing import Any, Literal
 
 import torch
 
+from ..errors import InputError, MissingExtraError
+
 __all__ = ["DEFAULT_OPTIONS", "INSTALL", "SCHEDULERS", "NoiseSchedule"]
 
 INSTALL = 'pip install "occworlds[diffusion]"'
@@ -41,7 +43,9 @@ def _diffusers() -> Any:
     try:
         import diffusers
     except ImportError as error:  # the core install does not need it
-        raise ImportError(f"The latent forecasters take their noise schedules from diffusers: {INSTALL}.") from error
+        raise MissingExtraError(
+            f"The latent forecasters take their noise schedules from diffusers: {INSTALL}."
+        ) from error
     return diffusers
 
 
@@ -60,7 +64,7 @@ class NoiseSchedule:
         timestep_sampling: Literal["uniform", "logit-normal"] = "uniform",
     ) -> None:
         if name not in SCHEDULERS:
-            raise ValueError(f"Unknown scheduler {name!r}; choose one of {sorted(SCHEDULERS)}.")
+            raise InputError(f"Unknown scheduler {name!r}; choose one of {sorted(SCHEDULERS)}.")
         self.name, self.timestep_sampling = name, timestep_sampling
         options = {**DEFAULT_OPTIONS.get(name, {}), **(options or {})}
         self.scheduler = getattr(_diffusers(), SCHEDULERS[name])(**options)

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = ["FEW_SCENES", "LEVEL", "Bootstrap", "Difference", "percentile_interval"]
 
 LEVEL = 0.95
@@ -60,7 +62,7 @@ class Bootstrap:
 
     def __init__(self, scenes: int, *, resamples: int = RESAMPLES, seed: int = 0) -> None:
         if scenes < 1:
-            raise ValueError(f"A bootstrap needs one scene at least, got {scenes}.")
+            raise InputError(f"A bootstrap needs one scene at least, got {scenes}.")
         self.scenes, self.resamples, self.seed = scenes, resamples, seed
         # How often each scene is drawn in each resample: (R, G), each row summing to G.
         uniform = np.full(scenes, 1 / scenes)
@@ -77,7 +79,7 @@ class Bootstrap:
         statistics for each seed (one array for a row without seeds: a reference that learns nothing)."""
         for statistics in per_seed:
             if statistics.shape[0] != self.scenes:
-                raise ValueError(f"Statistics of {statistics.shape[0]} scenes for a bootstrap over {self.scenes}.")
+                raise InputError(f"Statistics of {statistics.shape[0]} scenes for a bootstrap over {self.scenes}.")
         scored = [figures(np.tensordot(self.scene_draws, s, axes=1)) for s in per_seed]  # each {figure: (R,)}
         if len(scored) == 1:
             return scored[0]

@@ -22,6 +22,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from ..errors import InputError
+
 __all__ = ["OccupancyIoU", "OccupancyScores", "gather_scenes", "occupancy_counts", "scores_from_counts"]
 
 
@@ -106,21 +108,21 @@ class OccupancyIoU:
         """Add ``(B, T, X, Y, Z)`` predictions and targets (T = num_steps); `mask` selects voxels to score;
         `scenes` names each sample's scene (default: one unnamed scene)."""
         if pred.shape != target.shape or pred.dim() != 5 or pred.shape[1] != self.num_steps:
-            raise ValueError(
+            raise InputError(
                 f"pred {tuple(pred.shape)} and target {tuple(target.shape)} "
                 f"must both be (B, {self.num_steps}, X, Y, Z)."
             )
         if mask is not None and mask.shape != target.shape:
-            raise ValueError(f"mask {tuple(mask.shape)} must match target {tuple(target.shape)}.")
+            raise InputError(f"mask {tuple(mask.shape)} must match target {tuple(target.shape)}.")
         B, K = pred.shape[0], self.num_classes
         scenes = [""] * B if scenes is None else list(scenes)
         if len(scenes) != B:
-            raise ValueError(f"scenes names {len(scenes)} scenes for a batch of {B}.")
+            raise InputError(f"scenes names {len(scenes)} scenes for a batch of {B}.")
         sample = torch.arange(B, device=pred.device).view(B, 1, 1, 1)
         for t in range(self.num_steps):
             p, g = pred[:, t].long(), target[:, t].long()
             if p.numel() and (min(int(p.min()), int(g.min())) < 0 or max(int(p.max()), int(g.max())) >= K):
-                raise ValueError(f"Class ids must lie in [0, {K - 1}] at step {t}.")
+                raise InputError(f"Class ids must lie in [0, {K - 1}] at step {t}.")
             cells = (sample * K * K + g * K + p).reshape(-1)  # one confusion per sample
             if mask is not None:
                 cells = cells[mask[:, t].reshape(-1).bool()]

@@ -36,6 +36,7 @@ from typing import Literal, get_args
 import numpy as np
 import torch
 
+from ..errors import InputError
 from .occupancy import gather_scenes
 
 __all__ = [
@@ -81,14 +82,14 @@ def ground_truth_trajectory(
     scored as if the ego had stopped there.
     """
     if target not in PLANNING_TARGETS:
-        raise ValueError(f"Unknown planning target {target!r}; choose one of {', '.join(PLANNING_TARGETS)}.")
+        raise InputError(f"Unknown planning target {target!r}; choose one of {', '.join(PLANNING_TARGETS)}.")
     if not 0 < steps <= ego_future.shape[2] or reference + steps > rel_poses.shape[1]:
-        raise ValueError(
+        raise InputError(
             f"A {steps}-step target from frame {reference} needs steps <= {ego_future.shape[2]} and "
             f"frames up to {reference + steps}; the window has {rel_poses.shape[1]}."
         )
     if not bool(ego_future_valid[:, reference, :steps].all()):
-        raise ValueError(
+        raise InputError(
             f"The window's future runs past its scene's end (frame {reference + steps} does not exist): "
             "evaluate on sequential OccupancyWindows, which end one frame before their scene."
         )
@@ -309,9 +310,9 @@ class PlanningMetric:
             np.asarray(torch.as_tensor(a).detach().cpu(), np.float64) for a in (planned, ground_truth)
         )
         if planned.shape != ground_truth.shape or planned.ndim != 2 or planned.shape[1] != 2:
-            raise ValueError(f"planned {planned.shape} and ground_truth {ground_truth.shape} must both be (S, 2).")
+            raise InputError(f"planned {planned.shape} and ground_truth {ground_truth.shape} must both be (S, 2).")
         if occupancy.shape[0] < planned.shape[0]:
-            raise ValueError(f"occupancy has {occupancy.shape[0]} steps for a trajectory of {planned.shape[0]}.")
+            raise InputError(f"occupancy has {occupancy.shape[0]} steps for a trajectory of {planned.shape[0]}.")
         error = np.linalg.norm(planned - ground_truth, axis=-1)
         hit = trajectory_collisions(planned, occupancy) & ~trajectory_collisions(ground_truth, occupancy)
         sample = {}

@@ -2,17 +2,20 @@
 
 from . import presets  # registers the presets
 from .baselines import CopyLast
-from .factory import build_model, get_config, list_models, resolve_model_config
+from .config import WORLD_MODEL_TYPE, WorldModelConfig
+from .factory import build_model, from_pretrained, get_config, list_models, resolve_model_config, save_pretrained
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
-from .world_model import Forecast, WorldModel, WorldModelConfig, WorldModelOutput, sample_tokens
+from .world_model import Forecast, WorldModel, WorldModelOutput, sample_tokens
 
 __all__ = [
+    "WORLD_MODEL_TYPE",
     "CopyLast",
     "Forecast",
     "WorldModel",
     "WorldModelConfig",
     "WorldModelOutput",
     "build_model",
+    "from_pretrained",
     "get_config",
     "list_models",
     "plan_regression_loss",
@@ -20,5 +23,6 @@ __all__ = [
     "presets",
     "resolve_model_config",
     "sample_tokens",
+    "save_pretrained",
     "token_cross_entropy",
 ]

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from ..contract import OCC3D_NUSCENES, OccupancySpec, check_ego, check_occupancy
+from ..errors import InputError
 from .world_model import Forecast
 
 __all__ = ["BASELINES", "CopyLast", "CopyWarped", "warp_occupancy"]
@@ -36,7 +37,7 @@ def warp_occupancy(
     repeated, as the world models' motion compensation does).
     """
     if outside not in ("free", "edge"):
-        raise ValueError(f"outside says what fills the cells coming into view: 'free' or 'edge', got {outside!r}.")
+        raise InputError(f"outside says what fills the cells coming into view: 'free' or 'edge', got {outside!r}.")
     B, X, Y, Z = occ.shape
     lo = torch.tensor(spec.point_cloud_range[:3], dtype=torch.float64, device=occ.device)
     v = spec.voxel_size
@@ -124,7 +125,7 @@ class CopyWarped(CopyLast):
         H = occ.shape[1]
         if ego2global is None or ego2global.dim() != 4 or ego2global.shape[1] < H + steps:
             got = None if ego2global is None else tuple(ego2global.shape)
-            raise ValueError(
+            raise InputError(
                 f"copy-warped needs ego2global (B, {H + steps}, 4, 4): the true ego poses of the {H} observed "
                 f"and {steps} future frames, got {got}. evaluate_forecasting passes them from the scene index."
             )

@@ -15,6 +15,8 @@ import torch
 from einops import rearrange
 from torch import nn
 
+from ..errors import InputError
+
 __all__ = ["EgoHistoryPlanner"]
 
 
@@ -29,7 +31,7 @@ class EgoHistoryPlanner(nn.Module):
     def __init__(self, steps: int, pose_dims: int, num_modes: int, num_commands: int = 3, hidden: int = 128) -> None:
         super().__init__()
         if steps < 1:
-            raise ValueError(f"The ego-history planner reads the last steps >= 1 ego steps, got {steps}.")
+            raise InputError(f"The ego-history planner reads the last steps >= 1 ego steps, got {steps}.")
         self.steps, self.pose_dims = steps, pose_dims
         self.net = nn.Sequential(
             nn.Linear(steps * pose_dims + num_commands, hidden),

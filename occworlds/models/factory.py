@@ -6,19 +6,20 @@ zoo entry (that architecture with a weight tag), ``hf-hub:org/name[@revision]`` 
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
+from .. import forecasters, mixers, quantizers, tokenizers  # noqa: F401  every built-in family, for loading any kind
 from .._utils import deep_merge
-from ..config import split_spec
-from ..hub import HUB_PREFIX, read_checkpoint, resolve
-from ..registry import base_of, component_entry, list_components, lookup, provide, service
-from .world_model import WORLD_MODEL_TYPE, WorldModel, WorldModelConfig
+from ..config import build, split_spec
+from ..errors import InputError, WrongTypeError
+from ..hub import HUB_PREFIX, HubMixin, default_zoo, load_checkpoint, read_checkpoint, resolve
+from ..registry import list_components, lookup
+from .config import WORLD_MODEL_TYPE, WorldModelConfig
+from .world_model import WorldModel
 
-__all__ = ["build_model", "get_config", "list_models", "resolve_model_config"]
-
-PARTS = ("tokenizer", "forecaster")  # the parts of a model config, each named by its registry kind
+__all__ = ["build_model", "from_pretrained", "get_config", "list_models", "resolve_model_config", "save_pretrained"]
 
 
 def resolve_model_config(spec: str | Mapping[str, Any], **overrides: Any) -> dict[str, Any]:
@@ -28,47 +29,10 @@ def resolve_model_config(spec: str | Mapping[str, Any], **overrides: Any) -> dic
     The result's ``type`` is ``world-model`` (every part given, no preset under it) and its ``preset``
     names the preset it was merged over, so a config says what was built and where it came from.
     """
-    return {"type": WORLD_MODEL_TYPE, **_model_config(spec, overrides).to_dict()}
-
-
-def _model_config(spec: str | Mapping[str, Any], overrides: Mapping[str, Any]) -> WorldModelConfig:
-    """The validated config of :func:`resolve_model_config`, as the object a ``WorldModel`` is built from."""
     name, fields = split_spec("model", spec)
-    merged = deep_merge(fields, overrides)
-    if name != WORLD_MODEL_TYPE:
-        preset = component_entry("model", name).obj
-        merged = {**_over_preset(preset(), merged, size=getattr(preset, "size", None)), "preset": name}
-    return WorldModelConfig.from_dict(merged, owner=f"model {name!r}")
+    return {"type": WORLD_MODEL_TYPE, **WorldModelConfig.from_spec(name, deep_merge(fields, overrides)).to_dict()}
 
 
-def _over_preset(preset: Mapping[str, Any], fields: Mapping[str, Any], size: str | None = None) -> dict[str, Any]:
-    """`fields` merged over a preset's config (a part named by its type alone is that part, merged too).
-
-    A part given another ``type`` replaces the preset's but keeps the preset's values of the fields that
-    every part of its kind has (its base config: a tokenizer's ``grid_size`` and ``quantizer``, a
-    forecaster's ``grid_extent`` and ``mixer``, ...), which mean the same in every family; at a sized
-    preset (``-tiny``), the new family's own size of that name comes too, when it declares one
-    (``Component.sizes``). So ``build_model("occworld-tiny", tokenizer="mypkg:tok")`` builds mypkg's
-    tokenizer at its tiny size on the 64 x 64 x 8 grid.
-    """
-    fields = {k: {"type": v} if k in PARTS and isinstance(v, str) else v for k, v in fields.items()}
-    for part in PARTS:  # older spellings become today's before they meet the preset's (Config.upgrade)
-        given = fields.get(part)
-        if isinstance(given, Mapping):
-            name = given.get("type") or preset.get(part, {}).get("type")
-            if name is not None:
-                fields[part] = lookup(part, name).Config.upgrade(dict(given))
-    merged = deep_merge(preset, fields)
-    for part in PARTS:
-        old, new = preset.get(part), fields.get(part)
-        if isinstance(old, Mapping) and isinstance(new, Mapping) and new.get("type", old["type"]) != old["type"]:
-            shared = {f.name for f in dataclasses.fields(base_of(part).Config)}
-            family = lookup(part, new["type"]).sizes.get(size, {}) if size else {}
-            merged[part] = deep_merge(deep_merge({k: v for k, v in old.items() if k in shared}, family), new)
-    return merged
-
-
-@provide("build-model")  # for occworlds.build("model", spec), which the core cannot import from here
 def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None, **overrides: Any) -> WorldModel:
     """Build a world model from a preset name, a config dict, a zoo name or a Hub name.
 
@@ -84,14 +48,14 @@ def build_model(spec: str | Mapping[str, Any], *, pretrained: bool | None = None
     if isinstance(spec, str) and _names_weights(spec):
         if pretrained is False:
             if spec.startswith(HUB_PREFIX):
-                raise ValueError(f"{spec} names weights on the Hub; to build an architecture, name its preset.")
+                raise InputError(f"{spec} names weights on the Hub; to build an architecture, name its preset.")
             return build_model(read_checkpoint(resolve(spec)).config, **overrides)  # the weights' architecture
         return WorldModel.from_pretrained(spec, **overrides)
     if pretrained:
         if not isinstance(spec, str):
-            raise ValueError("build_model(..., pretrained=True) takes a preset or zoo name, not a config.")
-        return build_model(service("zoo")().default_for(spec).name, **overrides)
-    return WorldModel(_model_config(spec, overrides))
+            raise InputError("build_model(..., pretrained=True) takes a preset or zoo name, not a config.")
+        return build_model(default_zoo().default_for(spec).name, **overrides)
+    return build("model", spec, **overrides)
 
 
 def _names_weights(name: str) -> bool:
@@ -110,6 +74,27 @@ def list_models(pattern: str = "*", *, pretrained: bool = False) -> list[str]:
     With ``pretrained=True``, the zoo's loadable model names instead (``architecture.tag``), those whose
     name or architecture matches: ``list_models("cascadeocc-tiny", pretrained=True)``.
     """
-    if not pretrained:
-        return list_components("model", pattern)
-    return service("zoo")().loadable(pattern, kind="model")
+    if not pretrained:  # the presets, not the composition they expand into
+        return [name for name in list_components("model", pattern) if not isinstance(lookup("model", name), type)]
+    return default_zoo().loadable(pattern, kind="model")
+
+
+def from_pretrained(name_or_path: str | Path, **kwargs: Any) -> Any:
+    """Load whatever a checkpoint holds (a world model, a tokenizer, any registered component), in eval mode.
+
+    `name_or_path`: a local folder or ``.safetensors`` file, a zoo name (``occworlds zoo list``, sha256
+    checked) or ``hf-hub:org/name[@revision]`` (:func:`occworlds.hub.resolve`). Keyword arguments:
+    ``revision``, ``cache_dir``, ``force_download``, ``local_files_only`` and ``token`` for the download;
+    ``map_location`` and ``dtype`` to place the module; any other is a config override, for fields that
+    leave the weights' shapes alone (validated like any config).
+    """
+    return load_checkpoint(name_or_path, None, **kwargs)
+
+
+def save_pretrained(module: HubMixin, folder: str | Path, **kwargs: Any) -> Path:
+    """``module.save_pretrained(folder, ...)`` for any world model or registered component."""
+    if not isinstance(module, HubMixin):
+        raise WrongTypeError(
+            f"save_pretrained saves a WorldModel or a registered component, got {type(module).__name__}."
+        )
+    return module.save_pretrained(folder, **kwargs)

@@ -10,7 +10,6 @@ to occupancy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, NamedTuple
 
 import torch
@@ -18,72 +17,20 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from ..config import Config, ConfigError, build
+from ..config import ConfigError, build
 from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
-from ..ego import compose_steps
-from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache, move_ids
+from ..ego import compose_steps, move_ids
+from ..errors import InputError
+from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
+from ..registry import register, register_base
 from ..tokenizers.base import Tokenizer, lookup_codes
+from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
 
-__all__ = ["WORLD_MODEL_TYPE", "Forecast", "WorldModel", "WorldModelConfig", "WorldModelOutput", "sample_tokens"]
-
-
-WORLD_MODEL_TYPE = "world-model"  # the registered "preset" of a full composition: every part given
-
-
-@dataclass(kw_only=True)
-class WorldModelConfig(Config):
-    """A world model: its tokenizer and forecaster specs, the stage-2 loss, and the options of ours and the paper's."""
-
-    tokenizer: str | dict  # tokenizer spec
-    forecaster: str | dict  # forecaster spec (its token scales come from the tokenizer)
-    preset: str | None = None  # provenance, not architecture: the preset these fields were merged over
-    pose_loss_weight: float = 0.1  # OccWorld: 1.0 x code cross-entropy + 0.1 x PlanRegLossLidar
-    # With the forecaster's ego_yaw (ours): a turn error in the planning loss counts as the metres it
-    # moves a point this far away (a quarter of an 80 m grid's width; 60 m trains the same with OccWorld's
-    # loss; with the step loss the synthetic-v1 recipe counts 1 m: docs/results.md).
-    yaw_loss_metres: float = 20.0
-    # OccWorld's planning loss (PlanRegLossLidar: the L2 distance of the summed steps), or ours: the L1
-    # error of each step on its own (models.losses.plan_step_loss), which trains the planner's dynamics.
-    plan_loss: Literal["occworld", "steps"] = "occworld"
-    token_loss_weights: tuple[float, ...] | None = None  # per scale, coarse first; None: 1 each
-    soft_labels: bool = False  # soft code targets from the tokenizer's features (RQ-Transformer)
-    soft_label_temperature: float = 1.0  # tau of softmax(-||f - e_j||^2 / (tau * codebook spacing))
-    guidance_source: Literal["ground_truth", "prediction"] = "ground_truth"  # what guides finer scales in training
-    # Exposure bias (Bengio et al. 2015, scheduled sampling): the probability that an input token of
-    # frames 1..T-1 is the model's own prediction of it (a first pass without gradient), not the truth.
-    scheduled_sampling: float = 0.0
-    # Ours, off in OccWorld and CascadeOcc: a copy prior. At each position the code that was at the
-    # same place one frame earlier (moved by the ego step when the forecaster compensates motion) gets
-    # copy_prior_gain added to its logit, the gain learned per scale (8: about 85 % on the copy out of
-    # 512 codes before training). The forecaster then learns what changes rather than the whole scene,
-    # and the rare codes of small objects are kept from the first step (docs/design-decisions.md).
-    copy_prior: bool = False
-    copy_prior_gain: float = 8.0
-    # Ours, off in OccWorld: the motion predicted for frame t+1 is frame t's motion plus what the pose
-    # decoder outputs, so an untrained planner drives at constant velocity rather than anywhere.
-    motion_prior: bool = False
-    # Ours, off in OccWorld: every mode's planned step also gets a correction from an MLP over the ego's
-    # last ego_history steps and its command (occworlds.models.ego_planner); 0: none.
-    ego_history: int = 0
-    # Ours, off in OccWorld: where a forecast token is the previous frame's token moved by the ego step
-    # (on the finest token grid, nearest token), the forecast copies the voxels under it, moved by the ego steps
-    # to the nearest voxel, instead of decoding the token: what the forecast does not change skips the
-    # tokenizer's round trip and whole-token moves (copy_kept_voxels; docs/results.md, "Voxel copy").
-    voxel_copy: bool = False
-
-    nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
-
-    def __post_init__(self) -> None:
-        if self.soft_label_temperature <= 0:
-            raise ConfigError(f"soft_label_temperature must be > 0, got {self.soft_label_temperature}.")
-        if self.ego_history < 0:
-            raise ConfigError(f"ego_history is a number of past ego steps, >= 0 (0: off), got {self.ego_history}.")
-        if not 0.0 <= self.scheduled_sampling <= 1.0:
-            raise ConfigError(f"scheduled_sampling is a probability in [0, 1], got {self.scheduled_sampling}.")
+__all__ = ["Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
 
 
 class WorldModelOutput(NamedTuple):
@@ -122,12 +69,16 @@ def sample_tokens(
     return ids.view(B, h, w)
 
 
+@register("model", WORLD_MODEL_TYPE)
+@register_base("model")
 class WorldModel(nn.Module, HubMixin):
     """Tokenizer + forecaster, composed from a model config (see :func:`occworlds.build_model`).
 
     The tokenizer is frozen, as in OccWorld's stage 2: it stays in eval mode and gets no gradient;
     train it alone first (``model.tokenizer``), then the forecaster.
     """
+
+    Config: ClassVar[type[WorldModelConfig]] = WorldModelConfig
 
     def __init__(self, config: WorldModelConfig) -> None:
         super().__init__()
@@ -180,9 +131,6 @@ class WorldModel(nn.Module, HubMixin):
         """Columns of the ego steps it reads and plans: 2 (x, y) or, with ``ego_yaw``, 3 (x, y, yaw);
         :func:`occworlds.ego.ego_steps` gives them from a window."""
         return self.forecaster.pose_dims
-
-    def hub_kind(self) -> str:
-        return "model"
 
     def train(self, mode: bool = True) -> WorldModel:
         super().train(mode)
@@ -336,7 +284,7 @@ class WorldModel(nn.Module, HubMixin):
             future = commands[:, H - 1 : H].expand(-1, steps, -1)
         if future_poses is not None:
             if tuple(future_poses.shape) != (occ.shape[0], steps, self.pose_dims):
-                raise ValueError(
+                raise InputError(
                     f"future_poses must be ({occ.shape[0]}, {steps}, {self.pose_dims}), the ego step of every "
                     f"forecast frame, got {tuple(future_poses.shape)}."
                 )
@@ -363,8 +311,8 @@ class WorldModel(nn.Module, HubMixin):
             fed = chosen if future_poses is None else future_poses.to(chosen.dtype)  # what the rollout moved by
             into = torch.cat([rel_poses[:, -1:].to(fed.dtype), fed[:, :-1]], 1)  # (B, S, P): into each forecast frame
             # The scales on the finest grid: a coarser code covers many cells and changes more often
-            # (requiring it too cost the bundle 2.5 mIoU at 1 s); two grids of one size (dynamic and
-            # static) must both keep theirs.
+            # (docs/design-decisions.md, "What does the forecast keep"); two grids of one size (dynamic
+            # and static) must both keep theirs.
             scales = self.tokenizer.scales
             finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
             tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
@@ -466,13 +414,13 @@ class WorldModel(nn.Module, HubMixin):
     def _check_window(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, minimum: int) -> None:
         check_occupancy(occ, num_classes=self.tokenizer.num_classes, expected=self.tokenizer.occupancy)
         if rel_poses.shape[:2] != occ.shape[:2]:
-            raise ValueError(
+            raise InputError(
                 f"occ has (B, T) = {tuple(occ.shape[:2])} but rel_poses has {tuple(rel_poses.shape[:2])}: "
                 "one pose per occupancy frame."
             )
         check_ego(rel_poses, commands, frames=occ.shape[1], pose_dims=self.pose_dims)
         if occ.shape[1] < minimum:
-            raise ValueError(
+            raise InputError(
                 f"A training window needs at least {minimum} frames (inputs and next-frame targets), "
                 f"got {occ.shape[1]}."
             )
@@ -486,17 +434,17 @@ class WorldModel(nn.Module, HubMixin):
         check_occupancy(occ, num_classes=self.tokenizer.num_classes, expected=self.tokenizer.occupancy)
         B, H = occ.shape[:2]
         if H < 1 or steps < 1:
-            raise ValueError(f"forecast needs an observed frame and a step at least, got history {H}, steps {steps}.")
+            raise InputError(f"forecast needs an observed frame and a step at least, got history {H}, steps {steps}.")
         if rel_poses.shape[:2] != (B, H):
-            raise ValueError(
+            raise InputError(
                 f"rel_poses must be ({B}, {H}, {self.pose_dims}) for the history, got {tuple(rel_poses.shape)}."
             )
         if future_commands not in ("ground_truth", "hold"):
-            raise ValueError(f"future_commands must be 'ground_truth' or 'hold', got {future_commands!r}.")
+            raise InputError(f"future_commands must be 'ground_truth' or 'hold', got {future_commands!r}.")
         need = H + steps if future_commands == "ground_truth" else H
         if commands.dim() != 3 or commands.shape[0] != B or commands.shape[1] < need:
             hint = " (the history and every future step), or use future_commands='hold'" if need > H else ""
-            raise ValueError(f"commands must be (B, {need}, 3){hint}, got {tuple(commands.shape)}.")
+            raise InputError(f"commands must be (B, {need}, 3){hint}, got {tuple(commands.shape)}.")
         check_ego(rel_poses, commands[:, :H], pose_dims=self.pose_dims)
         check_commands(commands[:, :need])
         self.forecaster.check_frames(

@@ -25,6 +25,7 @@ from einops import rearrange
 from .._utils import check_allocation
 from ..component import Component
 from ..config import Config, ConfigError
+from ..errors import InputError
 from ..registry import register_base
 
 __all__ = [
@@ -128,7 +129,7 @@ class Quantizer(Component, abc.ABC):
     def forward(self, z: torch.Tensor) -> QuantizerOutput:
         """(N, D, *grid) channel-first vectors -> :class:`QuantizerOutput`, in z's dtype."""
         if z.dim() < 2 or z.shape[1] != self.cfg.dim:
-            raise ValueError(
+            raise InputError(
                 f"A quantizer of dim {self.cfg.dim} takes (N, {self.cfg.dim}, *grid), got {tuple(z.shape)}."
             )
         with torch.autocast(device_type=z.device.type, enabled=False):

@@ -77,8 +77,7 @@ class VoxelAutoencoder(Tokenizer):
     sizes: ClassVar[dict[str, dict[str, Any]]] = {
         # CPU size, for a 64 x 64 x 8 grid: 32 x 32 finest tokens, one per 2 x 2 columns. Finer than the
         # full size's 4 x 4 columns per token because at 64 x 64 x 8 a 4 x 4 x 8 token cannot hold the
-        # small classes: 512 codes cover 6.5 % of the synthetic world's 4 x 4 patches that hold one, 84 %
-        # of the 2 x 2 ones (docs/tokenizers.md).
+        # small classes (docs/tokenizers.md, "Small classes").
         "tiny": {
             # 2 x 2 columns folded into channels and one ResNet level on the token grid: the same tokens as
             # two levels, learnt several times faster per step on a CPU (docs/tokenizers.md, "Patches").

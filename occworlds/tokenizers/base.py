@@ -28,6 +28,7 @@ from .._utils import check_allocation
 from ..component import Component
 from ..config import Config, ConfigError, build
 from ..contract import OccupancySpec, check_occupancy
+from ..errors import IncompleteComponentError, InputError
 from ..quantizers import Quantizer, QuantizerOutput, squared_distances
 from ..registry import register_base
 from .losses import lovasz_softmax, voxel_cross_entropy
@@ -118,7 +119,7 @@ class TokenizerConfig(Config):
 
     def token_scales(self) -> tuple[TokenScale, ...]:
         """The token scales this config produces, coarse first, computed without building the model."""
-        raise NotImplementedError(f"{type(self).__qualname__} must define token_scales().")
+        raise IncompleteComponentError(f"{type(self).__qualname__} must define token_scales().")
 
     def quantizer_specs(self) -> list[Mapping[str, Any]]:
         """The quantizer spec of each scale, coarse first."""
@@ -201,7 +202,7 @@ class Tokenizer(Component, abc.ABC):
     def occupancy(self, spec: OccupancySpec) -> None:
         built = (self.grid_size, self.num_classes, self.cfg.free_class)
         if (spec.grid_size, spec.num_classes, spec.free_class) != built:
-            raise ValueError(
+            raise InputError(
                 f"An occupancy spec of grid {spec.grid_size}, {spec.num_classes} classes (free {spec.free_class}) "
                 f"does not fit a tokenizer built for {built[0]}, {built[1]} classes (free {built[2]})."
             )
@@ -312,11 +313,11 @@ class Tokenizer(Component, abc.ABC):
     def _check_tokens(self, tokens: list[torch.Tensor]) -> None:
         scales = self.scales
         if len(tokens) != len(scales):
-            raise ValueError(f"Expected {len(scales)} token grids (one per scale, coarse first), got {len(tokens)}.")
+            raise InputError(f"Expected {len(scales)} token grids (one per scale, coarse first), got {len(tokens)}.")
         for k, (ids, scale) in enumerate(zip(tokens, scales)):
             if ids.dim() != 4 or tuple(ids.shape[2:]) != tuple(scale.grid):
-                raise ValueError(
+                raise InputError(
                     f"Tokens of scale {k} must be (B, T, {scale.grid[0]}, {scale.grid[1]}), got {tuple(ids.shape)}."
                 )
             if ids.dtype.is_floating_point:
-                raise ValueError(f"Tokens of scale {k} must be integer ids, got {ids.dtype}.")
+                raise InputError(f"Tokens of scale {k} must be integer ids, got {ids.dtype}.")

@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import torch
 
 from ..config import ConfigError
+from ..errors import InputError
 from ..registry import register
 from .autoencoder import VoxelAutoencoder
 from .base import QuantizedScale, Tokenizer, TokenScale
@@ -103,7 +104,7 @@ class DynamicStaticVQVAE(Tokenizer):
 
     def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
         if len(codes) != 2:
-            raise ValueError(f"Expected 2 code maps (static, dynamic), got {len(codes)}.")
+            raise InputError(f"Expected 2 code maps (static, dynamic), got {len(codes)}.")
         static, dynamic = self.static.decode_codes(codes[:1]).float(), self.dynamic.decode_codes(codes[1:]).float()
         never, free = torch.finfo(torch.float32).min, self.cfg.free_class
         q = dynamic.masked_fill(~self.dynamic_or_free, never).log_softmax(-1)  # over the dynamic classes and free

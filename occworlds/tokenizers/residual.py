@@ -29,6 +29,7 @@ from einops import rearrange
 from torch import nn
 
 from ..config import ConfigError
+from ..errors import InputError
 from ..quantizers import Quantizer
 from ..registry import register
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
@@ -141,7 +142,7 @@ class ResidualVQVAE(VoxelAutoencoder):
 
     def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
         if len(codes) != len(self.scales):
-            raise ValueError(f"Expected {len(self.scales)} code maps (coarse first), got {len(codes)}.")
+            raise InputError(f"Expected {len(self.scales)} code maps (coarse first), got {len(codes)}.")
         f_hat = sum(self.expand(k, rearrange(c, "b t d h w -> (b t) d h w")) for k, c in enumerate(codes))
         return self.decode_voxels(self.post_quant_conv(f_hat), codes[0].shape[0])
 

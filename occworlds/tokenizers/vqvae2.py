@@ -26,6 +26,7 @@ from einops import rearrange
 from torch import nn
 
 from ..config import ConfigError
+from ..errors import InputError
 from ..layers import Checkpointable
 from ..registry import register
 from .autoencoder import VoxelAutoencoder, VoxelAutoencoderConfig
@@ -146,7 +147,7 @@ class VQVAE2(VoxelAutoencoder):
 
     def decode_codes(self, codes: list[torch.Tensor]) -> torch.Tensor:
         if len(codes) != self.cfg.num_levels:
-            raise ValueError(f"Expected {self.cfg.num_levels} code maps (coarse first), got {len(codes)}.")
+            raise InputError(f"Expected {self.cfg.num_levels} code maps (coarse first), got {len(codes)}.")
         batch = codes[0].shape[0]
         fused = None
         for k, level_codes in zip(reversed(range(self.cfg.num_levels)), codes):  # top-down FPN

@@ -28,13 +28,14 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file
 
 from .._io import atomic_folder, save_safetensors
+from ..errors import InputError
 
 __all__ = ["CheckpointMismatchError", "latest_checkpoint", "load_checkpoint", "recover", "save_checkpoint"]
 
 logger = logging.getLogger(__name__)
 
 
-class CheckpointMismatchError(ValueError):
+class CheckpointMismatchError(InputError):
     """A training checkpoint that does not belong to the run resuming from it."""
 
 

@@ -11,6 +11,7 @@ import yaml
 
 from ..config import Config, ConfigError, load_config_file
 from ..precision import Precision
+from .recipes import recipe_path
 
 __all__ = ["DataConfig", "OptimConfig", "TrainConfig", "apply_overrides", "load_recipe"]
 
@@ -42,6 +43,9 @@ class OptimConfig(Config):
     # torch's fused AdamW kernel (CPU and CUDA): a faster optimizer step, equal up to float rounding;
     # off by default so that the published runs reproduce bit for bit (docs/performance.md).
     fused: bool = False
+    # The learning-rate schedule's length in optimizer steps; None: every step of `epochs`. `--max-steps N`
+    # sets it with `max_steps`, so a short run ends its schedule; `max_steps` alone stops a long one early.
+    schedule_steps: int | None = None
 
 
 @dataclass(kw_only=True)
@@ -99,7 +103,9 @@ def apply_overrides(recipe: dict[str, Any], overrides: list[str]) -> dict[str, A
 
 
 def load_recipe(path: str | Path, overrides: list[str] | None = None, **fields: Any) -> TrainConfig:
-    """A validated :class:`TrainConfig` from a recipe file, `overrides` and explicit `fields`."""
+    """A validated :class:`TrainConfig` from a recipe file (or a shipped recipe's name), `overrides` and
+    explicit `fields`."""
+    path = recipe_path(path)
     recipe = apply_overrides(load_config_file(path), overrides or [])
     for key, value in fields.items():
         if value is not None:

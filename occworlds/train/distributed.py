@@ -10,6 +10,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import Sampler
 
+from ..errors import InputError
+
 __all__ = ["DistributedContext", "EpochSampler", "setup_distributed"]
 
 
@@ -55,7 +57,7 @@ class EpochSampler(Sampler[int]):
         self.length, self.batch_size, self.seed, self.rank, self.world_size = length, batch_size, seed, rank, world_size
         self.epoch, self.start = 0, 0
         if self.batches_per_epoch == 0:
-            raise ValueError(
+            raise InputError(
                 f"{length} samples make no global batch of {batch_size * world_size} "
                 f"({batch_size} per process x {world_size} processes): lower batch_size or add data."
             )

@@ -11,6 +11,7 @@ from ..contract import FRAME_RATE_HZ
 from ..data import SceneIndex, locate_scene, read_frame
 from ..data.formats import read_source_frame
 from ..data.labels import OCC3D_NUSCENES, LabelScheme, remap_frame
+from ..errors import InputError
 from .animation import forecast_animation, save_gif
 from .bev import NUSCENES_LIDAR2EGO, draw_bev
 from .panels import forecast_panel, scene_sheet, tile, titled
@@ -38,7 +39,7 @@ def render_path(path: str | Path, out: str | Path | None = None) -> list[Path]:
     path = Path(path)
     single = path.suffix in (".npz", ".npy")
     if out is not None and Path(out).suffix and not (single and Path(out).suffix == ".png"):
-        raise ValueError(
+        raise InputError(
             f"--out {out}: a labels.npz is drawn into one .png file or a folder; a forecast or a scene into a "
             "folder (it writes several files). Give a folder, or a .png for a labels.npz."
         )

@@ -7,6 +7,7 @@ from typing import Literal
 import numpy as np
 from PIL import Image
 
+from ..errors import InputError
 from .bev import palette
 
 __all__ = ["section"]
@@ -36,6 +37,6 @@ def section(
     elif axis == "front":
         cut = semantics[X // 2 if index is None else index, :, :].T[::-1, ::-1]  # (Z, Y): z up, +y to the left
     else:
-        raise ValueError(f"axis must be 'side' or 'front', got {axis!r}.")
+        raise InputError(f"axis must be 'side' or 'front', got {axis!r}.")
     image = Image.fromarray(colours[cut])
     return image.resize((image.width * scale, image.height * (z_scale or scale)), Image.NEAREST)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...errors import InputError
 from ..index import SceneIndex
 from ..labels import LabelScheme, detect_schemes
 from ..occ3d import OccupancyFileError
@@ -102,6 +103,6 @@ def convert_dataset(
         fmt = detect_format(source)
     elif not isinstance(fmt, OccupancyFormat):
         if fmt not in FORMATS:
-            raise ValueError(f"Unknown occupancy format {fmt!r}; the known ones are {', '.join(FORMATS)}.")
+            raise InputError(f"Unknown occupancy format {fmt!r}; the known ones are {', '.join(FORMATS)}.")
         fmt = FORMATS[fmt]
     return convert_format(fmt, source, out, **options)

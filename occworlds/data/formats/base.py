@@ -23,6 +23,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..._io import atomic_folder, check_output
+from ...errors import InputError, MissingFileError
 from ..geometry import NUSCENES_LIDAR_AXES, ego_motion, invert
 from ..index import BOX_FIELDS, SceneIndex, SceneIndexError, SceneRecord, empty_boxes
 from ..labels import LabelError, LabelScheme, check_labels, describe_mapping, get_scheme, remap_frame, same_labels
@@ -218,14 +219,14 @@ def convert_format(
     """
     source, out = Path(source), Path(out)
     if not source.exists():
-        raise FileNotFoundError(f"{source}: no such file or folder ({fmt.title}: {fmt.layout}).")
+        raise MissingFileError(f"{source}: no such file or folder ({fmt.title}: {fmt.layout}).")
     check_output(out, [source], overwrite=overwrite)
     native = fmt.scheme
     target = native if labels is None else get_scheme(labels)
     rate = fmt.rate(source)
     stride = stride if stride is not None else max(1, round(rate / TARGET_RATE_HZ))
     if stride < 1:
-        raise ValueError(f"stride keeps every stride-th frame: it must be >= 1, got {stride}.")
+        raise InputError(f"stride keeps every stride-th frame: it must be >= 1, got {stride}.")
     built, unmatched = _scenes_of(fmt, source, stride, poses_from)
     pose_index = None if poses_from is None else built[0][4]
     components = {}  # field -> its component count, seen in the frames

@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 from ..._io import atomic_folder, check_output
 from ..._utils import check_allocation, positive_finite
 from ...contract import OCC3D_CLASS_NAMES
+from ...errors import InputError
 from ..geometry import FUTURE_STEPS, ego_motion, invert, pose_matrix, yaw_matrix, yaw_of
 from ..index import SceneIndex, SceneRecord
 from ..occ3d import write_frame
@@ -43,7 +44,7 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if len(self.grid_size) != 3 or min(self.grid_size) < 1 or self.frames < 1:
-            raise ValueError(
+            raise InputError(
                 f"grid_size is (X, Y, Z) voxels, each >= 1, and frames >= 1; got {self.grid_size}, {self.frames}."
             )
         positive_finite(self.voxel_size, "voxel_size")

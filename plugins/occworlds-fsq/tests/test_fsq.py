@@ -21,7 +21,7 @@ def test_discovered_through_the_entry_point_alone():
     code = "import occworlds; e = occworlds.registry.component_entry('quantizer', 'fsq:fsq'); print(e.plugin, e.module)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["fsq", "occworlds_fsq.fsq"]  # registered while loading the entry point, not by an import here
-    listing = subprocess.run([sys.executable, "-m", "occworlds.cli", "list", "fsq*"], capture_output=True, text=True)
+    listing = subprocess.run([sys.executable, "-m", "occworlds", "list", "fsq*"], capture_output=True, text=True)
     assert "fsq:fsq" in listing.stdout
 
 

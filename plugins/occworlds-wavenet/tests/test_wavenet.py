@@ -15,9 +15,7 @@ def test_discovered_through_the_entry_point_alone():
     code = "import occworlds; e = occworlds.registry.component_entry('mixer', 'wavenet:gated-conv'); print(e.plugin)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["wavenet"]
-    listing = subprocess.run(
-        [sys.executable, "-m", "occworlds.cli", "list", "wavenet*"], capture_output=True, text=True
-    )
+    listing = subprocess.run([sys.executable, "-m", "occworlds", "list", "wavenet*"], capture_output=True, text=True)
     assert "wavenet:gated-conv" in listing.stdout
 
 

@@ -1,10 +1,11 @@
 """The model zoo: a catalogue of pretrained checkpoints, each pinned, hashed and described.
 
-The catalogue is data, ``model_zoo/catalogue.json`` in the installed package. An entry's weights are
-either **bundled** (a folder inside the package, so they work offline on a fresh machine), on the
-**hub** (a Hugging Face repo pinned to a full 40-hex commit), or **external** (published elsewhere in
-another format: the entry says where and which ``occworlds convert`` command imports them). Every
-bundled or hub file is checked against the catalogue's sha256 before it is loaded.
+The catalogue is data: ``model_zoo/catalogue.json`` in the repository, installed inside the package
+as ``occworlds.model_zoo``. An entry's weights are either **bundled** (a folder inside the package, so
+they work offline on a fresh machine), on the **hub** (a Hugging Face repo pinned to a full 40-hex
+commit), or **external** (published elsewhere in another format: the entry says where and which
+``occworlds convert`` command imports them). Every bundled or hub file is checked against the
+catalogue's sha256 before it is loaded.
 
 Names follow timm's ``architecture.tag``: ``cascadeocc-tiny.synthetic`` is the ``cascadeocc-tiny``
 architecture trained on the synthetic world; ``build_model("cascadeocc-tiny.synthetic")`` builds it
@@ -15,29 +16,28 @@ that architecture's default. The dot is the zoo's alone: plugin namespaces use a
 from __future__ import annotations
 
 import fnmatch
+import importlib.resources
 import json
 import re
 from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
 from typing import Any, Literal
 
-import model_zoo  # the catalogue's package, installed next to occworlds (see pyproject.toml)
+from .._io import sha256_file
+from .._utils import did_you_mean
+from ..config import Config, ConfigError
+from ..errors import InputError
+from .download import hub_download, hub_snapshot
 
-from ._io import sha256_file
-from ._utils import did_you_mean
-from .config import Config, ConfigError
-from .hub import hub_download, hub_snapshot
-from .registry import provide
+__all__ = ["ZOO_ROOT", "Zoo", "ZooEntry", "ZooError", "default_zoo"]
 
-__all__ = ["ZOO_ROOT", "Zoo", "ZooEntry", "ZooError", "default_zoo", "sha256_file"]
-
-ZOO_ROOT = Path(model_zoo.__file__).resolve().parent
+# The repository's model_zoo/ folder, installed as occworlds.model_zoo (pyproject.toml: package-dir).
+ZOO_ROOT = Path(str(importlib.resources.files("occworlds.model_zoo")))
 CATALOGUE_FORMAT = "occworlds-zoo"
 COMMIT = re.compile(r"^[0-9a-f]{40}$")
 
 
-class ZooError(ValueError):
+class ZooError(InputError):
     """A zoo name that does not exist, weights that are not hosted, or a catalogue that is wrong."""
 
 
@@ -239,14 +239,12 @@ def _evict(path: Path) -> None:
         blob.unlink(missing_ok=True)
 
 
-@cache
+_installed: Zoo | None = None  # read on first use; a test may put another catalogue here
+
+
 def default_zoo() -> Zoo:
     """The catalogue installed with occworlds."""
-    return Zoo.load(ZOO_ROOT / "catalogue.json")
-
-
-@provide("zoo")
-def _installed_zoo() -> Zoo:
-    """The hub resolves zoo names through this service, one layer below the zoo (looked up by name at
-    each call, so a test may swap the default zoo)."""
-    return default_zoo()
+    global _installed
+    if _installed is None:
+        _installed = Zoo.load(ZOO_ROOT / "catalogue.json")
+    return _installed

@@ -9,7 +9,7 @@ The bundled model is the ``cascadeocc`` row of seed 0 in the synthetic-v1 reprod
         --set out=runs/synthetic-v1/seed-0/tokenizer-vqvae2
     occworlds train world-model --config recipes/synthetic-v1/world-model.yaml --set model.type=cascadeocc-tiny \
         --set out=runs/synthetic-v1/seed-0/cascadeocc --tokenizer runs/synthetic-v1/seed-0/tokenizer-vqvae2/final
-    python -m model_zoo.bundle runs/synthetic-v1/seed-0/cascadeocc/final --val data/synthetic-v1/val
+    python benchmarks/bundle.py runs/synthetic-v1/seed-0/cascadeocc/final --val data/synthetic-v1/val
 """
 
 from __future__ import annotations
@@ -21,12 +21,13 @@ from pathlib import Path
 
 import torch
 
+from occworlds import from_pretrained, save_pretrained
+from occworlds._io import sha256_file
 from occworlds.cards import limitations
 from occworlds.data import OccupancyWindows, dataset_of
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
-from occworlds.hub import from_pretrained, read_checkpoint, save_pretrained
+from occworlds.hub import ZOO_ROOT, ZooEntry, read_checkpoint
 from occworlds.metrics import EvaluationReport
-from occworlds.zoo import ZOO_ROOT, ZooEntry, sha256_file
 
 NAME = "cascadeocc-tiny.synthetic"
 RECIPES = ("recipes/synthetic-v1/tokenizer.yaml", "recipes/synthetic-v1/world-model.yaml")
