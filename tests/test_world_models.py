@@ -14,6 +14,7 @@ from occworlds.convert import OCCWORLD_RULES, convert_occworld, rename_keys, spl
 from occworlds.ego import compose_steps, to_next_frame
 from occworlds.forecasters import OccWorldForecaster
 from occworlds.models import plan_regression_loss, sample_tokens
+from occworlds.models.voxel_copy import copy_kept_voxels
 from occworlds.tokenizers import TokenScale
 
 PRESETS = ["occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc"]
@@ -384,13 +385,14 @@ def test_voxel_copy_moves_the_kept_voxels_and_decodes_the_rest(name):
 
     # Where no token is the copy, the decoded voxels are kept as they are; with two grids of that size
     # (dynamic and static), a change in either counts.
-    changed = model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens(0, 1, 2), steps)
+    extent = model.forecaster.cfg.grid_extent
+    changed = copy_kept_voxels(occ[:, 2], plain.occupancy, tokens(0, 1, 2), steps, extent)
     assert torch.equal(changed, plain.occupancy)
     if len(finest) > 1:
         one_changed = tokens(0, 1, 2)[:1] + tokens(0, 0, 0)[1:]
-        assert torch.equal(model.copy_kept_voxels(occ[:, 2], plain.occupancy, one_changed, steps), plain.occupancy)
+        assert torch.equal(copy_kept_voxels(occ[:, 2], plain.occupancy, one_changed, steps, extent), plain.occupancy)
     # A token decoded at the first step and kept at the second: the first step's voxels, moved.
-    decoded_then_moved = model.copy_kept_voxels(occ[:, 2], plain.occupancy, tokens(0, 1, 1), steps)
+    decoded_then_moved = copy_kept_voxels(occ[:, 2], plain.occupancy, tokens(0, 1, 1), steps, extent)
     assert torch.equal(decoded_then_moved[:, 0], plain.occupancy[:, 0])
     columns = plain.occupancy[:, 0].permute(0, 3, 1, 2)[:, None].float()
     moved = to_next_frame(columns, steps[:, 1:], model.forecaster.cfg.grid_extent, mode="nearest")

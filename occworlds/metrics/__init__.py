@@ -12,7 +12,8 @@ from .planning import (
     occupancy_obstacles,
     trajectory_collisions,
 )
-from .report import EvaluationReport, SceneStatistics
+from .report import EvaluationReport
+from .statistics import SceneStatistics
 from .timing import ForecastTiming, Timing, device_name, peak_memory_mb, time_call, time_forecast
 
 __all__ = [

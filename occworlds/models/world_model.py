@@ -14,12 +14,11 @@ from typing import Any, ClassVar, Literal, NamedTuple
 
 import torch
 import torch.nn.functional as F
-from einops import rearrange
 from torch import nn
 
 from ..config import ConfigError, build
 from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
-from ..ego import compose_steps, move_ids
+from ..ego import compose_steps
 from ..errors import InputError
 from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
@@ -29,6 +28,7 @@ from ..tokenizers.base import Tokenizer, lookup_codes
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
+from .voxel_copy import copy_kept_voxels
 
 __all__ = ["Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
 
@@ -316,45 +316,8 @@ class WorldModel(nn.Module, HubMixin):
             scales = self.tokenizer.scales
             finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
             tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
-            occupancy = self.copy_kept_voxels(occ[:, -1], occupancy, tokens, into)
+            occupancy = copy_kept_voxels(occ[:, -1], occupancy, tokens, into, self.forecaster.cfg.grid_extent)
         return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
-
-    def copy_kept_voxels(
-        self, last: torch.Tensor, decoded: torch.Tensor, tokens: list[torch.Tensor], steps: torch.Tensor
-    ) -> torch.Tensor:
-        """The ``voxel_copy`` forecast: the last observed frame ``(B, X, Y, Z)``, the decoded forecast
-        ``(B, S, X, Y, Z)``, the tokens of the last observed and the S forecast frames on the grids that
-        decide ``[(B, 1 + S, h_k, w_k)]`` (:meth:`forecast` gives those of the finest grid), and the ego
-        step into each forecast frame ``(B, S, P)`` -> ``(B, S, X, Y, Z)``.
-
-        Where every given grid's token is the previous frame's moved by the step (what the copy prior
-        proposes), the voxels under it are copied; elsewhere they are the decoded ones. A copied voxel
-        is read from the frame where it was last observed or decoded, moved into this one in a single
-        resampling by the composed steps: moving frame by frame would round to the nearest voxel at
-        every step, which costs a warp of the true poses 5 / 7 / 2 mIoU at 1 / 2 / 3 s on synthetic-v1 val.
-        """
-        extent, (X, Y) = self.forecaster.cfg.grid_extent, decoded.shape[2:4]
-        kept = torch.ones_like(decoded[..., 0], dtype=torch.bool)  # (B, S, X, Y)
-        for ids in tokens:
-            same = ids[:, 1:] == move_ids(ids[:, :-1, None], steps, extent)[:, :, 0]  # (B, S, h_k, w_k)
-            kept &= F.interpolate(same.float(), size=(X, Y), mode="nearest").bool()  # a coarse grid may not divide X
-        # (B, 1 + S, Z, X, Y): observed, then decoded, the heights as channels for move_ids
-        sources = rearrange(torch.cat([last[:, None], decoded], 1), "b s x y z -> b s z x y")
-        source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
-        frames = []
-        for s in range(decoded.shape[1]):
-            source = move_ids(source[:, None, None], steps[:, s : s + 1], extent)[:, 0, 0]
-            source = torch.where(kept[:, s], source, s + 1)
-            frame = decoded[:, s]
-            for j in range(s + 1):  # sources[j], moved into forecast frame s by steps j .. s at once
-                here = source == j
-                if not here.any():
-                    continue
-                pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in sources[j]
-                columns = move_ids(sources[:, j : j + 1], pose, extent)  # (B, 1, Z, X, Y)
-                frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
-            frames.append(frame)
-        return torch.stack(frames, 1)
 
     @torch.no_grad()
     def rollout(

@@ -17,7 +17,6 @@ import signal
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +39,7 @@ from ..tokenizers import Tokenizer
 from .config import TrainConfig
 from .distributed import setup_distributed
 from .errors import TrainingError
-from .export import export, validate
+from .export import TrainSummary, export, validate
 from .loader import make_loader
 from .optimization import make_optimization
 from .run_folder import RunFolder, RunLockedError
@@ -49,43 +48,6 @@ from .stage2 import load_trained_tokenizer
 __all__ = ["TrainSummary", "Trainer", "TrainingError"]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass
-class TrainSummary:
-    """What a finished (or resumed and finished) run reports: steps, losses, time and the saved model."""
-
-    stage: str
-    steps: int
-    epochs_done: float
-    seconds: float
-    samples_per_second: float
-    final_loss: float | None
-    checkpoint: str | None
-    exported: str | None
-    stopped_early: bool = False
-    validation: dict[str, float] = field(default_factory=dict)
-    validated_at: tuple[int, float] | None = None  # (step, epoch) of `validation`
-
-    def table(self) -> str:
-        rows = [
-            ("stage", self.stage),
-            ("optimizer steps", self.steps),
-            ("epochs", f"{self.epochs_done:.2f}"),
-            ("wall time", f"{self.seconds:.0f} s"),
-            ("samples / s", f"{self.samples_per_second:.2f}"),
-            ("final loss", "-" if self.final_loss is None else f"{self.final_loss:.4f}"),
-            ("checkpoint", self.checkpoint or "-"),
-            ("exported model", self.exported or "-"),
-        ]
-        if self.validated_at is not None:
-            step, epoch = self.validated_at
-            rows.append(("validated at", f"step {step} (epoch {epoch:.2f})"))
-        rows += [(f"val {k}", f"{v:.2f}") for k, v in self.validation.items()]
-        if self.stopped_early:
-            rows.append(("stopped", "on a signal; resume with --resume"))
-        width = max(len(k) for k, _ in rows)
-        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
 # Recipe fields a resumed run may change: they do not alter what is trained.

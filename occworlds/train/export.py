@@ -1,8 +1,9 @@
-"""What a run reports of its model: validation on held-out scenes, and the exported model with its card
+"""What a run reports: its summary, validation on held-out scenes, and the exported model with its card
 (what it is, what it was trained on, at which step each figure was measured)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,44 @@ from ..models import save_pretrained
 from .config import TrainConfig
 from .errors import TrainingError
 
-__all__ = ["export", "validate"]
+__all__ = ["TrainSummary", "export", "validate"]
+
+
+@dataclass
+class TrainSummary:
+    """What a finished (or resumed and finished) run reports: steps, losses, time and the saved model."""
+
+    stage: str
+    steps: int
+    epochs_done: float
+    seconds: float
+    samples_per_second: float
+    final_loss: float | None
+    checkpoint: str | None
+    exported: str | None
+    stopped_early: bool = False
+    validation: dict[str, float] = field(default_factory=dict)
+    validated_at: tuple[int, float] | None = None  # (step, epoch) of `validation`
+
+    def table(self) -> str:
+        rows = [
+            ("stage", self.stage),
+            ("optimizer steps", self.steps),
+            ("epochs", f"{self.epochs_done:.2f}"),
+            ("wall time", f"{self.seconds:.0f} s"),
+            ("samples / s", f"{self.samples_per_second:.2f}"),
+            ("final loss", "-" if self.final_loss is None else f"{self.final_loss:.4f}"),
+            ("checkpoint", self.checkpoint or "-"),
+            ("exported model", self.exported or "-"),
+        ]
+        if self.validated_at is not None:
+            step, epoch = self.validated_at
+            rows.append(("validated at", f"step {step} (epoch {epoch:.2f})"))
+        rows += [(f"val {k}", f"{v:.2f}") for k, v in self.validation.items()]
+        if self.stopped_early:
+            rows.append(("stopped", "on a signal; resume with --resume"))
+        width = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
 def validate(module: torch.nn.Module, cfg: TrainConfig) -> tuple[EvaluationReport, dict[str, float]]:

@@ -1,0 +1,54 @@
+"""The ``voxel_copy`` forecast (ours, off in OccWorld): what the forecast keeps of the frame before is
+copied voxel for voxel rather than decoded (docs/design-decisions.md, "What does the forecast keep")."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+
+from ..ego import compose_steps, move_ids
+
+__all__ = ["copy_kept_voxels"]
+
+
+def copy_kept_voxels(
+    last: torch.Tensor,
+    decoded: torch.Tensor,
+    tokens: list[torch.Tensor],
+    steps: torch.Tensor,
+    extent: tuple[float, float],
+) -> torch.Tensor:
+    """The last observed frame ``(B, X, Y, Z)``, the decoded forecast ``(B, S, X, Y, Z)``, the tokens of
+    the last observed and the S forecast frames on the grids that decide ``[(B, 1 + S, h_k, w_k)]``
+    (``WorldModel.forecast`` gives those of the finest grid) and the ego step into each forecast frame
+    ``(B, S, P)``, on a grid of `extent` metres -> the forecast ``(B, S, X, Y, Z)``.
+
+    Where every given grid's token is the previous frame's moved by the step (what the copy prior
+    proposes), the voxels under it are copied; elsewhere they are the decoded ones. A copied voxel is
+    read from the frame where it was last observed or decoded, moved into this one in a single
+    resampling by the composed steps: moving it frame by frame would round to the nearest voxel at
+    every step.
+    """
+    X, Y = decoded.shape[2:4]
+    kept = torch.ones_like(decoded[..., 0], dtype=torch.bool)  # (B, S, X, Y)
+    for ids in tokens:
+        same = ids[:, 1:] == move_ids(ids[:, :-1, None], steps, extent)[:, :, 0]  # (B, S, h_k, w_k)
+        kept &= F.interpolate(same.float(), size=(X, Y), mode="nearest").bool()  # a coarse grid may not divide X
+    # (B, 1 + S, Z, X, Y): observed, then decoded, the heights as channels for move_ids
+    sources = rearrange(torch.cat([last[:, None], decoded], 1), "b s x y z -> b s z x y")
+    source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
+    frames = []
+    for s in range(decoded.shape[1]):
+        source = move_ids(source[:, None, None], steps[:, s : s + 1], extent)[:, 0, 0]
+        source = torch.where(kept[:, s], source, s + 1)
+        frame = decoded[:, s]
+        for j in range(s + 1):  # sources[j], moved into forecast frame s by steps j .. s at once
+            here = source == j
+            if not here.any():
+                continue
+            pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in sources[j]
+            columns = move_ids(sources[:, j : j + 1], pose, extent)  # (B, 1, Z, X, Y)
+            frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
+        frames.append(frame)
+    return torch.stack(frames, 1)
