@@ -33,7 +33,7 @@ from .metrics import (
     ground_truth_trajectory,
 )
 from .models.baselines import BASELINES, CopyLast
-from .models.world_model import WorldModel
+from .models.world_model import Forecast, WorldModel
 from .tokenizers.base import Tokenizer
 
 __all__ = [
@@ -108,6 +108,50 @@ def _device_of(module: torch.nn.Module) -> torch.device:
     return next(module.parameters(), torch.empty(0)).device  # a baseline has no parameters: the CPU
 
 
+def _timed_forecast(
+    model: WorldModel | CopyLast,
+    batch: dict,
+    device: torch.device,
+    history: int,
+    steps: int,
+    future_commands: str,
+    trajectory: str,
+) -> tuple[Forecast, float]:
+    """The forecast of one batch of windows and its wall time (the GPU synchronised around it)."""
+    occ = batch["occ"].to(device)
+    # The ego steps the model reads: (x, y), OccWorld's, unless it says it plans turns too.
+    rel_poses = ego_steps(batch, getattr(model, "pose_dims", 2)).to(device)
+    commands = batch["commands"].to(device)
+    # A reference that reads the true future (copy-warped: the ego poses) gets those fields of the
+    # window; models never do.
+    oracle = {key: batch[key] for key in getattr(model, "oracle_inputs", ())}
+    if trajectory == "ground_truth":
+        oracle["future_poses"] = rel_poses[:, history : history + steps]
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    start = time.perf_counter()
+    observed = (occ[:, :history], rel_poses[:, :history], commands[:, : history + steps])
+    out = model.forecast(*observed, steps, future_commands=future_commands, **oracle)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    return out, time.perf_counter() - start
+
+
+def _score_plans(
+    planning: PlanningMetric, plans: torch.Tensor, batch: dict, history: int, steps: int, target: PlanningTarget
+) -> None:
+    """Score each window's planned trajectory against the truth and the agents of its first forecast frame."""
+    truth = ground_truth_trajectory(
+        batch["rel_poses"], batch["ego_future"], batch["ego_future_valid"], history, steps, target
+    )
+    agents = batch["agents"]
+    for b in range(plans.shape[0]):
+        valid = agents["valid"][b, history].numpy()
+        reference = (agents[k][b, history].numpy()[valid] for k in AGENT_FIELDS)
+        obstacles = agent_occupancy(*reference, steps=steps)
+        planning.update(plans[b].cpu().numpy(), truth[b].numpy(), obstacles, scene=batch["scene"][b])
+
+
 @torch.no_grad()
 def evaluate_forecasting(
     model: WorldModel | CopyLast,
@@ -152,42 +196,12 @@ def evaluate_forecasting(
         if i == total:
             break
         occ = batch["occ"].to(device)
-        # The ego steps the model reads: (x, y), OccWorld's, unless it says it plans turns too.
-        rel_poses = ego_steps(batch, getattr(model, "pose_dims", 2)).to(device)
-        commands = batch["commands"].to(device)
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        start = time.perf_counter()
-        # A reference that reads the true future (copy-warped: the ego poses) gets those fields of the
-        # window; models never do.
-        oracle = {key: batch[key] for key in getattr(model, "oracle_inputs", ())}
-        if trajectory == "ground_truth":
-            oracle["future_poses"] = rel_poses[:, history : history + steps]
-        out = model.forecast(
-            occ[:, :history],
-            rel_poses[:, :history],
-            commands[:, : history + steps],
-            steps,
-            future_commands=future_commands,
-            **oracle,
-        )
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        seconds += time.perf_counter() - start
-        frames += occ.shape[0] * steps
+        out, took = _timed_forecast(model, batch, device, history, steps, future_commands, trajectory)
+        seconds, frames = seconds + took, frames + occ.shape[0] * steps
         future = slice(history, history + steps)
         occupancy.update(out.occupancy, occ[:, future], _mask_of(batch, mask, future), scenes=batch["scene"])
-        if not planned:
-            continue
-        truth = ground_truth_trajectory(
-            batch["rel_poses"], batch["ego_future"], batch["ego_future_valid"], history, steps, planning_target
-        )
-        agents = batch["agents"]
-        for b in range(occ.shape[0]):
-            valid = agents["valid"][b, history].numpy()
-            reference = (agents[k][b, history].numpy()[valid] for k in AGENT_FIELDS)  # the first forecast frame's
-            obstacles = agent_occupancy(*reference, steps=steps)
-            planning.update(out.trajectory[b].cpu().numpy(), truth[b].numpy(), obstacles, scene=batch["scene"][b])
+        if planned:
+            _score_plans(planning, out.trajectory, batch, history, steps, planning_target)
     return EvaluationReport(
         name=name or model.name,
         forecasting=occupancy.compute(),

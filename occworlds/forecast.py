@@ -10,11 +10,11 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from .data import data_occupancy, locate_scene, write_frame
+from .data import SceneRecord, data_occupancy, locate_scene, write_frame
 from .data.geometry import step_yaws
 from .ego import compose_steps, ego_steps
 from .errors import InputError
-from .models import WorldModel
+from .models import Forecast, WorldModel
 from .viz.files import draw_forecast
 
 __all__ = ["forecast_scene"]
@@ -23,6 +23,37 @@ __all__ = ["forecast_scene"]
 def _status(progress: bool, line: str) -> None:
     if progress:
         print(line, file=sys.stderr, flush=True)
+
+
+def _write_frames(out: Path, record: SceneRecord, forecast: np.ndarray, first: int) -> list[dict[str, Any]]:
+    """``out/gts/<scene>/<token>/labels.npz`` per forecast frame ``(S, X, Y, Z)`` from frame `first` on
+    (masks all ones: a forecast has no sensor); each frame's token, path and time ahead."""
+    frames = []
+    for i, occupancy in enumerate(forecast):
+        t = first + i
+        token = record.frames[t]["token"] if t < len(record) else f"{record.name}-forecast-{t:04d}"
+        path = out / "gts" / record.name / token / "labels.npz"
+        ones = np.ones_like(occupancy)
+        write_frame(path, occupancy, ones, ones)
+        frames.append({"token": token, "path": str(path.relative_to(out)), "seconds_ahead": 0.5 * (i + 1)})
+    return frames
+
+
+def _trajectory(
+    scene: str, root: Path, observed: list[str], frames: list[dict], result: Forecast, truth: np.ndarray | None
+) -> dict[str, Any]:
+    """trajectory.json: the planned positions, each mode's motion, the commands used, the truth if known."""
+    return {
+        "scene": scene,
+        "dataset": str(root.resolve()),
+        "observed": observed,
+        "forecast": frames,
+        "frame": "the current (last observed) frame's lidar frame: x right, y forward, metres",
+        "planned": result.trajectory[0].cpu().tolist(),
+        "modes": {"order": ["turn_right", "turn_left", "go_straight"], "motion": result.poses[0].cpu().tolist()},
+        "commands": result.commands[0].cpu().tolist(),
+        "ground_truth": None if truth is None else truth.tolist(),
+    }
 
 
 @torch.no_grad()
@@ -81,28 +112,12 @@ def forecast_scene(
         torch.from_numpy(observed)[None].to(device), rel_poses, commands, steps, future_commands=future_commands
     )
     out = Path(out)
-    frames = []
     forecast = result.occupancy[0].cpu().numpy().astype(np.uint8)
-    for i in range(steps):
-        t = start + history + i
-        token = record.frames[t]["token"] if t < len(record) else f"{record.name}-forecast-{t:04d}"
-        path = out / "gts" / record.name / token / "labels.npz"
-        ones = np.ones_like(forecast[i])
-        write_frame(path, forecast[i], ones, ones)
-        frames.append({"token": token, "path": str(path.relative_to(out)), "seconds_ahead": 0.5 * (i + 1)})
+    frames = _write_frames(out, record, forecast, start + history)
     future = steps_of[start + history : known]
     true_path = compose_steps(future)[:, :2].numpy() if len(future) == steps else None
-    trajectory = {
-        "scene": record.name,
-        "dataset": str(index.root.resolve()),
-        "observed": [record.frames[t]["token"] for t in range(start, start + history)],
-        "forecast": frames,
-        "frame": "the current (last observed) frame's lidar frame: x right, y forward, metres",
-        "planned": result.trajectory[0].cpu().tolist(),
-        "modes": {"order": ["turn_right", "turn_left", "go_straight"], "motion": result.poses[0].cpu().tolist()},
-        "commands": result.commands[0].cpu().tolist(),
-        "ground_truth": None if true_path is None else true_path.tolist(),
-    }
+    observed_tokens = [record.frames[t]["token"] for t in range(start, start + history)]
+    trajectory = _trajectory(record.name, index.root, observed_tokens, frames, result, true_path)
     out.mkdir(parents=True, exist_ok=True)
     (out / "trajectory.json").write_text(json.dumps(trajectory, indent=1))
     written = {"frames": frames, "trajectory": str(out / "trajectory.json"), "result": result, "scene": record.name}

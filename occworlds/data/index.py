@@ -223,36 +223,10 @@ class SceneIndex:
                 f"No scene index at {meta_path}. Create one with `occworlds data synth`, "
                 "`occworlds data convert-infos` or `occworlds data build-index`."
             )
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise SceneIndexError(
-                f"{meta_path} is not valid JSON ({error}); the index is corrupt, regenerate it."
-            ) from error
-        if not isinstance(meta, dict) or meta.get("format") != INDEX_FORMAT:
-            found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-            raise SceneIndexError(f"{meta_path} is not an occworlds scene index (format {found!r}).")
-        if meta.get("version", 0) > INDEX_VERSION:
-            raise SceneIndexError(
-                f"{meta_path} has index version {meta['version']}, newer than this occworlds reads "
-                f"({INDEX_VERSION}). Upgrade occworlds."
-            )
+        meta = _read_meta(meta_path)
         entries = _scene_entries(meta, meta_path)
         npz_path = root / "index.npz"
-        if "npz_sha256" in meta and npz_path.is_file() and sha256_file(npz_path) != meta["npz_sha256"]:
-            raise SceneIndexError(
-                f"{npz_path} is not the one {meta_path.name} was written with: a write of the index was interrupted, "
-                "or one of the two files was copied over. Regenerate the index."
-            )
-        try:
-            with np.load(npz_path, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-        except FileNotFoundError as error:
-            raise SceneIndexError(f"{npz_path} is missing: the index at {root} is incomplete.") from error
-        except (ValueError, OSError, EOFError) as error:
-            raise SceneIndexError(
-                f"{npz_path} cannot be read ({error}); the index is corrupt, regenerate it."
-            ) from error
+        arrays = _read_arrays(npz_path, meta, meta_path)
         index = cls(
             root=root,
             scenes=[],
@@ -362,6 +336,42 @@ def refuse_existing_index(folder: str | Path, overwrite: bool) -> None:
             f"{existing} exists: writing a new index there would replace it (its poses, commands and boxes with it). "
             "Write into another folder (--out), or pass --overwrite (overwrite=True) to replace it."
         )
+
+
+def _read_meta(meta_path: Path) -> dict[str, Any]:
+    """index.json, checked to be an occworlds index of a version this one reads."""
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise SceneIndexError(
+            f"{meta_path} is not valid JSON ({error}); the index is corrupt, regenerate it."
+        ) from error
+    if not isinstance(meta, dict) or meta.get("format") != INDEX_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise SceneIndexError(f"{meta_path} is not an occworlds scene index (format {found!r}).")
+    if meta.get("version", 0) > INDEX_VERSION:
+        raise SceneIndexError(
+            f"{meta_path} has index version {meta['version']}, newer than this occworlds reads "
+            f"({INDEX_VERSION}). Upgrade occworlds."
+        )
+    return meta
+
+
+def _read_arrays(npz_path: Path, meta: dict[str, Any], meta_path: Path) -> dict[str, np.ndarray]:
+    """index.npz's arrays, checked against the sha256 that index.json records of it."""
+    if "npz_sha256" in meta and npz_path.is_file() and sha256_file(npz_path) != meta["npz_sha256"]:
+        raise SceneIndexError(
+            f"{npz_path} is not the one {meta_path.name} was written with: a write of the index was interrupted, "
+            "or one of the two files was copied over. Regenerate the index."
+        )
+    try:
+        with np.load(npz_path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except FileNotFoundError as error:
+        raise SceneIndexError(f"{npz_path} is missing: the index at {npz_path.parent} is incomplete.") from error
+    except (ValueError, OSError, EOFError) as error:
+        raise SceneIndexError(f"{npz_path} cannot be read ({error}); the index is corrupt, regenerate it.") from error
+    return arrays
 
 
 def _scene_entries(meta: dict[str, Any], meta_path: Path) -> list[dict[str, Any]]:
