@@ -394,6 +394,11 @@ def component_entry(kind: str, name: str) -> ComponentEntry:
         message = (
             f"Unknown {kind} {name!r}.{did_you_mean(name, available)} Available: {', '.join(available) or 'none'}."
         )
+        if not any(e.distribution == "occworlds" or e.module.startswith("occworlds.") for e in _entries[kind].values()):
+            message += (  # the built-in families register when their package is imported
+                f" No built-in {kind} is registered yet: import occworlds.models (occworlds.build_model and "
+                "occworlds.build do)."
+            )
         if _failures:
             message += " Plugins that failed to load: " + "; ".join(str(f) for f in _failures.values()) + "."
         raise UnknownComponentError(message) from None

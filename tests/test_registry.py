@@ -3,6 +3,8 @@ through real entry points."""
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 import textwrap
 from pathlib import Path
@@ -246,3 +248,14 @@ def test_local_code_cannot_take_an_installed_plugins_namespace_before_plugins_lo
         registry.RegistrationError, match="the namespace 'fsq' belongs to occworlds-fsq, which is installed"
     ):
         occworlds.register("mixer", "fsq:mine")(Dummy)
+
+
+def test_a_lookup_before_the_families_are_imported_says_what_to_import():
+    script = (
+        "from occworlds.config import build\nfrom occworlds.registry import UnknownComponentError\n"
+        "try:\n    build('mixer', 'plain', dim=8, context_dim=8, num_heads=2)\n"
+        "except UnknownComponentError as error:\n    print(error)\n"
+    )
+    env = {**os.environ, "OCCWORLDS_DISABLE_PLUGIN_AUTOLOAD": "1"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+    assert "No built-in mixer is registered yet: import occworlds.models" in done.stdout, done.stderr

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from ..errors import InputError
 from .command import Command, Handler
@@ -17,6 +18,9 @@ from .options import (
 )
 
 __all__ = ["COMMANDS"]
+
+if TYPE_CHECKING:
+    from ..metrics import EvaluationReport
 
 
 def _arguments(parser: argparse.ArgumentParser) -> Handler:
@@ -130,7 +134,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     return _saved(report, args.json)
 
 
-def _saved(report: object, path: str | None) -> int:
+def _saved(report: EvaluationReport, path: str | None) -> int:
     if path:
         print(f"wrote {report.save(path)}")
     return 0
