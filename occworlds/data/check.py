@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -25,7 +26,7 @@ from ..contract import OccupancySpec
 from .crop import describe_crop
 from .formats import OCC3D_NUSCENES, read_source_frame
 from .ground import ground_layer, road_surface
-from .index import SceneIndex
+from .index import SceneIndex, SceneRecord
 from .labels import LabelScheme, check_labels, get_scheme
 from .occ3d import OccupancyFileError
 
@@ -93,20 +94,13 @@ def check_frame(path: str | Path, labels: str | None = None) -> list[str]:
     return lines
 
 
-def check_dataset(
-    index: SceneIndex,
-    *,
-    expected: OccupancySpec | None = None,
-    model: str | None = None,
-    window: int = 11,
-    progress: bool = True,
-) -> tuple[list[str], bool]:
-    """The report of a dataset (see the module docstring) and whether every frame could be read.
-    `expected` is a model's occupancy (`model` its name, for the advice); `window` the frames a
-    forecasting window shows (5 observed + 6 forecast)."""
+def _read_every_frame(
+    index: SceneIndex, frames: list[tuple[SceneRecord, int]], progress: bool
+) -> tuple[list[Path], list[str], dict[str, list[Any]]]:
+    """Read `frames` as training would: the missing files, the problems of the unreadable ones, and each
+    scene's road surfaces (for its ground layer)."""
     scheme = index.labels
     missing, problems, surfaces = [], [], {}
-    frames = [(s, t) for s in index.scenes for t in range(len(s))]
     for scene, t in tqdm(frames, desc="checking frames", unit="frame", disable=not progress):
         path = index.frame_path(scene, t)
         if not path.is_file() and not path.is_symlink():
@@ -125,6 +119,23 @@ def check_dataset(
             problems.append(str(error))
             continue
         surfaces.setdefault(scene.name, []).append(road_surface(semantics, scheme.road_id))
+    return missing, problems, surfaces
+
+
+def check_dataset(
+    index: SceneIndex,
+    *,
+    expected: OccupancySpec | None = None,
+    model: str | None = None,
+    window: int = 11,
+    progress: bool = True,
+) -> tuple[list[str], bool]:
+    """The report of a dataset (see the module docstring) and whether every frame could be read.
+    `expected` is a model's occupancy (`model` its name, for the advice); `window` the frames a
+    forecasting window shows (5 observed + 6 forecast)."""
+    scheme = index.labels
+    frames = [(s, t) for s in index.scenes for t in range(len(s))]
+    missing, problems, surfaces = _read_every_frame(index, frames, progress)
     lines = list(problems[:SHOWN])
     if len(problems) > SHOWN:
         lines.append(f"... and {len(problems) - SHOWN} more unreadable frames")
