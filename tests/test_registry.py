@@ -259,3 +259,17 @@ def test_a_lookup_before_the_families_are_imported_says_what_to_import():
     env = {**os.environ, "OCCWORLDS_DISABLE_PLUGIN_AUTOLOAD": "1"}
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
     assert "No built-in mixer is registered yet: import occworlds.models" in done.stdout, done.stderr
+
+
+def test_a_world_model_subclass_registers_as_a_model_and_loads_back_as_itself(fresh_registry, tmp_path):
+    from occworlds.models import WorldModel
+
+    @occworlds.register("model", "mine:world-model")
+    class MyWorldModel(WorldModel):
+        """A world model of a plugin's: the composition, built and saved under its own name."""
+
+    config = {**occworlds.get_config("occworld-tiny"), "type": "mine:world-model"}
+    model = occworlds.build("model", config)
+    assert type(model) is MyWorldModel and model.config["type"] == "mine:world-model"
+    model.save_pretrained(tmp_path / "mine")
+    assert type(occworlds.from_pretrained(tmp_path / "mine")) is MyWorldModel

@@ -20,7 +20,7 @@ from ..registry import base_of, component_entry, lookup
 __all__ = ["PARTS", "WORLD_MODEL_TYPE", "WorldModelConfig"]
 
 PARTS = ("tokenizer", "forecaster")  # the parts of a model config, each named by its registry kind
-WORLD_MODEL_TYPE = "world-model"  # the registered "preset" of a full composition: every part given
+WORLD_MODEL_TYPE = "world-model"  # WorldModel's registered name: the composition itself, every part given
 
 
 @dataclass(kw_only=True)
@@ -76,10 +76,10 @@ class WorldModelConfig(Config):
 
     @classmethod
     def from_spec(cls, name: str, fields: Mapping[str, Any], *, owner: str = "") -> WorldModelConfig:
-        """The config of the model named `name` with `fields` merged over it: a preset is expanded
-        (and recorded as ``preset``), ``world-model`` takes the fields as they are."""
-        if name != WORLD_MODEL_TYPE:
-            preset = component_entry("model", name).obj
+        """The config of the model named `name` with `fields` merged over it: a preset is expanded (and
+        recorded as ``preset``); a registered class (``world-model``) takes the fields as they are."""
+        preset = component_entry("model", name).obj
+        if not isinstance(preset, type):  # a preset, not a class (WorldModel, or a plugin's subclass of it)
             fields = {**_over_preset(preset(), fields, size=getattr(preset, "size", None)), "preset": name}
         return cls.from_dict(fields, owner=owner or f"model {name!r}")
 

@@ -108,9 +108,9 @@ class WorldModel(nn.Module, HubMixin):
     @property
     def config(self) -> dict[str, Any]:
         """The full resolved config: ``build_model(model.config)`` rebuilds this architecture. Its
-        ``type`` is ``world-model`` (the composition, every part given); ``preset`` records what it was
-        merged over, as provenance."""
-        return {"type": WORLD_MODEL_TYPE, **self.cfg.to_dict()}
+        ``type`` is ``world-model`` (the composition, every part given), or the registered name of a
+        subclass; ``preset`` records what it was merged over, as provenance."""
+        return {"type": getattr(type(self), "registered_name", WORLD_MODEL_TYPE), **self.cfg.to_dict()}
 
     @property
     def name(self) -> str:
