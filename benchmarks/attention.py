@@ -24,7 +24,7 @@ import torch.nn.functional as F
 
 from occworlds.layers import causal_mask, matmul_attention, takes_matmuls
 from occworlds.metrics import time_call
-from occworlds.precision import DTYPES
+from occworlds.precision import DTYPES, default_precisions
 
 
 class Shape(NamedTuple):
@@ -92,10 +92,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tiny", action="store_true", help="a tenth of the sequences of each shape")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    parser.add_argument(
+        "--precisions", nargs="+", choices=["fp32", "bf16"], help="default: fp32, and bf16 where it is native"
+    )
     parser.add_argument("--repeats", type=int, default=5, help="timed calls per kernel, after a warm-up call")
     args = parser.parse_args()
     device, scale = torch.device(args.device), 0.1 if args.tiny else 1.0
+    args.precisions = args.precisions or list(default_precisions(device))
     torch.manual_seed(0)
     print(f"Attention on {device.type}, {torch.get_num_threads()} threads, torch {torch.__version__}; ms per call\n")
     print(

@@ -34,7 +34,7 @@ from occworlds.data import OccupancyWindows, SynthConfig, synthesize
 from occworlds.ego import ego_steps
 from occworlds.metrics import device_name, peak_memory_mb, time_call
 from occworlds.models import Forecast, WorldModel, build_model
-from occworlds.precision import DTYPES, PRECISIONS, autocast
+from occworlds.precision import DTYPES, PRECISIONS, autocast, default_precisions
 
 PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
 HISTORY, STEPS = 5, 6  # OccWorld's protocol: 2 s observed, 3 s forecast at 2 Hz
@@ -219,7 +219,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tiny", action="store_true", help="the -tiny presets on their 64 x 64 x 8 grid")
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
-    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=PRECISIONS)
+    parser.add_argument(
+        "--precisions", nargs="+", choices=PRECISIONS, help="default: fp32, and bf16 where the device has it natively"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per stage, after a warm-up call")
     parser.add_argument("--compile", action="store_true", help="torch.compile the tokenizer and the forecaster")
@@ -227,8 +229,9 @@ def main() -> None:
     parser.add_argument("--agreement-scenes", type=int, default=4, help="scenes of the trained model's agreement")
     parser.add_argument("--json", help="also write the results to this file")
     args = parser.parse_args()
-    args.precisions = sorted(set(args.precisions), key=lambda p: p != "fp32")  # fp32 first: the reference
     device = torch.device(args.device)
+    precisions = args.precisions or default_precisions(device)
+    args.precisions = sorted(set(precisions), key=lambda p: p != "fp32")  # fp32 first: the reference
     presets = [f"{p}-tiny" if args.tiny else p for p in args.presets]
     report: dict = {"device": device_name(device), "torch": torch.__version__, "compile": args.compile, "presets": {}}
     size = 512 if args.tiny else 2048  # bf16 without AMX runs at a few GFLOP/s: 2048^3 takes seconds per call

@@ -34,7 +34,7 @@ from ..layers import set_activation_checkpointing
 from ..metrics import EvaluationReport
 from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
-from ..precision import autocast
+from ..precision import autocast, check_precision
 from ..tokenizers import Tokenizer
 from .config import TrainConfig
 from .distributed import setup_distributed
@@ -116,6 +116,7 @@ class Trainer:
         _seed_everything(config.seed)
         if config.precision == "fp16" and self.ctx.device.type != "cuda":
             raise TrainingError("precision fp16 needs CUDA (it uses a gradient scaler); use bf16 on the CPU.")
+        check_precision(self.ctx.device, config.precision)  # before any work: emulated bf16 is a trap
         self.windows, self.sampler, self.loader = make_loader(config, self.ctx)
         self._build_module(tokenizer)
         self.steps_per_epoch = self.sampler.batches_per_epoch // config.grad_accum
