@@ -30,6 +30,7 @@ def test_inference_benchmark_tiny(tmp_path):
     out = tmp_path / "inference.json"
     # One preset: the GPU suite's test below measures cascadeocc-tiny through the same code.
     args = ["--tiny", "--presets", "occworld", "--repeats", "1", "--agreement-scenes", "1", "--json", str(out)]
+    args += ["--precisions", "fp32", "bf16"]  # bf16 named: by default only where the machine has it natively
     run = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "inference.py"), *args],
         capture_output=True,
@@ -56,7 +57,16 @@ def test_inference_benchmark_tiny(tmp_path):
 
 def test_attention_benchmark_tiny_reports_the_kernel_attention_takes():
     run = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "attention.py"), "--tiny", "--repeats", "1"],
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "attention.py"),
+            "--tiny",
+            "--repeats",
+            "1",
+            "--precisions",
+            "fp32",
+            "bf16",
+        ],
         capture_output=True,
         text=True,
         timeout=600,
