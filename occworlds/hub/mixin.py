@@ -15,7 +15,8 @@ from huggingface_hub import HfApi, ModelHubMixin
 
 from .._io import atomic_write
 from ..config import build
-from ..registry import entry_of, kind_of
+from ..errors import WrongTypeError
+from ..registry import kind_of
 from .card import card_name, model_card
 from .download import HUB_PREFIX, check_revision, hub_snapshot
 from .format import RESERVED, CheckpointError, check_plugins, load_weights, read_checkpoint, write_checkpoint
@@ -41,8 +42,13 @@ class HubMixin(
     """
 
     def hub_kind(self) -> str:
-        """The registry kind this module is saved as: that of its class's registry entry."""
-        return entry_of(type(self)).kind
+        """The registry kind this module is saved as: the kind whose base class its class subclasses."""
+        kind = kind_of(type(self))
+        if kind is None:
+            raise WrongTypeError(
+                f"{type(self).__name__} is not a component of any registered kind; it cannot be saved."
+            )
+        return kind
 
     # -- save
     def save_pretrained(

@@ -312,7 +312,7 @@ class Trainer:
         self.sampler.set_epoch(self.epoch, self.position)
         for batch in self.loader:
             sync = self.position % cfg.grad_accum == cfg.grad_accum - 1
-            loss = self._backward(batch, sync)
+            loss, logs = self._backward(batch, sync)
             self.position += 1
             self.samples += batch["occ"].shape[0] * self.ctx.world_size
             self.window_loss.append(loss)
@@ -322,7 +322,7 @@ class Trainer:
             bar.update()
             self._stop = self._any_rank(self._stop)
             if self.step % cfg.log_every == 0 or self.step == self.total_steps:
-                self._log(grad_norm, bar, writer, started)
+                self._log(logs, grad_norm, bar, writer, started)
             if self.step % cfg.checkpoint_every == 0:
                 checkpoint = self.save()
             if self.step >= self.total_steps or self._stop:
@@ -332,13 +332,14 @@ class Trainer:
             self._validate(writer)
         return checkpoint
 
-    def _backward(self, batch: dict[str, Any], sync: bool) -> float:
-        """The loss of one micro-batch, its gradients accumulated (synchronised across ranks when `sync`)."""
+    def _backward(self, batch: dict[str, Any], sync: bool) -> tuple[float, dict[str, float]]:
+        """The loss of one micro-batch and its logged terms, its gradients accumulated (synchronised across
+        ranks when `sync`)."""
         cfg = self.cfg
         no_sync = getattr(self.train_module, "no_sync", None)
         with no_sync() if (no_sync is not None and not sync) else nullcontext():
             try:
-                loss, self.logs = self._loss(batch)
+                loss, logs = self._loss(batch)
                 self.optimization.backward(loss / cfg.grad_accum)
             except (RuntimeError, torch.OutOfMemoryError) as error:
                 if _is_oom(error):
@@ -347,16 +348,17 @@ class Trainer:
                         "batch_size=..., or keep the batch and raise grad_accum, or use --set precision=bf16."
                     ) from error
                 raise
-        if not math.isfinite(loss.item()):
-            raise TrainingError(f"The loss became {loss.item()} at step {self.step}; lower optim.lr or check the data.")
-        return loss.item()
+        value = loss.item()  # one device sync per micro-batch
+        if not math.isfinite(value):
+            raise TrainingError(f"The loss became {value} at step {self.step}; lower optim.lr or check the data.")
+        return value, logs
 
-    def _log(self, grad_norm: float, bar: tqdm, writer: Any, started: float) -> None:
+    def _log(self, logs: dict[str, float], grad_norm: float, bar: tqdm, writer: Any, started: float) -> None:
         rate = self.samples / max(time.perf_counter() - started, 1e-9)
         record = {
             "step": self.step,
             "epoch": self.epoch,
-            **self._mean_over_ranks({"loss": float(np.mean(self.window_loss)), **self.logs}),
+            **self._mean_over_ranks({"loss": float(np.mean(self.window_loss)), **logs}),
             "lr": self.optimization.lr,
             "grad_norm": grad_norm,
             "samples_per_s": rate,

@@ -10,15 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from ..config import split_spec
 from ..hub import default_zoo, load_weights, read_checkpoint
 from ..models import WorldModel, build_model
 from .errors import TrainingError
 
 __all__ = ["load_trained_tokenizer"]
-
-
-def _fields(spec: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in spec.items() if k != "type"}
 
 
 def _tokenizer_checkpoint(path: str | Path | None) -> tuple[Path, bool]:
@@ -50,7 +47,7 @@ def load_trained_tokenizer(model: WorldModel, path: str | Path | None, data_root
     config = info.config if info.kind == "tokenizer" else info.config["tokenizer"]
     ours = tokenizer.config
     if config.get("type") == ours["type"]:  # fields added since it was saved take their defaults
-        config = {"type": config["type"], **tokenizer.Config.from_dict(_fields(config)).to_dict()}
+        config = {"type": config["type"], **tokenizer.Config.from_dict(split_spec("tokenizer", config)[1]).to_dict()}
     # Stage 1's loss settings are not architecture: the world model records the tokenizer's own.
     loss_fields = tokenizer.Config.STAGE1_LOSS_FIELDS
     diff = sorted(k for k in set(config) | set(ours) if k not in loss_fields and config.get(k) != ours.get(k))
@@ -64,7 +61,7 @@ def load_trained_tokenizer(model: WorldModel, path: str | Path | None, data_root
         raise TrainingError(
             f"The tokenizer at {path} was never trained (its card records no training). Train it first."
         )
-    tokenizer.cfg = tokenizer.Config.from_dict(_fields(config))
+    tokenizer.cfg = tokenizer.Config.from_dict(split_spec("tokenizer", config)[1])
     model.cfg = model.cfg.replace(tokenizer=config)
     if info.occupancy is not None:  # the data it was trained on must be the data of this run
         try:
