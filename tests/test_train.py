@@ -35,6 +35,7 @@ from occworlds.train import (
     latest_checkpoint,
     load_recipe,
 )
+from occworlds.train.logs import read_log
 
 GRID = [32, 32, 8]
 MODEL = {"type": "cascadeocc-tiny", "tokenizer": {"grid_size": GRID}}
@@ -70,8 +71,9 @@ def trainer(data: Path, out: Path, stage: str = "tokenizer", *, tokenizer=None, 
     return Trainer(config, tokenizer=tokenizer, resume=resume, device="cpu", progress=False)
 
 
-def metrics(out: Path) -> list[dict]:
-    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+def metrics(out: Path, kind: str = "train") -> list[dict]:
+    """The `kind` records of a run's metrics.jsonl, each as its step, epoch and values in one dict."""
+    return [{"step": r.step, "epoch": r.epoch, **r.values} for r in read_log(out) if r.kind == kind]
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +156,7 @@ def test_the_last_step_is_validated_whatever_the_schedule_and_the_card_says_when
     """2 epochs of 3 steps with validation every epoch: the run's end (step 6) is validated, not only
     the first epoch's (step 3), and the summary and the card name the step their figures come from."""
     summary = trainer(data, tmp_path, epochs=2, val_every=1, **{"data.val_root": str(data), "data.val_limit": 2}).fit()
-    validated = [r for r in metrics(tmp_path) if "val_recon_miou" in r]
+    validated = metrics(tmp_path, "val")
     assert [(r["step"], r["epoch"]) for r in validated] == [(3, 1.0), (6, 2.0)]
     assert summary.validated_at == (6, 2.0) and "step 6 (epoch 2.00)" in summary.table()
     card = read_checkpoint(tmp_path / "final").card
@@ -637,3 +639,66 @@ def test_max_steps_shortens_the_schedule_and_a_resumed_run_says_from_where(data,
     assert main([*args, "--resume"]) == 0
     checkpoint = tmp_path / "run" / "checkpoints" / "step-00000003"
     assert capsys.readouterr().out.splitlines()[0] == f"resumed from step 3 of 3 ({checkpoint})"
+
+
+# ---- the logs ------------------------------------------------------------------------------------
+def test_every_record_of_a_kind_has_one_schema_and_trackers_see_values_at_their_step(data, tmp_path):
+    """metrics.jsonl: kind, step, epoch, elapsed_s and values, the same value names in every record of a
+    kind; TensorBoard gets `<kind>/<name>` at its step and no step, epoch or elapsed_s scalars; MLflow's
+    file store gets the same, and a resumed run logs into the same MLflow run."""
+    pytest.importorskip("tensorboard")
+    mlflow = pytest.importorskip("mlflow")
+    fields = {"max_steps": 4, "val_every": 1, "data.val_root": str(data), "data.val_limit": 1}
+    trainer(data, tmp_path, epochs=2, trackers=["tensorboard", "mlflow"], **fields).fit()
+    lines = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert {tuple(sorted(line)) for line in lines} == {("elapsed_s", "epoch", "kind", "step", "values")}
+    for kind in ("train", "val"):
+        names = {tuple(sorted(line["values"])) for line in lines if line["kind"] == kind}
+        assert len(names) == 1, (kind, names)
+    assert "recon_miou" in next(line["values"] for line in lines if line["kind"] == "val")
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tmp_path / "tensorboard")).Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"train/loss", "train/lr", "val/recon_miou"} <= tags
+    assert not tags & {"step", "epoch", "elapsed_s", "train/step", "train/epoch", "train/elapsed_s"}
+    assert [e.step for e in events.Scalars("train/loss")] == [1, 2, 3, 4]
+
+    run_id = json.loads((tmp_path / "mlflow.json").read_text())["run_id"]
+    client = mlflow.tracking.MlflowClient((tmp_path / "mlruns").as_uri())
+    assert [m.step for m in client.get_metric_history(run_id, "train/loss")] == [1, 2, 3, 4]
+    assert client.get_run(run_id).data.params["optim.lr"] == "0.002"
+    trainer(data, tmp_path, epochs=2, resume=True, trackers=["mlflow"], **{**fields, "max_steps": 6}).fit()
+    assert json.loads((tmp_path / "mlflow.json").read_text())["run_id"] == run_id
+    assert [m.step for m in client.get_metric_history(run_id, "train/loss")][-2:] == [5, 6]
+
+
+def test_a_tracker_that_is_not_installed_is_said_in_one_line(data, tmp_path, monkeypatch, caplog):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_tensorboard(name, *args, **kwargs):
+        if name.startswith(("torch.utils.tensorboard", "tensorboard")):
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_tensorboard)
+    with caplog.at_level("WARNING", logger="occworlds.train.logs"):
+        trainer(data, tmp_path, max_steps=1).fit()
+    (line,) = [r.getMessage() for r in caplog.records if "tensorboard" in r.getMessage()]
+    assert "pip install tensorboard" in line and "\n" not in line
+    assert not (tmp_path / "tensorboard").exists() and (tmp_path / "metrics.jsonl").is_file()
+    with pytest.raises(ConfigError, match="trackers \\['wandb'\\] unknown"):
+        trainer(data, tmp_path / "other", trackers=["wandb"])
+
+
+def test_logs_of_the_flat_format_before_the_schema_are_read(tmp_path):
+    (tmp_path / "metrics.jsonl").write_text(
+        '{"step": 1, "epoch": 0, "loss": 2.0, "lr": 0.1, "elapsed_s": 1.5}\n'
+        '{"step": 1, "epoch": 0.5, "val_recon_miou": 40.0}\n{"step": 2, "ep'  # a line torn by a kill
+    )
+    train, val = read_log(tmp_path)
+    assert (train.kind, train.step, train.values) == ("train", 1, {"loss": 2.0, "lr": 0.1})
+    assert (val.kind, val.epoch, val.values) == ("val", 0.5, {"recon_miou": 40.0})

@@ -13,7 +13,10 @@ from ..config import Config, ConfigError, load_config_file
 from ..precision import Precision
 from .recipes import recipe_path
 
-__all__ = ["DataConfig", "OptimConfig", "TrainConfig", "apply_overrides", "load_recipe"]
+__all__ = ["TRACKERS", "DataConfig", "OptimConfig", "TrainConfig", "apply_overrides", "load_recipe"]
+
+
+TRACKERS = ("tensorboard", "mlflow")  # where a run's records can go besides metrics.jsonl (train/logs.py)
 
 
 @dataclass(kw_only=True)
@@ -72,11 +75,32 @@ class TrainConfig(Config):
     checkpoint_every: int = 500  # optimizer steps between checkpoints (and one at the end)
     keep_checkpoints: int = 3
     val_every: int | None = None  # epochs between validations (needs data.val_root)
+    # Where the records go besides metrics.jsonl: "tensorboard" (<out>/tensorboard) and "mlflow" (mlflow_uri,
+    # default a file store at <out>/mlruns); one not installed is said once and left out (train/logs.py).
+    trackers: tuple[str, ...] = ("tensorboard",)
+    mlflow_uri: str | None = None
     out: str = "runs/run"
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.grad_accum < 1 or self.epochs < 1:
             raise ConfigError("batch_size, grad_accum and epochs must be >= 1.")
+        unknown = sorted(set(self.trackers) - set(TRACKERS))
+        if unknown:
+            raise ConfigError(
+                f"trackers {unknown} unknown: choose among {list(TRACKERS)} (or [] for metrics.jsonl alone)."
+            )
+
+
+def flat_recipe(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A recipe's dotted keys: {"optim": {"lr": 1}} -> {"optim.lr": 1}; the model spec stays whole."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and name != "model":
+            out.update(flat_recipe(value, f"{name}."))
+        else:
+            out[name] = value
+    return out
 
 
 def _set(tree: dict[str, Any], dotted: str, value: Any) -> None:

@@ -36,11 +36,12 @@ from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
 from ..precision import autocast, check_precision
 from ..tokenizers import Tokenizer
-from .config import TrainConfig
+from .config import TrainConfig, flat_recipe
 from .distributed import setup_distributed
 from .errors import TrainingError
 from .export import TrainSummary, export, validate
 from .loader import make_loader
+from .logs import Record
 from .optimization import make_optimization
 from .run_folder import RunFolder, RunLockedError
 from .stage2 import load_trained_tokenizer
@@ -52,21 +53,19 @@ logger = logging.getLogger(__name__)
 
 # Recipe fields a resumed run may change: they do not alter what is trained.
 RESUMABLE_CHANGES = frozenset(
-    {"max_steps", "log_every", "checkpoint_every", "keep_checkpoints", "val_every", "out", "activation_checkpointing"}
+    {
+        "max_steps",
+        "log_every",
+        "checkpoint_every",
+        "keep_checkpoints",
+        "val_every",
+        "out",
+        "activation_checkpointing",
+        "trackers",
+        "mlflow_uri",
+    }
     | {"data.workers", "data.cache", "data.val_root", "data.val_limit"}
 )
-
-
-def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """{"a": {"b": 1}} -> {"a.b": 1}; the model spec stays whole."""
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and name != "model":
-            out.update(_flatten(value, f"{name}."))
-        else:
-            out[name] = value
-    return out
 
 
 def _seed_everything(seed: int) -> None:
@@ -200,7 +199,7 @@ class Trainer:
     def _check_recipe(self, saved: dict[str, Any], checkpoint: Path) -> None:
         """Refuse to resume under a recipe that trains differently from the checkpoint's (or record the
         change, with allow_recipe_change): the card must describe what was trained."""
-        before, after = _flatten(saved), _flatten(self.cfg.to_dict())
+        before, after = flat_recipe(saved), flat_recipe(self.cfg.to_dict())
         changed = {
             key: {"checkpoint": before.get(key), "now": after.get(key)}
             for key in sorted(set(before) | set(after))
@@ -273,17 +272,18 @@ class Trainer:
         self.validated: tuple[EvaluationReport, int, float] | None = None  # the last validation, where and when
         self.validation: dict[str, float] = {}
         self.folder.truncate_log(self.step)  # a run killed before its first checkpoint logged steps it redoes
-        writer = self.folder.tensorboard()
+        self.started = started
+        self.folder.open_trackers(self.cfg.trackers, self.cfg.to_dict(), self.cfg.mlflow_uri)
         bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {self.cfg.stage}", unit="step")
         bar.disable = not self.progress
         checkpoint = None
         with self._signals(), bar:  # the bar ends its line before any error is printed
             while self.step < self.total_steps and not self._stop:
-                checkpoint = self._epoch(bar, writer, started) or checkpoint
+                checkpoint = self._epoch(bar) or checkpoint
             # Reaching the last step ends the loop before the epoch's end: the model a run exports is
             # validated whatever its schedule.
             if self._validating and not self._stop and (self.validated is None or self.validated[1] != self.step):
-                self._validate(writer)
+                self._validate()
         checkpoint = self.save() or checkpoint
         exported = None
         if self.ctx.main and not self._stop:
@@ -305,7 +305,7 @@ class Trainer:
             None if self.validated is None else self.validated[1:],
         )
 
-    def _epoch(self, bar: tqdm, writer: Any, started: float) -> Path | None:
+    def _epoch(self, bar: tqdm) -> Path | None:
         """The rest of the current epoch, to its end or the last step; the last checkpoint written."""
         cfg, checkpoint = self.cfg, None
         self.windows.set_epoch(self.epoch)
@@ -322,14 +322,14 @@ class Trainer:
             bar.update()
             self._stop = self._any_rank(self._stop)
             if self.step % cfg.log_every == 0 or self.step == self.total_steps:
-                self._log(logs, grad_norm, bar, writer, started)
+                self._log(logs, grad_norm, bar)
             if self.step % cfg.checkpoint_every == 0:
                 checkpoint = self.save()
             if self.step >= self.total_steps or self._stop:
                 return checkpoint
         self.epoch, self.position = self.epoch + 1, 0
         if self._validating and self.epoch % cfg.val_every == 0:
-            self._validate(writer)
+            self._validate()
         return checkpoint
 
     def _backward(self, batch: dict[str, Any], sync: bool) -> tuple[float, dict[str, float]]:
@@ -353,24 +353,19 @@ class Trainer:
             raise TrainingError(f"The loss became {value} at step {self.step}; lower optim.lr or check the data.")
         return value, logs
 
-    def _log(self, logs: dict[str, float], grad_norm: float, bar: tqdm, writer: Any, started: float) -> None:
-        rate = self.samples / max(time.perf_counter() - started, 1e-9)
-        record = {
-            "step": self.step,
-            "epoch": self.epoch,
+    def _log(self, logs: dict[str, float], grad_norm: float, bar: tqdm) -> None:
+        elapsed = time.perf_counter() - self.started
+        rate = self.samples / max(elapsed, 1e-9)
+        values = {
             **self._mean_over_ranks({"loss": float(np.mean(self.window_loss)), **logs}),
             "lr": self.optimization.lr,
             "grad_norm": grad_norm,
             "samples_per_s": rate,
-            "elapsed_s": time.perf_counter() - started,
         }
         self.window_loss = []
-        self.folder.log(record)
-        if writer is not None:
-            for key, value in record.items():
-                writer.add_scalar(key, value, self.step)
-        bar.set_postfix(loss=f"{record['loss']:.4f}", lr=f"{record['lr']:.2e}", sps=f"{rate:.2f}")
-        self.last_loss = record["loss"]
+        self.folder.log(Record("train", self.step, self.step / self.steps_per_epoch, elapsed, values))
+        bar.set_postfix(loss=f"{values['loss']:.4f}", lr=f"{values['lr']:.2e}", sps=f"{rate:.2f}")
+        self.last_loss = values["loss"]
 
     def _optimizer_step(self) -> float:
         grad_norm = self.optimization.step(self.step)
@@ -399,17 +394,14 @@ class Trainer:
         dist.all_reduce(values)
         return dict(zip(logs, (values / self.ctx.world_size).tolist()))
 
-    def _validate(self, writer: Any) -> None:
+    def _validate(self) -> None:
         """Score the model on ``data.val_root``; logged with its step and epoch, and kept for the card."""
         if not self.ctx.main:
             return
         report, self.validation = validate(self.ema.module if self.ema is not None else self.module, self.cfg)
         epoch = self.step / self.steps_per_epoch
         self.validated = (report, self.step, epoch)
-        self.folder.log({"step": self.step, "epoch": epoch, **{f"val_{k}": v for k, v in self.validation.items()}})
-        if writer is not None:
-            for key, value in self.validation.items():
-                writer.add_scalar(f"val/{key}", value, self.step)
+        self.folder.log(Record("val", self.step, epoch, time.perf_counter() - self.started, dict(self.validation)))
 
     def _export(self) -> Path:
         """The trained model (EMA weights when kept) at ``<out>/final``, with its card."""

@@ -1,10 +1,11 @@
 """A run folder and its one writer: the lock, the checkpoints, the metrics log.
 
-``<out>/`` holds ``checkpoints/step-N/`` (:mod:`.checkpoint`), ``metrics.jsonl`` (one JSON record per
-logged step and validation), ``tensorboard/`` when tensorboard is installed, and ``final/`` (the exported
-model). Two trainings in one folder would overwrite each other's checkpoints, so the folder is locked
-(``filelock`` on ``<out>/.lock``, which the system drops however the process ends) while a
-:class:`~occworlds.train.Trainer` lives; ``<out>/.lock.holder`` names the holder for the next writer's error.
+``<out>/`` holds ``checkpoints/step-N/`` (:mod:`.checkpoint`), ``metrics.jsonl`` (one record per logged
+step and validation, :mod:`.logs`), ``tensorboard/`` or ``mlruns/`` for the trackers a recipe asks for,
+and ``final/`` (the exported model). Two trainings in one folder would overwrite each other's
+checkpoints, so the folder is locked (``filelock`` on ``<out>/.lock``, which the system drops however
+the process ends) while a :class:`~occworlds.train.Trainer` lives; ``<out>/.lock.holder`` names the
+holder for the next writer's error.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import torch
 from .._io import atomic_write
 from ..errors import OccworldsError
 from .checkpoint import latest_checkpoint, load_checkpoint, recover, save_checkpoint
+from .logs import Record, Tracker, open_trackers
 
 __all__ = ["RunFolder", "RunLockedError"]
 
@@ -52,6 +54,7 @@ class RunFolder:
         self.checkpoints = self.out / "checkpoints"
         self.metrics = self.out / "metrics.jsonl"
         self._lock: filelock.BaseFileLock | None = None
+        self.trackers: list[Tracker] = []
         if not main:
             return
         self.out.mkdir(parents=True, exist_ok=True)
@@ -72,7 +75,10 @@ class RunFolder:
                 logger.info("removed %s, left by an interrupted save", leftover)
 
     def release(self) -> None:
-        """Free the folder for another writer."""
+        """Close the trackers and free the folder for another writer."""
+        for tracker in self.trackers:
+            tracker.close()
+        self.trackers = []
         if self._lock is not None and self._lock.is_locked:
             self._lock.release()
 
@@ -104,11 +110,18 @@ class RunFolder:
         return save_checkpoint(self.checkpoints, step, module, optimizer, state, ema=ema, keep=keep)
 
     # ---- the metrics log
-    def log(self, record: dict[str, Any]) -> None:
-        """Append one record to metrics.jsonl (main process only)."""
+    def open_trackers(self, names: tuple[str, ...], params: dict[str, Any], mlflow_uri: str | None) -> None:
+        """Send every record to the trackers `names` too (TensorBoard, MLflow; main process only)."""
+        if self.main:
+            self.trackers = open_trackers(names, self.out, params, mlflow_uri)
+
+    def log(self, record: Record) -> None:
+        """Append one record to metrics.jsonl and hand it to the trackers (main process only)."""
         if self.main:
             with open(self.metrics, "a") as f:
-                f.write(json.dumps(record) + "\n")
+                f.write(record.to_json() + "\n")
+            for tracker in self.trackers:
+                tracker.log(record)
 
     def truncate_log(self, step: int) -> None:
         """Drop the log lines of steps after `step`: a resumed run redoes them, and each step appears once."""
@@ -118,13 +131,3 @@ class RunFolder:
         kept = [line for line in lines if (logged := _logged_step(line)) is not None and logged <= step]
         if len(kept) != len(lines):
             atomic_write(self.metrics, lambda tmp: tmp.write_text("".join(kept)))
-
-    def tensorboard(self) -> Any:
-        """A tensorboard writer under ``tensorboard/``, or None (another process, or tensorboard not installed)."""
-        if not self.main:
-            return None
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-        except ImportError:  # tensorboard is optional
-            return None
-        return SummaryWriter(str(self.out / "tensorboard"))
