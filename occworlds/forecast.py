@@ -15,7 +15,7 @@ from .data.geometry import step_yaws
 from .ego import compose_steps, ego_steps
 from .errors import InputError
 from .models import Forecast, WorldModel
-from .viz.files import draw_forecast
+from .viz.files import draw_forecast, read_path
 
 __all__ = ["forecast_scene"]
 
@@ -76,8 +76,9 @@ def forecast_scene(
     Writes ``out/gts/<scene>/<token>/labels.npz`` per forecast frame (the predicted semantics; masks all
     ones, since a forecast has no sensor), ``out/trajectory.json`` (planned positions, per-mode motions,
     the commands used and, where the scene has those frames, the ground truth) and, with `pictures`,
-    ``panel.png`` (truth, forecast and errors at 1, 2, 3 s), ``forecast.gif`` and ``voxels.png`` (3D
-    views of the last forecast frame and its truth). Returns what it wrote. With `progress`, each phase
+    the pictures of :func:`occworlds.viz.files.draw_forecast`: ``panel.png`` (truth, forecast and errors
+    at 1, 2, 3 s), ``forecast.gif`` and ``forecast.mp4``, ``voxels.png`` (3D views of the last forecast
+    frame and its truth) and ``view.html`` (the 3D viewer). Returns what it wrote. With `progress`, each phase
     says what it does on stderr.
     """
     if not isinstance(model, WorldModel):
@@ -122,16 +123,6 @@ def forecast_scene(
     (out / "trajectory.json").write_text(json.dumps(trajectory, indent=1))
     written = {"frames": frames, "trajectory": str(out / "trajectory.json"), "result": result, "scene": record.name}
     if pictures:
-        _status(progress, f"drawing {record.name}'s panel, GIF and 3D views ...")
-        truth = [frame(t) for t in range(start + history, known)] if known == start + history + steps else None
-        written["pictures"] = draw_forecast(
-            out,
-            observed,
-            forecast,
-            truth,
-            planned=np.asarray(trajectory["planned"]),
-            true_path=true_path,
-            voxel_size=index.grid["voxel_size"],
-            lidar2ego=arrays["lidar2ego"][start + history - 1],
-        )
+        _status(progress, f"drawing {record.name}'s panel, animations, 3D views and viewer ...")
+        written["pictures"] = [str(p) for p in draw_forecast(out, read_path(out))]  # as `occworlds viz` reads it
     return written

@@ -51,11 +51,16 @@ def test_the_wheel_installs_occworlds_alone_with_its_zoo_and_recipes(wheel):
         "occworlds/model_zoo/weights/cascadeocc-tiny.synthetic/model.safetensors",
         "occworlds/recipes/synthetic-v1/tokenizer.yaml",
         "occworlds/model_card.md",
+        "occworlds/viz/web/viewer.html",
+        "occworlds/viz/web/viewer.js",
+        "occworlds/viz/web/three.bundle.js",
+        "occworlds/viz/web/three.LICENSE",  # vendored code travels with its licence
     ):
         assert inside in names, inside
     assert not any(
         name.startswith("occworlds/model_zoo/") and name.endswith(".py") and "__init__" not in name for name in names
     )  # the zoo is data: the bundling script stays in benchmarks/
+    assert not any("node_modules" in name or name.endswith(("package.json", "three-entry.js")) for name in names)
 
 
 @pytest.mark.slow

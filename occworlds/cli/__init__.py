@@ -7,7 +7,8 @@ room        commands
 ``data``    ``data synth | benchmark | convert | check | crop | ...``
 ``train``   ``train tokenizer | world-model``, ``recipes list | copy``
 ``evaluate`` ``eval``
-``forecast`` ``forecast``, ``demo``, ``viz``
+``plot``    ``plot``
+``forecast`` ``forecast``, ``demo``, ``viz``, ``view``
 ``convert`` ``convert occworld``
 =========== ============================================================
 
@@ -29,12 +30,20 @@ from typing import TextIO
 from .._utils import printable
 from .._version import __version__
 from ..errors import OccworldsError
-from . import convert, data, evaluate, forecast, train, zoo
+from . import convert, data, evaluate, forecast, plot, train, zoo
 from .command import add_command
 
 __all__ = ["build_parser", "main"]
 
-COMMANDS = (*zoo.COMMANDS, *data.COMMANDS, *train.COMMANDS, *evaluate.COMMANDS, *forecast.COMMANDS, *convert.COMMANDS)
+COMMANDS = (
+    *zoo.COMMANDS,
+    *data.COMMANDS,
+    *train.COMMANDS,
+    *evaluate.COMMANDS,
+    *plot.COMMANDS,
+    *forecast.COMMANDS,
+    *convert.COMMANDS,
+)
 ERROR = 2  # argparse's status for a usage error, and ours for an error the user can fix
 
 

@@ -1,4 +1,5 @@
-"""``occworlds forecast``, ``demo`` and ``viz``: forecasts of scenes, and pictures of what is on disk."""
+"""``occworlds forecast``, ``demo``, ``viz`` and ``view``: forecasts of scenes, and pictures and the 3D
+viewer of what is on disk."""
 
 from __future__ import annotations
 
@@ -68,9 +69,10 @@ def _demo(parser: argparse.ArgumentParser) -> Handler:
         result = report_warnings(lambda: run_demo(args.out, model=args.model, **options))
         print(result.report.to_markdown())
         print(f"scores: {result.saved} (and .md)")
-        print(f"pictures: {len(result.pictures)} files under {result.out}/, e.g.")
-        for path in result.pictures[:3]:
+        print(f"pictures: {len(result.pictures)} files under {result.out}/, the first scene's:")
+        for path in [p for p in result.pictures if p.parent == result.pictures[0].parent]:
             print(f"  {path}")
+        print("open view.html in a browser to turn the forecast in 3D (no network needed)")
         print(f"done in {result.seconds:.0f} s")
         return 0
 
@@ -81,15 +83,42 @@ def _viz(parser: argparse.ArgumentParser) -> Handler:
     parser.add_argument("path", help="labels.npz, the folder `occworlds forecast` wrote, or a dataset / scene folder")
     parser.add_argument(
         "--out",
-        help="a folder (always), or a .png file for a labels.npz; default: PATH.png beside a labels.npz, the "
+        help="a folder (always), or a .png / .svg / .pdf file for a frame; default: PATH.png beside a frame, the "
         "forecast folder itself, ./<scene>-viz for a dataset or scene",
     )
+    parser.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="the figures' format")
+    parser.add_argument("--dpi", type=float, default=150, help="pixels per inch of PNG figures (default 150)")
+    parser.add_argument("--no-video", action="store_true", help="write the GIF but no MP4")
 
     def run(args: argparse.Namespace) -> int:
         from ..viz.files import render_path
 
-        for path in render_path(args.path, args.out):
+        for path in render_path(args.path, args.out, suffix=f".{args.format}", dpi=args.dpi, video=not args.no_video):
             print(f"wrote {path}")
+        return 0
+
+    return run
+
+
+def _view(parser: argparse.ArgumentParser) -> Handler:
+    parser.add_argument("path", help="labels.npz (any known format), a forecast folder, or a dataset / scene folder")
+    parser.add_argument(
+        "--out", help="the .html file; default: PATH.html beside a frame, view.html in a forecast, ./<scene>.html"
+    )
+    parser.add_argument("--screenshot", help="also write a PNG of the view, drawn by a headless Chromium")
+
+    def run(args: argparse.Namespace) -> int:
+        from ..viz.files import view_path
+
+        page = view_path(args.path, args.out)
+        print(f"wrote {page} ({page.stat().st_size / 1e6:.1f} MB): open it in a browser, no network needed")
+        if args.screenshot:
+            from ..viz.browser import Browser
+
+            with Browser() as browser:
+                browser.open(page)
+                browser.screenshot(args.screenshot)
+            print(f"wrote {args.screenshot}")
         return 0
 
     return run
@@ -118,8 +147,21 @@ COMMANDS = (
     Command(
         "viz",
         "pictures of a labels.npz, a forecast folder or a dataset scene",
-        "Bird's-eye and 3D pictures (and a GIF for a sequence) of any occupancy on disk.",
-        ("occworlds viz out/fc", "occworlds viz some/frame/labels.npz --out frame.png"),
+        "Bird's-eye views in metres, 3D views, cuts and forecast panels with legends (PNG, SVG or PDF), and a GIF "
+        "and an MP4 of a scene or a forecast, for any occupancy on disk.",
+        (
+            "occworlds viz out/fc",
+            "occworlds viz some/frame/labels.npz --out frame.pdf",
+            "occworlds viz out/fc --format svg",
+        ),
         _viz,
+    ),
+    Command(
+        "view",
+        "a 3D viewer of a frame, a forecast or a scene, in one HTML file",
+        "Write one self-contained HTML file (three.js inlined, no network) to orbit the voxels, scrub through the "
+        "times and compare the forecast with the truth, with per-class toggles and the ego's trajectories.",
+        ("occworlds view out/fc", "occworlds view data/occ3d/gts/scene-0103/<token>/labels.npz --out frame.html"),
+        _view,
     ),
 )

@@ -1,30 +1,37 @@
-"""Pictures of occupancy with Pillow and numpy only: bird's-eye views with the ego and trajectories,
-isometric 3D voxels, side and front cuts, forecast-versus-truth panels with error maps, legends, GIFs.
+"""Pictures of occupancy: bird's-eye views in metres with the ego and trajectories, isometric 3D
+voxels, side and front cuts, forecast-versus-truth panels with error maps and legends (matplotlib:
+PNG at any DPI, SVG, PDF), GIF and MP4 animations, and a self-contained 3D viewer in HTML (three.js).
 Everything renders headless."""
 
-from .animation import forecast_animation, save_gif
-from .bev import NUSCENES_LIDAR2EGO, bev_classes, bev_image, draw_bev, lidar_to_pixels, palette
-from .panels import ERROR_COLOURS, error_image, forecast_panel, legend, scene_sheet, stack, tile, titled
+from .bev import EGO_SIZE, NUSCENES_LIDAR2EGO, bev_classes, bev_extent, bev_image, error_image, lidar_to_ego
+from .colours import ERROR_COLOURS, TRAJECTORY_COLOURS, palette
+from .figures import Column, Drawing, figure_pixels, forecast_figure, save_figure, scene_figure, voxels_figure
 from .slices import section
+from .video import save_animation
+from .viewer import ViewerTime, write_viewer
 from .voxels import render_voxels
 
 __all__ = [
+    "EGO_SIZE",
     "ERROR_COLOURS",
     "NUSCENES_LIDAR2EGO",
+    "TRAJECTORY_COLOURS",
+    "Column",
+    "Drawing",
+    "ViewerTime",
     "bev_classes",
+    "bev_extent",
     "bev_image",
-    "draw_bev",
     "error_image",
-    "forecast_animation",
-    "forecast_panel",
-    "legend",
-    "lidar_to_pixels",
+    "figure_pixels",
+    "forecast_figure",
+    "lidar_to_ego",
     "palette",
     "render_voxels",
-    "save_gif",
-    "scene_sheet",
+    "save_animation",
+    "save_figure",
+    "scene_figure",
     "section",
-    "stack",
-    "tile",
-    "titled",
+    "voxels_figure",
+    "write_viewer",
 ]

@@ -11,9 +11,12 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from .bev import palette
+from .bev import EGO_SIZE
+from .colours import palette
 
-__all__ = ["render_voxels"]
+__all__ = ["EGO_HEIGHT", "ego_ground", "render_voxels"]
+
+EGO_HEIGHT = 1.5  # metres: the outline of the ego in 3D views
 
 # Faces a viewer at (-x, -y, +z) sees: (neighbour offset that must be free, corner offsets, shade).
 _FACES = (
@@ -35,9 +38,11 @@ def render_voxels(
     cube: int = 4,
     free_class: int = 17,
     background: tuple[int, int, int] = (255, 255, 255),
+    voxel_size: float | None = 0.4,
 ) -> Image.Image:
     """(X, Y, Z) ids -> an isometric picture, `cube` pixels per voxel edge; the ego's forward points
-    up and to the right."""
+    up and to the right. With `voxel_size` (metres), the ego is outlined where it stands: a box of
+    :data:`~occworlds.viz.bev.EGO_SIZE`, :data:`EGO_HEIGHT` tall, on the ground under the grid's centre."""
     X, Y, Z = semantics.shape
     occupied = semantics != free_class
     padded = np.pad(occupied, 1)  # outside the grid counts as free, so border faces are drawn
@@ -58,4 +63,34 @@ def render_voxels(
     draw = ImageDraw.Draw(image)
     for n in np.argsort(-depths, kind="stable"):  # far to near
         draw.polygon([tuple(p) for p in polygons[n] + offset], fill=tuple(int(c) for c in fills[n]))
+    if voxel_size is not None:
+        for edge in _ego_edges(occupied, voxel_size):
+            draw.line([tuple(p) for p in _project(edge, cube) + offset], fill=(0, 0, 0), width=max(1, cube // 3))
     return image
+
+
+def _footprint(shape: tuple[int, ...], voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ego box's lowest and highest (x, y) grid coordinates: centred on the grid."""
+    centre, half = np.array(shape[:2]) / 2, np.array(EGO_SIZE) / voxel_size / 2
+    return centre - half, centre + half
+
+
+def ego_ground(occupied: np.ndarray, voxel_size: float) -> float:
+    """The layer the ego stands on, in voxels: the median top of the occupied columns under its box
+    (the road), 0 where there are none. The grid is centred on the ego."""
+    Z = occupied.shape[2]
+    lo, hi = _footprint(occupied.shape, voxel_size)
+    under = occupied[int(lo[0]) : int(np.ceil(hi[0])), int(lo[1]) : int(np.ceil(hi[1]))]
+    tops = Z - np.argmax(under[..., ::-1], -1)[under.any(-1)]  # the layer above each column's highest voxel
+    return float(np.median(tops)) if tops.size else 0.0
+
+
+def _ego_edges(occupied: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(12, 2, 3) grid coordinates of the edges of the ego's box, standing on :func:`ego_ground`."""
+    lo, hi = _footprint(occupied.shape, voxel_size)
+    ground = ego_ground(occupied, voxel_size)
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (ground, ground + EGO_HEIGHT / voxel_size)]
+    )
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]  # differ in one axis
+    return np.array([[corners[a], corners[b]] for a, b in pairs])
