@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from occworlds.data import OccupancyWindows, SceneIndex, SynthConfig, read_frame, synthesize
 from occworlds.data.synthetic.render import visibility
+from occworlds.errors import InputError
 
 STATIC = [0, 1, 8, 11, 12, 13, 14, 15, 16]  # classes that never move (parked vehicles are left out)
 
@@ -94,3 +96,44 @@ def test_class_frequencies_and_balanced_weights(synthetic, capsys):
     assert balanced_class_weights(np.array([0.5, 0.0, 0.5]), power=1.0) == (1.0, 1.0, 1.0)  # absent: the max
     assert main(["data", "stats", str(synthetic.root)]) == 0
     assert "class_weights: [" in capsys.readouterr().out
+
+
+def test_flow_carries_each_agent_voxel_onto_the_same_agent_in_the_next_frame(synthetic):
+    """A moving voxel's centre plus 0.5 s of its flow, taken through both frames' ego poses, lands in a
+    voxel of the same instance at the next frame; without the flow most would not."""
+    assert synthetic.fields == ("flow", "instance")
+    windows = OccupancyWindows(synthetic, 2, mode="sequential", fields=("flow", "instance"))
+    X, Y, Z = synthetic.grid_size
+    v = synthetic.grid["voxel_size"]
+    landed, stayed, total = 0, 0, 0
+    for item in range(0, len(windows), 7):
+        sample = windows[item]
+        flow, instance, ego = sample["flow"][0].numpy(), sample["instance"].numpy(), sample["ego2global"].numpy()
+        assert flow.shape == (X, Y, Z, 2) and (sample["occ"][0].numpy()[instance[0] > 0] != 17).all()  # agents occupy
+        i, j, k = np.nonzero(np.linalg.norm(flow, axis=-1) > 1.0)
+        if not len(i):
+            continue
+        here = np.stack([(i + 0.5) * v - X * v / 2, (j + 0.5) * v - Y * v / 2, np.zeros(len(i)), np.ones(len(i))], -1)
+        moved = here.copy()
+        moved[:, :2] += flow[i, j, k] * 0.5
+        for points, counter in ((moved, "landed"), (here, "stayed")):
+            there = points @ (np.linalg.inv(ego[1]) @ ego[0]).T  # frame 0's ego frame -> frame 1's
+            ti = np.floor((there[:, 0] + X * v / 2) / v).astype(int)
+            tj = np.floor((there[:, 1] + Y * v / 2) / v).astype(int)
+            inside = (ti >= 0) & (ti < X) & (tj >= 0) & (tj < Y)
+            same = instance[1][ti[inside], tj[inside], k[inside]] == instance[0][i[inside], j[inside], k[inside]]
+            if counter == "landed":
+                landed, total = landed + same.sum(), total + inside.sum()
+            else:
+                stayed += same.sum()
+    assert total > 500, total
+    assert landed / total > 0.9 and stayed / total < landed / total - 0.2, (landed / total, stayed / total)
+
+
+def test_windows_load_the_fields_asked_for_and_say_which_exist(tmp_path, synthetic):
+    sample = OccupancyWindows(synthetic, 3, fields=("instance",))[0]
+    assert sample["instance"].shape == (3, *synthetic.grid_size) and "flow" not in sample
+    index = synthesize(tmp_path / "plain", 1, config=SynthConfig(grid_size=(16, 16, 4), frames=4), progress=False)
+    index.grid.pop("fields")  # as an index of Occ3D frames, which carry none
+    with pytest.raises(InputError, match=r"carry no \['flow'\]"):
+        OccupancyWindows(index, 2, fields=("flow",))

@@ -42,7 +42,7 @@ from .ground import ground_height, road_surface
 from .ground import ground_layer as lowest_road_layer
 from .index import SceneIndex, SceneRecord
 from .labels import LabelScheme, describe_mapping, get_scheme, remap_frame, same_labels, scheme_of_grid
-from .occ3d import write_frame
+from .occ3d import FIELDS, write_frame
 
 __all__ = ["MAX_DROPPED", "CropError", "crop_dataset", "crop_frame", "describe_crop", "resample_frame"]
 
@@ -87,8 +87,9 @@ def resample_frame(
 ) -> dict[str, np.ndarray]:
     """A frame's ``(X, Y, Z, ...)`` arrays at voxels `factor` times larger. A whole factor merges blocks of
     factor^3 voxels (the most frequent occupied class, observed if any voxel was, the mean motion of the
-    voxels of that class); 1 / a whole number repeats each voxel; any other factor takes, for each new voxel,
-    the source voxel its centre falls in (the grid then spans the whole voxels that fit the source's extent)."""
+    voxels of that class, an instance of that class); 1 / a whole number repeats each voxel; any other
+    factor takes, for each new voxel, the source voxel its centre falls in (the grid then spans the whole
+    voxels that fit the source's extent)."""
     semantics = arrays["semantics"]
     k = round(factor)
     if factor >= 1 and abs(factor - k) < 1e-6:
@@ -112,7 +113,9 @@ def resample_frame(
         for key, array in arrays.items():
             if key == "semantics":
                 continue
-            if array.ndim == 3:  # a mask: observed if any voxel was
+            if key == "instance":  # an object of the winning class (the highest id among its voxels)
+                out[key] = np.where(weight[..., 0], blocks(array), 0).max(-1)
+            elif array.ndim == 3:  # a mask: observed if any voxel was
                 out[key] = blocks(array).max(-1)
             else:
                 out[key] = ((blocks(array) * weight).sum(3) / np.maximum(weight.sum(3), 1)).astype(array.dtype)
@@ -303,7 +306,8 @@ class _Window:
             cropped = {k: _layers(a, first, Z, free if k == "semantics" else 0) for k, a in columns.items()}
             path = Path("gts") / scene.name / scene.frames[t]["token"] / "labels.npz"
             keys = ("semantics", "mask_lidar", "mask_camera")
-            digest = write_frame(folder / path, *(cropped[k] for k in keys), flow=cropped.get("flow"))
+            fields = {k: cropped.get(k) for k in FIELDS}
+            digest = write_frame(folder / path, *(cropped[k] for k in keys), **fields)
             records.append({**scene.frames[t], "path": str(path), "sha256": digest})
         layers = np.stack(shifts)
         crop = {"z_offset": int(np.median(layers))}

@@ -24,7 +24,7 @@ from ..errors import InputError
 from .cache import FrameCache
 from .geometry import future_positions, step_yaws
 from .index import BOX_FIELDS, SceneIndex
-from .occ3d import OccupancyFileError
+from .occ3d import FIELDS, OccupancyFileError
 
 __all__ = ["OccupancyWindows", "collate_windows"]
 
@@ -49,6 +49,8 @@ class OccupancyWindows(Dataset):
         occworld_windows: in sequential mode, exactly OccWorld's traverse (``nuScenesSceneDatasetLidarTraverse``
             with ``return_len = window + 1``): starts ``range(T - window - 1)``, so ``T - 12`` windows of 11
             frames per scene of T frames, one fewer than the default's ``T - 11`` (its last start unused).
+        fields: per-voxel fields of the frames to load too (:data:`~occworlds.data.occ3d.FIELDS`: ``flow``,
+            ``instance``), as targets; the index must list them (``index.fields``).
 
     Each item is a dict: ``occ`` (T, X, Y, Z) uint8, ``mask_camera`` / ``mask_lidar`` (T, X, Y, Z) bool,
     ``rel_poses`` (T, 2), ``rel_yaws`` (T,) the heading change that goes with each step
@@ -57,7 +59,8 @@ class OccupancyWindows(Dataset):
     (:func:`~occworlds.data.geometry.future_positions`) with ``ego_future_valid`` (T, 6) bool,
     ``scene``, ``start``, and
     ``agents``: the boxes of every frame padded to (T, N, ...) with a ``valid`` (T, N) mask (see
-    :mod:`occworlds.data.index`).
+    :mod:`occworlds.data.index`), and the `fields` asked for: ``flow`` (T, X, Y, Z, C) float32 m/s,
+    ``instance`` (T, X, Y, Z) int32.
     """
 
     def __init__(
@@ -72,8 +75,18 @@ class OccupancyWindows(Dataset):
         skip_bad: bool = False,
         next_frame: bool = True,
         occworld_windows: bool = False,
+        fields: tuple[str, ...] = (),
     ) -> None:
         self.index = index if isinstance(index, SceneIndex) else SceneIndex.load(index)
+        missing = sorted(set(fields) - set(self.index.fields))
+        if missing:
+            raise InputError(
+                f"{self.index.root}'s frames carry no {missing} (they carry {list(self.index.fields) or 'no fields'}): "
+                "regenerate synthetic data with this version, or convert a source that has them (OpenOcc: flow)."
+            )
+        if fields and cache is not None:
+            raise InputError("The frame cache holds labels and masks only: read per-voxel fields without cache=.")
+        self.fields = tuple(fields)
         if window < 1:
             raise InputError(f"window must be >= 1 frame, got {window}.")
         if mode not in ("random", "sequential"):
@@ -144,7 +157,7 @@ class OccupancyWindows(Dataset):
 
     def _read_npz(self, s: int, start: int, stop: int) -> dict[str, np.ndarray]:
         scene = self.index.scenes[s]
-        frames = [self.index.read_frame(scene, t) for t in range(start, stop)]
+        frames = [self.index.read_frame(scene, t, fields=self.fields) for t in range(start, stop)]
         return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
 
     def __getitem__(self, item: int) -> dict[str, Any]:
@@ -172,6 +185,7 @@ class OccupancyWindows(Dataset):
             "ego_future": torch.from_numpy(self.ego_future[s][0][start:stop].astype(np.float32)),
             "ego_future_valid": torch.from_numpy(self.ego_future[s][1][start:stop]),
             "agents": {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)},
+            **{k: torch.from_numpy(frames[k].astype(np.float32 if k == "flow" else np.int32)) for k in self.fields},
             "scene": scene.name,
             "start": start,
         }
@@ -193,7 +207,7 @@ STACKED = (
 def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:
     """Stack windows into a batch; agents are padded to the largest count in the batch."""
     out: dict[str, Any] = {}
-    for key in STACKED:
+    for key in (*STACKED, *(k for k in FIELDS if k in samples[0])):
         out[key] = torch.stack([s[key] for s in samples])
     out["scene"] = [s["scene"] for s in samples]
     out["start"] = torch.tensor([s["start"] for s in samples])

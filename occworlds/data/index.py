@@ -162,10 +162,12 @@ class SceneIndex:
         """The per-voxel fields the frames carry beside labels and masks (``("flow",)`` for OpenOcc's)."""
         return tuple(self.grid.get("fields", {}))
 
-    def read_frame(self, scene: SceneRecord, t: int, *, fields: bool = False) -> dict[str, np.ndarray]:
+    def read_frame(
+        self, scene: SceneRecord, t: int, *, fields: bool | tuple[str, ...] = False
+    ) -> dict[str, np.ndarray]:
         """Frame t of `scene`, checked against the index's grid and labels (:func:`~occworlds.data.read_frame`);
-        with `fields`, its per-voxel fields too."""
-        keys = FRAME_KEYS + (self.fields if fields else ())
+        with `fields`, its per-voxel fields too (True: all the index has; or those named)."""
+        keys = FRAME_KEYS + (self.fields if fields is True else tuple(fields or ()))
         return read_frame(self.frame_path(scene, t), grid_size=self.grid_size, labels=self.labels, keys=keys)
 
     def scene(self, name: str) -> SceneRecord:

@@ -1,8 +1,10 @@
 """Frames on disk in the Occ3D layout: ``gts/<scene>/<sample_token>/labels.npz``, read and written safely.
 
 Each ``labels.npz`` holds ``semantics``, ``mask_lidar`` and ``mask_camera``, each ``(X, Y, Z)`` uint8 in
-the ego frame (Occ3D-nuScenes: 200 x 200 x 16; classes 0..16, 17 = free), and where the source had it
-``flow`` ``(X, Y, Z, C)`` float32, each voxel's motion in metres per second along the grid's x, y (and z).
+the ego frame (Occ3D-nuScenes: 200 x 200 x 16; classes 0..16, 17 = free), and where the source had them
+the per-voxel fields of :data:`FIELDS`: ``flow`` ``(X, Y, Z, C)`` float32, each voxel's motion in metres
+per second along the grid's x, y (and z), and ``instance`` ``(X, Y, Z)`` uint16, the object each voxel
+belongs to (0: none; an id names one object through its scene).
 Files are read with ``allow_pickle=False``, so a doctored file cannot run code, and their labels are
 checked against the dataset's label scheme (:mod:`occworlds.data.labels`), so that another source's
 ids are refused rather than read as the wrong classes.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import zipfile
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +26,21 @@ from .labels import OCC3D_NUSCENES, LabelError, LabelScheme, check_labels
 __all__ = ["FIELDS", "FRAME_KEYS", "OccupancyFileError", "load_npz", "read_frame", "write_frame"]
 
 FRAME_KEYS = ("semantics", "mask_lidar", "mask_camera")
-FIELDS = ("flow",)  # optional per-voxel fields a frame may carry beside its labels and masks
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """An optional per-voxel field a frame may carry beside its labels and masks."""
+
+    dtype: type  # as stored and read
+    vector: bool  # (X, Y, Z, C) components per voxel, else one value (X, Y, Z)
+    meaning: str  # for errors: what its values are
+
+
+FIELDS = {
+    "flow": FieldSpec(np.float32, True, "floating-point motion"),
+    "instance": FieldSpec(np.uint16, False, "integer instance ids"),
+}
 
 
 class OccupancyFileError(OccworldsError, ValueError):
@@ -84,19 +101,21 @@ def read_frame(
     arrays = load_npz(path, keys)
     grid = tuple(grid_size) if grid_size is not None else arrays[keys[0]].shape[:3]
     for key, array in arrays.items():
-        field = key in FIELDS
-        if array.shape[:3] != grid or array.ndim != (4 if field else 3):
-            expected = f"{grid or '(X, Y, Z)'}{' + (components,)' if field else ''}"
+        spec = FIELDS.get(key)
+        vector = spec is not None and spec.vector
+        if array.shape[:3] != grid or array.ndim != (4 if vector else 3):
+            expected = f"{grid or '(X, Y, Z)'}{' + (components,)' if vector else ''}"
             raise OccupancyFileError(f"{path}: {key} has shape {array.shape}, expected {expected}.")
-        if array.dtype.kind not in ("f" if field else "uib"):
-            expected = "floating-point motion" if field else "integer labels (uint8 in the Occ3D layout)"
+        floating = spec is not None and np.dtype(spec.dtype).kind == "f"
+        if array.dtype.kind not in ("f" if floating else "uib"):
+            expected = spec.meaning if spec is not None else "integer labels (uint8 in the Occ3D layout)"
             raise OccupancyFileError(f"{path}: {key} has dtype {array.dtype}, expected {expected}.")
     if "semantics" in arrays:
         try:
             check_labels(arrays["semantics"], labels, str(path))
         except LabelError as error:
             raise OccupancyFileError(str(error)) from None
-    return {k: a.astype(np.float32 if k in FIELDS else np.uint8, copy=False) for k, a in arrays.items()}
+    return {k: a.astype(FIELDS[k].dtype if k in FIELDS else np.uint8, copy=False) for k, a in arrays.items()}
 
 
 def write_frame(
@@ -104,13 +123,15 @@ def write_frame(
     semantics: np.ndarray,
     mask_lidar: np.ndarray,
     mask_camera: np.ndarray,
-    *,
-    flow: np.ndarray | None = None,
+    **fields: np.ndarray | None,
 ) -> str:
-    """Write one frame in the Occ3D layout (compressed npz, atomically); `flow` ``(X, Y, Z, C)`` where
-    given. Returns the file's sha256, which an index records so that ``data check`` can tell the frames
-    it was written with from others put in their place."""
-    fields = {} if flow is None else {"flow": flow.astype(np.float32)}
+    """Write one frame in the Occ3D layout (compressed npz, atomically), with the :data:`FIELDS` given
+    (``flow=``, ``instance=``; None leaves one out). Returns the file's sha256, which an index records so
+    that ``data check`` can tell the frames it was written with from others put in their place."""
+    unknown = sorted(set(fields) - set(FIELDS))
+    if unknown:
+        raise OccupancyFileError(f"write_frame: unknown fields {unknown}; a frame carries {sorted(FIELDS)}.")
+    fields = {k: v.astype(FIELDS[k].dtype) for k, v in fields.items() if v is not None}
     digest = ""
 
     def write(tmp: Path) -> None:

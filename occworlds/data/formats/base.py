@@ -239,7 +239,7 @@ def convert_format(
             for frame in frames:
                 data, ignored = remap_frame(_read_checked(fmt, frame.path), native, target)  # "no label": unobserved
                 dropped += ignored
-                components.update({key: data[key].shape[-1] for key in FIELDS if key in data})
+                components.update({k: data[k].shape[3] if FIELDS[k].vector else 1 for k in FIELDS if k in data})
                 keys = ("semantics", "mask_lidar", "mask_camera")
                 digest = write_frame(tmp / _frame_path(name, frame), *(data[k] for k in keys), flow=data.get("flow"))
                 path = str(_frame_path(name, frame))

@@ -17,7 +17,7 @@ from tqdm.auto import tqdm
 
 from ..._io import atomic_folder, check_output
 from ..._utils import check_allocation, positive_finite
-from ...contract import OCC3D_CLASS_NAMES
+from ...contract import FRAME_RATE_HZ, OCC3D_CLASS_NAMES
 from ...errors import InputError
 from ..geometry import FUTURE_STEPS, ego_motion, invert, pose_matrix, yaw_matrix, yaw_of
 from ..index import SceneIndex, SceneRecord
@@ -31,6 +31,11 @@ __all__ = ["LIDAR2EGO", "SynthConfig", "synthesize"]
 # LIDAR_TOP as mounted on the nuScenes car: 0.94 m ahead of the ego origin, 1.84 m up, x to the right.
 LIDAR2EGO = pose_matrix([0.94, 0.0, 1.84], yaw_matrix(-np.pi / 2))
 CAMERA_HEIGHT = 1.5
+# The per-voxel fields every synthetic frame carries (render.py says how they are made).
+SYNTHETIC_FIELDS = {
+    "flow": {"unit": "m/s", "axes": "x forward, y left (each frame's ego axes)", "components": 2},
+    "instance": {"meaning": "the agent's number in its scene, from 1; 0 for the static world", "components": 1},
+}
 
 
 @dataclass(frozen=True)
@@ -122,6 +127,7 @@ def synthesize(
                 "num_classes": 18,
                 "free_class": 17,
                 "class_names": list(OCC3D_CLASS_NAMES),
+                "fields": SYNTHETIC_FIELDS,
             },
             source=f"occworlds synthetic world, seed {seed}, scenes {first_scene}..{first_scene + scenes - 1}, "
             f"{config}, {fps:.1f} frames/s",
@@ -143,13 +149,15 @@ def _scene(number: int, seed: int, config: SynthConfig, folder: Path, bar: tqdm)
     frames, boxes = [], []
     lidar_xy = (LIDAR2EGO[0, 3], LIDAR2EGO[1, 3])
     for t in range(config.frames):
-        sem = render_frame(world, ego.xy[t], float(ego.yaw[t]), [(a, t) for a in agents], config.grid_size, v)
+        sem, flow, instance = render_frame(
+            world, ego.xy[t], float(ego.yaw[t]), [(a, t) for a in agents], config.grid_size, v, 1 / FRAME_RATE_HZ
+        )
         occupied = sem != 17
         mask_lidar = visibility(occupied, v, (*lidar_xy, LIDAR2EGO[2, 3]))
         mask_camera = visibility(occupied, v, (*lidar_xy, CAMERA_HEIGHT))
         token = _token(seed, number, t)
         path = f"gts/{name}/{token}/labels.npz"
-        digest = write_frame(folder / path, sem, mask_lidar, mask_camera)
+        digest = write_frame(folder / path, sem, mask_lidar, mask_camera, flow=flow, instance=instance)
         frames.append({"token": token, "path": path, "timestamp": int(t * 500_000), "sha256": digest})
         boxes.append(_agent_boxes(agents, t, config.frames, global_from_lidar[t], reach=np.hypot(X, Y) * v / 2 + 20))
         bar.update()

@@ -1,5 +1,10 @@
 """Voxelizing a synthetic frame in the ego frame, and what a sensor on the ego can see of it.
 
+Each frame comes with its agents' per-voxel **flow** (metres per second along the frame's ego x and y:
+the motion of the point of the agent in that voxel over the next 0.5 s, turning included, the last
+frame's over the previous 0.5 s; 0 wherever nothing moves) and **instance** ids (the agent's number in
+its scene, from 1; 0 for the static world), as OpenOcc's frames carry flow and Cam4DOcc instances.
+
 The grid is Occ3D's: ego frame (x forward, y left, z up), voxel (i, j, k) centred at
 ``((i + 0.5) v - X v / 2, (j + 0.5) v - Y v / 2)``; the ground surface is the top of layer k = 0, so
 layer k >= 1 spans heights ``[(k - 1) v, k v]`` above the ground, as the drivable surface of the real
@@ -37,12 +42,17 @@ def render_frame(
     agents: list[tuple[AgentTrack, int]],
     grid: tuple[int, int, int],
     voxel: float,
-) -> np.ndarray:
-    """(X, Y, Z) uint8 semantics of the world around the ego; `agents` are (track, frame) pairs."""
+    frame_seconds: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The world around the ego: (X, Y, Z) uint8 semantics, (X, Y, Z, 2) float32 flow and (X, Y, Z)
+    uint16 instance ids (see the module docstring). `agents` are (track, frame) pairs, numbered from 1
+    in their order; `frame_seconds` is the time between a track's frames."""
     X, Y, Z = grid
     xs, ys = _grid_centres(grid, voxel)
     c, s = np.cos(ego_yaw), np.sin(ego_yaw)
     sem = np.full(grid, FREE, np.uint8)
+    flow = np.zeros((*grid, 2), np.float32)
+    instance = np.zeros(grid, np.uint16)
 
     # Static world, sampled 2 x 2 times per cell so that thin poles and kerbs never fall between samples.
     offsets = np.array([-0.25, 0.25]) * voxel
@@ -69,11 +79,15 @@ def render_frame(
 
     # Agents: oriented boxes standing on the ground.
     reach = np.hypot(X, Y) * voxel / 2 + 10
-    for track, t in agents:
-        rel = track.xy[t] - ego_xy
-        if np.hypot(*rel) > reach:
+
+    def in_ego(xy: np.ndarray) -> np.ndarray:
+        rel = xy - ego_xy
+        return np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
+
+    for number, (track, t) in enumerate(agents, 1):
+        if np.hypot(*(track.xy[t] - ego_xy)) > reach:
             continue
-        centre = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])  # in the ego frame
+        centre = in_ego(track.xy[t])
         heading = track.yaw[t] - ego_yaw
         length, width, height = track.size
         r = np.hypot(length, width) / 2
@@ -86,9 +100,19 @@ def render_frame(
         across = -dx * np.sin(heading) + dy * np.cos(heading)
         footprint = (np.abs(along) <= length / 2) & (np.abs(across) <= width / 2)
         levels = max(1, min(Z - 1, round(height / voxel)))
-        block = sem[i0:i1, j0:j1, 1 : levels + 1]
-        block[footprint] = track.cls
-    return sem
+        sem[i0:i1, j0:j1, 1 : levels + 1][footprint] = track.cls
+        instance[i0:i1, j0:j1, 1 : levels + 1][footprint] = number
+        # Where the agent's point in each voxel goes: the same body coordinates at the other frame.
+        other = t + 1 if t + 1 < len(track.xy) else t - 1
+        if other < 0:
+            continue
+        body = np.stack([along[footprint], across[footprint]], -1)  # (N, 2) in the agent's own axes
+        turn = track.yaw[other] - ego_yaw
+        there = in_ego(track.xy[other]) + body @ np.array([[np.cos(turn), np.sin(turn)], [-np.sin(turn), np.cos(turn)]])
+        here = centre + np.stack(np.broadcast_arrays(dx, dy), -1)[footprint]
+        velocity = (there - here) / (frame_seconds * (other - t))  # (N, 2) m/s in the ego frame
+        flow[i0:i1, j0:j1, 1 : levels + 1][footprint] = velocity[:, None, :]
+    return sem, flow, instance
 
 
 def visibility(
