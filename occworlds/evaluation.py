@@ -288,9 +288,10 @@ def evaluate_reconstruction(
 def _statistics(occupancy: OccupancyIoU, planning: PlanningMetric | None = None) -> SceneStatistics:
     """Each scene's counts and sums, for the report's intervals; planning's scenes are occupancy's."""
     scenes, counts = occupancy.scene_counts()
+    movable = {"movable": occupancy.movable_rows}
     if planning is None:
-        return SceneStatistics(scenes, counts)
+        return SceneStatistics(scenes, counts, **movable)
     planned, keys, sums = planning.scene_sums()
     by_scene = dict(zip(planned, sums))
     rows = [by_scene.get(scene, np.zeros(len(keys) + 1)) for scene in scenes]
-    return SceneStatistics(scenes, counts, np.stack(rows) if rows else sums, keys)
+    return SceneStatistics(scenes, counts, np.stack(rows) if rows else sums, keys, **movable)

@@ -22,6 +22,7 @@ from occworlds.metrics import (
     SceneStatistics,
     agent_occupancy,
     occupancy_obstacles,
+    scores_from_counts,
     time_forecast,
     trajectory_collisions,
 )
@@ -240,7 +241,12 @@ def test_scene_counts_add_up_to_the_dataset_and_score_like_it():
     truths = [torch.randint(0, 4, (2, 1, 5, 1, 1), generator=g) for _ in range(4)]
     metric = scene_metric(preds, truths)
     names, counts = metric.scene_counts()
-    assert names == ["scene-0", "scene-1", "scene-2", "scene-3"] and counts.shape == (4, 1, 4, 3)
+    assert names == ["scene-0", "scene-1", "scene-2", "scene-3"] and counts.shape == (
+        4,
+        1,
+        5,
+        3,
+    )  # 3 classes, occupied, movable
     pooled = OccupancyIoU(1, num_classes=4, free_class=3)
     pooled.update(torch.cat(preds), torch.cat(truths))
     assert metric.compute() == pooled.compute()  # per-scene bookkeeping changes no figure
@@ -418,3 +424,23 @@ def test_planning_targets_on_real_mini_val_poses(tmp_path):
         with pytest.raises(ValueError, match="past its scene's end"):
             ground_truth_trajectory(*window, len(scene) - 6, 6, "exact")
     assert checked == 69
+
+
+def test_the_movable_classes_are_scored_apart_as_cam4doccs_general_movable_objects():
+    """A car forecast as a truck: wrong for the per-class mIoU of the movable classes, right for the
+    merged movable IoU (Cam4DOcc's GMO); a road-only ground truth has no movable figure (NaN)."""
+    truth = torch.full((1, 2, 4, 4, 1), 17)
+    truth[:, :, :2] = 11  # road
+    truth[:, 0, 2, :2] = 4  # step 0: a car
+    pred = truth.clone()
+    pred[:, 0, 2, :2] = 10  # ... forecast as a truck
+    metric = OccupancyIoU(2)
+    metric.update(pred, truth)
+    scores = metric.compute()
+    assert scores.movable_iou[0] == 100.0 and scores.movable_miou[0] == 0.0  # car's IoU 0; truck absent
+    assert np.isnan(scores.movable_iou[1]) and np.isnan(scores.movable_miou[1])
+    assert scores.per_class[0][4] == 0.0 and scores.miou_present[0] == pytest.approx(50.0)  # road 100, car 0
+    _, counts = metric.scene_counts()
+    old = scores_from_counts(counts.sum(0)[:, :-1], classes=17)  # counts saved before the movable row
+    assert "movable_iou" not in old and old["movable_miou"][0] == 0.0
+    np.testing.assert_allclose(old["miou"], scores.miou)

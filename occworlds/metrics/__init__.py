@@ -1,7 +1,7 @@
 """Evaluation metrics computed the way OccWorld computes them, reports, and honest timing."""
 
 from .intervals import Bootstrap, Difference
-from .occupancy import OccupancyIoU, OccupancyScores, occupancy_counts, scores_from_counts
+from .occupancy import MOVABLE_CLASSES, OccupancyIoU, OccupancyScores, occupancy_counts, scores_from_counts
 from .planning import (
     PLANNING_TARGETS,
     PlanningMetric,
@@ -17,6 +17,7 @@ from .statistics import SceneStatistics
 from .timing import ForecastTiming, Timing, device_name, peak_memory_mb, time_call, time_forecast
 
 __all__ = [
+    "MOVABLE_CLASSES",
     "PLANNING_TARGETS",
     "Bootstrap",
     "Difference",

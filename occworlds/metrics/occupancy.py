@@ -8,6 +8,11 @@
   set many classes are absent and inflate mIoU, so the scores also count them (``absent``) and give the
   mean over the classes present in the ground truth (``miou_present``).
 - IoU is the binary IoU of "occupied" (any class but free) against free.
+- The movable classes (:data:`MOVABLE_CLASSES`: the vehicles, the two-wheelers and pedestrians, where a
+  world model earns its name) are scored apart, as Cam4DOcc scores its "general movable objects":
+  ``movable_iou``, the binary IoU of all of them merged into one class against the rest (Cam4DOcc's
+  GMO IoU), and ``movable_miou``, the mean IoU of each movable class present in the ground truth.
+  Both are NaN at a step whose ground truth has no movable voxel (docs/evaluation.md).
 - Nothing is ignored by default: every voxel counts. ``mask`` (e.g. Occ3D's ``mask_camera``) restricts
   the evaluation to visible voxels, Occ3D's convention, when asked for.
 """
@@ -24,7 +29,18 @@ import torch.distributed as dist
 
 from ..errors import InputError
 
-__all__ = ["OccupancyIoU", "OccupancyScores", "gather_scenes", "occupancy_counts", "scores_from_counts"]
+__all__ = [
+    "MOVABLE_CLASSES",
+    "OccupancyIoU",
+    "OccupancyScores",
+    "gather_scenes",
+    "occupancy_counts",
+    "scores_from_counts",
+]
+
+# Occ3D-nuScenes ids of the classes that move: bicycle, bus, car, construction vehicle, motorcycle,
+# pedestrian, trailer, truck (Cam4DOcc's general movable objects; barriers and cones stand still).
+MOVABLE_CLASSES = (2, 3, 4, 5, 6, 7, 9, 10)
 
 
 @dataclass(frozen=True)
@@ -36,41 +52,66 @@ class OccupancyScores:
     per_class: list[list[float]]  # [step][class] IoU of each semantic class (free excluded)
     absent: list[int] = field(default_factory=list)  # semantic classes without a ground-truth voxel, per step
     miou_present: list[float] = field(default_factory=list)  # mean over the classes present, per step
+    movable_miou: list[float] = field(default_factory=list)  # mean over the movable classes present, per step
+    movable_iou: list[float] = field(default_factory=list)  # movable classes merged, against the rest, per step
 
 
-def occupancy_counts(confusion: torch.Tensor, free_class: int) -> np.ndarray:
-    """(..., K, K) confusions (rows ground truth, columns prediction) -> (..., K, 3) counts: for each
-    semantic class (free left out) and, last, for occupied-vs-free, the voxels of the intersection, of
-    the ground truth and of the prediction. All a dataset-level IoU needs, and what adds over scenes."""
+def occupancy_counts(confusion: torch.Tensor, free_class: int, movable: Sequence[int] = MOVABLE_CLASSES) -> np.ndarray:
+    """(..., K, K) confusions (rows ground truth, columns prediction) -> (..., C + 2, 3) counts: for each
+    semantic class (free left out), then for occupied-vs-free and for the `movable` classes merged
+    against the rest, the voxels of the intersection, of the ground truth and of the prediction. All a
+    dataset-level IoU needs, and what adds over scenes."""
     confusion = confusion.double()
     K = confusion.shape[-1]
     semantic = [c for c in range(K) if c != free_class]
     correct = confusion.diagonal(dim1=-2, dim2=-1)[..., semantic]
     truth, predicted = confusion.sum(-1)[..., semantic], confusion.sum(-2)[..., semantic]
-    occupied = confusion[..., semantic, :][..., :, semantic].sum((-2, -1))
-    binary = torch.stack([occupied, truth.sum(-1), predicted.sum(-1)], -1)
-    return torch.cat([torch.stack([correct, truth, predicted], -1), binary[..., None, :]], -2).numpy()
+
+    def merged(classes: Sequence[int]) -> torch.Tensor:  # (..., 3): the classes as one against the rest
+        block = confusion[..., classes, :][..., :, classes].sum((-2, -1))
+        return torch.stack([block, confusion[..., classes, :].sum((-2, -1)), confusion[..., classes].sum((-2, -1))], -1)
+
+    rows = [torch.stack([correct, truth, predicted], -1), merged(semantic)[..., None, :]]
+    rows.append(merged([c for c in movable if c < K and c != free_class])[..., None, :])
+    return torch.cat(rows, -2).numpy()
 
 
-def scores_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
-    """(..., C + 1, 3) counts (:func:`occupancy_counts`) -> percentages: ``per_class`` (..., C),
-    ``miou``, ``iou``, ``miou_present`` and ``absent`` (...). A class without a ground-truth voxel
-    scores 100, as in OccWorld; ``miou_present`` leaves those out. Leading axes are kept, so that one
-    function scores a dataset and every bootstrap resample of it."""
+def scores_from_counts(
+    counts: np.ndarray, *, classes: int | None = None, movable: Sequence[int] = MOVABLE_CLASSES
+) -> dict[str, np.ndarray]:
+    """(..., C + 2, 3) counts (:func:`occupancy_counts`) -> percentages: ``per_class`` (..., C), ``miou``,
+    ``iou``, ``miou_present``, ``absent``, ``movable_miou`` and ``movable_iou`` (...). A class without a
+    ground-truth voxel scores 100, as in OccWorld; ``miou_present`` leaves those out, and the movable
+    figures are NaN where no movable voxel is in the ground truth. `classes` (C) reads counts saved before
+    the movable row (C + 1 rows: no ``movable_iou``); `movable` are the movable classes' rows among the
+    C (for Occ3D's ids, with free last, the ids themselves). Leading axes are kept, so that one function
+    scores a dataset and every bootstrap resample of it."""
+    C = counts.shape[-2] - 2 if classes is None else classes
     correct, truth, predicted = counts[..., 0], counts[..., 1], counts[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         iou = np.where(truth > 0, correct / np.maximum(truth + predicted - correct, 1), 1.0) * 100
-    classes, present = iou[..., :-1], truth[..., :-1] > 0
+    per_class, present = iou[..., :C], truth[..., :C] > 0
     count = present.sum(-1)
+    moving = np.zeros(C, bool)
+    moving[[c for c in movable if c < C]] = True
+    moving_present = present & moving
     with np.errstate(invalid="ignore"):
-        miou_present = np.where(count > 0, (classes * present).sum(-1) / np.maximum(count, 1), np.nan)
-    return {
-        "per_class": classes,
-        "miou": classes.mean(-1),
-        "iou": iou[..., -1],
+        miou_present = np.where(count > 0, (per_class * present).sum(-1) / np.maximum(count, 1), np.nan)
+        movable_count = moving_present.sum(-1)
+        movable_miou = np.where(
+            movable_count > 0, (per_class * moving_present).sum(-1) / np.maximum(movable_count, 1), np.nan
+        )
+    scores = {
+        "per_class": per_class,
+        "miou": per_class.mean(-1),
+        "iou": iou[..., C],
         "miou_present": miou_present,
         "absent": (~present).sum(-1),
+        "movable_miou": movable_miou,
     }
+    if counts.shape[-2] > C + 1:
+        scores["movable_iou"] = np.where(truth[..., C + 1] > 0, iou[..., C + 1], np.nan)
+    return scores
 
 
 class OccupancyIoU:
@@ -84,8 +125,11 @@ class OccupancyIoU:
     interval resamples scenes, not windows (:mod:`occworlds.metrics.intervals`).
     """
 
-    def __init__(self, num_steps: int = 1, num_classes: int = 18, free_class: int = 17) -> None:
+    def __init__(
+        self, num_steps: int = 1, num_classes: int = 18, free_class: int = 17, movable: Sequence[int] = MOVABLE_CLASSES
+    ) -> None:
         self.num_steps, self.num_classes, self.free_class = num_steps, num_classes, free_class
+        self.movable = tuple(movable)
         self.reset()
 
     def reset(self) -> None:
@@ -133,25 +177,32 @@ class OccupancyIoU:
                 self.scenes[scene][t] += counts[b]
 
     def scene_counts(self) -> tuple[list[str], np.ndarray]:
-        """The scenes in the order first seen and their (G, T, C + 1, 3) counts (:func:`occupancy_counts`),
+        """The scenes in the order first seen and their (G, T, C + 2, 3) counts (:func:`occupancy_counts`),
         gathered from every process under ``torch.distributed``."""
         scenes = gather_scenes(self.scenes)
         names = list(scenes)
         K = self.num_classes
         stacked = torch.stack([scenes[n] for n in names]) if names else torch.zeros(0, self.num_steps, K, K)
-        return names, occupancy_counts(stacked, self.free_class)
+        return names, occupancy_counts(stacked, self.free_class, self.movable)
+
+    @property
+    def movable_rows(self) -> list[int]:
+        """The movable classes' rows among the semantic classes of the counts (free left out)."""
+        return [c - (c > self.free_class) for c in self.movable if c != self.free_class]
 
     def compute(self) -> OccupancyScores:
         """IoU and mIoU per step in percent, over every scene of every process (OccWorld reduces
         unconditionally, which crashes a single process: its issue #35)."""
         _, counts = self.scene_counts()
-        scores = scores_from_counts(counts.sum(0))
+        scores = scores_from_counts(counts.sum(0), movable=self.movable_rows)
         return OccupancyScores(
             miou=scores["miou"].tolist(),
             iou=scores["iou"].tolist(),
             per_class=scores["per_class"].tolist(),
             absent=[int(a) for a in scores["absent"]],
             miou_present=scores["miou_present"].tolist(),
+            movable_miou=scores["movable_miou"].tolist(),
+            movable_iou=scores["movable_iou"].tolist(),
         )
 
 

@@ -16,7 +16,7 @@ from ..contract import OCC3D_CLASS_NAMES
 from .intervals import FEW_SCENES, Bootstrap, Difference, Figures
 from .occupancy import OccupancyScores
 from .planning import HORIZONS, PlanningScores
-from .statistics import STEP_OF_SECOND, SceneStatistics, horizon_figures
+from .statistics import FORECAST_METRICS, STEP_OF_SECOND, SceneStatistics, horizon_figures
 
 __all__ = ["PLANNING_CONVENTIONS", "EvaluationReport"]
 
@@ -28,7 +28,15 @@ PLANNING_CONVENTIONS = (
     ("collision_avg", "Collision averaged to t (%), ST-P3", 100.0),
 )
 COLUMNS = [f"{s}s" for s in HORIZONS] + ["mean"]  # the 1s / 2s / 3s / Avg. cells of each metric
-LABELS = {"miou": "mIoU", "miou_present": "mIoU (present)", "iou": "IoU", "l2_at": "L2", "collision_at": "Col."}
+LABELS = {
+    "miou": "mIoU",
+    "miou_present": "mIoU (present)",
+    "iou": "IoU",
+    "movable_miou": "mIoU (movable)",
+    "movable_iou": "IoU (movable)",
+    "l2_at": "L2",
+    "collision_at": "Col.",
+}
 SCALES = {"collision_at": 100.0}  # fractions shown as percentages
 
 TARGET_NAMES = {"occworld": "occworld (OccWorld's unrotated sum of steps)", "exact": "exact (the composed poses)"}
@@ -50,10 +58,11 @@ class EvaluationReport:
 
     # ---- figures ----------------------------------------------------------------------------
     def forecast_row(self) -> dict[str, float]:
-        """mIoU, mIoU over the present classes and IoU at 1, 2, 3 s and their mean, in percent."""
+        """mIoU, mIoU over the present classes, IoU and the movable classes' mIoU and IoU at 1, 2, 3 s and
+        their mean, in percent (the movable ones absent from reports saved before them)."""
         if self.forecasting is None:
             return {}
-        scores = {k: np.asarray(getattr(self.forecasting, k), np.float64) for k in ("miou", "miou_present", "iou")}
+        scores = {k: np.asarray(getattr(self.forecasting, k), np.float64) for k in FORECAST_METRICS}
         return {k: float(v) for k, v in horizon_figures(scores).items()}
 
     def _bootstrap(self) -> Bootstrap | None:
@@ -112,7 +121,8 @@ class EvaluationReport:
 
     def _forecast_table(self) -> list[str]:
         absent = self._absent_classes()
-        metrics = ["miou", *(["miou_present"] if any(absent) else []), "iou"]
+        movable = [m for m in ("movable_miou", "movable_iou") if self.forecasting and getattr(self.forecasting, m)]
+        metrics = ["miou", *(["miou_present"] if any(absent) else []), "iou", *movable]
         head = ["Method"]
         for metric in [*metrics, "l2_at", "collision_at"]:
             head += [f"{LABELS[metric]} 1s", "2s", "3s", "Avg."]
@@ -133,9 +143,7 @@ class EvaluationReport:
             scale = SCALES.get(metric, 1.0)
             for c in COLUMNS:
                 key = f"{metric}_{c}"
-                cells.append(
-                    _fmt(row.get(key) if metric in ("miou", "miou_present", "iou") else self._plan(key), scale)
-                )
+                cells.append(_fmt(row.get(key) if metric in FORECAST_METRICS else self._plan(key), scale))
                 spans.append(_span(intervals.get(key), scale))
         cells += [_fmt(self.fps), _fmt(self.memory_mb, digits=0)]
         return [_row(cells)] + ([_row([*spans, "", ""])] if intervals else [])
