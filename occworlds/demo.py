@@ -13,7 +13,7 @@ from pathlib import Path
 from .data import SceneIndex, SynthConfig, synthesize
 from .data.fit import crop_like
 from .errors import InputError
-from .evaluation import REFERENCES, evaluate_forecasting, evaluate_references, forecast_windows
+from .evaluation import evaluate_forecasting, evaluate_references, forecast_windows, references_for
 from .forecast import forecast_scene
 from .metrics import EvaluationReport
 from .models import WorldModel, from_pretrained
@@ -71,7 +71,7 @@ def run_demo(
         index = SceneIndex.load(scene)
     windows = forecast_windows(index, history=history)
     report = evaluate_forecasting(world_model, windows, history=history, progress=progress, name=str(model))
-    report.references = evaluate_references(windows, REFERENCES, history=history, progress=False)  # the rows to beat
+    report.references = evaluate_references(windows, references_for(), history=history, progress=False)  # to beat
     pictures = []
     for record in index.scenes[:scenes]:
         written = forecast_scene(

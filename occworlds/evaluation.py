@@ -39,13 +39,26 @@ from .tokenizers.base import Tokenizer
 __all__ = [
     "MASKS",
     "REFERENCES",
+    "SETTING_REFERENCES",
     "evaluate_forecasting",
     "evaluate_reconstruction",
     "evaluate_references",
     "forecast_windows",
+    "references_for",
 ]
 
 REFERENCES = ("copy-last", "copy-warped")  # the rows every forecasting table reads a model against
+# Beside them, the strongest copy of each trajectory setting: one that knows only the past where the
+# model plans its own trajectory, the true ego future with the agents at constant velocity where the
+# model is given that future (docs/evaluation.md, "Reference rows").
+SETTING_REFERENCES = {"planned": "past-motion", "ground_truth": "warp+agents-cv"}
+
+
+def references_for(trajectory: str = "planned") -> tuple[str, ...]:
+    """The reference rows of a forecasting table in the `trajectory` setting (``planned``, ``ground_truth``)."""
+    return (*REFERENCES, SETTING_REFERENCES[trajectory])
+
+
 MASKS = ("none", "camera", "lidar")  # what is scored: every voxel, or those inside mask_camera / mask_lidar
 Mask = Literal["none", "camera", "lidar"]
 

@@ -1,4 +1,5 @@
-"""The reference rows: copy-last and copy-warped, their warp, and their place in every forecasting table."""
+"""The reference rows: copy-last, copy-warped and the two that move the agents, their warp, and their
+place in every forecasting table."""
 
 import math
 
@@ -8,11 +9,12 @@ import torch
 
 from occworlds.cli import main
 from occworlds.contract import OccupancySpec
-from occworlds.data import OccupancyWindows, SynthConfig, synthesize
+from occworlds.data import OccupancyWindows, SynthConfig, collate_windows, synthesize
 from occworlds.data.geometry import pose_matrix, yaw_matrix
-from occworlds.ego import to_next_frame
+from occworlds.ego import ego_steps, to_next_frame
 from occworlds.evaluation import evaluate_forecasting, evaluate_references
-from occworlds.models.baselines import CopyLast, CopyWarped, warp_occupancy
+from occworlds.models.agent_motion import move_agents, observed_steps
+from occworlds.models.baselines import BASELINES, CopyLast, CopyWarped, Extrapolated, warp_occupancy
 
 SPEC = OccupancySpec(grid_size=(8, 8, 2), voxel_size=1.0, point_cloud_range=(-4.0, -4.0, -1.0, 4.0, 4.0, 1.0))
 
@@ -112,3 +114,89 @@ def test_motion_compensation_moves_codes_as_the_ego_warp_moves_voxels():
     assert seen.sum() > 100
     torch.testing.assert_close(moved[seen], warped[seen])
     assert torch.equal(moved[:-2, 1:], occ[0, 2:, :-1, 0])  # p in frame t+1 is p + (2, -1) voxels in frame t
+
+
+def test_past_motion_reads_only_the_past_and_the_warp_with_agents_reads_the_ego_future(driving):
+    windows = OccupancyWindows(driving, 11, mode="sequential")
+    batch = collate_windows([windows[0], windows[1]])
+    spec, H = OccupancySpec.from_grid(windows.index.grid), 5
+    observed = (batch["occ"][:, :H].long(), ego_steps(batch, 2)[:, :H], batch["commands"])
+    future = {  # another future: other poses and other boxes after the present
+        "ego2global": batch["ego2global"].clone(),
+        "agents": {k: v.clone() for k, v in batch["agents"].items()},
+        "lidar2ego": batch["lidar2ego"],
+    }
+    future["ego2global"][:, H:, :2, 3] += 3.0
+    future["agents"]["boxes"][:, H:, :, :2] += 2.0
+    for name, reads_the_future in (("past-motion", False), ("warp+agents-cv", True)):
+        row = BASELINES[name](spec)
+        given = {k: batch[k] for k in row.oracle_inputs}
+        same = torch.equal(
+            row.forecast(*observed, 6, **given).occupancy, row.forecast(*observed, 6, **future).occupancy
+        )
+        assert same is not reads_the_future, name
+        assert row.name == name
+
+
+def test_moving_the_agents_at_their_last_motion_pays_on_the_movable_classes(synthetic):
+    """On scenes with traffic, the agents moved at their last observed step score the movable classes
+    higher than the same ego extrapolation with the agents left where they were."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    options = dict(limit=24, progress=False)
+    still = evaluate_forecasting(Extrapolated(spec), windows, **options).forecasting
+    moved = evaluate_forecasting(BASELINES["past-motion"](spec), windows, **options).forecasting
+    assert np.nanmean(moved.movable_iou[:2]) > np.nanmean(still.movable_iou[:2]) + 5, (
+        moved.movable_iou,
+        still.movable_iou,
+    )
+    assert np.mean(moved.iou) >= np.mean(still.iou) - 0.5  # the static world is the same warp
+
+
+def test_moving_the_agents_carries_their_voxels_along_the_box_offsets():
+    spec = OccupancySpec(grid_size=(10, 10, 2), voxel_size=1.0, point_cloud_range=(-5.0, -5.0, -1.0, 5.0, 5.0, 1.0))
+    last = torch.full((1, 10, 10, 2), spec.free_class)
+    last[0, 5, 5] = 4  # a car in the voxel column at (0.5, 0.5) m, ego (forward, left)
+    last[0, 0, 0] = 11  # a road cell, which stays
+    # Lidar = ego turned by -90 degrees (x right, y forward), as on the nuScenes car.
+    lidar2ego = torch.tensor([[0.0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.float64)
+    box = torch.tensor([[-0.5, 0.5, 0.0, 1.0, 1.0, 1.0, 0.0]])  # lidar (x right, y forward): ego (0.5, 0.5)
+    offsets = torch.tensor([[[0.0, 2.0], [-1.0, 0.0]] + [[0.0, 0.0]] * 4])  # 2 m forward, then 1 m left
+    agents = {
+        "boxes": box[None],
+        "box_fut_trajs": offsets[None],
+        "box_fut_masks": torch.tensor([[[1.0, 1, 0, 0, 0, 0]]]),  # its future ends after 2 steps
+        "box_fut_yaws": torch.zeros(1, 1, 6),
+        "valid": torch.tensor([[True]]),
+    }
+    moved = move_agents(last, agents, 3, spec, lidar2ego[None])  # one lidar mounting per sample
+    assert moved.shape == (1, 3, 10, 10, 2)
+    car = [torch.nonzero(moved[0, s, :, :, 0] == 4).tolist() for s in range(3)]
+    assert car == [[[7, 5]], [[7, 6]], []]  # 2 voxels forward, then 1 left; then gone
+    assert (moved[0, :, 0, 0] == 11).all() and (moved[0, :, 5, 5] == spec.free_class).all()
+
+
+def test_constant_velocity_agents_repeat_their_last_observed_step():
+    # The ego drives 1 m forward a frame (lidar = ego). A car 3 m ahead moves 2 m a frame: at the last
+    # frame it stands 4 m ahead, having moved 2 m in that frame's axes. A cone appears at the last frame.
+    ego2global = torch.eye(4).repeat(1, 2, 1, 1)
+    ego2global[0, 1, 0, 3] = 1.0
+    boxes = torch.zeros(1, 2, 2, 7)
+    boxes[0, 0, 0, :2] = torch.tensor([3.0, 0.0])
+    boxes[0, 1, 0, :2], boxes[0, 1, 1, :2] = torch.tensor([4.0, 0.0]), torch.tensor([-3.0, 2.0])
+    trajs = torch.zeros(1, 2, 2, 6, 2)
+    trajs[0, 0, 0, :, 0] = 2.0  # the true future of frame 0's car: 2 m a frame
+    yaws = torch.zeros(1, 2, 2, 6)
+    yaws[0, 0, 0, 0] = 0.1
+    agents = {
+        "boxes": boxes,
+        "box_fut_trajs": trajs,
+        "box_fut_masks": torch.ones(1, 2, 2, 6),
+        "box_fut_yaws": yaws,
+        "valid": torch.tensor([[[True, False], [True, True]]]),
+    }
+    last = observed_steps(agents, 2, ego2global, torch.eye(4))
+    torch.testing.assert_close(last["box_fut_trajs"][0, 0], torch.tensor([[2.0, 0.0]] * 6))
+    torch.testing.assert_close(last["box_fut_yaws"][0, 0], torch.full((6,), 0.1))
+    assert (last["box_fut_trajs"][0, 1] == 0).all() and (last["box_fut_yaws"][0, 1] == 0).all()  # seen once
+    assert torch.equal(last["boxes"], boxes[:, 1])

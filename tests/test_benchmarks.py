@@ -289,7 +289,7 @@ def test_warp_ceiling_takes_the_warp_apart(tmp_path):
     run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300, check=False)
     assert run.returncode == 0, run.stderr
     rows = [line for line in run.stdout.splitlines() if line.startswith("| ") and "/" in line and "mIoU" not in line]
-    assert len(rows) == 13 and rows[0].startswith("| copy-warped")
+    assert len(rows) == 14 and rows[0].startswith("| copy-warped")
     assert rows[-1].startswith(f"| {model}: voxel shift by its own planned trajectory |")
     scores = {}
     for row in rows:
@@ -299,59 +299,6 @@ def test_warp_ceiling_takes_the_warp_apart(tmp_path):
     # Moving the agents along their true futures is an oracle on them: it scores above the warp alone.
     warp = rows[0].split("|")[1].strip()
     assert scores["copy-warped, the agents moved along their true futures"][0] > scores[warp][0]
-
-
-def test_moving_the_agents_carries_their_voxels_along_the_box_offsets():
-    move_agents = benchmark("warp_ceiling").move_agents
-    from occworlds.contract import OccupancySpec
-
-    spec = OccupancySpec(grid_size=(10, 10, 2), voxel_size=1.0, point_cloud_range=(-5.0, -5.0, -1.0, 5.0, 5.0, 1.0))
-    last = torch.full((1, 10, 10, 2), spec.free_class)
-    last[0, 5, 5] = 4  # a car in the voxel column at (0.5, 0.5) m, ego (forward, left)
-    last[0, 0, 0] = 11  # a road cell, which stays
-    # Lidar = ego turned by -90 degrees (x right, y forward), as on the nuScenes car.
-    lidar2ego = torch.tensor([[0.0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.float64)
-    box = torch.tensor([[-0.5, 0.5, 0.0, 1.0, 1.0, 1.0, 0.0]])  # lidar (x right, y forward): ego (0.5, 0.5)
-    offsets = torch.tensor([[[0.0, 2.0], [-1.0, 0.0]] + [[0.0, 0.0]] * 4])  # 2 m forward, then 1 m left
-    agents = {
-        "boxes": box[None],
-        "box_fut_trajs": offsets[None],
-        "box_fut_masks": torch.tensor([[[1.0, 1, 0, 0, 0, 0]]]),  # its future ends after 2 steps
-        "box_fut_yaws": torch.zeros(1, 1, 6),
-        "valid": torch.tensor([[True]]),
-    }
-    moved = move_agents(last, agents, 3, spec, lidar2ego)
-    assert moved.shape == (1, 3, 10, 10, 2)
-    car = [torch.nonzero(moved[0, s, :, :, 0] == 4).tolist() for s in range(3)]
-    assert car == [[[7, 5]], [[7, 6]], []]  # 2 voxels forward, then 1 left; then gone
-    assert (moved[0, :, 0, 0] == 11).all() and (moved[0, :, 5, 5] == spec.free_class).all()
-
-
-def test_constant_velocity_agents_repeat_their_last_observed_step():
-    observed_steps = benchmark("warp_ceiling").observed_steps
-    # The ego drives 1 m forward a frame (lidar = ego). A car 3 m ahead moves 2 m a frame: at the last
-    # frame it stands 4 m ahead, having moved 2 m in that frame's axes. A cone appears at the last frame.
-    ego2global = torch.eye(4).repeat(1, 2, 1, 1)
-    ego2global[0, 1, 0, 3] = 1.0
-    boxes = torch.zeros(1, 2, 2, 7)
-    boxes[0, 0, 0, :2] = torch.tensor([3.0, 0.0])
-    boxes[0, 1, 0, :2], boxes[0, 1, 1, :2] = torch.tensor([4.0, 0.0]), torch.tensor([-3.0, 2.0])
-    trajs = torch.zeros(1, 2, 2, 6, 2)
-    trajs[0, 0, 0, :, 0] = 2.0  # the true future of frame 0's car: 2 m a frame
-    yaws = torch.zeros(1, 2, 2, 6)
-    yaws[0, 0, 0, 0] = 0.1
-    agents = {
-        "boxes": boxes,
-        "box_fut_trajs": trajs,
-        "box_fut_masks": torch.ones(1, 2, 2, 6),
-        "box_fut_yaws": yaws,
-        "valid": torch.tensor([[[True, False], [True, True]]]),
-    }
-    last = observed_steps(agents, 2, ego2global, torch.eye(4))
-    torch.testing.assert_close(last["box_fut_trajs"][0, 0], torch.tensor([[2.0, 0.0]] * 6))
-    torch.testing.assert_close(last["box_fut_yaws"][0, 0], torch.full((6,), 0.1))
-    assert (last["box_fut_trajs"][0, 1] == 0).all() and (last["box_fut_yaws"][0, 1] == 0).all()  # seen once
-    assert torch.equal(last["boxes"], boxes[:, 1])
 
 
 def test_ego_events_tell_stops_and_starts_from_the_steps():

@@ -21,6 +21,7 @@ def test_demo_prints_the_tables_and_draws_each_scene(tmp_path, capsys):
     assert saved["statistics"]["scenes"] == ["synth-1000", "synth-1001"] and set(saved["differences"]) == {
         "copy-last",
         "copy-warped",
+        "past-motion",  # the strongest copy that knows only the past (the demo plans)
     }
     scene = tmp_path / "synth-1000"
     with Image.open(scene / "panel.png") as panel:

@@ -119,7 +119,7 @@ def test_an_11_frame_real_sequence_forecasts_from_the_cli_with_both_reference_ro
     assert "Windows: 1 from 1 scenes of 5 observed + 6 forecast frames" in out and "planning not scored" in out
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["planning"] is None and len(report["forecasting"]["iou"]) == 6
-    assert [r["name"] for r in report["references"]] == ["copy-last", "copy-warped"]
+    assert [r["name"] for r in report["references"]] == ["copy-last", "copy-warped", "past-motion"]
     assert main([*args[:-2], "--history", "3", "--no-references"]) == 0  # fewer observed frames: two windows
     assert "Windows: 2 from 1 scenes of 3 observed + 6 forecast frames" in capsys.readouterr().out
     assert main(["eval", "--checkpoint", MODEL, "--data", str(data), "--crop", "--task", "plan"]) == 2

@@ -31,8 +31,10 @@ def _arguments(parser: argparse.ArgumentParser) -> Handler:
     what.add_argument("--checkpoint", help="a saved model folder (e.g. <run>/final), a zoo name or hf-hub:org/name")
     what.add_argument(
         "--baseline",
-        choices=["copy-last", "copy-warped"],
-        help="evaluate a reference row instead of a model: the last frame copied, or warped by the true ego motion",
+        choices=["copy-last", "copy-warped", "past-motion", "warp+agents-cv"],  # models.baselines.BASELINES
+        help="evaluate a reference row instead of a model: the last frame copied; warped by the true ego motion; "
+        "moved by the ego's and every agent's last observed motion; warped by the true ego motion with the agents "
+        "at their last observed motion (docs/evaluation.md)",
     )
     parser.add_argument(
         "--task", choices=["recon", "forecast", "plan"], default="forecast", help="which table (default: forecast)"
@@ -71,7 +73,9 @@ def _arguments(parser: argparse.ArgumentParser) -> Handler:
         "composed poses",
     )
     parser.add_argument(
-        "--no-references", action="store_true", help="skip the copy-last and copy-warped rows under the model's"
+        "--no-references",
+        action="store_true",
+        help="skip the reference rows under the model's (copy-last, copy-warped and the setting's strongest copy)",
     )
     parser.add_argument("--name", help="the row's label (default: the model's name, or the reference's)")
     add_crop(parser, "the data")
@@ -83,11 +87,11 @@ def _arguments(parser: argparse.ArgumentParser) -> Handler:
 def _evaluate(args: argparse.Namespace) -> int:
     from ..data import OccupancyWindows
     from ..evaluation import (
-        REFERENCES,
         evaluate_forecasting,
         evaluate_reconstruction,
         evaluate_references,
         forecast_windows,
+        references_for,
     )
     from ..models import WorldModel
 
@@ -127,7 +131,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         with inference_precision(args, model):
             report = evaluate_forecasting(model, windows, name=name, trajectory=args.trajectory, **protocol)
         if not args.no_references:  # every table reads a model against them
-            report.references = evaluate_references(windows, REFERENCES, progress=False, **protocol)
+            report.references = evaluate_references(
+                windows, references_for(args.trajectory), progress=False, **protocol
+            )
     if args.task == "plan":
         report.forecasting = None
     print(report.to_markdown())

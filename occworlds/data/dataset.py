@@ -54,7 +54,8 @@ class OccupancyWindows(Dataset):
 
     Each item is a dict: ``occ`` (T, X, Y, Z) uint8, ``mask_camera`` / ``mask_lidar`` (T, X, Y, Z) bool,
     ``rel_poses`` (T, 2), ``rel_yaws`` (T,) the heading change that goes with each step
-    (:func:`~occworlds.data.geometry.step_yaws`), ``commands`` (T, 3), ``ego2global`` (T, 4, 4) float64,
+    (:func:`~occworlds.data.geometry.step_yaws`), ``commands`` (T, 3), ``ego2global`` and ``lidar2ego``
+    (T, 4, 4) float64,
     ``ego_future`` (T, 6, 2) each frame's next 6 ego positions in its lidar frame
     (:func:`~occworlds.data.geometry.future_positions`) with ``ego_future_valid`` (T, 6) bool,
     ``scene``, ``start``, and
@@ -182,6 +183,7 @@ class OccupancyWindows(Dataset):
             "rel_yaws": torch.from_numpy(self.rel_yaws[s][start:stop]),
             "commands": torch.from_numpy(scene.arrays["commands"][start:stop].astype(np.float32)),
             "ego2global": torch.from_numpy(scene.arrays["ego2global"][start:stop].astype(np.float64)),
+            "lidar2ego": torch.from_numpy(scene.arrays["lidar2ego"][start:stop].astype(np.float64)),
             "ego_future": torch.from_numpy(self.ego_future[s][0][start:stop].astype(np.float32)),
             "ego_future_valid": torch.from_numpy(self.ego_future[s][1][start:stop]),
             "agents": {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)},
@@ -199,6 +201,7 @@ STACKED = (
     "rel_yaws",
     "commands",
     "ego2global",
+    "lidar2ego",
     "ego_future",
     "ego_future_valid",
 )

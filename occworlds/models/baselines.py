@@ -4,6 +4,13 @@
 - :class:`CopyWarped`: the last observed frame moved into each future frame's ego grid with the true
   future ego poses, so the static world stays where it is while the ego drives through it. Cells that
   come into view (outside the last frame's grid) are free; a world model can beat the warp there.
+- ``past-motion``: the strongest copy that knows only the past: the ego's last observed step repeated,
+  rotation included (:class:`Extrapolated`), and every other agent moved at the step it was last seen
+  making (:class:`AgentsMoved`), the grid's edge repeated into the cells coming into view. The row a
+  world model must beat in the planned setting.
+- ``warp+agents-cv``: the true future ego poses (the edge repeated) and the agents at their last
+  observed step: the row to beat in the ground-truth-trajectory setting (DOME's and COME's), where the
+  model is given the ego's future too.
 
 Both plan at constant velocity (the last observed motion): the warp knows the true future ego motion,
 and a trajectory taken from it would be the ground truth, not a reference.
@@ -11,6 +18,7 @@ and a trajectory taken from it would be the ground truth, not a reference.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import ClassVar, Literal
 
 import torch
@@ -18,9 +26,10 @@ from torch import nn
 
 from ..contract import OCC3D_NUSCENES, OccupancySpec, check_ego, check_occupancy
 from ..errors import InputError
+from .agent_motion import move_agents, observed_steps
 from .world_model import Forecast
 
-__all__ = ["BASELINES", "CopyLast", "CopyWarped", "warp_occupancy"]
+__all__ = ["BASELINES", "AgentsMoved", "CopyLast", "CopyWarped", "Extrapolated", "warp_occupancy"]
 
 
 def warp_occupancy(
@@ -65,8 +74,8 @@ class CopyLast(nn.Module):
     :class:`~occworlds.models.WorldModel`, so :func:`~occworlds.evaluation.evaluate_forecasting` takes it."""
 
     name = "copy-last"
-    # The fields of the window that evaluation passes to forecast() as keywords: the true future, which
-    # a reference may read and a world model never gets.
+    # The fields of the window that evaluation passes to forecast() as keywords, which a reference may
+    # read and a world model never gets (the true future, or the boxes of the other agents).
     oracle_inputs: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, spec: OccupancySpec = OCC3D_NUSCENES) -> None:
@@ -134,4 +143,57 @@ class CopyWarped(CopyLast):
         return warp_occupancy(occ[:, -1], last_from_future, self.spec, self.outside)
 
 
-BASELINES: dict[str, type[CopyLast]] = {cls.name: cls for cls in (CopyLast, CopyWarped)}
+class Extrapolated(CopyWarped):
+    """The last frame warped by the last observed ego step repeated, rotation included (constant
+    velocity and yaw rate in SE(3)), the grid's edge repeated: no oracle, only the observed poses."""
+
+    name = "copy-extrapolated"
+
+    def __init__(self, spec: OccupancySpec = OCC3D_NUSCENES) -> None:
+        super().__init__(spec, outside="edge")
+
+    def future_occupancy(self, occ: torch.Tensor, steps: int, ego2global: torch.Tensor | None) -> torch.Tensor:
+        H, poses = occ.shape[1], ego2global.to(torch.float64)
+        step = torch.linalg.inv(poses[:, H - 2]) @ poses[:, H - 1]  # (B, 4, 4): frame H-1 in frame H-2
+        last_from_future = torch.stack([torch.linalg.matrix_power(step, s + 1) for s in range(steps)], 1)
+        return warp_occupancy(occ[:, -1], last_from_future, self.spec, outside="edge")
+
+
+class AgentsMoved(CopyLast):
+    """A copying `row` run on the last frame with its other agents first moved (:func:`.agent_motion.move_agents`):
+    at the step each was last seen making (`constant_velocity`, past information only), or along their
+    true futures (an oracle on the other agents, ``benchmarks/warp_ceiling.py``'s ceiling)."""
+
+    oracle_inputs: ClassVar[tuple[str, ...]] = ("ego2global", "agents", "lidar2ego")
+
+    def __init__(self, row: CopyLast, *, name: str, constant_velocity: bool = True) -> None:
+        super().__init__(row.spec)
+        self.row, self.name, self.constant_velocity = row, name, constant_velocity
+
+    def forecast(
+        self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw: object
+    ) -> Forecast:
+        agents, lidar2ego = kw.pop("agents"), kw.pop("lidar2ego")
+        H = occ.shape[1]
+        if self.constant_velocity:
+            last = observed_steps(agents, H, kw["ego2global"], lidar2ego)
+        else:
+            last = {k: v[:, H - 1] for k, v in agents.items()}
+        moved = move_agents(occ[:, -1], last, steps, self.spec, lidar2ego[:, H - 1])
+        out = self.row.forecast(occ, rel_poses, commands, steps, **kw)
+        frames = [  # step s: the frame whose agents stand where they are at s, moved by the row to s
+            self.row.forecast(
+                torch.cat([occ[:, :-1], moved[:, s : s + 1]], 1), rel_poses, commands, steps, **kw
+            ).occupancy[:, s]
+            for s in range(steps)
+        ]
+        return out._replace(occupancy=torch.stack(frames, 1))
+
+
+# Every reference row by name, built from the grid's spec.
+BASELINES: dict[str, Callable[[OccupancySpec], CopyLast]] = {
+    CopyLast.name: CopyLast,
+    CopyWarped.name: CopyWarped,
+    "past-motion": lambda spec: AgentsMoved(Extrapolated(spec), name="past-motion"),
+    "warp+agents-cv": lambda spec: AgentsMoved(CopyWarped(spec, outside="edge"), name="warp+agents-cv"),
+}

@@ -1,0 +1,96 @@
+"""The other agents moved in a copied frame: along their boxes' futures, or at the motion they were last
+seen making. What a copy of the last frame lacks and a world model must forecast; the reference rows
+that move agents (:mod:`.baselines`) and ``benchmarks/warp_ceiling.py`` use it."""
+
+from __future__ import annotations
+
+import torch
+
+from ..contract import OccupancySpec
+from ..tokenizers.motion import OCC3D_DYNAMIC
+
+__all__ = ["move_agents", "observed_steps"]
+
+
+def observed_steps(
+    agents: dict[str, torch.Tensor], H: int, ego2global: torch.Tensor, lidar2ego: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """The agents of the last observed frame H - 1 with their futures replaced by their last observed
+    step repeated (its offset and heading change): past information only. An agent of frame H - 2 is
+    the same as one of frame H - 1 where its first future offset lands within 0.5 m of it (in frame
+    H - 1's lidar axes); an agent seen first at H - 1 stays where it is. `ego2global` and `lidar2ego`
+    are the window's (B, T, 4, 4)."""
+    last = {k: v[:, H - 1].clone() for k, v in agents.items()}
+    lidar = ego2global.double() @ lidar2ego.double()  # (B, T, 4, 4): each frame's lidar pose
+    for b in range(last["boxes"].shape[0]):
+        before = lidar[b, H - 1].inverse() @ lidar[b, H - 2]  # frame H - 2's lidar axes into H - 1's
+        rotation, origin = before[:2, :2], before[:2, 3]
+        seen = agents["valid"][b, H - 2] & (agents["box_fut_masks"][b, H - 2, :, 0] > 0)
+        start = agents["boxes"][b, H - 2, seen, :2].double() @ rotation.T + origin  # (M, 2) in H - 1's axes
+        landed = start + agents["box_fut_trajs"][b, H - 2, seen, 0].double() @ rotation.T
+        turned = agents["box_fut_yaws"][b, H - 2, seen, 0]
+        now = last["boxes"][b, :, :2].double()  # (N, 2)
+        step, spin = torch.zeros_like(now), torch.zeros(now.shape[0])
+        if len(start):
+            gap, match = torch.cdist(now, landed).min(1)  # (N,)
+            known = gap < 0.5
+            step[known] = now[known] - start[match[known]]
+            spin[known] = turned[match[known]].float()
+        last["box_fut_trajs"][b] = step.float()[:, None].expand(-1, last["box_fut_trajs"].shape[2], -1)
+        last["box_fut_yaws"][b] = spin[:, None].expand(-1, last["box_fut_yaws"].shape[2])
+        last["box_fut_masks"][b] = 1.0
+    return last
+
+
+def move_agents(
+    last: torch.Tensor, agents: dict[str, torch.Tensor], steps: int, spec: OccupancySpec, lidar2ego: torch.Tensor
+) -> torch.Tensor:
+    """The last frame (B, X, Y, Z) at each of `steps` future steps with its agents moved -> (B, S, X, Y, Z).
+
+    `agents`: that frame's boxes (B, N, 7: x, y, z, length, width, height, yaw, lidar frame) with
+    ``box_fut_trajs`` (B, N, 6, 2) per-step offsets, ``box_fut_masks``, ``box_fut_yaws`` and ``valid``.
+    Every voxel of a movable class (``OCC3D_DYNAMIC``) in a box's footprint (0.2 m margin) is taken out,
+    and put back moved with its box: the summed offsets and heading changes, about the box's centre.
+    An agent whose future ends is left out. The frame stays in the last frame's ego grid. `lidar2ego`:
+    (B, 4, 4), each sample's lidar mounting.
+    """
+    B, X, Y = last.shape[:3]
+    v, margin = spec.voxel_size, 0.2
+    lo = torch.tensor(spec.point_cloud_range[:2], dtype=torch.float64)
+    axes = [lo[d] + (torch.arange(n, dtype=torch.float64) + 0.5) * v for d, n in enumerate((X, Y))]
+    centres = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)  # (X, Y, 2) ego (forward, left)
+    movable = torch.zeros(spec.num_classes, dtype=torch.bool)
+    movable[list(OCC3D_DYNAMIC)] = True
+    size = torch.tensor([X, Y])
+    out = last[:, None].repeat(1, steps, 1, 1, 1)
+    for b in range(B):
+        rotation, origin = lidar2ego[b, :2, :2].double(), lidar2ego[b, :2, 3].double()
+        turn = torch.atan2(rotation[1, 0], rotation[0, 0])  # lidar heading -> ego heading
+        keep = agents["valid"][b]
+        boxes = agents["boxes"][b][keep].double()
+        centre = boxes[:, :2] @ rotation.T + origin  # (N, 2) ego
+        heading = boxes[:, 6] + turn
+        offset = agents["box_fut_trajs"][b][keep].double().cumsum(1) @ rotation.T  # (N, 6, 2) ego
+        spin = agents["box_fut_yaws"][b][keep].double().cumsum(1)
+        alive = agents["box_fut_masks"][b][keep].cumprod(1) > 0
+        d = centres[None] - centre[:, None, None]  # (N, X, Y, 2)
+        cos, sin = heading.cos()[:, None, None], heading.sin()[:, None, None]
+        along, across = d[..., 0] * cos + d[..., 1] * sin, d[..., 1] * cos - d[..., 0] * sin
+        inside = (along.abs() <= boxes[:, 3, None, None] / 2 + margin) & (
+            across.abs() <= boxes[:, 4, None, None] / 2 + margin
+        )
+        member = inside[..., None] & movable[last[b].long()][None]  # (N, X, Y, Z)
+        out[b] = last[b].masked_fill(member.any(0), spec.free_class)
+        for i in range(len(boxes)):
+            cells = member[i].nonzero()  # (K, 3)
+            classes = last[b][cells[:, 0], cells[:, 1], cells[:, 2]]
+            p = centres[cells[:, 0], cells[:, 1]] - centre[i]  # about the box's centre
+            for s in torch.nonzero(alive[i])[:, 0].tolist():
+                if s >= steps:
+                    break
+                c, n = spin[i, s].cos(), spin[i, s].sin()
+                q = torch.stack([p[:, 0] * c - p[:, 1] * n, p[:, 0] * n + p[:, 1] * c], -1) + centre[i] + offset[i, s]
+                ij = torch.floor((q - lo) / v).long()
+                ok = ((ij >= 0) & (ij < size)).all(-1)
+                out[b, s, ij[ok, 0], ij[ok, 1], cells[ok, 2]] = classes[ok]
+    return out
