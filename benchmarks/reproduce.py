@@ -56,7 +56,7 @@ import torch
 from occworlds import from_pretrained
 from occworlds._io import json_text
 from occworlds.contract import OCC3D_CLASS_NAMES
-from occworlds.data import OccupancyWindows, get_benchmark
+from occworlds.data import OccupancyWindows, SyntheticBenchmark, get_benchmark
 from occworlds.ego import ego_steps
 from occworlds.evaluation import REFERENCES, evaluate_forecasting, evaluate_reconstruction, evaluate_references
 from occworlds.metrics import Bootstrap, EvaluationReport, SceneStatistics, peak_memory_mb
@@ -283,8 +283,9 @@ def _reference(name: str, windows: OccupancyWindows, limit: int | None) -> Evalu
     return report
 
 
-def run(args: argparse.Namespace) -> dict:
-    commit = _commit(ignore=tables_folder(args))  # of the code that trains: taken before the hours of training
+def prepare(args: argparse.Namespace) -> tuple[SyntheticBenchmark, Setting]:
+    """The benchmark (generated into its folder when missing, checked against its fingerprint otherwise)
+    and the setting every stage reads, from the command line of this script or of one that builds on it."""
     benchmark = get_benchmark(args.benchmark)
     if args.smoke:
         benchmark = benchmark.resized(**SMOKE)
@@ -296,7 +297,14 @@ def run(args: argparse.Namespace) -> dict:
         benchmark.generate(data, overwrite=True, progress=not args.smoke)  # no manifest: nothing complete there
     train_root = data / "train"
     common = [f"data.root={train_root}", f"data.cache={train_root / '.cache'}", *(SMOKE_TRAINING if args.smoke else [])]
-    setting = Setting(Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device, args.jobs == 1)
+    return benchmark, Setting(
+        Path(args.out), data, tuple(common), 2 if args.smoke else None, args.device, args.jobs == 1
+    )
+
+
+def run(args: argparse.Namespace) -> dict:
+    commit = _commit(ignore=tables_folder(args))  # of the code that trains: taken before the hours of training
+    benchmark, setting = prepare(args)
     stages = planned_stages(args)
     rows = [stage for stage in stages if stage.tokenizer]
     progress = Progress(len(REFERENCES) + len(stages) + len(rows))

@@ -1,0 +1,191 @@
+"""World models that move the world: every row against the strongest copies, in both trajectory settings.
+
+    python benchmarks/moving_world.py                          # the four paper rows, 3 seeds
+    python benchmarks/moving_world.py --rows cascadeocc --seeds 0
+    python benchmarks/moving_world.py --smoke --out /tmp/mw    # the whole pipeline at toy size
+
+On ``synthetic-v1`` val, the rows are trained as ``benchmarks/reproduce.py`` trains them (the same
+recipes, seeds and run folders, so runs made by either serve both; a rerun skips what has finished and
+resumes what was interrupted), then each is evaluated in the **planned** setting (the model plans its
+own trajectory) and the **ground-truth-trajectory** setting (it is fed the true future ego steps, as
+DOME and COME report), with the movable classes scored apart. Beside them, the references of each
+setting, named for what they know (docs/evaluation.md, "Reference rows"); the two the rows must beat
+are ``past-motion`` (planned: the past only) and ``warp+agents-cv`` (ground truth: the true ego future,
+the agents at constant velocity).
+
+Writes ``moving-world.json`` (per setting: ``references`` as {name: {miou, iou, movable_miou: 6
+values}} and ``rows`` as {name: [{seed, miou, iou, movable_miou}]}, steps 1 to 6) and
+``moving-world.md``, whose target lines say, at 1 / 2 / 3 s, whether every seed of a row is above the
+setting's target reference beyond the 95 % interval of their paired difference over scenes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+from reproduce import ROOT, ROWS, Progress, Stage, _commit, evaluated, perform_all, prepare
+
+from occworlds import from_pretrained
+from occworlds._io import json_text
+from occworlds.evaluation import evaluate_forecasting, evaluate_references
+from occworlds.metrics import EvaluationReport
+
+# Each setting's references, the one to beat last; the key is the JSON's, the value the evaluation's name.
+SETTINGS = {
+    "planned": ("planned", ("copy-last", "copy-warped", "past-motion")),
+    "ground_truth_trajectory": ("ground_truth", ("copy-last", "copy-warped", "warp+agents-cv")),
+}
+PER_STEP = ("miou", "iou", "movable_miou")
+SECONDS = ("1s", "2s", "3s")
+
+
+def evaluations(args: argparse.Namespace) -> dict:
+    """Train what is missing, evaluate what is not evaluated, and gather every report by setting."""
+    _, setting = prepare(args)
+    stages: list[Stage] = []
+    for seed in args.seeds:
+        for row in args.rows:
+            stages += [s for s in (Stage(seed, ROWS[row][0]), Stage(seed, row, ROWS[row][0])) if s not in stages]
+    rows = [stage for stage in stages if stage.tokenizer]
+    progress = Progress(len(stages) + len(SETTINGS) * (len(rows) + 3))
+    windows, protocol = setting.forecasting()
+    out = Path(args.out) / "moving-world"
+    reports: dict[str, dict] = {key: {"references": {}, "rows": {}} for key in SETTINGS}
+    for key, (_, names) in SETTINGS.items():
+        for name in names:
+
+            def reference(name: str = name) -> EvaluationReport:
+                (report,) = evaluate_references(windows, (name,), limit=setting.limit, progress=False)
+                return report
+
+            reports[key]["references"][name] = evaluated(out / key / f"{name}.json", reference, protocol)
+            progress(f"{key}: the {name} reference")
+    perform_all(stages, setting, args.jobs, progress)
+    for stage in rows:
+        model = from_pretrained(setting.out / stage.folder / "final")
+        for key, (trajectory, _) in SETTINGS.items():
+            evaluate = partial(
+                evaluate_forecasting, model, windows, limit=setting.limit, progress=False, name=stage.name,
+                trajectory=trajectory,
+            )  # fmt: skip
+            notes = protocol | {"trajectory": trajectory}
+            path = setting.out / stage.folder / f"eval-moving-{key}.json"
+            reports[key]["rows"].setdefault(stage.name, []).append(
+                evaluated(path, evaluate, notes) | {"seed": stage.seed}
+            )
+            progress(f"{stage}: evaluated, {key}")
+    return reports
+
+
+def per_step(report: dict) -> dict[str, list[float | None]]:
+    """The six per-step values of each metric; None where a step has no figure (no movable voxel)."""
+    forecasting = report["forecasting"]
+    return {k: [None if v is None or v != v else float(v) for v in forecasting.get(k, [])] for k in PER_STEP}
+
+
+def targets(reports: dict) -> dict[str, dict[str, dict[str, bool]]]:
+    """Per setting and row: at 1 / 2 / 3 s, whether every seed is above the setting's target reference on
+    both mIoU (or mIoU over the present classes, where the table reads that) and IoU, beyond the interval."""
+    met: dict[str, dict[str, dict[str, bool]]] = {}
+    for key, (_, names) in SETTINGS.items():
+        target = EvaluationReport.from_dict(reports[key]["references"][names[-1]])
+        met[key] = {}
+        for row, seeds in reports[key]["rows"].items():
+            verdicts = dict.fromkeys(SECONDS, True)
+            for seed in seeds:
+                differences = {d.figure: d for d in EvaluationReport.from_dict(seed).differences(target)}
+                for s in SECONDS:
+                    pair = [d for name, d in differences.items() if name.endswith(f"_{s}")]
+                    verdicts[s] &= bool(pair) and all(d.beyond and d.value > 0 for d in pair)
+            met[key][row] = verdicts
+    return met
+
+
+def table(result: dict) -> str:
+    lines = [
+        f"# World models that move the world ({result['benchmark']})",
+        "",
+        f"`{result['command']}` at {result['commit']}",
+        "",
+    ]
+    for key, (_, names) in SETTINGS.items():
+        lines += [
+            f"## {key.replace('_', ' ')}",
+            "",
+            "| row | mIoU 1 / 2 / 3 s | IoU 1 / 2 / 3 s | movable mIoU 1 / 2 / 3 s |",
+        ]
+        lines.append("|---|---|---|---|")
+        section = result[key]
+
+        def cells(values: dict[str, list[list[float]]]) -> list[str]:
+            out = []
+            for metric in PER_STEP:
+                runs = np.array(values[metric], dtype=np.float64)  # (seeds, 6)
+                picked = [runs[:, i] for i in (1, 3, 5) if runs.shape[1] > i]
+                out.append(
+                    " / ".join(
+                        f"{np.nanmean(p):.2f}" + (f" ± {np.ptp(p) / 2:.2f}" if len(p) > 1 else "") for p in picked
+                    )
+                )
+            return out
+
+        for name, scores in section["references"].items():
+            lines.append(f"| {name} | " + " | ".join(cells({m: [scores[m]] for m in PER_STEP})) + " |")
+        for name, seeds in section["rows"].items():
+            lines.append(
+                f"| {name} ({len(seeds)} seeds) | "
+                + " | ".join(cells({m: [s[m] for s in seeds] for m in PER_STEP}))
+                + " |"
+            )
+        lines.append("")
+        for name, verdicts in result["targets"][key].items():
+            said = ", ".join(f"{s} {'met' if ok else 'not met'}" for s, ok in verdicts.items())
+            lines.append(f"- {name} above {names[-1]} beyond the interval, every seed: {said}.")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--benchmark", default="synthetic-v1")
+    parser.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS, help="the rows to train and evaluate")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--out", default="runs/synthetic-v1", help="the runs, shared with benchmarks/reproduce.py")
+    parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
+    parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time, each on its share of the threads")
+    parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU)")
+    parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
+    args = parser.parse_args()
+    folder = Path(args.tables or (args.out if args.smoke else ROOT / "docs" / "reproduction"))
+    commit = _commit(ignore=folder)
+    reports = evaluations(args)
+    result = {
+        "benchmark": args.benchmark + (" (smoke size)" if args.smoke else ""),
+        "command": " ".join(["python", "benchmarks/moving_world.py", *sys.argv[1:]]),
+        "commit": commit,
+        "torch": torch.__version__,
+        "targets": targets(reports),
+    }
+    for key in SETTINGS:
+        result[key] = {
+            "references": {name: per_step(r) for name, r in reports[key]["references"].items()},
+            "rows": {
+                name: [{"seed": s["seed"], **per_step(s)} for s in seeds]
+                for name, seeds in reports[key]["rows"].items()
+            },
+        }
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "moving-world.json").write_text(json_text(result))
+    (folder / "moving-world.md").write_text(table(result))
+    print(table(result))
+    print(f"wrote {folder / 'moving-world'}.md and .json")
+
+
+if __name__ == "__main__":
+    main()
