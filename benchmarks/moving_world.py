@@ -106,6 +106,13 @@ def targets(reports: dict) -> dict[str, dict[str, dict[str, bool]]]:
     return met
 
 
+def _mean_and_half_range(values: np.ndarray) -> str:
+    """A cell over seeds: the mean, and the half range with two seeds or more; "-" with none."""
+    if not len(values):
+        return "-"
+    return f"{values.mean():.2f}" + (f" ± {np.ptp(values) / 2:.2f}" if len(values) > 1 else "")
+
+
 def table(result: dict) -> str:
     lines = [
         f"# World models that move the world ({result['benchmark']})",
@@ -125,13 +132,9 @@ def table(result: dict) -> str:
         def cells(values: dict[str, list[list[float]]]) -> list[str]:
             out = []
             for metric in PER_STEP:
-                runs = np.array(values[metric], dtype=np.float64)  # (seeds, 6)
-                picked = [runs[:, i] for i in (1, 3, 5) if runs.shape[1] > i]
-                out.append(
-                    " / ".join(
-                        f"{np.nanmean(p):.2f}" + (f" ± {np.ptp(p) / 2:.2f}" if len(p) > 1 else "") for p in picked
-                    )
-                )
+                runs = np.array(values[metric], dtype=np.float64)  # (seeds, 6); None (no figure) is NaN
+                picked = [runs[~np.isnan(runs[:, i]), i] for i in (1, 3, 5) if runs.shape[1] > i]
+                out.append(" / ".join(_mean_and_half_range(p) for p in picked))
             return out
 
         for name, scores in section["references"].items():

@@ -308,3 +308,19 @@ def test_ego_events_tell_stops_and_starts_from_the_steps():
     assert event({"rel_poses": torch.tensor([moving] * 7 + [standing] * 4)}) == "stops"
     assert event({"rel_poses": torch.tensor([standing] * 8 + [moving] * 3)}) == "starts"
     assert event({"rel_poses": torch.tensor([moving] * 4 + [standing] * 7)}) == "neither"  # stopped already
+
+
+def test_the_moving_world_tables_read_each_setting_and_say_the_targets():
+    benchmark("reproduce")  # moving_world builds on it
+    moving = benchmark("moving_world")
+    report = {"forecasting": {"miou": [50.0] * 6, "iou": [70.0] * 6, "movable_miou": [10.0, float("nan")] + [5.0] * 4}}
+    steps = moving.per_step(report)
+    assert steps["movable_miou"][:2] == [10.0, None] and steps["iou"] == [70.0] * 6  # NaN (no movable voxel) -> null
+    rows = [{"seed": s, **steps} for s in (0, 1)]
+    result = {"benchmark": "b", "command": "c", "commit": "x"}
+    result["targets"] = {key: {"row": {"1s": True, "2s": False, "3s": False}} for key in moving.SETTINGS}
+    for key in moving.SETTINGS:
+        result[key] = {"references": {"past-motion": steps}, "rows": {"row": rows}}
+    text = moving.table(result)
+    assert text.count("| row (2 seeds) | 50.00 ± 0.00 / 50.00 ± 0.00 / 50.00 ± 0.00 |") == 2
+    assert "- row above warp+agents-cv beyond the interval, every seed: 1s met, 2s not met, 3s not met." in text
