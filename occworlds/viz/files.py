@@ -140,7 +140,7 @@ def draw_forecast(
     )
     written += _animations(out / "forecast", _animation_columns(shown), drawing, video=video)
     if view:
-        written.append(view_forecast(out / "view.html", shown))
+        written.append(_write_view(out / "view.html", shown))
     return written
 
 
@@ -179,7 +179,7 @@ def _animations(stem: Path, columns: list[Column], drawing: Drawing, *, video: b
     return written
 
 
-def view_forecast(path: Path, shown: OnDisk) -> Path:
+def _write_view(path: Path, shown: OnDisk) -> Path:
     """The 3D viewer of `shown` at `path`."""
     kind = {"frame": "a frame", "scene": "a scene", "forecast": "a forecast"}[shown.kind]
     d = shown.drawing
@@ -245,4 +245,4 @@ def view_path(path: str | Path, out: str | Path | None = None) -> Path:
         out = {"frame": path.with_suffix(".html"), "forecast": path / "view.html"}.get(
             shown.kind, Path.cwd() / f"{shown.name}.html"
         )
-    return view_forecast(Path(out), shown)
+    return _write_view(Path(out), shown)
