@@ -181,7 +181,7 @@ def test_error_colours_are_apart_from_every_class_and_from_each_other_for_colour
     errors = np.array(list(ERROR_COLOURS.values()))
     classes = _lab(_linear(COLOURS[:FREE]))
     to_classes = np.linalg.norm(_lab(_linear(errors))[:, None] - classes[None], axis=-1)
-    assert to_classes.min() > 29, to_classes.min()  # the old "missed" red was 8 from pedestrian
+    assert to_classes.min() > 29, to_classes.min()  # the old "missed" red was 13 from pedestrian
     for name, matrix in DICHROMATS.items():
         seen = _lab(np.clip(_linear(errors) @ np.array(matrix).T, 0, 1))
         apart = np.linalg.norm(seen[:, None] - seen[None], axis=-1)[np.triu_indices(len(errors), 1)]

@@ -14,7 +14,7 @@ MAX_LUMA = 0.75
 
 # What an error map paints per voxel or bird's-eye column: three colours of Paul Tol's schemes and a
 # pale green for the many correct cells, searched to be at least 29 CIELAB units from every class colour
-# of `palette()` (the old red "missed" was 8 from pedestrian) and at least 32 from each other under
+# of `palette()` (the old red "missed" was 13 from pedestrian) and at least 32 from each other under
 # simulated protan, deutan and tritan vision (Machado et al. 2009); tests/test_viz.py measures both.
 ERROR_COLOURS: dict[str, tuple[int, int, int]] = {
     "correct": (204, 246, 210),  # pale green
