@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from reproduce import ROOT, ROWS, Progress, Stage, _commit, evaluated, perform_all, prepare
+from reproduce import ROOT, ROWS, Progress, Stage, _commit, _reference, evaluated, perform_all, prepare
 
 from occworlds import from_pretrained
 from occworlds._io import json_text
-from occworlds.evaluation import evaluate_forecasting, evaluate_references
+from occworlds.evaluation import evaluate_forecasting
 from occworlds.metrics import EvaluationReport
 
 # Each setting's references, the one to beat last; the key is the JSON's, the value the evaluation's name.
@@ -52,19 +52,17 @@ def evaluations(args: argparse.Namespace) -> dict:
         for row in args.rows:
             stages += [s for s in (Stage(seed, ROWS[row][0]), Stage(seed, row, ROWS[row][0])) if s not in stages]
     rows = [stage for stage in stages if stage.tokenizer]
-    progress = Progress(len(stages) + len(SETTINGS) * (len(rows) + 3))
+    # Each reference once: none reads the trajectory a setting feeds the models.
+    names = list(dict.fromkeys(name for _, refs in SETTINGS.values() for name in refs))
+    progress = Progress(len(stages) + len(names) + len(SETTINGS) * len(rows))
     windows, protocol = setting.forecasting()
-    out = Path(args.out) / "moving-world"
-    reports: dict[str, dict] = {key: {"references": {}, "rows": {}} for key in SETTINGS}
-    for key, (_, names) in SETTINGS.items():
-        for name in names:
-
-            def reference(name: str = name) -> EvaluationReport:
-                (report,) = evaluate_references(windows, (name,), limit=setting.limit, progress=False)
-                return report
-
-            reports[key]["references"][name] = evaluated(out / key / f"{name}.json", reference, protocol)
-            progress(f"{key}: the {name} reference")
+    out = Path(args.out) / "moving-world" / "references"
+    references = {}
+    for name in names:
+        evaluate = partial(_reference, name, windows, setting.limit)
+        references[name] = evaluated(out / f"{name}.json", evaluate, protocol)
+        progress(f"the {name} reference")
+    reports = {key: {"references": {n: references[n] for n in refs}, "rows": {}} for key, (_, refs) in SETTINGS.items()}
     perform_all(stages, setting, args.jobs, progress)
     for stage in rows:
         model = from_pretrained(setting.out / stage.folder / "final")

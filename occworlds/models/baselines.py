@@ -180,14 +180,14 @@ class AgentsMoved(CopyLast):
         else:
             last = {k: v[:, H - 1] for k, v in agents.items()}
         moved = move_agents(occ[:, -1], last, steps, self.spec, lidar2ego[:, H - 1])
-        out = self.row.forecast(occ, rel_poses, commands, steps, **kw)
-        frames = [  # step s: the frame whose agents stand where they are at s, moved by the row to s
-            self.row.forecast(
-                torch.cat([occ[:, :-1], moved[:, s : s + 1]], 1), rel_poses, commands, steps, **kw
-            ).occupancy[:, s]
+        # Step s: the last frame with its agents where they stand at s, moved by the row to s. The row's
+        # trajectory does not depend on the frame, so any of these forecasts carries it.
+        forecasts = [
+            self.row.forecast(torch.cat([occ[:, :-1], moved[:, s : s + 1]], 1), rel_poses, commands, steps, **kw)
             for s in range(steps)
         ]
-        return out._replace(occupancy=torch.stack(frames, 1))
+        frames = [f.occupancy[:, s] for s, f in enumerate(forecasts)]
+        return forecasts[0]._replace(occupancy=torch.stack(frames, 1))
 
 
 # Every reference row by name, built from the grid's spec.

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..contract import OCC3D_CLASS_NAMES, OCC3D_PALETTE
 
-__all__ = ["ERROR_COLOURS", "MAX_LUMA", "TRAJECTORY_COLOURS", "palette"]
+__all__ = ["ERROR_COLOURS", "MAX_LUMA", "TRAJECTORY_COLOURS", "palette", "trajectory_colour"]
 
 # The darkest a class colour may be kept at against the white background: luma 0.75 keeps OccWorld's
 # hues recognisable while manmade (230, 230, 250), luma 0.91, was nearly invisible on white.
@@ -23,6 +23,11 @@ ERROR_COLOURS: dict[str, tuple[int, int, int]] = {
     "false alarm": (51, 187, 238),  # cyan: in the forecast, not in the truth
 }
 TRAJECTORY_COLOURS: dict[str, tuple[int, int, int]] = {"ground truth": (0, 160, 0), "planned": (0, 0, 0)}
+
+
+def trajectory_colour(label: str) -> tuple[int, int, int]:
+    """The colour of a trajectory: its own for the known labels, blue for any other."""
+    return TRAJECTORY_COLOURS.get(label, (0, 0, 255))
 
 
 def palette() -> np.ndarray:

@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 
 from ..contract import FRAME_RATE_HZ
 from ..errors import InputError
+from ..metrics.report import SCALES
 
 __all__ = ["horizon_figure", "training_figure"]
 
@@ -77,14 +78,16 @@ def horizon_figure(report: Mapping[str, Any]) -> Figure:
             if not values:
                 continue
             (line,) = ax.plot(seconds, values, marker="o", markersize=3, label=row["name"])
-            low, high, at = [], [], []
-            for s, v in zip(seconds, values):
-                interval = row.get("intervals", {}).get(f"{metric}_{s:g}s")
-                if interval is not None and float(s).is_integer():
-                    scale = 100.0 if metric == "collision_at" else 1.0
-                    low.append(v - interval[0] * scale), high.append(interval[1] * scale - v), at.append((s, v))
-            if at:
-                xs, ys = zip(*at)
+            scale, intervals = SCALES.get(metric, 1.0), row.get("intervals", {})
+            bars = [  # (seconds, value, interval) at the whole seconds the report has intervals for
+                (s, v, intervals[f"{metric}_{s:g}s"])
+                for s, v in zip(seconds, values)
+                if float(s).is_integer() and f"{metric}_{s:g}s" in intervals
+            ]
+            if bars:
+                xs, ys, spans = zip(*bars)
+                low = [v - span[0] * scale for v, span in zip(ys, spans)]
+                high = [span[1] * scale - v for v, span in zip(ys, spans)]
                 dodge = (n - (len(rows) - 1) / 2) * 0.04  # rows' bars side by side, not on top of each other
                 ax.errorbar(np.add(xs, dodge), ys, yerr=[low, high], fmt="none", ecolor=line.get_color(), capsize=3)
         ax.set(title=LABELS[metric], xlabel="horizon (s)")
@@ -101,6 +104,6 @@ def _curve(row: Mapping[str, Any], metric: str) -> tuple[list[float], list[float
         values = (row.get("forecasting") or {}).get(metric) or []
         return [(s + 1) / FRAME_RATE_HZ for s in range(len(values))], list(values)
     planning = row.get("planning") or {}
-    scale = 100.0 if metric == "collision_at" else 1.0
+    scale = SCALES.get(metric, 1.0)
     points = [(s, planning[f"{metric}_{s}s"] * scale) for s in (1, 2, 3) if f"{metric}_{s}s" in planning]
     return [float(s) for s, _ in points], [v for _, v in points]

@@ -24,7 +24,7 @@ from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 from ..contract import OCC3D_CLASS_NAMES
 from ..errors import InputError
 from .bev import EGO_SIZE, NUSCENES_LIDAR2EGO, bev_extent, bev_image, error_image, lidar_to_ego
-from .colours import ERROR_COLOURS, TRAJECTORY_COLOURS, palette
+from .colours import ERROR_COLOURS, palette, trajectory_colour
 from .slices import section
 from .voxels import render_voxels
 
@@ -33,6 +33,7 @@ __all__ = [
     "Column",
     "Drawing",
     "figure_pixels",
+    "figure_rows",
     "forecast_figure",
     "legend_handles",
     "present_classes",
@@ -85,11 +86,9 @@ def draw_tile(ax: Axes, image: np.ndarray, grid: tuple[int, int], drawing: Drawi
     ax.imshow(image, extent=extent, interpolation="none")
     length, width = EGO_SIZE
     ax.add_patch(Rectangle((-width / 2, -length / 2), width, length, fill=False, edgecolor="black", linewidth=1.2))
-    for label, points in (drawing.trajectories or {}).items():
-        if step == 0:
-            continue
+    for label, points in (drawing.trajectories or {}).items() if step else ():  # the present has no path yet
         path = np.concatenate([np.zeros((1, 2)), lidar_to_ego(points[:step], drawing.lidar2ego)])  # (S + 1, 2)
-        colour = _rgb(TRAJECTORY_COLOURS.get(label, (0, 0, 255)))
+        colour = _rgb(trajectory_colour(label))
         ax.plot(path[:, 1], path[:, 0], color=colour, linewidth=1.2, marker="o", markersize=2.5)
     ax.set_xlim(extent[:2])
     ax.set_ylim(extent[2:])
@@ -112,8 +111,7 @@ def legend_handles(
     ]
     handles.append(Patch(facecolor="none", edgecolor="black", label="ego"))
     handles += [
-        Line2D([], [], color=_rgb(TRAJECTORY_COLOURS.get(t, (0, 0, 255))), marker="o", markersize=3, label=t)
-        for t in trajectories
+        Line2D([], [], color=_rgb(trajectory_colour(t)), marker="o", markersize=3, label=t) for t in trajectories
     ]
     if errors:
         handles += [Patch(facecolor=_rgb(c), label=name) for name, c in ERROR_COLOURS.items()]
@@ -130,6 +128,16 @@ def _add_legend(fig: Figure, handles: list, columns: int) -> None:
     fig.legend(handles=handles, loc="outside lower center", ncol=columns, frameon=False, fontsize="small")
 
 
+def figure_rows(columns: Sequence[Column]) -> list[str]:
+    """The rows `columns` fill, in :data:`ROWS`' order: the errors where some column has both frames."""
+    has = {
+        "truth": any(c.truth is not None for c in columns),
+        "forecast": any(c.forecast is not None for c in columns),
+        "errors": any(c.truth is not None and c.forecast is not None for c in columns),
+    }
+    return [r for r in ROWS if has[r]]
+
+
 def forecast_figure(
     columns: Sequence[Column],
     drawing: Drawing,
@@ -141,12 +149,7 @@ def forecast_figure(
     """A column per time, the truth above the forecast above the error map (where both are given), a
     legend below. `rows` and `classes` (the legend's, default: those in the frames) fix what the frames
     of an animation show, so that all keep one layout."""
-    has = {
-        "truth": any(c.truth is not None for c in columns),
-        "forecast": any(c.forecast is not None for c in columns),
-        "errors": any(c.truth is not None and c.forecast is not None for c in columns),
-    }
-    rows = list(rows or [r for r in ROWS if has[r]])
+    rows = list(rows or figure_rows(columns))
     unknown = set(rows) - set(ROWS)
     if unknown:
         raise InputError(f"rows must be among {ROWS}, got {sorted(unknown)}.")

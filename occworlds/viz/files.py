@@ -19,6 +19,7 @@ from .figures import (
     Column,
     Drawing,
     figure_pixels,
+    figure_rows,
     forecast_figure,
     present_classes,
     save_figure,
@@ -131,7 +132,7 @@ def draw_forecast(
         columns.insert(0, Column("now (last observed)", now, None) if truth is not None else Column("now", None, now))
     out.mkdir(parents=True, exist_ok=True)
     written = [save_figure(forecast_figure(columns, drawing), out / f"panel{suffix}", dpi=dpi)]
-    last = f"{_seconds(len(forecast))}"
+    last = _seconds(len(forecast))
     cubes = [("truth " + last, truth[-1])] if truth is not None else []
     written.append(
         save_figure(
@@ -163,9 +164,7 @@ def _animation_columns(shown: OnDisk) -> list[Column]:
 def _animations(stem: Path, columns: list[Column], drawing: Drawing, *, video: bool) -> list[Path]:
     """``<stem>.gif`` and (with `video`, where imageio-ffmpeg is installed) ``<stem>.mp4``: a frame per column,
     every frame with the rows of the whole animation, so that all share one size."""
-    rows = [r for r in ("truth", "forecast") if any(getattr(c, r) is not None for c in columns)]
-    if len(rows) == 2:
-        rows.append("errors")
+    rows = figure_rows(columns)  # those of the whole animation, in every frame
     classes = present_classes([f for c in columns for f in (c.truth, c.forecast) if f is not None], drawing.free_class)
     frames = [
         figure_pixels(forecast_figure([c], drawing, rows=rows, classes=classes), dpi=ANIMATION_DPI) for c in columns
@@ -198,6 +197,8 @@ def _target(path: Path, out: str | Path | None, shown: OnDisk, suffix: str) -> P
     """Where the pictures of `path` go: a file for a frame (`out` when it names one), else a folder."""
     if shown.kind == "frame":
         if out is not None and Path(out).suffix:
+            if Path(out).suffix not in FIGURE_FORMATS:
+                raise InputError(f"--out {out}: a frame is drawn into a {', '.join(FIGURE_FORMATS)} file or a folder.")
             return Path(out)
         return path.with_suffix(suffix) if out is None else Path(out) / f"{shown.name}{suffix}"
     if out is not None and Path(out).suffix:
@@ -222,8 +223,6 @@ def render_path(
     """
     path = Path(path)
     shown = read_path(path)
-    if shown.kind == "frame" and out is not None and Path(out).suffix and Path(out).suffix not in FIGURE_FORMATS:
-        raise InputError(f"--out {out}: a frame is drawn into a {', '.join(FIGURE_FORMATS)} file or a folder.")
     target = _target(path, out, shown, suffix)
     if shown.kind == "frame":
         return [save_figure(scene_figure(shown.observed[0], shown.drawing), target, dpi=dpi)]

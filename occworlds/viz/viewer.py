@@ -23,7 +23,7 @@ import numpy as np
 from ..contract import OCC3D_CLASS_NAMES
 from ..errors import InputError
 from .bev import EGO_SIZE, NUSCENES_LIDAR2EGO, lidar_to_ego
-from .colours import ERROR_COLOURS, TRAJECTORY_COLOURS, palette
+from .colours import ERROR_COLOURS, palette, trajectory_colour
 from .voxels import EGO_HEIGHT, ego_ground
 
 __all__ = ["ViewerTime", "write_viewer"]
@@ -110,7 +110,7 @@ def write_viewer(
         "grids": packed,
         "trajectories": {
             label: {
-                "colour": _hex(TRAJECTORY_COLOURS.get(label, (0, 0, 255))),
+                "colour": _hex(trajectory_colour(label)),
                 "points": lidar_to_ego(points, lidar2ego).round(3).tolist(),  # (S, 2) forward, left
             }
             for label, points in (trajectories or {}).items()
