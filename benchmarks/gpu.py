@@ -4,8 +4,10 @@
     python benchmarks/gpu.py --device cpu --tiny --no-compile --presets cascadeocc \
         --precisions fp32 --train-precision fp32           # what CI runs
 
-Per preset, on the card it names: forecast FPS and peak memory in fp32 and bf16, eager and with
-``torch.compile`` (benchmarks/inference.py's measurement); whether the cached rollout gives the full
+Per preset, on the card it names: forecast FPS and peak memory in fp32 and bf16, eager and with the
+forecaster compiled by ``torch.compile`` (on a GPU in ``reduce-overhead`` mode, which replays the
+static rollout's step as a CUDA graph; benchmarks/inference.py's measurement, with its count of
+recompilations after warm-up); whether the cached rollout gives the full
 recompute's tokens and trajectory on this device; and one world-model training step at the paper's
 batch (OccWorld: 1 per GPU, 16-frame windows) in bf16, with and without activation checkpointing
 (benchmarks/train.py's). Writes ``gpu.json`` and ``gpu.md`` (the tables docs/performance.md shows)
@@ -50,7 +52,8 @@ def forecasting(names: list[str], device: torch.device, args: argparse.Namespace
         model = build_model(name).to(device).eval()
         window = window or inference.scene_window(tuple(model.tokenizer.grid_size), tmp, device)
         results[name] = {"agreement": rollout_agreement(model, window), "rows": []}
-        for compiled in (False, True) if args.compile else (False,):
+        mode = "reduce-overhead" if device.type == "cuda" else "default"  # CUDA graphs where there are any
+        for compiled in (None, mode) if args.compile else (None,):
             options = argparse.Namespace(precisions=args.precisions, repeats=args.repeats, compile=compiled)
             options.skip_uncached = True  # the agreement above runs it once; its time is inference.py's business
             rows = inference.measure(
@@ -80,16 +83,18 @@ def markdown(report: dict) -> str:
         f"GPU suite on **{report['device']}**, torch {report['torch']}, grid {report['grid']}, batch 1, "
         f"{report['seconds']:.0f} s in all (`python benchmarks/gpu.py`).",
         "",
-        "| preset | precision | compile | forecast s | FPS | peak MB | cached = full rollout (tokens, pose gap m) |",
-        "|---|---|---|---:|---:|---:|---|",
+        "| preset | precision | compile | forecast s | FPS | peak MB | recompiles after warm-up "
+        "| cached = full rollout (tokens, pose gap m) |",
+        "|---|---|---|---:|---:|---:|---:|---|",
     ]
     for name, result in report["forecasting"].items():
         agree = result["agreement"]
         same = f"{100 * agree['tokens_equal']:.1f}%, {agree['max_pose_gap_m']:.1e}"
         for r in result["rows"]:
+            recompiles = "-" if r["graphs"] is None else r["graphs"]["after"]
             lines.append(
-                f"| {name} | {r['precision']} | {'yes' if r['compile'] else 'no'} | {r['seconds']['forecast']:.3f} | "
-                f"{r['fps']:.1f} | {r['peak_mb']:,.0f} | {same} |"
+                f"| {name} | {r['precision']} | {r['compile'] or 'no'} | {r['seconds']['forecast']:.3f} | "
+                f"{r['fps']:.1f} | {r['peak_mb']:,.0f} | {recompiles} | {same} |"
             )
     lines += [
         "",

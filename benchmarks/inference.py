@@ -14,7 +14,10 @@ the transformer over all frames); peak memory of one forecast; and, for bf16, ho
 predicted tokens and voxels equal fp32's. A matmul of 2048^3 measures the machine's peak, against
 which each stage's FLOP rate is given. The bundled trained model (``cascadeocc-tiny.synthetic``)
 gives the bf16 agreement of a trained model too, where logits are decisive rather than near ties.
-``--compile`` adds ``torch.compile`` (its compilation happens in the warm-up calls, untimed).
+``--compile [MODE]`` compiles the forecaster with ``torch.compile`` (``reduce-overhead``: with CUDA
+graphs) and counts its graphs: a rollout of two steps warms it up (the history's pass and one step,
+untimed), and the timed calls of six steps after it should compile nothing more, the rollout's cache
+being static (``occworlds.rollout_cache``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from functools import partial
 from pathlib import Path
 
 import torch
+from torch._dynamo.utils import counters
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
 from occworlds import from_pretrained
@@ -94,6 +98,18 @@ class Forecasting:
         return self.model.forecast(self.occ, self.poses, self.commands, STEPS)
 
 
+def compiled_graphs() -> int:
+    """Graphs that dynamo has compiled in this process."""
+    return counters["stats"]["unique_graphs"]
+
+
+def warm_up(model: WorldModel, bench: Forecasting) -> int:
+    """A rollout of two steps, which compiles the history's pass and a step: how many graphs it compiled."""
+    before = compiled_graphs()
+    model.rollout(bench.tokens, bench.poses, bench.history_commands, bench.future[:, :2])
+    return compiled_graphs() - before
+
+
 def agreement(result: Forecast, reference: Forecast) -> dict[str, float]:
     """Fractions of predicted tokens (finest scale: first step, all steps) and voxels equal to the reference's."""
     tokens, ref = result.tokens[-1], reference.tokens[-1]
@@ -117,14 +133,17 @@ def measure(model: WorldModel, window: dict, device: torch.device, args: argpars
             "rollout_uncached": gflops(uncached),
         }
         if args.compile:  # after counting: the counter needs the eager ops
-            model.tokenizer.compile(dynamic=True)
-            model.forecaster.compile(dynamic=True)
+            model.forecaster.compile(mode=None if args.compile == "default" else args.compile)
         for precision in args.precisions:
             with autocast(device, precision):
+                graphs = warm_up(model, bench) if args.compile else 0
+                start = compiled_graphs()
                 bench = Forecasting(model, window)  # the tokens that this precision encodes and predicts
                 stages = {"encode": bench.encode, "rollout": bench.rollout, "decode": bench.decode}
                 seconds = {s: time_call(fn, device, repeats=args.repeats).median_ms / 1e3 for s, fn in stages.items()}
                 seconds["forecast"] = time_call(bench.forecast, device, repeats=args.repeats).median_ms / 1e3
+                # before the rollout without the cache, whose every length is a new graph
+                compiled = compiled_graphs() - start if args.compile else None
                 if not args.skip_uncached:
                     uncached = partial(bench.rollout, use_cache=False)
                     seconds["rollout_uncached"] = time_call(uncached, device, repeats=1, warmup=0).median_ms / 1e3
@@ -138,6 +157,7 @@ def measure(model: WorldModel, window: dict, device: torch.device, args: argpars
                     "seconds": seconds,
                     "fps": STEPS / seconds["forecast"],
                     "peak_mb": peak,
+                    "graphs": None if compiled is None else {"warm_up": graphs, "after": compiled},
                     "agreement_with_fp32": None
                     if reference is None or precision == "fp32"
                     else agreement(result, reference),
@@ -166,6 +186,11 @@ def trained_agreement(tmp: Path, device: torch.device, precision: str, scenes: i
     return totals
 
 
+def compile_note(mode: str | bool | None) -> str:
+    # Reports from before the modes say False for eager.
+    return f", the forecaster compiled by torch.compile ({mode})" if mode else ""
+
+
 def percent(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}%"
 
@@ -175,7 +200,7 @@ def tables(report: dict) -> str:
     peaks = report["matmul_peak_gflops"]
     lines = [
         f"Forecasting on {report['device']}, grid {report['grid']}, batch 1, {HISTORY} observed -> {STEPS} forecast "
-        f"frames, torch {report['torch']}{' with torch.compile' if report['compile'] else ''}; matmul peak "
+        f"frames, torch {report['torch']}{compile_note(report['compile'])}; matmul peak "
         + ", ".join(f"{p} {g:.0f} GFLOP/s" for p, g in peaks.items()),
         "",
         "| preset | params | GFLOP encode / rollout / decode | rollout GFLOP without cache |",
@@ -205,6 +230,17 @@ def tables(report: dict) -> str:
                 f"{percent(agree.get('tokens_step1'))} / {percent(agree.get('tokens_all'))} | "
                 f"{percent(agree.get('voxels_all'))} |"
             )
+    if report["compile"]:
+        lines += [
+            "",
+            "| preset | precision | graphs compiled in the warm-up (history, one step) | recompiles after warm-up |",
+            "|---|---|---:|---:|",
+        ]
+        lines += [
+            f"| {name} | {r['precision']} | {r['graphs']['warm_up']} | {r['graphs']['after']} |"
+            for name, rows in report["presets"].items()
+            for r in rows
+        ]
     for precision, agree in report["trained_agreement"].items():
         lines += [
             "",
@@ -224,7 +260,10 @@ def main() -> None:
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per stage, after a warm-up call")
-    parser.add_argument("--compile", action="store_true", help="torch.compile the tokenizer and the forecaster")
+    parser.add_argument(
+        "--compile", nargs="?", const="default", choices=("default", "reduce-overhead", "max-autotune"),
+        help="torch.compile the forecaster in this mode (reduce-overhead: CUDA graphs)",
+    )  # fmt: skip
     parser.add_argument("--skip-uncached", action="store_true", help="do not time the rollout without the cache")
     parser.add_argument("--agreement-scenes", type=int, default=4, help="scenes of the trained model's agreement")
     parser.add_argument("--json", help="also write the results to this file")

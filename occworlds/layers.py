@@ -18,7 +18,6 @@ __all__ = [
     "FeedForward",
     "attention",
     "causal_mask",
-    "extend_cache",
     "matmul_attention",
     "set_activation_checkpointing",
     "takes_matmuls",
@@ -33,12 +32,6 @@ def causal_mask(queries: int, keys: int, *, offset: int = 0, device: torch.devic
     """(queries, keys) bool, True where query i (at absolute position offset + i) may see key j <= offset + i."""
     q = torch.arange(queries, device=device)[:, None] + offset
     return torch.arange(keys, device=device)[None, :] <= q
-
-
-def extend_cache(cache: dict[str, torch.Tensor], key: str, new: torch.Tensor, dim: int) -> torch.Tensor:
-    """Append `new` to ``cache[key]`` along `dim` (the time axis) and return the whole."""
-    cache[key] = new if key not in cache else torch.cat([cache[key], new], dim=dim)
-    return cache[key]
 
 
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

@@ -285,7 +285,7 @@ def test_a_mixer_whose_step_returns_float64_fails_the_incremental_step(fresh_reg
     broken = _register_mixer(fresh_registry, "bad:wide-step", lambda self, q, c: self.proj(c))
     broken.step = lambda self, q, c, cache: TemporalMixer.step(self, q, c, cache).double()
     with pytest.raises(
-        ConformanceError, match=r"'incremental step at 3 frames': .*step\(\) returns \['torch.float64'\]"
+        ConformanceError, match=r"'incremental step at 3 frames, growing cache': .*step\(\) returns \['torch.float64'\]"
     ):
         check_mixer("bad:wide-step")
 

@@ -32,6 +32,7 @@ LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
             "ego",
             "precision",
             "layers",
+            "rollout_cache",
             "cards",
             "hub.format",
             "hub.download",

@@ -21,7 +21,9 @@ codes under teacher forcing, or the embedding of the forecaster's own (sampled) 
 A forecaster with ``supports_cache = True`` also runs incrementally: given a :class:`RolloutCache`,
 its inputs are only the frames after ``cache.frames`` and its outputs are those frames' positions,
 equal to a full pass over all frames (causality makes the earlier positions unchanged). Rollout then
-computes each frame once instead of once per step; forecasters without it are rerun in full.
+computes each frame once instead of once per step; forecasters without it are rerun in full. Its
+forward reads where the new frames begin from ``cache.position`` (an int, or a 0-d tensor in a
+static cache); the base class checks the inputs and counts the frames (``cache.advance``).
 
 A forecaster with ``predicts_latents = True`` (:mod:`occworlds.forecasters.latent`) gives continuous
 next-frame latents (``out.latents``) instead of logits and learns by its own ``denoising_loss``.
@@ -42,28 +44,12 @@ from ..contract import check_ego
 from ..ego import to_next_frame
 from ..errors import InputError
 from ..registry import register_base
+from ..rollout_cache import CacheSlot, RolloutCache
 from ..tokenizers.base import TokenScale
 
-__all__ = ["ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache"]
+__all__ = ["CacheSlot", "ForecastOutput", "Forecaster", "ForecasterConfig", "Guide", "RolloutCache"]
 
 Guide = Callable[[int, torch.Tensor], torch.Tensor]
-
-
-class RolloutCache:
-    """What the temporal layers of one forecaster keep of the frames fed so far (``frames`` of them):
-    one dict per layer, owned by that layer's mixer (see :meth:`TemporalMixer.step`)."""
-
-    def __init__(self) -> None:
-        self.frames = 0
-        self._slots: dict[int, dict[str, torch.Tensor]] = {}
-
-    def slot(self, layer: torch.nn.Module) -> dict[str, torch.Tensor]:
-        return self._slots.setdefault(id(layer), {})
-
-    @property
-    def nbytes(self) -> int:
-        """The memory the cached tensors take."""
-        return sum(t.nbytes for slot in self._slots.values() for t in slot.values())
 
 
 class ForecastOutput(NamedTuple):
@@ -148,20 +134,41 @@ class Forecaster(Component, abc.ABC):
         """Teacher-forced pass over a whole sequence, or over the frames after ``cache.frames`` when
         a cache is given (``supports_cache``); see the module docstring."""
 
-    def __call__(self, *args: object, guide: Guide | None = None, **kwargs: object) -> ForecastOutput:
-        """forward, with guide()'s rule held for every forecaster, plugins included: guide(k, logits_k)
-        returns frame t+1's codes of scale k (under teacher forcing, the target), so it may be asked
-        only for a coarser scale, with the forecaster's own, final prediction of that scale. Asking for
-        the scale being predicted reads its answer; the rule makes that an error, not a silent leak."""
+    def __call__(
+        self,
+        codes: list[torch.Tensor],
+        rel_poses: torch.Tensor,
+        commands: torch.Tensor,
+        *,
+        guide: Guide | None = None,
+        cache: RolloutCache | None = None,
+    ) -> ForecastOutput:
+        """forward, between the input checks and the cache's count of the frames fed: both stay outside
+        forward, so a compiled forward reads no count that changes from step to step. And guide()'s rule
+        held for every forecaster, plugins included: guide(k, logits_k) returns frame t+1's codes of
+        scale k (under teacher forcing, the target), so it may be asked only for a coarser scale, with
+        the forecaster's own, final prediction of that scale. Asking for the scale being predicted reads
+        its answer; the rule makes that an error, not a silent leak."""
+        self.check_inputs(codes, rel_poses, commands, earlier=0 if cache is None else cache.frames)
+        cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
         if guide is None:
-            return super().__call__(*args, **kwargs)
+            out = super().__call__(codes, rel_poses, commands, **cached)
+        else:
+            out = self._guided(codes, rel_poses, commands, guide, cached)
+        if cache is not None:
+            cache.advance(codes[0].shape[1])
+        return out
+
+    def _guided(
+        self, codes: list[torch.Tensor], rel_poses: torch.Tensor, commands: torch.Tensor, guide: Guide, cached: dict
+    ) -> ForecastOutput:
         asked: list[tuple[int, torch.Tensor, int]] = []
 
         def recorded(k: int, logits: torch.Tensor) -> torch.Tensor:
             asked.append((k, logits, logits._version))  # the version counter: changed in place later?
             return guide(k, logits)
 
-        out = super().__call__(*args, guide=recorded, **kwargs)
+        out = super().__call__(codes, rel_poses, commands, guide=recorded, **cached)
         for k, logits, version in asked:
             own = out.logits[k] if 0 <= k < len(out.logits) else None
             if k >= len(self.scales) - 1 or logits is not own or logits._version != version:

@@ -57,10 +57,12 @@ def per_pixel(
     return rearrange(q, "(b h w) t c -> b t c h w", b=B, h=H, w=W)
 
 
-def frame_rows(table: nn.Embedding, first: int, frames: int) -> tuple[torch.Tensor, torch.Tensor]:
+def frame_rows(table: nn.Embedding, first: int | torch.Tensor, frames: int) -> tuple[torch.Tensor, torch.Tensor]:
     """A temporal embedding's rows (frames, C) for frames first .. first+frames-1, and for the frames
-    they predict, one later: tokens carry their own frame's, queries the next one's (OccWorld)."""
-    return table.weight[first : first + frames], table.weight[first + 1 : first + frames + 1]
+    they predict, one later: tokens carry their own frame's, queries the next one's (OccWorld).
+    `first` may be a 0-d tensor (a static cache's position)."""
+    rows = torch.arange(frames, device=table.weight.device) + first
+    return table(rows), table(rows + 1)
 
 
 def mlp(in_dim: int, out_dim: int) -> nn.Sequential:

@@ -87,8 +87,8 @@ class ScaleTransformer(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """codes (B, T, D, h, w), the codes the queries read (:meth:`Forecaster.query_codes`), pose_tokens
         (B, T, P), guidance (B, T, D_g, h, w) for frames t+1 -> logits (B, T, V, h, w), pose features
-        (B, T, P); with a cache, T new frames after ``cache.frames``."""
-        first, T = (cache.frames if cache is not None else 0), codes.shape[1]
+        (B, T, P); with a cache, T new frames from ``cache.position``."""
+        first, T = (cache.position if cache is not None else 0), codes.shape[1]
         x = per_frame(self.in_proj, codes)
         xq = x if query_codes is codes else per_frame(self.in_proj, query_codes)
         te_now, te_next = frame_rows(self.temporal_embeddings, first, T)
@@ -140,7 +140,6 @@ class CascadeForecaster(Forecaster):
         guide: Guide | None = None,
         cache: RolloutCache | None = None,
     ) -> ForecastOutput:
-        self.check_inputs(codes, rel_poses, commands, earlier=0 if cache is None else cache.frames)
         if guide is None and len(self.scales) > 1:
             raise InputError(
                 "The cascade forecaster needs guide(k, logits_k) -> codes of scale k for frames t+1, to guide "
@@ -158,6 +157,4 @@ class CascadeForecaster(Forecaster):
             scale_logits, pose_features = transformer(scale_codes, query_codes, pose_tokens, guidance, cache)
             logits.append(scale_logits)
             poses.append(self.pose_decoder(pose_features))
-        if cache is not None:
-            cache.frames += codes[0].shape[1]
         return ForecastOutput(logits, poses[-1], poses)

@@ -181,8 +181,7 @@ class LatentForecaster(Forecaster):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Frames' codes -> (features (B, T, L, C) of every token, the condition (B, T, C) of the
         denoiser, poses (B, T, M, 2)), each at frame t describing frame t+1."""
-        first = cache.frames if cache is not None else 0
-        self.check_inputs(codes, rel_poses, commands, earlier=first)
+        first = cache.position if cache is not None else 0
         (x,) = codes  # (B, T, D, h, w)
         B, T, _, h, _ = x.shape
         te_now, te_next = frame_rows(self.temporal_embeddings, first, T)  # (T, C) each
@@ -203,8 +202,6 @@ class LatentForecaster(Forecaster):
         features = rearrange(q, "b t c h w -> b t (h w) c")
         summary = torch.cat([features.mean(2), pose], dim=-1)  # (B, T, 2C)
         poses = self.pose_decoder(self.pose_head(summary))
-        if cache is not None:
-            cache.frames += T
         return features, pose, poses
 
     # ---- the denoiser ---------------------------------------------------------------------------
@@ -225,6 +222,7 @@ class LatentForecaster(Forecaster):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Teacher-forced training: frames' codes, the latents of the frames after them [(B, T, D, h, w)]
         -> (the denoiser's mean squared error at random noise levels (), poses (B, T, M, 2))."""
+        self.check_inputs(codes, rel_poses, commands)
         (target,) = targets
         if self.training and not self.calibrated:
             self.calibrate(target)

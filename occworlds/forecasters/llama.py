@@ -158,8 +158,8 @@ class LlamaForecaster(Forecaster):
         guide: Guide | None = None,  # every scale is read out at once: nothing to guide
         cache: RolloutCache | None = None,
     ) -> ForecastOutput:
+        # Hugging Face's own cache keeps the keys: the frames fed so far count as an int here.
         first = cache.frames if cache is not None else 0  # absolute index of the first frame given
-        self.check_inputs(codes, rel_poses, commands, earlier=first)
         tokens = self.embed_frames(codes, rel_poses, commands)  # (B, T, N + 1, C)
         B, T, n = tokens.shape[:3]
         frame_of = torch.arange(first + T, device=tokens.device).repeat_interleave(n)  # (L,) frame of each position
@@ -174,7 +174,6 @@ class LlamaForecaster(Forecaster):
         )
         if cache is not None:
             self._keep(cache, out.cache)
-            cache.frames += T
         hidden = rearrange(out.last_hidden_state, "b (t n) c -> b t n c", t=T)
         logits, start = [], 0
         for scale, head in zip(self.scales, self.heads):

@@ -152,8 +152,7 @@ class OccWorldForecaster(Forecaster):
         guide: Guide | None = None,  # single scale: nothing to guide
         cache: RolloutCache | None = None,
     ) -> ForecastOutput:
-        first = cache.frames if cache is not None else 0  # absolute index of the first frame given
-        self.check_inputs(codes, rel_poses, commands, earlier=first)
+        first = cache.position if cache is not None else 0  # absolute index of the first frame given
         (x,) = codes  # (B, T, C, H, W)
         T = x.shape[1]
         # Queries carry the embedding of the frame they predict (t + 1), tokens that of their own frame.
@@ -196,6 +195,4 @@ class OccWorldForecaster(Forecaster):
 
         logits = per_frame(self.conv_out, q)  # (B, T, V, H, W)
         poses = self.pose_decoder(self.pose_out(pq))  # (B, T, M, 2)
-        if cache is not None:
-            cache.frames += T
         return ForecastOutput([logits], poses, [poses])

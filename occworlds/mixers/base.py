@@ -20,8 +20,8 @@ import torch
 
 from ..component import Component
 from ..config import Config
-from ..layers import extend_cache
 from ..registry import register_base
+from ..rollout_cache import CacheSlot
 
 __all__ = ["MixerConfig", "TemporalMixer"]
 
@@ -46,8 +46,10 @@ class TemporalMixer(Component, abc.ABC):
     def forward(self, query: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """(N, T, dim) queries, (N, T, context_dim) context -> (N, T, dim), causal in T."""
 
-    def step(self, query: torch.Tensor, context: torch.Tensor, cache: dict[str, torch.Tensor]) -> torch.Tensor:
-        """(N, n, dim) queries and (N, n, context_dim) context of n new frames -> (N, n, dim), given
-        `cache`, which this method fills with what later steps need (empty on the first call)."""
-        queries, contexts = extend_cache(cache, "query", query, 1), extend_cache(cache, "context", context, 1)
-        return self(queries, contexts)[:, -query.shape[1] :]
+    def step(self, query: torch.Tensor, context: torch.Tensor, cache: CacheSlot) -> torch.Tensor:
+        """(N, n, dim) queries and (N, n, context_dim) context of n new frames from ``cache.position``
+        -> (N, n, dim), given `cache`, which this method fills with what later steps need (empty on the
+        first call; ``cache.extend`` appends frames to a tensor of it)."""
+        queries, contexts = cache.extend("query", query, 1), cache.extend("context", context, 1)
+        # forward is causal: the frames after these (a static cache's unwritten ones) change nothing here
+        return self(queries, contexts).index_select(1, cache.cache.positions(query.shape[1]))

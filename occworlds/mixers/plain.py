@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import torch
 
-from ..layers import Attention, causal_mask, extend_cache
+from ..layers import Attention, causal_mask
 from ..registry import register
+from ..rollout_cache import CacheSlot
 from .base import TemporalMixer
 
 __all__ = ["PlainMixer"]
@@ -27,8 +28,8 @@ class PlainMixer(TemporalMixer):
         T = query.shape[1]
         return self.attn(query, context, causal_mask(T, context.shape[1], device=query.device))
 
-    def step(self, query: torch.Tensor, context: torch.Tensor, cache: dict[str, torch.Tensor]) -> torch.Tensor:
+    def step(self, query: torch.Tensor, context: torch.Tensor, cache: CacheSlot) -> torch.Tensor:
         new_keys, new_values = self.attn.project_context(context)
-        keys, values = extend_cache(cache, "keys", new_keys, 2), extend_cache(cache, "values", new_values, 2)
-        n, total = query.shape[1], keys.shape[2]
-        return self.attn.attend(query, keys, values, causal_mask(n, total, offset=total - n, device=query.device))
+        keys, values = cache.extend("keys", new_keys, 2), cache.extend("values", new_values, 2)
+        mask = causal_mask(query.shape[1], keys.shape[2], offset=cache.position, device=query.device)
+        return self.attn.attend(query, keys, values, mask)

@@ -30,8 +30,9 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from ..layers import Attention, causal_mask, extend_cache
+from ..layers import Attention, causal_mask
 from ..registry import register
+from ..rollout_cache import CacheSlot
 from .base import MixerConfig, TemporalMixer
 
 __all__ = ["CausalPyramid", "TimeMixer"]
@@ -92,14 +93,14 @@ class TimeMixer(TemporalMixer):
         selves, fines = self.self_attn.project_context(query), self.fine_attn.project_context(context)
         return self._mix(query, selves, fines, self.pyramid(context), offset=0)
 
-    def step(self, query: torch.Tensor, context: torch.Tensor, cache: dict[str, torch.Tensor]) -> torch.Tensor:
+    def step(self, query: torch.Tensor, context: torch.Tensor, cache: CacheSlot) -> torch.Tensor:
         # Keys and values of the queries (self-attention) and of the context are cached; the pyramid is
         # recomputed over the cached context, a few frames of Conv1d per pixel.
         (sk, sv), (fk, fv) = self.self_attn.project_context(query), self.fine_attn.project_context(context)
-        selves = extend_cache(cache, "self_keys", sk, 2), extend_cache(cache, "self_values", sv, 2)
-        fines = extend_cache(cache, "fine_keys", fk, 2), extend_cache(cache, "fine_values", fv, 2)
-        contexts = extend_cache(cache, "context", context, 1)
-        return self._mix(query, selves, fines, self.pyramid(contexts), offset=contexts.shape[1] - query.shape[1])
+        selves = cache.extend("self_keys", sk, 2), cache.extend("self_values", sv, 2)
+        fines = cache.extend("fine_keys", fk, 2), cache.extend("fine_values", fv, 2)
+        contexts = cache.extend("context", context, 1)
+        return self._mix(query, selves, fines, self.pyramid(contexts), offset=cache.position)
 
     def _mix(
         self,
@@ -107,21 +108,23 @@ class TimeMixer(TemporalMixer):
         selves: tuple[torch.Tensor, torch.Tensor],
         fines: tuple[torch.Tensor, torch.Tensor],
         coarse: torch.Tensor,
-        offset: int,
+        offset: int | torch.Tensor,
     ) -> torch.Tensor:
         """Eq. 7 for queries (N, n, C) at frames offset .. offset + n - 1, over the projected keys and
-        values of the queries and the context of frames 0 .. offset + n - 1 and the coarse steps (N, T', C)."""
+        values of the queries and the context of frames 0 .. offset + n - 1 (and, in a static cache, of
+        frames not yet written, which the causal mask hides) and the coarse steps (N, T', C)."""
         n, device = query.shape[1], query.device
         frames = selves[0].shape[2]
         causal = causal_mask(n, frames, offset=offset, device=device)
         attn_self = self.self_attn.attend(query, *selves, causal)  # (N, n, C)
         attn_fine = self.fine_attn.attend(query, *fines, causal)
-        positions = torch.arange(offset, offset + n, device=device)
+        positions = torch.arange(n, device=device) + offset
         allowed = self.pyramid.block_ends(coarse.shape[1], device)[None, :] <= positions[:, None]
         has_coarse = allowed.any(1)[None, :, None]  # (1, n, 1)
-        if coarse.shape[1] and has_coarse.any():
+        if coarse.shape[1]:
             # Rows without a finished block attend to everything here and are replaced below, so that
-            # the softmax never sees an all-masked row.
+            # the softmax never sees an all-masked row. No branch on the mask's values: a compiled step
+            # takes the same path at every frame.
             attn_coarse = self.coarse_attn(query, coarse, allowed | ~allowed.any(1, keepdim=True))
             attn_coarse = torch.where(has_coarse, attn_coarse, attn_self)
         else:

@@ -344,20 +344,25 @@ class WorldModel(nn.Module, HubMixin):
         books = self.tokenizer.codebooks()
         codes = [lookup_codes(t, b) for t, b in zip(tokens, books)] if codes is None else list(codes)
         poses_in, commands_in = rel_poses, commands
-        cache = RolloutCache() if use_cache and self.forecaster.supports_cache else None
+        # Static, at the forecaster's length: every step of every rollout has the same shapes, so a
+        # compiled forecaster compiles the step once.
+        cache = None
+        if use_cache and self.forecaster.supports_cache:
+            cache = RolloutCache(self.forecaster.cfg.max_frames, device=rel_poses.device)
         step_poses = []
         for step in range(steps):
             first = 0 if cache is None else cache.frames  # the frames this pass feeds: first .. newest
+            new = [c[:, first:].contiguous() for c in codes]  # contiguous: the same strides at every step
             sampled: dict[int, torch.Tensor] = {}
 
-            def guide(k: int, logits: torch.Tensor, sampled: dict = sampled, first: int = first) -> torch.Tensor:
+            def guide(k: int, logits: torch.Tensor, sampled: dict = sampled, new: list = new) -> torch.Tensor:
                 # Position t is guided by scale k's codes of frame t+1: known up to the newest frame,
                 # forecast (now) for the next one.
                 sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)
-                return torch.cat([codes[k][:, first + 1 :], lookup_codes(sampled[k][:, None], books[k])], 1)
+                return torch.cat([new[k][:, 1:], lookup_codes(sampled[k][:, None], books[k])], 1)
 
-            new = [c[:, first:] for c in codes]
-            out = self.predict(new, poses_in[:, first:], commands_in[:, first:], guide=guide, cache=cache)
+            poses, commands_now = poses_in[:, first:].contiguous(), commands_in[:, first:].contiguous()
+            out = self.predict(new, poses, commands_now, guide=guide, cache=cache)
             for k, logits in enumerate(out.logits):  # the finest scale, and any the forecaster did not guide by
                 if k not in sampled:
                     sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)

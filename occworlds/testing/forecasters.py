@@ -143,17 +143,19 @@ def check_forecaster(
                 _forecaster_causal(forecaster, inputs, _forecast(forecaster, *inputs), cuts, g, atol)
         if forecaster.supports_cache:
             codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
-            with _check(component, "incremental forward with a RolloutCache"), torch.no_grad():
+            with torch.no_grad():
                 full = _forecast(forecaster, codes, guides, poses, commands)
-                cache, parts = RolloutCache(), []
-                for a, b in ((0, 2), *((t, t + 1) for t in range(2, lengths[-1]))):  # two frames, then one by one
-                    part = [x[:, a:b] for x in codes], [x[:, a:b] for x in guides], poses[:, a:b], commands[:, a:b]
-                    parts.append(_forecast(forecaster, *part, cache=cache))
-                for k, lg in enumerate(_predictions(full)):
-                    diff = (torch.cat([_predictions(p)[k] for p in parts], 1) - lg).abs().max()
-                    _require(diff <= atol, f"scale {k}'s predictions differ from the full pass by {diff:.3g}")
-                diff = (torch.cat([p.poses for p in parts], 1) - full.poses).abs().max()
-                _require(diff <= atol, f"the poses differ from the full pass by {diff:.3g}")
+            for kind, cache in (("growing", RolloutCache()), ("static", RolloutCache(lengths[-1]))):
+                with _check(component, f"incremental forward with a {kind} RolloutCache"), torch.no_grad():
+                    parts = []
+                    for a, b in ((0, 2), *((t, t + 1) for t in range(2, lengths[-1]))):  # two frames, then one by one
+                        part = [x[:, a:b] for x in codes], [x[:, a:b] for x in guides], poses[:, a:b], commands[:, a:b]
+                        parts.append(_forecast(forecaster, *part, cache=cache))
+                    for k, lg in enumerate(_predictions(full)):
+                        diff = (torch.cat([_predictions(p)[k] for p in parts], 1) - lg).abs().max()
+                        _require(diff <= atol, f"scale {k}'s predictions differ from the full pass by {diff:.3g}")
+                    diff = (torch.cat([p.poses for p in parts], 1) - full.poses).abs().max()
+                    _require(diff <= atol, f"the poses differ from the full pass by {diff:.3g}")
         codes, guides, poses, commands = _forecaster_inputs(layout, batch, lengths[-1], g)
         trained = _seeded(make, 0).train()
         if trained.predicts_latents:  # trained by its denoising loss, on the guidance codes as targets

@@ -8,6 +8,7 @@ import torch
 
 from ..config import build, split_spec
 from ..mixers.base import TemporalMixer
+from ..rollout_cache import RolloutCache
 from .checks import (
     Spec,
     _autocast_dtype,
@@ -72,14 +73,13 @@ def check_mixer(
                     c[:, t + 1 :] += torch.randn(c[:, t + 1 :].shape, generator=g)
                     diff = (mixer(q, c)[:, : t + 1] - out[:, : t + 1]).abs().max()
                     _require(diff <= atol, f"changing frames > {t} changed the output at frame <= {t} by {diff:.3g}")
-            with _check(component, f"incremental step at {T} frames"), torch.no_grad():
-                cache: dict[str, torch.Tensor] = {}
-                first = mixer.step(query[:, :2], context[:, :2], cache)  # two frames, then one at a time
-                rest = [mixer.step(query[:, t : t + 1], context[:, t : t + 1], cache) for t in range(2, T)]
-                dtypes = {x.dtype for x in (first, *rest)}
-                _require(dtypes == {out.dtype}, f"step() returns {sorted(map(str, dtypes))}, forward() {out.dtype}")
-                diff = (torch.cat([first, *rest], 1) - out).abs().max()
-                _require(diff <= atol, f"step() frame by frame differs from forward() by {diff:.3g}")
+            for kind, cache in (("growing", RolloutCache()), ("static", RolloutCache(T))):
+                with _check(component, f"incremental step at {T} frames, {kind} cache"), torch.no_grad():
+                    stepped = _stepped(mixer, query, context, cache, T)
+                    dtypes = {x.dtype for x in stepped}
+                    _require(dtypes == {out.dtype}, f"step() returns {sorted(map(str, dtypes))}, forward() {out.dtype}")
+                    diff = (torch.cat(stepped, 1) - out).abs().max()
+                    _require(diff <= atol, f"step() frame by frame differs from forward() by {diff:.3g}")
         query, context = (
             torch.randn(batch, lengths[-1], dim, generator=g),
             torch.randn(batch, lengths[-1], context_dim, generator=g),
@@ -101,10 +101,16 @@ def check_mixer(
             low = mixer(query, context)
             _autocast_dtype(low, "the output")
             _finite(low, "the bf16 output")
-            cache = {}
-            stepped = [
-                mixer.step(query[:, :2], context[:, :2], cache),
-                mixer.step(query[:, 2:3], context[:, 2:3], cache),
-            ]
-            for x in stepped:
+            for x in _stepped(mixer, query, context, RolloutCache(), 3):
                 _autocast_dtype(x, "step()'s output")
+
+
+def _stepped(
+    mixer: TemporalMixer, query: torch.Tensor, context: torch.Tensor, cache: RolloutCache, frames: int
+) -> list[torch.Tensor]:
+    """``step`` over the first `frames` frames, two and then one at a time, as a rollout feeds them."""
+    outputs = []
+    for a, b in ((0, 2), *((t, t + 1) for t in range(2, frames))):
+        outputs.append(mixer.step(query[:, a:b], context[:, a:b], cache.slot(mixer)))
+        cache.advance(b - a)
+    return outputs
