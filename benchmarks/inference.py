@@ -15,9 +15,9 @@ predicted tokens and voxels equal fp32's. A matmul of 2048^3 measures the machin
 which each stage's FLOP rate is given. The bundled trained model (``cascadeocc-tiny.synthetic``)
 gives the bf16 agreement of a trained model too, where logits are decisive rather than near ties.
 ``--compile [MODE]`` compiles the forecaster with ``torch.compile`` (``reduce-overhead``: with CUDA
-graphs) and counts its graphs: a rollout of two steps warms it up (the history's pass and one step,
-untimed), and the timed calls of six steps after it should compile nothing more, the rollout's cache
-being static (``occworlds.rollout_cache``).
+graphs) and counts its graphs: one rollout warms it up (untimed) and should compile two, the
+history's pass and the step, the rollout's cache being static (``occworlds.rollout_cache``); the
+timed calls after it should compile nothing more.
 """
 
 from __future__ import annotations
@@ -103,10 +103,10 @@ def compiled_graphs() -> int:
     return counters["stats"]["unique_graphs"]
 
 
-def warm_up(model: WorldModel, bench: Forecasting) -> int:
-    """A rollout of two steps, which compiles the history's pass and a step: how many graphs it compiled."""
+def warm_up(bench: Forecasting) -> int:
+    """One rollout, which compiles the history's pass and the step: how many graphs it compiled."""
     before = compiled_graphs()
-    model.rollout(bench.tokens, bench.poses, bench.history_commands, bench.future[:, :2])
+    bench.rollout()
     return compiled_graphs() - before
 
 
@@ -136,7 +136,7 @@ def measure(model: WorldModel, window: dict, device: torch.device, args: argpars
             model.forecaster.compile(mode=None if args.compile == "default" else args.compile)
         for precision in args.precisions:
             with autocast(device, precision):
-                graphs = warm_up(model, bench) if args.compile else 0
+                graphs = warm_up(bench) if args.compile else 0
                 start = compiled_graphs()
                 bench = Forecasting(model, window)  # the tokens that this precision encodes and predicts
                 stages = {"encode": bench.encode, "rollout": bench.rollout, "decode": bench.decode}
@@ -233,7 +233,7 @@ def tables(report: dict) -> str:
     if report["compile"]:
         lines += [
             "",
-            "| preset | precision | graphs compiled in the warm-up (history, one step) | recompiles after warm-up |",
+            "| preset | precision | graphs compiled by the warm-up rollout | recompiles after warm-up |",
             "|---|---|---:|---:|",
         ]
         lines += [

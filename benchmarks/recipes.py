@@ -7,6 +7,8 @@ training stage's seconds per step, times the steps of the recipe (and of the bun
 The data is generated into a temporary folder and timed; each stage then trains ``--steps`` steps after
 ``--warmup`` (the engine's own ``elapsed_s`` per step, so set-up and the first steps' allocations are
 left out) with the recipe as the README runs it, and its minutes are the recipe's steps at that rate.
+Each stage's step is also counted in FLOPs (``torch.utils.flop_counter``, forward and backward of one
+batch), and its rate set against the fp32 matmul peak of this machine on the same threads.
 The world-model stage trains on the tokenizer of the short tokenizer run: a tokenizer costs the same
 time trained or not. The bundled model's steps are its card's (``model_zoo/weights``); the docs quote
 these figures through ``docs/tables.py``.
@@ -21,6 +23,7 @@ import time
 from pathlib import Path
 
 import torch
+from inference import gflops, matmul_peak_gflops  # benchmarks/inference.py, beside this script
 
 from occworlds.data import get_benchmark
 from occworlds.metrics import device_name
@@ -33,8 +36,8 @@ BUNDLE = "cascadeocc-tiny.synthetic"
 
 def seconds_per_step(
     stage: str, data: Path, out: Path, args: argparse.Namespace, tokenizer: Path | None
-) -> tuple[float, int]:
-    """(seconds per step after the warm-up, the recipe's steps) of one stage on `data`."""
+) -> tuple[float, int, float]:
+    """(seconds per step after the warm-up, the recipe's steps, GFLOP of a step) of one stage on `data`."""
     overrides = [
         f"data.root={data / 'train'}",
         f"data.cache={data / 'train' / '.cache'}",
@@ -47,7 +50,27 @@ def seconds_per_step(
     trainer = Trainer(config, tokenizer=tokenizer, device="cpu", progress=False)
     trainer.fit()
     elapsed = [json.loads(line)["elapsed_s"] for line in (out / "metrics.jsonl").read_text().splitlines()]
-    return (elapsed[-1] - elapsed[args.warmup - 1]) / args.steps, trainer.total_steps
+    batch = next(iter(trainer.loader))
+    flops = gflops(lambda: trainer._loss(batch)[0].backward())  # the optimizer's few FLOPs per weight aside
+    return (elapsed[-1] - elapsed[args.warmup - 1]) / args.steps, trainer.total_steps, flops
+
+
+def training_table(report: dict) -> str:
+    """Each stage's counted FLOPs per step and the fraction of the fp32 matmul peak its steps reach."""
+    peak = report["matmul_peak_gflops"]
+    lines = [
+        f"\n| stage | GFLOP / step (forward + backward) | s / step | GFLOP/s | % of the fp32 matmul peak ({peak:.0f}) "
+        "|",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for stage in ("tokenizer", "world-model"):
+        row = report[stage]
+        rate = row["gflop_per_step"] / row["seconds_per_step"]
+        lines.append(
+            f"| {stage} | {row['gflop_per_step']:.1f} | {row['seconds_per_step']:.2f} | {rate:.1f} "
+            f"| {100 * rate / peak:.0f} |"
+        )
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -66,8 +89,10 @@ def main() -> None:
         tokenizer_run = Path(tmp) / "tokenizer"
         for stage in ("tokenizer", "world-model"):
             tokenizer = tokenizer_run / "final" if stage == "world-model" else None
-            rate, steps = seconds_per_step(stage, data, Path(tmp) / stage, args, tokenizer)
-            rows[stage] = {"seconds_per_step": rate, "recipe_steps": steps, "minutes": rate * steps / 60}
+            rate, steps, flops = seconds_per_step(stage, data, Path(tmp) / stage, args, tokenizer)
+            rows[stage] = {
+                "seconds_per_step": rate, "recipe_steps": steps, "minutes": rate * steps / 60, "gflop_per_step": flops,
+            }  # fmt: skip
     training = json.loads((ROOT / "model_zoo" / "weights" / BUNDLE / "card.json").read_text())["training"]
     rows["bundle"] = {
         "world_model_steps": training["steps"],
@@ -75,6 +100,8 @@ def main() -> None:
     }
     report = {
         "machine": device_name(torch.device("cpu")),
+        "threads": torch.get_num_threads(),
+        "matmul_peak_gflops": matmul_peak_gflops(torch.device("cpu"), "fp32"),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch": torch.__version__,
         "command": "python benchmarks/recipes.py" + (f" --json {args.json}" if args.json else ""),
@@ -91,6 +118,7 @@ def main() -> None:
     what = f"the bundle (tokenizer + {bundle['world_model_steps']} world-model steps)"
     print(f"| {what} | - | - | {bundle['minutes']:.1f} |")
     print(f"\n{report['machine']}, {report['cpu_capability']}, torch {report['torch']}")
+    print(training_table(report))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
 

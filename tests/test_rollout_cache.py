@@ -60,22 +60,27 @@ def test_the_static_cache_gives_the_growing_caches_rollout(name, monkeypatch):
 
 
 def test_a_compiled_forecaster_compiles_the_rollouts_step_once():
-    """Warmed up by a rollout of two steps (the history's pass, one step), a rollout of six compiles
-    nothing more: every step has the same shapes. Dynamo's graphs are counted with the eager backend,
-    whose guards are the same as inductor's (benchmarks/inference.py --compile counts inductor's)."""
+    """A rollout of six steps compiles two graphs, the history's pass and the step (the growing cache
+    compiled one per step), and another window's rollout compiles nothing more. Dynamo's graphs are
+    counted with the eager backend, whose guards are inductor's (benchmarks/inference.py --compile
+    counts inductor's)."""
     torch.manual_seed(0)
     model = small("cascadeocc")
-    occ, poses, commands = toy_window(frames=11)
-    tokens = model.tokenizer.encode(occ[:, :5])
-    args = tokens, poses[:, :5], commands[:, :5]
+    occ, poses, commands = toy_window(frames=22, batch=1)
+
+    def rollout(start: int) -> tuple[list[torch.Tensor], torch.Tensor]:
+        window = slice(start, start + 5)
+        tokens = model.tokenizer.encode(occ[:, window])
+        return model.rollout(tokens, poses[:, window], commands[:, window], commands[:, start + 5 : start + 11])
+
     with torch.no_grad():
-        eager_tokens, eager_poses = model.rollout(*args, commands[:, 5:])
+        eager = rollout(11)
         torch._dynamo.reset()
         model.forecaster.compile(backend="eager")
-        model.rollout(*args, commands[:, 5:7])
+        rollout(0)
         warm = counters["stats"]["unique_graphs"]
-        compiled_tokens, compiled_poses = model.rollout(*args, commands[:, 5:])
+        compiled = rollout(11)
     assert warm == 2  # the history's pass and the step
     assert counters["stats"]["unique_graphs"] == warm
-    assert all(torch.equal(a, b) for a, b in zip(compiled_tokens, eager_tokens))
-    torch.testing.assert_close(compiled_poses, eager_poses)
+    assert all(torch.equal(a, b) for a, b in zip(compiled[0], eager[0]))
+    torch.testing.assert_close(compiled[1], eager[1])

@@ -13,7 +13,7 @@ import occworlds
 from occworlds.convert import OCCWORLD_RULES, convert_occworld, rename_keys, split_in_proj
 from occworlds.ego import compose_steps, to_next_frame
 from occworlds.forecasters import OccWorldForecaster
-from occworlds.models import plan_regression_loss, sample_tokens
+from occworlds.models import plan_regression_loss, sample_tokens, token_cross_entropy
 from occworlds.models.voxel_copy import copy_kept_voxels
 from occworlds.tokenizers import TokenScale
 
@@ -474,3 +474,20 @@ def test_tokenizer_scales_must_match_the_forecaster():
         model = small("cascadeocc")
         codes = [torch.zeros(1, 2, s.code_dim, *s.grid) for s in model.tokenizer.scales]
         model.forecaster(codes, torch.zeros(1, 2, 2), torch.eye(3)[None, :2])
+
+
+def test_the_soft_token_loss_is_the_kl_divergence_from_the_targets():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 3, 8, 4, 5, generator=g, requires_grad=True)  # (B, T, V, h, w)
+    soft = torch.randn(2, 3, 4, 5, 8, generator=g).mul(3).softmax(-1)  # (B, T, h, w, V)
+    soft[..., 0] = 0.0  # codes of probability 0 count 0 log 0 = 0
+    soft = soft / soft.sum(-1, keepdim=True)
+    q = logits.movedim(2, -1).log_softmax(-1)
+    expected = (torch.xlogy(soft, soft) - soft * q).sum(-1).mean()
+    loss = token_cross_entropy(logits, soft)
+    torch.testing.assert_close(loss, expected)
+    (grad,) = torch.autograd.grad(loss, logits)
+    (want,) = torch.autograd.grad(expected, logits)
+    torch.testing.assert_close(grad, want)
+    matched = soft.clamp_min(1e-12).log().movedim(-1, 2)  # a prediction equal to the targets
+    assert token_cross_entropy(matched, soft).abs() < 1e-5

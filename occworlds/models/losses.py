@@ -14,12 +14,16 @@ def token_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Te
     targets ``(B, T, h, w, V)`` (a distribution over the V codes per token) minus the targets' entropy.
 
     For soft targets that is KL(targets || prediction): the gradient of the cross-entropy, but a value
-    that reaches 0 when the prediction matches, as the cross-entropy with hard ids does.
+    that reaches 0 when the prediction matches, as the cross-entropy with hard ids does. The targets'
+    entropy is a constant, computed without gradient as p log p (``F.kl_div``'s ``xlogy`` took 1.7x
+    as long forward and backward on the recipe's shapes, docs/performance.md).
     """
     flat = rearrange(logits.float(), "b t v h w -> (b t h w) v")
     if targets.dim() == logits.dim():  # soft targets
         p = rearrange(targets.float(), "b t h w v -> (b t h w) v")
-        return F.kl_div(flat.log_softmax(-1), p, reduction="sum") / p.shape[0]
+        with torch.no_grad():
+            entropy = -(p * p.clamp_min(torch.finfo(p.dtype).tiny).log()).sum() / p.shape[0]  # 0 log 0 = 0
+        return F.cross_entropy(flat, p) - entropy
     return F.cross_entropy(flat, targets.reshape(-1))
 
 

@@ -344,11 +344,13 @@ class WorldModel(nn.Module, HubMixin):
         books = self.tokenizer.codebooks()
         codes = [lookup_codes(t, b) for t, b in zip(tokens, books)] if codes is None else list(codes)
         poses_in, commands_in = rel_poses, commands
-        # Static, at the forecaster's length: every step of every rollout has the same shapes, so a
-        # compiled forecaster compiles the step once.
+        # Static, for every input frame of the rollout: each step has the same shapes, so a compiled
+        # forecaster compiles the step once. (At the forecaster's max_frames every length would share
+        # the graphs, but the steps of a short rollout would attend over the unwritten frames too:
+        # 10-16 % slower eager at tiny size on the CPU, docs/performance.md.)
         cache = None
         if use_cache and self.forecaster.supports_cache:
-            cache = RolloutCache(self.forecaster.cfg.max_frames, device=rel_poses.device)
+            cache = RolloutCache(H + steps - 1, device=rel_poses.device)
         step_poses = []
         for step in range(steps):
             first = 0 if cache is None else cache.frames  # the frames this pass feeds: first .. newest

@@ -277,19 +277,20 @@ class Tokenizer(Component, abc.ABC):
         """
         out = []
         for vecs, book in zip(vectors, self.codebooks()):
-            book = book.float()
-            between = squared_distances(book, book).fill_diagonal_(float("inf"))
-            spacing = between.min(1).values.mean().clamp_min(1e-12)
-            flat = rearrange(vecs.float(), "b t d h w -> (b t h w) d")
             B, T, _, h, _ = vecs.shape
-            out.append(rearrange(-squared_distances(flat, book) / spacing, "(b t h w) v -> b t v h w", b=B, t=T, h=h))
+            out.append(rearrange(_affinities(vecs, book), "(b t h w) v -> b t v h w", b=B, t=T, h=h))
         return out
 
     def soft_labels(self, features: list[torch.Tensor], temperature: float) -> list[torch.Tensor]:
         """Soft token targets ``softmax(-||f - e_j||^2 / (temperature * s))`` (RQ-Transformer, Lee et al.
         2022), `s` the codebook's spacing (:meth:`code_affinities`): [(B, T, D_k, h_k, w_k)] continuous
-        vectors -> [(B, T, h_k, w_k, V_k)] distributions."""
-        return [(a / temperature).softmax(2).movedim(2, -1) for a in self.code_affinities(features)]
+        vectors -> [(B, T, h_k, w_k, V_k)] distributions, contiguous: each token's V_k probabilities
+        side by side, as the softmax computes them and the loss reads them."""
+        out = []
+        for f, book in zip(features, self.codebooks()):
+            B, T, _, h, w = f.shape
+            out.append((_affinities(f, book) / temperature).softmax(-1).view(B, T, h, w, -1))
+        return out
 
     def forward(self, occ: torch.Tensor) -> TokenizerOutput:
         """Reconstruct `occ` through the quantized bottleneck and compute OccWorld's stage-1 loss."""
@@ -321,3 +322,12 @@ class Tokenizer(Component, abc.ABC):
                 )
             if ids.dtype.is_floating_point:
                 raise InputError(f"Tokens of scale {k} must be integer ids, got {ids.dtype}.")
+
+
+def _affinities(vectors: torch.Tensor, book: torch.Tensor) -> torch.Tensor:
+    """(B, T, D, h, w) vectors, (V, D) codes -> (B T h w, V) ``-||v - e_j||^2 / s``, `s` the codebook's
+    spacing (:meth:`Tokenizer.code_affinities`)."""
+    book = book.float()
+    between = squared_distances(book, book).fill_diagonal_(float("inf"))
+    spacing = between.min(1).values.mean().clamp_min(1e-12)
+    return -squared_distances(rearrange(vectors.float(), "b t d h w -> (b t h w) d"), book) / spacing
