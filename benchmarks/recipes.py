@@ -52,7 +52,8 @@ def seconds_per_step(
     elapsed = [json.loads(line)["elapsed_s"] for line in (out / "metrics.jsonl").read_text().splitlines()]
     batch = next(iter(trainer.loader))
     flops = gflops(lambda: trainer._loss(batch)[0].backward())  # the optimizer's few FLOPs per weight aside
-    return (elapsed[-1] - elapsed[args.warmup - 1]) / args.steps, trainer.total_steps, flops
+    recipe_steps = trainer.steps_per_epoch * config.epochs  # the whole recipe's, not the max_steps timed here
+    return (elapsed[-1] - elapsed[args.warmup - 1]) / args.steps, recipe_steps, flops
 
 
 def training_table(report: dict) -> str:

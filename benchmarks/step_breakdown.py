@@ -3,12 +3,13 @@
     python benchmarks/step_breakdown.py                          # cascadeocc-tiny, 1 thread
     python benchmarks/step_breakdown.py --row occworld-tiny --threads 2
 
-One row of the recipe (``recipes/synthetic-v1/world-model.yaml``) on a random tokenizer of its family
-(a trained one costs the same), through the engine's own loss, backward and optimizer step: the
-tokenizer's parts (quantizing the window, the copy prior's code affinities, the soft targets), the
-forecaster's forward, the token loss, then the backward pass and the optimizer. Each part is timed
-where the step calls it, by wrapping that method for the run; what the parts leave of the forward
-is the rest (the plan terms and losses, the checks). Median of ``--steps`` steps after ``--warmup``.
+One row of the recipe (``recipes/synthetic-v1/world-model.yaml``), on a tokenizer of its family trained
+one step (a tokenizer costs the same time trained or not) and two small synthetic scenes, through the
+engine's own loss, backward and optimizer step: the tokenizer's parts (quantizing the window, the copy
+prior's code affinities, the soft targets), the forecaster's forward, the token loss, then the
+backward pass and the optimizer. Each part is timed where the step calls it, by wrapping that method
+for the run; what the parts leave of the forward is the rest (the plan terms and losses, the checks).
+Median of ``--steps`` steps after ``--warmup``.
 """
 
 from __future__ import annotations
@@ -23,13 +24,13 @@ from pathlib import Path
 
 import torch
 
-from occworlds import save_pretrained
 from occworlds.data import SynthConfig, synthesize
 from occworlds.models import build_model, world_model
 from occworlds.train import Trainer, load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "synthetic-v1" / "world-model.yaml"
+TOKENIZER_RECIPE = ROOT / "recipes" / "synthetic-v1" / "tokenizer.yaml"
 
 
 class Stopwatch:
@@ -58,16 +59,20 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="occworlds-breakdown-") as tmp:
-        config = load_recipe(RECIPE, [f"model.type={args.row}"])
         grid = tuple(build_model(args.row).tokenizer.grid_size)
         data = synthesize(Path(tmp) / "data", 2, config=SynthConfig(grid, frames=24), progress=False).root
-        tokenizer = Path(tmp) / "tokenizer"
-        save_pretrained(build_model(config.model).tokenizer, tokenizer)
-        overrides = [
-            f"model.type={args.row}", f"data.root={data}", "data.cache=null", f"out={Path(tmp) / 'run'}",
-            "trackers=[]", "checkpoint_every=100000", f"max_steps={args.warmup + args.steps + 1}",
-        ]  # fmt: skip
-        trainer = Trainer(load_recipe(RECIPE, overrides), tokenizer=tokenizer, device="cpu", progress=False)
+        common = [f"model.type={args.row}", f"data.root={data}", "data.cache=null", "trackers=[]"]
+        stage1 = [*common, "max_steps=1", "batch_size=1", f"out={Path(tmp) / 'tokenizer'}"]
+        Trainer(load_recipe(TOKENIZER_RECIPE, stage1), device="cpu", progress=False).fit()
+        stage2 = [
+            *common,
+            f"out={Path(tmp) / 'run'}",
+            "checkpoint_every=100000",
+            f"max_steps={args.warmup + args.steps + 1}",
+        ]
+        trainer = Trainer(
+            load_recipe(RECIPE, stage2), tokenizer=Path(tmp) / "tokenizer" / "final", device="cpu", progress=False
+        )
         model, watch = trainer.module, Stopwatch()
         for label, name in (
             ("quantize the window", "quantize"),
@@ -92,7 +97,9 @@ def main() -> None:
             end = time.perf_counter()
             parts = dict(watch.step)
             parts["rest of the forward"] = forward - start - sum(parts.values())
-            steps.append({**parts, "backward": backward - forward, "optimizer step": end - backward, "step": end - start})
+            steps.append(
+                {**parts, "backward": backward - forward, "optimizer step": end - backward, "step": end - start}
+            )
     timed = steps[args.warmup :]
     median = {k: statistics.median(s[k] for s in timed) for k in timed[0]}
     print(f"World-model step of {args.row} (recipe {RECIPE.relative_to(ROOT)}), {args.threads} thread(s), CPU")

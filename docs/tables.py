@@ -45,6 +45,8 @@ def _json(relative: str) -> dict:
 @cache
 def _benchmark(name: str) -> ModuleType:
     """A script of benchmarks/, imported: its tables are made by the code that printed them."""
+    if str(ROOT / "benchmarks") not in sys.path:  # as when run: the scripts import each other
+        sys.path.insert(0, str(ROOT / "benchmarks"))
     spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = sys.modules[name] = importlib.util.module_from_spec(spec)  # dataclasses look their module up
     spec.loader.exec_module(module)
@@ -190,6 +192,7 @@ FIGURES: dict[str, Callable[[], str]] = {
     "recipe.tokenizer.steps": lambda: f"{_recipes()['tokenizer']['recipe_steps']:,}",
     "recipe.world-model.minutes": lambda: _minutes(_recipes()["world-model"]["minutes"]),
     "recipe.world-model.steps": lambda: f"{_recipes()['world-model']['recipe_steps']:,}",
+    "recipe.training": lambda: _benchmark("recipes").training_table(_recipes()) + "\n",
     "reproduction.forecast": lambda: "\n" + reproduction_forecast() + "\n",
     "reproduction.reconstruction": reproduction_reconstruction,
     "reproduction.families": lambda: "\n" + reproduction_families() + "\n",
