@@ -72,6 +72,10 @@ class CacheSlot(dict):
         """The absolute position of the first frame of this pass (an int, a 0-d tensor when static)."""
         return self.cache.position
 
+    def positions(self, frames: int) -> torch.Tensor:
+        """(frames,) the absolute positions of this pass's `frames` frames."""
+        return self.cache.positions(frames)
+
     def extend(self, key: str, new: torch.Tensor, dim: int) -> torch.Tensor:
         """Append `new`'s frames along `dim` (the time axis) to ``self[key]`` and return all of them: in
         a static cache the whole buffer of ``max_frames``, whose frames not yet written are zero."""

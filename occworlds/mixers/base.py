@@ -6,9 +6,10 @@ causal: the output at frame t may depend on queries and context at frames <= t o
 norms and feed-forward layers belong to the forecaster, not to the mixer.
 
 For autoregressive rollout, :meth:`TemporalMixer.step` takes only the new frames and a cache (a dict
-the mixer owns) of what it needs of the earlier ones, and returns the outputs of the new frames. The
-default keeps the whole history and reruns :meth:`forward`, which is exact for any causal mixer; the
-built-in mixers cache their keys and values instead, so that each frame is projected once.
+the mixer owns, :class:`~occworlds.rollout_cache.CacheSlot`) of what it needs of the earlier ones,
+and returns the outputs of the new frames. The default keeps the whole history and reruns
+:meth:`forward`, which is exact for any causal mixer; the built-in mixers cache their keys and
+values instead, so that each frame is projected once.
 """
 
 from __future__ import annotations
@@ -52,4 +53,4 @@ class TemporalMixer(Component, abc.ABC):
         first call; ``cache.extend`` appends frames to a tensor of it)."""
         queries, contexts = cache.extend("query", query, 1), cache.extend("context", context, 1)
         # forward is causal: the frames after these (a static cache's unwritten ones) change nothing here
-        return self(queries, contexts).index_select(1, cache.cache.positions(query.shape[1]))
+        return self(queries, contexts).index_select(1, cache.positions(query.shape[1]))
