@@ -139,7 +139,7 @@ def table(result: dict) -> str:
             lines.append(f"| {name} | " + " | ".join(cells({m: [scores[m]] for m in PER_STEP})) + " |")
         for name, seeds in section["rows"].items():
             lines.append(
-                f"| {name} ({len(seeds)} seeds) | "
+                f"| {name} ({len(seeds)} seed{'' if len(seeds) == 1 else 's'}) | "
                 + " | ".join(cells({m: [s[m] for s in seeds] for m in PER_STEP}))
                 + " |"
             )
