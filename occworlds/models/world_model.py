@@ -209,9 +209,8 @@ class WorldModel(nn.Module, HubMixin):
         """The forecaster's pass (see :class:`Forecaster`), its code logits on top of the copy prior
         when ``copy_prior`` is on (the guide of a finer scale sees the coarser one's logits with it),
         its planned steps with the terms of ``motion_prior`` and ``ego_history``."""
-        cached = {} if cache is None else {"cache": cache}  # forecasters without a cache take no such argument
         if self.copy_gain is None:
-            out = self.forecaster(codes, rel_poses, commands, guide=guide, **cached)
+            out = self.forecaster(codes, rel_poses, commands, guide=guide, cache=cache)
             if out.latents is not None:  # a latent forecaster's next frames: every code's affinity to them
                 out = out._replace(logits=self.tokenizer.code_affinities(out.latents))
             return self._with_plan_terms(out, rel_poses, commands, cache)
@@ -223,7 +222,11 @@ class WorldModel(nn.Module, HubMixin):
             g * F.one_hot(i, scale.codebook_size).movedim(-1, 2).to(g.dtype)
             for i, g, scale in zip(ids, self.copy_gain, self.tokenizer.scales)
         ]
-        out = self.forecaster(codes, rel_poses, commands, guide=lambda k, logits: guide(k, logits + prior[k]), **cached)
+
+        def with_prior(k: int, logits: torch.Tensor) -> torch.Tensor:
+            return guide(k, logits + prior[k])
+
+        out = self.forecaster(codes, rel_poses, commands, guide=with_prior, cache=cache)
         out = out._replace(logits=[logits + p for logits, p in zip(out.logits, prior)])
         return self._with_plan_terms(out, rel_poses, commands, cache)
 
@@ -346,8 +349,7 @@ class WorldModel(nn.Module, HubMixin):
         poses_in, commands_in = rel_poses, commands
         # Static, for every input frame of the rollout: each step has the same shapes, so a compiled
         # forecaster compiles the step once. (At the forecaster's max_frames every length would share
-        # the graphs, but the steps of a short rollout would attend over the unwritten frames too:
-        # 10-16 % slower eager at tiny size on the CPU, docs/performance.md.)
+        # the graphs, but every step of a short rollout would attend over frames it never writes.)
         cache = None
         if use_cache and self.forecaster.supports_cache:
             cache = RolloutCache(H + steps - 1, device=rel_poses.device)
