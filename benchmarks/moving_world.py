@@ -3,6 +3,7 @@
     python benchmarks/moving_world.py                          # the four paper rows, 3 seeds
     python benchmarks/moving_world.py --rows cascadeocc --seeds 0
     python benchmarks/moving_world.py --smoke --out /tmp/mw    # the whole pipeline at toy size
+    python benchmarks/moving_world.py --variants               # the trained rows only, no forecast-time variant
 
 On ``synthetic-v1`` val, the rows are trained as ``benchmarks/reproduce.py`` trains them (the same
 recipes, seeds and run folders, so runs made by either serve both; a rerun skips what has finished and
@@ -11,7 +12,9 @@ own trajectory) and the **ground-truth-trajectory** setting (it is fed the true 
 DOME and COME report), with the movable classes scored apart. Beside them, the references of each
 setting, named for what they know (docs/evaluation.md, "Reference rows"); the two the rows must beat
 are ``past-motion`` (planned: the past only) and ``warp+agents-cv`` (ground truth: the true ego future,
-the agents at constant velocity).
+the agents at constant velocity). Each trained row is also evaluated with each forecast-time option of
+:data:`VARIANTS` (``copy-agents``: the copied voxels' agents moved at their last observed step,
+``copy_agents="last_step"``), as a row of its own ("occworld + copy-agents").
 
 Writes ``moving-world.json`` (per setting: ``references`` as {name: {miou, iou, movable_miou: 6
 values}} and ``rows`` as {name: [{seed, miou, iou, movable_miou}]}, steps 1 to 6) and
@@ -22,6 +25,7 @@ setting's target reference beyond the 95 % interval of their paired difference o
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from functools import partial
 from pathlib import Path
@@ -40,6 +44,9 @@ SETTINGS = {
     "planned": ("planned", ("copy-last", "copy-warped", "past-motion")),
     "ground_truth_trajectory": ("ground_truth", ("copy-last", "copy-warped", "warp+agents-cv")),
 }
+# Forecast-time options, each evaluated on every trained row as a row of its own (they change only the
+# occupancy, so the trained models serve: models.config): its name -> the config it overrides.
+VARIANTS = {"copy-agents": {"copy_agents": "last_step"}}
 PER_STEP = ("miou", "iou", "movable_miou")
 SECONDS = ("1s", "2s", "3s")
 
@@ -54,7 +61,8 @@ def evaluations(args: argparse.Namespace) -> dict:
     rows = [stage for stage in stages if stage.tokenizer]
     # Each reference once: none reads the trajectory a setting feeds the models.
     names = list(dict.fromkeys(name for _, refs in SETTINGS.values() for name in refs))
-    progress = Progress(len(stages) + len(names) + len(SETTINGS) * len(rows))
+    variants = [None, *args.variants]
+    progress = Progress(len(stages) + len(names) + len(SETTINGS) * len(rows) * len(variants))
     windows, protocol = setting.forecasting()
     out = Path(args.out) / "moving-world" / "references"
     references = {}
@@ -64,19 +72,18 @@ def evaluations(args: argparse.Namespace) -> dict:
         progress(f"the {name} reference")
     reports = {key: {"references": {n: references[n] for n in refs}, "rows": {}} for key, (_, refs) in SETTINGS.items()}
     perform_all(stages, setting, args.jobs, progress)
-    for stage in rows:
-        model = from_pretrained(setting.out / stage.folder / "final")
+    for stage, variant in itertools.product(rows, variants):
+        model = from_pretrained(setting.out / stage.folder / "final", **VARIANTS.get(variant, {}))
+        name = stage.name if variant is None else f"{stage.name} + {variant}"
         for key, (trajectory, _) in SETTINGS.items():
             evaluate = partial(
-                evaluate_forecasting, model, windows, limit=setting.limit, progress=False, name=stage.name,
+                evaluate_forecasting, model, windows, limit=setting.limit, progress=False, name=name,
                 trajectory=trajectory,
             )  # fmt: skip
             notes = protocol | {"trajectory": trajectory}
-            path = setting.out / stage.folder / f"eval-moving-{key}.json"
-            reports[key]["rows"].setdefault(stage.name, []).append(
-                evaluated(path, evaluate, notes) | {"seed": stage.seed}
-            )
-            progress(f"{stage}: evaluated, {key}")
+            path = setting.out / stage.folder / f"eval-moving-{key}{'' if variant is None else '-' + variant}.json"
+            reports[key]["rows"].setdefault(name, []).append(evaluated(path, evaluate, notes) | {"seed": stage.seed})
+            progress(f"{stage}{'' if variant is None else ' + ' + variant}: evaluated, {key}")
     return reports
 
 
@@ -156,6 +163,7 @@ def main() -> None:
     parser.add_argument("--benchmark", default="synthetic-v1")
     parser.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS, help="the rows to train and evaluate")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS, help="rows of their own")
     parser.add_argument("--out", default="runs/synthetic-v1", help="the runs, shared with benchmarks/reproduce.py")
     parser.add_argument("--data", help="the benchmark's folder (default: data/NAME; with --smoke, OUT/data)")
     parser.add_argument("--tables", help="where the tables go (default: docs/reproduction; with --smoke, OUT)")

@@ -121,6 +121,13 @@ def _device_of(module: torch.nn.Module) -> torch.device:
     return next(module.parameters(), torch.empty(0)).device  # a baseline has no parameters: the CPU
 
 
+def _observed_part(field: torch.Tensor | dict, history: int) -> torch.Tensor | dict:
+    """A window's field (B, T, ...), or a dict of them (its ``agents``), cut to the observed frames."""
+    if isinstance(field, dict):
+        return {k: v[:, :history] for k, v in field.items()}
+    return field[:, :history]
+
+
 def _timed_forecast(
     model: WorldModel | CopyLast,
     batch: dict,
@@ -137,14 +144,18 @@ def _timed_forecast(
     commands = batch["commands"].to(device)
     # A reference that reads the true future (copy-warped: the ego poses) gets those fields of the
     # window; models never do.
-    oracle = {key: batch[key] for key in getattr(model, "oracle_inputs", ())}
+    extra = {key: batch[key] for key in getattr(model, "oracle_inputs", ())}
     if trajectory == "ground_truth":
-        oracle["future_poses"] = rel_poses[:, history : history + steps]
+        extra["future_poses"] = rel_poses[:, history : history + steps]
+    # What a model reads of the observed frames besides their occupancy, ego steps and commands (the
+    # agents' boxes, for copy_agents): the history's part of those fields.
+    for key in getattr(model, "observed_inputs", ()):
+        extra[key] = _observed_part(batch[key], history)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     start = time.perf_counter()
     observed = (occ[:, :history], rel_poses[:, :history], commands[:, : history + steps])
-    out = model.forecast(*observed, steps, future_commands=future_commands, **oracle)
+    out = model.forecast(*observed, steps, future_commands=future_commands, **extra)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     return out, time.perf_counter() - start

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from .data import SceneRecord, data_occupancy, locate_scene, write_frame
+from .data.dataset import frames_agents
 from .data.geometry import step_yaws
 from .ego import compose_steps, ego_steps
 from .errors import InputError
@@ -108,9 +109,20 @@ def forecast_scene(
         raise InputError(
             f"The scene ends before {steps} future frames: use future_commands='hold' to forecast past it."
         )
+    fields = {}  # what the model reads of the observed frames beyond these (copy_agents: boxes and poses)
+    for key in model.observed_inputs:
+        if key == "agents":
+            fields[key] = {k: v[None].to(device) for k, v in frames_agents(record, start, start + history).items()}
+        else:
+            fields[key] = torch.from_numpy(arrays[key][start : start + history])[None].to(device)
     _status(progress, f"forecasting {steps} frames of {record.name} from {history} observed ...")
     result = model.eval().forecast(
-        torch.from_numpy(observed)[None].to(device), rel_poses, commands, steps, future_commands=future_commands
+        torch.from_numpy(observed)[None].to(device),
+        rel_poses,
+        commands,
+        steps,
+        future_commands=future_commands,
+        **fields,
     )
     out = Path(out)
     forecast = result.occupancy[0].cpu().numpy().astype(np.uint8)

@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 import torch
 
+import occworlds
 from occworlds.cli import main
+from occworlds.config import ConfigError
 from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows, SynthConfig, collate_windows, synthesize
 from occworlds.data.geometry import pose_matrix, yaw_matrix
 from occworlds.ego import ego_steps, to_next_frame
+from occworlds.errors import InputError
 from occworlds.evaluation import evaluate_forecasting, evaluate_references
 from occworlds.models.agent_motion import move_agents, observed_steps
 from occworlds.models.baselines import BASELINES, CopyLast, CopyWarped, Extrapolated, warp_occupancy
@@ -136,6 +139,77 @@ def test_past_motion_reads_only_the_past_and_the_warp_with_agents_reads_the_ego_
         )
         assert same is not reads_the_future, name
         assert row.name == name
+
+
+def copying_model(copy_agents: str, spec: OccupancySpec) -> occworlds.models.WorldModel:
+    """A world model of `spec`'s occupancy whose every token is the copy (a dominant copy prior, motion
+    compensated, turns included) and which copies their voxels."""
+    torch.manual_seed(0)  # the same weights for each option: it has none
+    options = {"copy_prior": True, "copy_prior_gain": 1e4, "voxel_copy": True, "copy_agents": copy_agents}
+    extent = [n * spec.voxel_size for n in spec.grid_size[:2]]  # metres: the ego steps move the grid by them
+    parts = {
+        "tokenizer": {"grid_size": list(spec.grid_size)},
+        "forecaster": {"grid_extent": extent, "motion_compensation": True, "ego_yaw": True},
+    }
+    model = occworlds.build_model("occworld-tiny", **parts, **options)
+    model.occupancy = spec
+    return model.eval()
+
+
+def test_a_copying_model_with_copy_agents_moves_them_as_the_reference_does(synthetic):
+    """copy_agents='last_step' moves the copied agents as warp+agents-cv does: on windows where the ego
+    drives straight, so that a copying model's ego warp is the reference's, its forecast is the
+    reference's away from the border (whose edge rules differ), and the agents did move."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    batch = collate_windows([windows[0], windows[10]])
+    spec, H = OccupancySpec.from_grid(windows.index.grid), 5
+    poses = ego_steps(batch, 3)
+    assert poses[:, :, 2].abs().max() < 1e-6  # no turn
+    forecasts = {}
+    for option in ("still", "last_step"):
+        model = copying_model(option, spec)
+        history = {k: (v[:, :H] if torch.is_tensor(v) else {n: a[:, :H] for n, a in v.items()})
+                   for k, v in batch.items() if k in model.observed_inputs}  # fmt: skip
+        observed = (batch["occ"][:, :H].long(), poses[:, :H], batch["commands"])
+        forecasts[option] = model.forecast(*observed, 6, future_poses=poses[:, H:], **history).occupancy
+    observed = (batch["occ"][:, :H].long(), poses[:, :H, :2], batch["commands"])  # the references read (x, y)
+    warped = CopyWarped(spec, outside="edge").forecast(*observed, 6, ego2global=batch["ego2global"]).occupancy
+    reference = BASELINES["warp+agents-cv"](spec)
+    moved = reference.forecast(*observed, 6, **{k: batch[k] for k in reference.oracle_inputs}).occupancy
+    inside = torch.zeros_like(warped, dtype=torch.bool)
+    inside[:, :, 1:-1, 1:-1] = True
+    assert torch.equal(forecasts["still"][inside], warped[inside])
+    assert torch.equal(forecasts["last_step"][inside], moved[inside])
+    assert (forecasts["last_step"] != forecasts["still"])[inside].sum() > 100  # the agents moved
+
+
+def test_copy_agents_asks_for_the_boxes_and_for_voxel_copy(driving):
+    with pytest.raises(ConfigError, match="set voxel_copy=true too"):
+        occworlds.build_model("occworld-tiny", voxel_copy=False, copy_agents="last_step")
+    windows = OccupancyWindows(driving, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    model = copying_model("last_step", spec)
+    assert model.observed_inputs == ("agents", "ego2global", "lidar2ego")
+    assert copying_model("still", spec).observed_inputs == ()
+    batch = collate_windows([windows[0]])
+    observed = (batch["occ"][:, :5].long(), ego_steps(batch, 3)[:, :5], batch["commands"])
+    with pytest.raises(InputError, match="agents, ego2global, lidar2ego not given"):
+        model.forecast(*observed, 2)
+    with pytest.raises(InputError, match="ego2global must be finite"):
+        poses = batch["ego2global"][:, :5].clone()
+        poses[0, 4, 0, 3] = float("nan")
+        agents = {k: v[:, :5] for k, v in batch["agents"].items()}
+        model.forecast(*observed, 2, agents=agents, ego2global=poses, lidar2ego=batch["lidar2ego"][:, :5])
+
+
+def test_a_scene_forecast_gives_a_copy_agents_model_its_observed_boxes(synthetic, tmp_path):
+    from occworlds.forecast import forecast_scene
+
+    spec = OccupancySpec.from_grid(OccupancyWindows(synthetic, 11, mode="sequential").index.grid)
+    frames = {o: forecast_scene(copying_model(o, spec), synthetic.root, tmp_path / o, pictures=False)["result"]
+              for o in ("still", "last_step")}  # fmt: skip
+    assert torch.equal(frames["still"].tokens[-1], frames["last_step"].tokens[-1])
+    assert (frames["still"].occupancy != frames["last_step"].occupancy).sum() > 100  # the agents moved
 
 
 def test_moving_the_agents_at_their_last_motion_pays_on_the_movable_classes(synthetic):

@@ -23,10 +23,10 @@ from torch.utils.data import Dataset
 from ..errors import InputError
 from .cache import FrameCache
 from .geometry import future_positions, step_yaws
-from .index import BOX_FIELDS, SceneIndex
+from .index import BOX_FIELDS, SceneIndex, SceneRecord
 from .occ3d import FIELDS, OccupancyFileError
 
-__all__ = ["OccupancyWindows", "collate_windows"]
+__all__ = ["OccupancyWindows", "collate_windows", "frames_agents"]
 
 logger = logging.getLogger(__name__)
 
@@ -166,15 +166,6 @@ class OccupancyWindows(Dataset):
         stop = start + self.window
         scene = self.index.scenes[s]
         frames = self.cache.read(s, start, stop) if self.cache is not None else self._read_npz(s, start, stop)
-        boxes = [scene.boxes_of(t) for t in range(start, stop)]
-        n = max((len(b["boxes"]) for b in boxes), default=0)
-        agents = {k: np.zeros((self.window, n, *scene.arrays[k].shape[1:]), scene.arrays[k].dtype) for k in BOX_FIELDS}
-        valid = np.zeros((self.window, n), bool)
-        for t, b in enumerate(boxes):
-            count = len(b["boxes"])
-            valid[t, :count] = True
-            for k in BOX_FIELDS:
-                agents[k][t, :count] = b[k]
         return {
             "occ": torch.from_numpy(frames["semantics"]),
             "mask_lidar": torch.from_numpy(frames["mask_lidar"]).bool(),
@@ -186,11 +177,26 @@ class OccupancyWindows(Dataset):
             "lidar2ego": torch.from_numpy(scene.arrays["lidar2ego"][start:stop].astype(np.float64)),
             "ego_future": torch.from_numpy(self.ego_future[s][0][start:stop].astype(np.float32)),
             "ego_future_valid": torch.from_numpy(self.ego_future[s][1][start:stop]),
-            "agents": {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)},
+            "agents": frames_agents(scene, start, stop),
             **{k: torch.from_numpy(frames[k].astype(np.float32 if k == "flow" else np.int32)) for k in self.fields},
             "scene": scene.name,
             "start": start,
         }
+
+
+def frames_agents(scene: SceneRecord, start: int, stop: int) -> dict[str, torch.Tensor]:
+    """The boxes of a scene's frames ``start .. stop - 1``, each field (T, N, ...) padded to the most
+    boxes of a frame, and ``valid`` (T, N) saying which are real."""
+    boxes = [scene.boxes_of(t) for t in range(start, stop)]
+    n = max((len(b["boxes"]) for b in boxes), default=0)
+    agents = {k: np.zeros((stop - start, n, *scene.arrays[k].shape[1:]), scene.arrays[k].dtype) for k in BOX_FIELDS}
+    valid = np.zeros((stop - start, n), bool)
+    for t, b in enumerate(boxes):
+        count = len(b["boxes"])
+        valid[t, :count] = True
+        for k in BOX_FIELDS:
+            agents[k][t, :count] = b[k]
+    return {**{k: torch.from_numpy(v) for k, v in agents.items()}, "valid": torch.from_numpy(valid)}
 
 
 STACKED = (

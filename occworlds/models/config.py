@@ -63,6 +63,12 @@ class WorldModelConfig(Config):
     # to the nearest voxel, instead of decoding the token: what the forecast does not change skips the
     # tokenizer's round trip and whole-token moves (copy_kept_voxels; docs/results.md, "Voxel copy").
     voxel_copy: bool = False
+    # Ours, off in OccWorld: what the voxel copy does with the other agents' voxels. "still": they are
+    # copied where they were, as the static world is; "last_step": each agent's voxels are first moved
+    # at the step its box was last seen making (models.agent_motion, the past-motion reference's
+    # agents), so a kept token carries its agent forward. Reads the observed frames' boxes
+    # (observed_inputs); only the occupancy changes, so a trained model can be switched over.
+    copy_agents: Literal["still", "last_step"] = "still"
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
 
@@ -71,6 +77,11 @@ class WorldModelConfig(Config):
             raise ConfigError(f"soft_label_temperature must be > 0, got {self.soft_label_temperature}.")
         if self.ego_history < 0:
             raise ConfigError(f"ego_history is a number of past ego steps, >= 0 (0: off), got {self.ego_history}.")
+        if self.copy_agents != "still" and not self.voxel_copy:
+            raise ConfigError(
+                f"copy_agents={self.copy_agents!r} moves the agents of the voxels that voxel_copy copies: "
+                "set voxel_copy=true too, or copy_agents='still'."
+            )
         if not 0.0 <= self.scheduled_sampling <= 1.0:
             raise ConfigError(f"scheduled_sampling is a probability in [0, 1], got {self.scheduled_sampling}.")
 

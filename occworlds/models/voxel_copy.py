@@ -19,7 +19,8 @@ def copy_kept_voxels(
     steps: torch.Tensor,
     extent: tuple[float, float],
 ) -> torch.Tensor:
-    """The last observed frame ``(B, X, Y, Z)``, the decoded forecast ``(B, S, X, Y, Z)``, the tokens of
+    """The last observed frame ``(B, X, Y, Z)`` (or, its agents moved, that frame as it would be at each
+    forecast step ``(B, S, X, Y, Z)``, still in its own grid), the decoded forecast ``(B, S, X, Y, Z)``, the tokens of
     the last observed and the S forecast frames on the grids that decide ``[(B, 1 + S, h_k, w_k)]``
     (``WorldModel.forecast`` gives those of the finest grid) and the ego step into each forecast frame
     ``(B, S, P)``, on a grid of `extent` metres -> the forecast ``(B, S, X, Y, Z)``.
@@ -35,20 +36,23 @@ def copy_kept_voxels(
     for ids in tokens:
         same = ids[:, 1:] == move_ids(ids[:, :-1, None], steps, extent)[:, :, 0]  # (B, S, h_k, w_k)
         kept &= F.interpolate(same.float(), size=(X, Y), mode="nearest").bool()  # a coarse grid may not divide X
-    # (B, 1 + S, Z, X, Y): observed, then decoded, the heights as channels for move_ids
-    sources = rearrange(torch.cat([last[:, None], decoded], 1), "b s x y z -> b s z x y")
+    if last.dim() == decoded.dim() - 1:
+        last = last[:, None].expand_as(decoded)
+    # (B, S, Z, X, Y): the observed frame as at each step, and the decoded frames; heights as channels for move_ids
+    observed, decoded_columns = (rearrange(f, "b s x y z -> b s z x y") for f in (last, decoded))
     source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
     frames = []
     for s in range(decoded.shape[1]):
         source = move_ids(source[:, None, None], steps[:, s : s + 1], extent)[:, 0, 0]
         source = torch.where(kept[:, s], source, s + 1)
         frame = decoded[:, s]
-        for j in range(s + 1):  # sources[j], moved into forecast frame s by steps j .. s at once
+        for j in range(s + 1):  # frame j (0: observed, 1..: decoded), moved into frame s by steps j .. s at once
             here = source == j
             if not here.any():
                 continue
-            pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in sources[j]
-            columns = move_ids(sources[:, j : j + 1], pose, extent)  # (B, 1, Z, X, Y)
+            pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in frame j
+            seen = observed[:, s : s + 1] if j == 0 else decoded_columns[:, j - 1 : j]  # (B, 1, Z, X, Y)
+            columns = move_ids(seen, pose, extent)
             frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
         frames.append(frame)
     return torch.stack(frames, 1)

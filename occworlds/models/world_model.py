@@ -25,6 +25,7 @@ from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..registry import register, register_base
 from ..tokenizers.base import Tokenizer, lookup_codes
+from .agent_motion import move_agents, observed_steps
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
@@ -125,6 +126,13 @@ class WorldModel(nn.Module, HubMixin):
     @occupancy.setter
     def occupancy(self, spec: OccupancySpec) -> None:
         self.tokenizer.occupancy = spec
+
+    @property
+    def observed_inputs(self) -> tuple[str, ...]:
+        """The fields of the observed frames, beyond occupancy, ego steps and commands, that
+        :meth:`forecast` takes (as keywords of those names, the history's part of a window): the agents'
+        boxes and the poses their motion is read in, with ``copy_agents="last_step"``."""
+        return ("agents", "ego2global", "lidar2ego") if self.cfg.copy_agents == "last_step" else ()
 
     @property
     def pose_dims(self) -> int:
@@ -260,6 +268,9 @@ class WorldModel(nn.Module, HubMixin):
         future_commands: Literal["ground_truth", "hold"] = "ground_truth",
         future_poses: torch.Tensor | None = None,
         use_cache: bool = True,
+        agents: dict[str, torch.Tensor] | None = None,
+        ego2global: torch.Tensor | None = None,
+        lidar2ego: torch.Tensor | None = None,
     ) -> Forecast:
         """Observe a history and forecast `steps` frames and the ego trajectory.
 
@@ -278,9 +289,15 @@ class WorldModel(nn.Module, HubMixin):
         With `use_cache` (and a forecaster that supports it) each frame goes through the forecaster
         once, its temporal layers remembering the earlier frames; otherwise every step reruns it over
         all frames, as OccWorld does. Both give the same tokens and trajectories.
+
+        With ``copy_agents="last_step"`` the history's agents (a window's ``agents``: per frame
+        ``boxes`` (B, H, N, 7) and their futures' fields, :data:`~occworlds.data.index.BOX_FIELDS`), its
+        ``ego2global`` and ``lidar2ego`` (B, H, 4, 4) say how each agent last moved; only the last two
+        frames are read.
         """
         H = occ.shape[1]
         self._check_history(occ, rel_poses, commands, steps, future_commands)
+        moved = self._agents_moved(occ, steps, agents, ego2global, lidar2ego)
         if future_commands == "ground_truth":
             future = commands[:, H : H + steps]
         else:
@@ -319,8 +336,41 @@ class WorldModel(nn.Module, HubMixin):
             scales = self.tokenizer.scales
             finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
             tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
-            occupancy = copy_kept_voxels(occ[:, -1], occupancy, tokens, into, self.forecaster.cfg.grid_extent)
+            last = occ[:, -1] if moved is None else moved
+            occupancy = copy_kept_voxels(last, occupancy, tokens, into, self.forecaster.cfg.grid_extent)
         return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
+
+    def _agents_moved(
+        self,
+        occ: torch.Tensor,
+        steps: int,
+        agents: dict[str, torch.Tensor] | None,
+        ego2global: torch.Tensor | None,
+        lidar2ego: torch.Tensor | None,
+    ) -> torch.Tensor | None:
+        """With ``copy_agents="last_step"``: the last observed frame at each of `steps` forecast steps,
+        its agents moved at their last observed step, in its own grid ``(B, S, X, Y, Z)``; else None."""
+        if self.cfg.copy_agents == "still":
+            return None
+        B, H = occ.shape[:2]
+        given = {"agents": agents, "ego2global": ego2global, "lidar2ego": lidar2ego}
+        if missing := [k for k, v in given.items() if v is None]:
+            raise InputError(
+                f"copy_agents='last_step' moves the agents at their last observed step, read from the history's "
+                f"{', '.join(self.observed_inputs)}; {', '.join(missing)} not given: pass the "
+                f"window's fields of the observed frames (evaluation does, from model.observed_inputs), or build "
+                "the model with copy_agents='still'."
+            )
+        if H < 2:
+            raise InputError(f"copy_agents='last_step' reads an agent's step from 2 observed frames, got {H}.")
+        for name, pose in (("ego2global", ego2global), ("lidar2ego", lidar2ego)):
+            if pose.shape[:2] != (B, H) or pose.shape[2:] != (4, 4) or not torch.isfinite(pose).all():
+                raise InputError(
+                    f"{name} must be finite ({B}, {H}, 4, 4), one pose per observed frame, got {tuple(pose.shape)}."
+                )
+        last = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
+        moved = move_agents(occ[:, -1].cpu(), last, steps, self.occupancy, lidar2ego[:, H - 1].cpu())
+        return moved.to(occ.device)
 
     @torch.no_grad()
     def rollout(
