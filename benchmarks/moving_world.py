@@ -14,7 +14,9 @@ setting, named for what they know (docs/evaluation.md, "Reference rows"); the tw
 are ``past-motion`` (planned: the past only) and ``warp+agents-cv`` (ground truth: the true ego future,
 the agents at constant velocity). Each trained row is also evaluated with each forecast-time option of
 :data:`VARIANTS` (``copy-agents``: the copied voxels' agents moved at their last observed step,
-``copy_agents="last_step"``), as a row of its own ("occworld + copy-agents").
+``copy_agents="last_step"``), as a row of its own ("occworld + copy-agents"). A row's planned
+evaluation, and occworld's ground-truth one, are the reproduction's own (``eval.json``,
+``eval-gt-trajectory.json``); the rest run ``--jobs`` at a time.
 
 Writes ``moving-world.json`` (per setting: ``references`` as {name: {miou, iou, movable_miou: 6
 values}} and ``rows`` as {name: [{seed, miou, iou, movable_miou}]}, steps 1 to 6) and
@@ -25,14 +27,28 @@ setting's target reference beyond the 95 % interval of their paired difference o
 from __future__ import annotations
 
 import argparse
-import itertools
+import multiprocessing
 import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
-from reproduce import ROOT, ROWS, Progress, Stage, _commit, _reference, evaluated, perform_all, prepare
+from reproduce import (
+    GT_SUFFIX,
+    ROOT,
+    ROWS,
+    Progress,
+    Setting,
+    Stage,
+    _commit,
+    _reference,
+    evaluated,
+    perform_all,
+    prepare,
+)
 
 from occworlds import from_pretrained
 from occworlds._io import json_text
@@ -51,6 +67,64 @@ PER_STEP = ("miou", "iou", "movable_miou")
 SECONDS = ("1s", "2s", "3s")
 
 
+@dataclass(frozen=True)
+class RowEvaluation:
+    """A trained row evaluated in one setting (a key of SETTINGS), as trained or with a forecast-time
+    variant. Plain data, so that the worker processes of ``--jobs`` receive it."""
+
+    stage: Stage
+    setting: str
+    variant: str | None = None
+
+    @property
+    def name(self) -> str:
+        return self.stage.name if self.variant is None else f"{self.stage.name} + {self.variant}"
+
+    def path(self, out: Path) -> Path:
+        folder = out / self.stage.folder
+        # The reproduction's own evaluations of a row as trained, on the same protocol, where it makes them.
+        made = {"planned": self.stage.name, "ground_truth_trajectory": self.stage.name + GT_SUFFIX}[self.setting]
+        if self.variant is None and made in self.stage.evaluations():
+            return folder / self.stage.evaluations()[made]
+        return folder / f"eval-moving-{self.setting}{'' if self.variant is None else '-' + self.variant}.json"
+
+    def __str__(self) -> str:
+        return f"{self.stage}{'' if self.variant is None else ' + ' + self.variant}: evaluated, {self.setting}"
+
+
+def evaluate_row(task: RowEvaluation, setting: Setting) -> dict:
+    """The saved evaluation of `task`, or a new one; under ``--jobs`` this runs in a worker process."""
+    trajectory = SETTINGS[task.setting][0]
+    windows, protocol = setting.forecasting()
+
+    def evaluate() -> EvaluationReport:
+        model = from_pretrained(setting.out / task.stage.folder / "final", **VARIANTS.get(task.variant, {}))
+        options = {"limit": setting.limit, "progress": False, "name": task.name, "trajectory": trajectory}
+        return evaluate_forecasting(model, windows, **options)
+
+    report = evaluated(task.path(setting.out), evaluate, protocol | {"trajectory": trajectory})
+    return report | {"seed": task.stage.seed}
+
+
+def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progress: Progress) -> list[dict]:
+    """Every task's report, in order, `jobs` at a time, each worker on its share of the threads: an
+    evaluation is a rollout per window at batch size 1, too small to keep two threads busy."""
+    if jobs == 1:
+        reports = []
+        for task in tasks:
+            reports.append(evaluate_row(task, setting))
+            progress(str(task))
+        return reports
+    threads = max(1, torch.get_num_threads() // jobs)
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(jobs, mp_context=spawn, initializer=torch.set_num_threads, initargs=(threads,)) as pool:
+        futures = [pool.submit(evaluate_row, task, setting) for task in tasks]
+        for task, future in zip(tasks, futures):
+            future.result()
+            progress(str(task))
+        return [future.result() for future in futures]
+
+
 def evaluations(args: argparse.Namespace) -> dict:
     """Train what is missing, evaluate what is not evaluated, and gather every report by setting."""
     _, setting = prepare(args)
@@ -58,11 +132,17 @@ def evaluations(args: argparse.Namespace) -> dict:
     for seed in args.seeds:
         for row in args.rows:
             stages += [s for s in (Stage(seed, ROWS[row][0]), Stage(seed, row, ROWS[row][0])) if s not in stages]
-    rows = [stage for stage in stages if stage.tokenizer]
+    variants = [None, *args.variants]
+    tasks = [
+        RowEvaluation(stage, key, variant)
+        for stage in stages
+        if stage.tokenizer
+        for variant in variants
+        for key in SETTINGS
+    ]  # fmt: skip
     # Each reference once: none reads the trajectory a setting feeds the models.
     names = list(dict.fromkeys(name for _, refs in SETTINGS.values() for name in refs))
-    variants = [None, *args.variants]
-    progress = Progress(len(stages) + len(names) + len(SETTINGS) * len(rows) * len(variants))
+    progress = Progress(len(stages) + len(names) + len(tasks))
     windows, protocol = setting.forecasting()
     out = Path(args.out) / "moving-world" / "references"
     references = {}
@@ -72,18 +152,8 @@ def evaluations(args: argparse.Namespace) -> dict:
         progress(f"the {name} reference")
     reports = {key: {"references": {n: references[n] for n in refs}, "rows": {}} for key, (_, refs) in SETTINGS.items()}
     perform_all(stages, setting, args.jobs, progress)
-    for stage, variant in itertools.product(rows, variants):
-        model = from_pretrained(setting.out / stage.folder / "final", **VARIANTS.get(variant, {}))
-        name = stage.name if variant is None else f"{stage.name} + {variant}"
-        for key, (trajectory, _) in SETTINGS.items():
-            evaluate = partial(
-                evaluate_forecasting, model, windows, limit=setting.limit, progress=False, name=name,
-                trajectory=trajectory,
-            )  # fmt: skip
-            notes = protocol | {"trajectory": trajectory}
-            path = setting.out / stage.folder / f"eval-moving-{key}{'' if variant is None else '-' + variant}.json"
-            reports[key]["rows"].setdefault(name, []).append(evaluated(path, evaluate, notes) | {"seed": stage.seed})
-            progress(f"{stage}{'' if variant is None else ' + ' + variant}: evaluated, {key}")
+    for task, report in zip(tasks, evaluate_all(tasks, setting, args.jobs, progress)):
+        reports[task.setting]["rows"].setdefault(task.name, []).append(report)
     return reports
 
 
