@@ -12,9 +12,10 @@ own trajectory) and the **ground-truth-trajectory** setting (it is fed the true 
 DOME and COME report), with the movable classes scored apart. Beside them, the references of each
 setting, named for what they know (docs/evaluation.md, "Reference rows"); the two the rows must beat
 are ``past-motion`` (planned: the past only) and ``warp+agents-cv`` (ground truth: the true ego future,
-the agents at constant velocity). Each trained row is also evaluated with each forecast-time option of
-:data:`VARIANTS` (``copy-agents``: the copied voxels' agents moved at their last observed step,
-``copy_agents="last_step"``), as a row of its own ("occworld + copy-agents"). A row's planned
+the agents at constant velocity). Each trained row is also evaluated with the forecast-time options of
+:data:`VARIANTS`, one added at a time, each a row of its own: ``ego-origin`` (the copied voxels moved
+with the ego origin rather than the lidar, ``voxel_copy_origin="ego"``), then ``copy-agents`` (that, and
+their agents moved at their last observed step, ``copy_agents="last_step"``). A row's planned
 evaluation, and occworld's ground-truth one, are the reproduction's own (``eval.json``,
 ``eval-gt-trajectory.json``); the rest run ``--jobs`` at a time.
 
@@ -61,8 +62,11 @@ SETTINGS = {
     "ground_truth_trajectory": ("ground_truth", ("copy-last", "copy-warped", "warp+agents-cv")),
 }
 # Forecast-time options, each evaluated on every trained row as a row of its own (they change only the
-# occupancy, so the trained models serve: models.config): its name -> the config it overrides.
-VARIANTS = {"copy-agents": {"copy_agents": "last_step"}}
+# occupancy, so the trained models serve: models.config), one change at a time: name -> the config it overrides.
+VARIANTS = {
+    "ego-origin": {"voxel_copy_origin": "ego"},  # the copied voxels move with the ego origin, not the lidar
+    "copy-agents": {"voxel_copy_origin": "ego", "copy_agents": "last_step"},  # ... and their agents move
+}
 PER_STEP = ("miou", "iou", "movable_miou")
 SECONDS = ("1s", "2s", "3s")
 

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 
 from .errors import InputError
 
-__all__ = ["compose_steps", "ego_steps", "move_ids", "to_next_frame"]
+__all__ = ["compose_steps", "ego_steps", "lidar_offset", "move_ids", "to_ego_origin", "to_next_frame"]
 
 
 def ego_steps(window: Mapping[str, torch.Tensor], pose_dims: int) -> torch.Tensor:
@@ -42,6 +42,27 @@ def compose_steps(steps: torch.Tensor) -> torch.Tensor:
     cos, sin = before.cos(), before.sin()
     x, y = steps[..., :1], steps[..., 1:2]
     return torch.cat([(cos * x - sin * y).cumsum(-2), (sin * x + cos * y).cumsum(-2), heading], -1)
+
+
+def lidar_offset(lidar2ego: torch.Tensor) -> torch.Tensor:
+    """Where the lidar sits from the ego origin, in its own (x right, y forward) axes: ``(..., 4, 4)``
+    mountings -> ``(..., 2)`` metres (nuScenes' LIDAR_TOP: about 0.94 m ahead, ``(0, 0.94)``)."""
+    rotation, origin = lidar2ego[..., :2, :2], lidar2ego[..., :2, 3]
+    return (rotation.transpose(-1, -2) @ origin[..., None])[..., 0]
+
+
+def to_ego_origin(poses: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """Poses of the lidar ``(..., P)`` (x, y and, P = 3, the heading, in lidar axes: what
+    :func:`compose_steps` gives) -> the same poses of the ego origin, the lidar being `offset` ``(..., 2)``
+    from it (:func:`lidar_offset`, broadcast over the poses). The grids are centred on the ego origin:
+    moved by the lidar's step on a turn, a grid lands (R - I) offset off, 0.19 m at 0.2 rad with
+    nuScenes' mounting. Without a heading the two are the same."""
+    if poses.shape[-1] == 2:
+        return poses
+    cos, sin = poses[..., 2].cos(), poses[..., 2].sin()
+    x, y = offset[..., 0].to(poses.dtype), offset[..., 1].to(poses.dtype)
+    turned = torch.stack([(cos - 1) * x - sin * y, sin * x + (cos - 1) * y], -1)  # (R - I) offset
+    return torch.cat([poses[..., :2] - turned, poses[..., 2:]], -1)
 
 
 def to_next_frame(

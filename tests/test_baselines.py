@@ -141,11 +141,11 @@ def test_past_motion_reads_only_the_past_and_the_warp_with_agents_reads_the_ego_
         assert row.name == name
 
 
-def copying_model(copy_agents: str, spec: OccupancySpec) -> occworlds.models.WorldModel:
+def copying_model(spec: OccupancySpec, **options: str) -> occworlds.models.WorldModel:
     """A world model of `spec`'s occupancy whose every token is the copy (a dominant copy prior, motion
-    compensated, turns included) and which copies their voxels."""
-    torch.manual_seed(0)  # the same weights for each option: it has none
-    options = {"copy_prior": True, "copy_prior_gain": 1e4, "voxel_copy": True, "copy_agents": copy_agents}
+    compensated, turns included) and which copies their voxels, with the voxel-copy `options`."""
+    torch.manual_seed(0)  # the same weights for each option: they have none
+    options = {"copy_prior": True, "copy_prior_gain": 1e4, "voxel_copy": True, **options}
     extent = [n * spec.voxel_size for n in spec.grid_size[:2]]  # metres: the ego steps move the grid by them
     parts = {
         "tokenizer": {"grid_size": list(spec.grid_size)},
@@ -156,41 +156,68 @@ def copying_model(copy_agents: str, spec: OccupancySpec) -> occworlds.models.Wor
     return model.eval()
 
 
-def test_a_copying_model_with_copy_agents_moves_them_as_the_reference_does(synthetic):
-    """copy_agents='last_step' moves the copied agents as warp+agents-cv does: on windows where the ego
-    drives straight, so that a copying model's ego warp is the reference's, its forecast is the
-    reference's away from the border (whose edge rules differ), and the agents did move."""
-    windows = OccupancyWindows(synthetic, 11, mode="sequential")
-    batch = collate_windows([windows[0], windows[10]])
-    spec, H = OccupancySpec.from_grid(windows.index.grid), 5
+def copied(model: occworlds.models.WorldModel, batch: dict, H: int = 5) -> torch.Tensor:
+    """The model's forecast of a batch of windows, fed the true ego steps and the fields it reads of the
+    observed frames."""
+    history = {k: (v[:, :H] if torch.is_tensor(v) else {n: a[:, :H] for n, a in v.items()})
+               for k, v in batch.items() if k in model.observed_inputs}  # fmt: skip
     poses = ego_steps(batch, 3)
-    assert poses[:, :, 2].abs().max() < 1e-6  # no turn
-    forecasts = {}
-    for option in ("still", "last_step"):
-        model = copying_model(option, spec)
-        history = {k: (v[:, :H] if torch.is_tensor(v) else {n: a[:, :H] for n, a in v.items()})
-                   for k, v in batch.items() if k in model.observed_inputs}  # fmt: skip
-        observed = (batch["occ"][:, :H].long(), poses[:, :H], batch["commands"])
-        forecasts[option] = model.forecast(*observed, 6, future_poses=poses[:, H:], **history).occupancy
-    observed = (batch["occ"][:, :H].long(), poses[:, :H, :2], batch["commands"])  # the references read (x, y)
-    warped = CopyWarped(spec, outside="edge").forecast(*observed, 6, ego2global=batch["ego2global"]).occupancy
-    reference = BASELINES["warp+agents-cv"](spec)
-    moved = reference.forecast(*observed, 6, **{k: batch[k] for k in reference.oracle_inputs}).occupancy
-    inside = torch.zeros_like(warped, dtype=torch.bool)
+    return model.forecast(
+        batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, future_poses=poses[:, H:], **history
+    )
+
+
+def inside_the_border(occ: torch.Tensor) -> torch.Tensor:
+    """(B, S, X, Y, Z) -> where the grid's edge rules (the warp's and the models') cannot differ."""
+    inside = torch.zeros_like(occ, dtype=torch.bool)
     inside[:, :, 1:-1, 1:-1] = True
-    assert torch.equal(forecasts["still"][inside], warped[inside])
-    assert torch.equal(forecasts["last_step"][inside], moved[inside])
-    assert (forecasts["last_step"] != forecasts["still"])[inside].sum() > 100  # the agents moved
+    return inside
+
+
+def test_the_voxel_copy_moves_the_grid_by_the_ego_origin_on_a_turn(synthetic):
+    """rel_poses are the lidar's steps; the grid is centred on the ego origin, 0.94 m behind it. On
+    windows where the ego turns, a copying model's voxels land where the true-pose warp puts them with
+    voxel_copy_origin='ego', and off them with the lidar's steps taken as the grid's."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    batch = collate_windows([windows[40], windows[41]])
+    assert ego_steps(batch, 3)[:, 5:, 2].abs().sum(1).min() > 1.0  # radians: both turn
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    observed = (batch["occ"][:, :5].long(), batch["rel_poses"][:, :5], batch["commands"])
+    warped = CopyWarped(spec, outside="edge").forecast(*observed, 6, ego2global=batch["ego2global"]).occupancy
+    inside = inside_the_border(warped)
+    ego = copied(copying_model(spec, voxel_copy_origin="ego"), batch).occupancy
+    lidar = copied(copying_model(spec), batch).occupancy
+    assert torch.equal(ego[inside], warped[inside])
+    assert (lidar != warped)[inside].float().mean() > 0.01
+
+
+def test_a_copying_model_with_copy_agents_moves_them_as_the_reference_does(synthetic):
+    """copy_agents='last_step' moves the copied agents as warp+agents-cv does: a copying model's forecast
+    is the reference's away from the border (whose edge rules differ), turns included, and the agents
+    did move."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    batch = collate_windows([windows[0], windows[40]])
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    still = copied(copying_model(spec, voxel_copy_origin="ego"), batch).occupancy
+    moving = copied(copying_model(spec, voxel_copy_origin="ego", copy_agents="last_step"), batch).occupancy
+    reference = BASELINES["warp+agents-cv"](spec)
+    observed = (batch["occ"][:, :5].long(), batch["rel_poses"][:, :5], batch["commands"])
+    moved = reference.forecast(*observed, 6, **{k: batch[k] for k in reference.oracle_inputs}).occupancy
+    inside = inside_the_border(moved)
+    assert torch.equal(moving[inside], moved[inside])
+    assert (moving != still)[inside].sum() > 100  # the agents moved
 
 
 def test_copy_agents_asks_for_the_boxes_and_for_voxel_copy(driving):
-    with pytest.raises(ConfigError, match="set voxel_copy=true too"):
-        occworlds.build_model("occworld-tiny", voxel_copy=False, copy_agents="last_step")
+    for option in ({"copy_agents": "last_step"}, {"voxel_copy_origin": "ego"}):
+        with pytest.raises(ConfigError, match="set voxel_copy=true too"):
+            occworlds.build_model("occworld-tiny", voxel_copy=False, **option)
     windows = OccupancyWindows(driving, 11, mode="sequential")
     spec = OccupancySpec.from_grid(windows.index.grid)
-    model = copying_model("last_step", spec)
+    model = copying_model(spec, copy_agents="last_step")
     assert model.observed_inputs == ("agents", "ego2global", "lidar2ego")
-    assert copying_model("still", spec).observed_inputs == ()
+    assert copying_model(spec, voxel_copy_origin="ego").observed_inputs == ("lidar2ego",)
+    assert copying_model(spec).observed_inputs == ()
     batch = collate_windows([windows[0]])
     observed = (batch["occ"][:, :5].long(), ego_steps(batch, 3)[:, :5], batch["commands"])
     with pytest.raises(InputError, match="agents, ego2global, lidar2ego not given"):
@@ -206,8 +233,10 @@ def test_a_scene_forecast_gives_a_copy_agents_model_its_observed_boxes(synthetic
     from occworlds.forecast import forecast_scene
 
     spec = OccupancySpec.from_grid(OccupancyWindows(synthetic, 11, mode="sequential").index.grid)
-    frames = {o: forecast_scene(copying_model(o, spec), synthetic.root, tmp_path / o, pictures=False)["result"]
-              for o in ("still", "last_step")}  # fmt: skip
+    frames = {}
+    for option in ("still", "last_step"):
+        model = copying_model(spec, copy_agents=option)
+        frames[option] = forecast_scene(model, synthetic.root, tmp_path / option, pictures=False)["result"]
     assert torch.equal(frames["still"].tokens[-1], frames["last_step"].tokens[-1])
     assert (frames["still"].occupancy != frames["last_step"].occupancy).sum() > 100  # the agents moved
 

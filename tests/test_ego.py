@@ -10,7 +10,7 @@ from conftest import toy_window
 import occworlds
 from occworlds.data import OccupancyWindows
 from occworlds.data.geometry import future_positions, pose_matrix, step_yaws, yaw_matrix
-from occworlds.ego import compose_steps, ego_steps, to_next_frame
+from occworlds.ego import compose_steps, ego_steps, lidar_offset, to_ego_origin, to_next_frame
 from occworlds.models import plan_regression_loss, plan_step_loss
 from occworlds.models.ego_planner import EgoHistoryPlanner
 
@@ -42,6 +42,28 @@ def test_steps_with_their_turns_compose_into_the_exact_path():
         summed = compose_steps(window[:, :2])
         torch.testing.assert_close(summed, window[:, :2].cumsum(0))
         assert np.abs(summed.numpy() - positions[t]).max() > 1.0
+
+
+def test_the_lidar_steps_become_the_ego_origins_on_a_curve():
+    """On a curve the lidar, 0.9 m ahead of the ego origin, drives another path: its composed steps,
+    moved to the ego origin, are the ego's own motion (in the lidar's axes), and differ from it."""
+    poses = curve()
+    lidar2ego = torch.from_numpy(pose_matrix([0.9, 0.0, 1.8], yaw_matrix(np.pi / 2)))
+    # 0.9 m ahead of the ego origin, which is along the lidar's -y here (curve()'s lidar is turned +90
+    # degrees; nuScenes' LIDAR_TOP, turned -90, gives (0, +0.94))
+    torch.testing.assert_close(lidar_offset(lidar2ego), torch.tensor([0.0, -0.9], dtype=torch.float64))
+    positions, _ = future_positions(poses)
+    steps = torch.from_numpy(np.concatenate([positions[:, 0], step_yaws(poses)[:, None]], 1))  # (T, 3)
+    ego = poses @ np.linalg.inv(lidar2ego.numpy())  # global_from_ego
+    axes = lidar2ego.numpy()[:3, :3].T  # ego axes -> lidar axes
+    composed = compose_steps(steps[:6])
+    moved = to_ego_origin(composed, lidar_offset(lidar2ego))
+    for k in range(6):
+        truth = axes @ (np.linalg.inv(ego[0]) @ ego[k + 1])[:3, 3]  # the ego origin's motion, lidar axes
+        np.testing.assert_allclose(moved[k, :2].numpy(), truth[:2], atol=1e-9)
+    assert (moved[:, :2] - composed[:, :2]).abs().max() > 0.1  # metres: the lidar's path is another
+    assert torch.equal(moved[:, 2], composed[:, 2])
+    assert torch.equal(to_ego_origin(composed[:, :2], lidar_offset(lidar2ego)), composed[:, :2])  # no turn
 
 
 def test_dataset_windows_carry_the_turns_that_compose_into_their_future(synthetic):

@@ -63,6 +63,12 @@ class WorldModelConfig(Config):
     # to the nearest voxel, instead of decoding the token: what the forecast does not change skips the
     # tokenizer's round trip and whole-token moves (copy_kept_voxels; docs/results.md, "Voxel copy").
     voxel_copy: bool = False
+    # Ours: which origin's motion the voxel copy moves the ego-centred grid by. "lidar": the ego steps as
+    # they are, the lidar's (OccWorld's rel_poses), which on a turn misplace the grid by (R - I) x the
+    # lidar's offset from the ego origin (0.19 m at a 0.2 rad step with nuScenes' 0.94 m); "ego": the
+    # ego origin's, from the observed lidar2ego (observed_inputs). The tokens are still compared as the
+    # forecaster moves them. "lidar" is what the committed tables were measured with (docs/results.md).
+    voxel_copy_origin: Literal["lidar", "ego"] = "lidar"
     # Ours, off in OccWorld: what the voxel copy does with the other agents' voxels. "still": they are
     # copied where they were, as the static world is; "last_step": each agent's voxels are first moved
     # at the step its box was last seen making (models.agent_motion, the past-motion reference's
@@ -77,6 +83,11 @@ class WorldModelConfig(Config):
             raise ConfigError(f"soft_label_temperature must be > 0, got {self.soft_label_temperature}.")
         if self.ego_history < 0:
             raise ConfigError(f"ego_history is a number of past ego steps, >= 0 (0: off), got {self.ego_history}.")
+        if self.voxel_copy_origin != "lidar" and not self.voxel_copy:
+            raise ConfigError(
+                f"voxel_copy_origin={self.voxel_copy_origin!r} says how voxel_copy moves the copied voxels: set "
+                "voxel_copy=true too, or leave voxel_copy_origin='lidar'."
+            )
         if self.copy_agents != "still" and not self.voxel_copy:
             raise ConfigError(
                 f"copy_agents={self.copy_agents!r} moves the agents of the voxels that voxel_copy copies: "

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 
-from ..ego import compose_steps, move_ids
+from ..ego import compose_steps, move_ids, to_ego_origin
 
 __all__ = ["copy_kept_voxels"]
 
@@ -18,6 +18,7 @@ def copy_kept_voxels(
     tokens: list[torch.Tensor],
     steps: torch.Tensor,
     extent: tuple[float, float],
+    offset: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The last observed frame ``(B, X, Y, Z)`` (or, its agents moved, that frame as it would be at each
     forecast step ``(B, S, X, Y, Z)``, still in its own grid), the decoded forecast ``(B, S, X, Y, Z)``, the tokens of
@@ -29,7 +30,9 @@ def copy_kept_voxels(
     proposes), the voxels under it are copied; elsewhere they are the decoded ones. A copied voxel is
     read from the frame where it was last observed or decoded, moved into this one in a single
     resampling by the composed steps: moving it frame by frame would round to the nearest voxel at
-    every step.
+    every step. `offset` ``(B, 2)``: where the lidar sits from the ego origin (:func:`~occworlds.ego.lidar_offset`),
+    when the steps are the lidar's and the copy should move the ego-centred grid by the ego origin's
+    (:func:`~occworlds.ego.to_ego_origin`); None moves it by the steps as they are.
     """
     X, Y = decoded.shape[2:4]
     kept = torch.ones_like(decoded[..., 0], dtype=torch.bool)  # (B, S, X, Y)
@@ -40,17 +43,19 @@ def copy_kept_voxels(
         last = last[:, None].expand_as(decoded)
     # (B, S, Z, X, Y): the observed frame as at each step, and the decoded frames; heights as channels for move_ids
     observed, decoded_columns = (rearrange(f, "b s x y z -> b s z x y") for f in (last, decoded))
+    # The voxels move with the ego-centred grid; the tokens were compared as the forecaster moves them.
+    moves = steps if offset is None else to_ego_origin(steps, offset[:, None])
     source = torch.zeros_like(kept[:, 0], dtype=torch.long)  # (B, X, Y): which frame a column is read from
     frames = []
     for s in range(decoded.shape[1]):
-        source = move_ids(source[:, None, None], steps[:, s : s + 1], extent)[:, 0, 0]
+        source = move_ids(source[:, None, None], moves[:, s : s + 1], extent)[:, 0, 0]
         source = torch.where(kept[:, s], source, s + 1)
         frame = decoded[:, s]
         for j in range(s + 1):  # frame j (0: observed, 1..: decoded), moved into frame s by steps j .. s at once
             here = source == j
             if not here.any():
                 continue
-            pose = compose_steps(steps[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in frame j
+            pose = compose_steps(moves[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in frame j
             seen = observed[:, s : s + 1] if j == 0 else decoded_columns[:, j - 1 : j]  # (B, 1, Z, X, Y)
             columns = move_ids(seen, pose, extent)
             frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)

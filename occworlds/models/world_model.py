@@ -18,7 +18,7 @@ from torch import nn
 
 from ..config import ConfigError, build
 from ..contract import OccupancySpec, check_commands, check_ego, check_occupancy
-from ..ego import compose_steps
+from ..ego import compose_steps, lidar_offset
 from ..errors import InputError
 from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
@@ -131,8 +131,11 @@ class WorldModel(nn.Module, HubMixin):
     def observed_inputs(self) -> tuple[str, ...]:
         """The fields of the observed frames, beyond occupancy, ego steps and commands, that
         :meth:`forecast` takes (as keywords of those names, the history's part of a window): the agents'
-        boxes and the poses their motion is read in, with ``copy_agents="last_step"``."""
-        return ("agents", "ego2global", "lidar2ego") if self.cfg.copy_agents == "last_step" else ()
+        boxes and the poses their motion is read in, with ``copy_agents="last_step"``; the lidar's
+        mounting, with ``voxel_copy_origin="ego"``."""
+        if self.cfg.copy_agents == "last_step":
+            return ("agents", "ego2global", "lidar2ego")
+        return ("lidar2ego",) if self.cfg.voxel_copy_origin == "ego" else ()
 
     @property
     def pose_dims(self) -> int:
@@ -293,7 +296,8 @@ class WorldModel(nn.Module, HubMixin):
         With ``copy_agents="last_step"`` the history's agents (a window's ``agents``: per frame
         ``boxes`` (B, H, N, 7) and their futures' fields, :data:`~occworlds.data.index.BOX_FIELDS`), its
         ``ego2global`` and ``lidar2ego`` (B, H, 4, 4) say how each agent last moved; only the last two
-        frames are read.
+        frames are read. With ``voxel_copy_origin="ego"`` the last frame's ``lidar2ego`` says where the
+        lidar, whose steps rel_poses are, sits from the ego origin.
         """
         H = occ.shape[1]
         self._check_history(occ, rel_poses, commands, steps, future_commands)
@@ -337,7 +341,12 @@ class WorldModel(nn.Module, HubMixin):
             finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
             tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
             last = occ[:, -1] if moved is None else moved
-            occupancy = copy_kept_voxels(last, occupancy, tokens, into, self.forecaster.cfg.grid_extent)
+            offset = None
+            if self.cfg.voxel_copy_origin == "ego":
+                self._require_observed(lidar2ego=lidar2ego)
+                offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))  # (B, 2): the last observed frame's
+            extent = self.forecaster.cfg.grid_extent
+            occupancy = copy_kept_voxels(last, occupancy, tokens, into, extent, offset)
         return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
 
     def _agents_moved(
@@ -353,14 +362,7 @@ class WorldModel(nn.Module, HubMixin):
         if self.cfg.copy_agents == "still":
             return None
         B, H = occ.shape[:2]
-        given = {"agents": agents, "ego2global": ego2global, "lidar2ego": lidar2ego}
-        if missing := [k for k, v in given.items() if v is None]:
-            raise InputError(
-                f"copy_agents='last_step' moves the agents at their last observed step, read from the history's "
-                f"{', '.join(self.observed_inputs)}; {', '.join(missing)} not given: pass the "
-                f"window's fields of the observed frames (evaluation does, from model.observed_inputs), or build "
-                "the model with copy_agents='still'."
-            )
+        self._require_observed(agents=agents, ego2global=ego2global, lidar2ego=lidar2ego)
         if H < 2:
             raise InputError(f"copy_agents='last_step' reads an agent's step from 2 observed frames, got {H}.")
         for name, pose in (("ego2global", ego2global), ("lidar2ego", lidar2ego)):
@@ -371,6 +373,17 @@ class WorldModel(nn.Module, HubMixin):
         last = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
         moved = move_agents(occ[:, -1].cpu(), last, steps, self.occupancy, lidar2ego[:, H - 1].cpu())
         return moved.to(occ.device)
+
+    def _require_observed(self, **given: Any) -> None:
+        """Raise, naming them, when fields of :attr:`observed_inputs` were not given."""
+        if missing := [k for k, v in given.items() if v is None]:
+            options = f"copy_agents={self.cfg.copy_agents!r}, voxel_copy_origin={self.cfg.voxel_copy_origin!r}"
+            raise InputError(
+                f"With {options} the forecast reads the observed frames' {', '.join(self.observed_inputs)}; "
+                f"{', '.join(missing)} not given: pass the window's fields of the observed frames (evaluation "
+                "does, from model.observed_inputs), or build the model with copy_agents='still' and "
+                "voxel_copy_origin='lidar'."
+            )
 
     @torch.no_grad()
     def rollout(
