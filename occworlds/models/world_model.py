@@ -301,7 +301,7 @@ class WorldModel(nn.Module, HubMixin):
         """
         H = occ.shape[1]
         self._check_history(occ, rel_poses, commands, steps, future_commands)
-        moved = self._agents_moved(occ, steps, agents, ego2global, lidar2ego)
+        self._check_observed(occ, agents=agents, ego2global=ego2global, lidar2ego=lidar2ego)
         if future_commands == "ground_truth":
             future = commands[:, H : H + steps]
         else:
@@ -340,50 +340,37 @@ class WorldModel(nn.Module, HubMixin):
             scales = self.tokenizer.scales
             finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
             tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
-            last = occ[:, -1] if moved is None else moved
-            offset = None
+            last = occ[:, -1]
+            if self.cfg.copy_agents == "last_step":  # (B, S, X, Y, Z): its agents moved to each step
+                seen = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
+                last = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu()).to(occ.device)
+            offset = None  # (B, 2): where the last frame's lidar sits from the ego origin
             if self.cfg.voxel_copy_origin == "ego":
-                self._require_observed(lidar2ego=lidar2ego)
-                offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))  # (B, 2): the last observed frame's
+                offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))
             extent = self.forecaster.cfg.grid_extent
             occupancy = copy_kept_voxels(last, occupancy, tokens, into, extent, offset)
         return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
 
-    def _agents_moved(
-        self,
-        occ: torch.Tensor,
-        steps: int,
-        agents: dict[str, torch.Tensor] | None,
-        ego2global: torch.Tensor | None,
-        lidar2ego: torch.Tensor | None,
-    ) -> torch.Tensor | None:
-        """With ``copy_agents="last_step"``: the last observed frame at each of `steps` forecast steps,
-        its agents moved at their last observed step, in its own grid ``(B, S, X, Y, Z)``; else None."""
-        if self.cfg.copy_agents == "still":
-            return None
+    def _check_observed(self, occ: torch.Tensor, **given: Any) -> None:
+        """Raise unless every field of :attr:`observed_inputs` is given, its poses finite, one per observed frame."""
         B, H = occ.shape[:2]
-        self._require_observed(agents=agents, ego2global=ego2global, lidar2ego=lidar2ego)
-        if H < 2:
-            raise InputError(f"copy_agents='last_step' reads an agent's step from 2 observed frames, got {H}.")
-        for name, pose in (("ego2global", ego2global), ("lidar2ego", lidar2ego)):
-            if pose.shape[:2] != (B, H) or pose.shape[2:] != (4, 4) or not torch.isfinite(pose).all():
-                raise InputError(
-                    f"{name} must be finite ({B}, {H}, 4, 4), one pose per observed frame, got {tuple(pose.shape)}."
-                )
-        last = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
-        moved = move_agents(occ[:, -1].cpu(), last, steps, self.occupancy, lidar2ego[:, H - 1].cpu())
-        return moved.to(occ.device)
-
-    def _require_observed(self, **given: Any) -> None:
-        """Raise, naming them, when fields of :attr:`observed_inputs` were not given."""
-        if missing := [k for k, v in given.items() if v is None]:
+        needed = self.observed_inputs
+        if missing := [k for k in needed if given[k] is None]:
             options = f"copy_agents={self.cfg.copy_agents!r}, voxel_copy_origin={self.cfg.voxel_copy_origin!r}"
             raise InputError(
-                f"With {options} the forecast reads the observed frames' {', '.join(self.observed_inputs)}; "
+                f"With {options} the forecast reads the observed frames' {', '.join(needed)}; "
                 f"{', '.join(missing)} not given: pass the window's fields of the observed frames (evaluation "
                 "does, from model.observed_inputs), or build the model with copy_agents='still' and "
                 "voxel_copy_origin='lidar'."
             )
+        for name in ("ego2global", "lidar2ego"):
+            pose = given[name]
+            if name in needed and (pose.shape != (B, H, 4, 4) or not torch.isfinite(pose).all()):
+                raise InputError(
+                    f"{name} must be finite ({B}, {H}, 4, 4), one pose per observed frame, got {tuple(pose.shape)}."
+                )
+        if self.cfg.copy_agents == "last_step" and H < 2:
+            raise InputError(f"copy_agents='last_step' reads an agent's step from 2 observed frames, got {H}.")
 
     @torch.no_grad()
     def rollout(
