@@ -310,6 +310,24 @@ def test_ego_events_tell_stops_and_starts_from_the_steps():
     assert event({"rel_poses": torch.tensor([moving] * 4 + [standing] * 7)}) == "neither"  # stopped already
 
 
+def test_the_moving_world_reads_the_reproductions_own_evaluations_and_files_the_rest_apart():
+    reproduce = benchmark("reproduce")
+    moving = benchmark("moving_world")
+    out = Path("runs")
+    occworld, cascadeocc = reproduce.Stage(0, "occworld", "vqvae"), reproduce.Stage(0, "cascadeocc", "vqvae2")
+    path = {}
+    for stage in (occworld, cascadeocc):
+        for setting in moving.SETTINGS:
+            for variant in (None, *moving.VARIANTS):
+                path[stage.name, setting, variant] = moving.RowEvaluation(stage, setting, variant).path(out).name
+    assert path["occworld", "planned", None] == path["cascadeocc", "planned", None] == "eval.json"
+    assert path["occworld", "ground_truth_trajectory", None] == "eval-gt-trajectory.json"  # reproduce makes it
+    assert path["cascadeocc", "ground_truth_trajectory", None] == "eval-moving-ground_truth_trajectory.json"
+    assert path["cascadeocc", "planned", "copy-agents"] == "eval-moving-planned-copy-agents.json"
+    assert len({(key[0], file) for key, file in path.items()}) == len(path)  # no two of a row share a file
+    assert moving.RowEvaluation(cascadeocc, "planned", "ego-origin").name == "cascadeocc + ego-origin"
+
+
 def test_the_moving_world_tables_read_each_setting_and_say_the_targets():
     benchmark("reproduce")  # moving_world builds on it
     moving = benchmark("moving_world")
