@@ -148,7 +148,7 @@ def _timed_forecast(
     if trajectory == "ground_truth":
         extra["future_poses"] = rel_poses[:, history : history + steps]
     # What a model reads of the observed frames besides their occupancy, ego steps and commands (the
-    # agents' boxes, for copy_agents): the history's part of those fields.
+    # boxes and poses of copy_agents, the lidar mounting of voxel_copy_origin): the history's part.
     for key in getattr(model, "observed_inputs", ()):
         extra[key] = _observed_part(batch[key], history)
     if device.type == "cuda":

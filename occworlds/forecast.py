@@ -109,7 +109,7 @@ def forecast_scene(
         raise InputError(
             f"The scene ends before {steps} future frames: use future_commands='hold' to forecast past it."
         )
-    fields = {}  # what the model reads of the observed frames beyond these (copy_agents: boxes and poses)
+    fields = {}  # what the model reads of the observed frames beyond these (model.observed_inputs)
     for key in model.observed_inputs:
         if key == "agents":
             fields[key] = {k: v[None].to(device) for k, v in frames_agents(record, start, start + history).items()}
