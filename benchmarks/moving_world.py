@@ -88,8 +88,9 @@ class RowEvaluation:
         folder = out / self.stage.folder
         # The reproduction's own evaluations of a row as trained, on the same protocol, where it makes them.
         made = {"planned": self.stage.name, "ground_truth_trajectory": self.stage.name + GT_SUFFIX}[self.setting]
-        if self.variant is None and made in self.stage.evaluations():
-            return folder / self.stage.evaluations()[made]
+        files = self.stage.evaluations()
+        if self.variant is None and made in files:
+            return folder / files[made]
         return folder / f"eval-moving-{self.setting}{'' if self.variant is None else '-' + self.variant}.json"
 
     def __str__(self) -> str:
@@ -113,8 +114,8 @@ def evaluate_row(task: RowEvaluation, setting: Setting) -> dict:
 def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progress: Progress) -> list[dict]:
     """Every task's report, in order, `jobs` at a time, each worker on its share of the threads: an
     evaluation is a rollout per window at batch size 1, too small to keep two threads busy."""
+    reports = []
     if jobs == 1:
-        reports = []
         for task in tasks:
             reports.append(evaluate_row(task, setting))
             progress(str(task))
@@ -124,9 +125,9 @@ def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progre
     with ProcessPoolExecutor(jobs, mp_context=spawn, initializer=torch.set_num_threads, initargs=(threads,)) as pool:
         futures = [pool.submit(evaluate_row, task, setting) for task in tasks]
         for task, future in zip(tasks, futures):
-            future.result()
+            reports.append(future.result())
             progress(str(task))
-        return [future.result() for future in futures]
+    return reports
 
 
 def evaluations(args: argparse.Namespace) -> dict:

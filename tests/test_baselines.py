@@ -15,7 +15,7 @@ from occworlds.data import OccupancyWindows, SynthConfig, collate_windows, synth
 from occworlds.data.geometry import pose_matrix, yaw_matrix
 from occworlds.ego import ego_steps, to_next_frame
 from occworlds.errors import InputError
-from occworlds.evaluation import evaluate_forecasting, evaluate_references
+from occworlds.evaluation import _observed_part, evaluate_forecasting, evaluate_references
 from occworlds.models.agent_motion import move_agents, observed_steps
 from occworlds.models.baselines import BASELINES, CopyLast, CopyWarped, Extrapolated, warp_occupancy
 
@@ -159,8 +159,7 @@ def copying_model(spec: OccupancySpec, **options: str) -> occworlds.models.World
 def copied(model: occworlds.models.WorldModel, batch: dict, H: int = 5) -> torch.Tensor:
     """The model's forecast of a batch of windows, fed the true ego steps and the fields it reads of the
     observed frames."""
-    history = {k: (v[:, :H] if torch.is_tensor(v) else {n: a[:, :H] for n, a in v.items()})
-               for k, v in batch.items() if k in model.observed_inputs}  # fmt: skip
+    history = {key: _observed_part(batch[key], H) for key in model.observed_inputs}
     poses = ego_steps(batch, 3)
     return model.forecast(
         batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, future_poses=poses[:, H:], **history
