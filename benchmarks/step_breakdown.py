@@ -2,6 +2,7 @@
 
     python benchmarks/step_breakdown.py                          # cascadeocc-tiny, 1 thread
     python benchmarks/step_breakdown.py --row occworld-tiny --threads 2
+    python benchmarks/step_breakdown.py --set token_cache_gib=0     # every window quantized at every step
 
 One row of the recipe (``recipes/synthetic-v1/world-model.yaml``), on a tokenizer of its family trained
 one step (a tokenizer costs the same time trained or not) and two small synthetic scenes, through the
@@ -15,11 +16,12 @@ Median of ``--steps`` steps after ``--warmup``.
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import tempfile
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch
@@ -50,12 +52,21 @@ class Stopwatch:
         return timed
 
 
+def _epochs(trainer: Trainer) -> Iterator[dict]:
+    """The trainer's batches, epoch after epoch (two scenes make an epoch of ten windows)."""
+    for epoch in itertools.count():
+        trainer.windows.set_epoch(epoch)
+        trainer.sampler.set_epoch(epoch, 0)
+        yield from trainer.loader
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--row", default="cascadeocc-tiny", help="the preset of the recipe's model.type")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the reproduction gives each run one)")
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a recipe override")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="occworlds-breakdown-") as tmp:
@@ -69,6 +80,7 @@ def main() -> None:
             f"out={Path(tmp) / 'run'}",
             "checkpoint_every=100000",
             f"max_steps={args.warmup + args.steps + 1}",
+            *args.set,
         ]
         trainer = Trainer(
             load_recipe(RECIPE, stage2), tokenizer=Path(tmp) / "tokenizer" / "final", device="cpu", progress=False
@@ -82,9 +94,7 @@ def main() -> None:
             setattr(model.tokenizer, name, watch.wrap(label, getattr(model.tokenizer, name)))
         model.forecaster.forward = watch.wrap("forecaster forward", model.forecaster.forward)
         world_model.token_cross_entropy = watch.wrap("token loss", world_model.token_cross_entropy)
-        trainer.windows.set_epoch(0)
-        trainer.sampler.set_epoch(0, 0)
-        batches, steps = iter(trainer.loader), []
+        batches, steps = _epochs(trainer), []
         for _ in range(args.warmup + args.steps):
             watch.step = defaultdict(float)
             batch = next(batches)

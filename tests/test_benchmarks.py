@@ -55,6 +55,22 @@ def test_inference_benchmark_tiny(tmp_path):
     assert trained["voxels_all"] > 0.9  # a trained model's decisive logits survive bf16
 
 
+def test_step_breakdown_times_every_part_across_epochs():
+    # 9 + 2 steps: two scenes give an epoch of 10 windows, so the steps go on into the next epoch.
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "step_breakdown.py"), "--warmup", "9", "--steps", "2"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    table = [line.strip("|").split("|")[:2] for line in run.stdout.splitlines() if line.startswith("| ")]
+    ms = {part.strip(): float(value) for part, value in table[1:]}  # under the header
+    assert {"forecaster forward", "token loss", "backward", "optimizer step", "step"} <= set(ms)
+    assert ms["step"] > 0 and all(value >= 0 for part, value in ms.items() if part != "rest of the forward")
+
+
 def test_attention_benchmark_tiny_reports_the_kernel_attention_takes():
     run = subprocess.run(
         [

@@ -12,6 +12,7 @@ import time
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -245,7 +246,63 @@ def test_a_world_model_takes_its_tokenizers_stage1_loss_settings(data, tmp_path)
     assert from_pretrained(tmp_path / "wm" / "final").config["tokenizer"]["class_weights"] == weights
 
 
+def test_the_token_cache_gives_each_frames_tokens_alone_whatever_window_held_it_first(data, tokenizer_run):
+    final = tokenizer_run / "final"
+    run = trainer(data, tokenizer_run / "cache-check", "world-model", tokenizer=final, token_cache_gib=1)
+    tokenizer, cache = run.module.tokenizer, run.token_cache
+    scene = run.windows.index.scenes[0]
+    frames = [run.windows.index.read_frame(scene, t)["semantics"] for t in range(9)]
+    occ = torch.from_numpy(np.stack(frames)).long()[None]
+    late, early = cache.quantize(occ[:, 3:9], [scene.name], torch.tensor([3])), None
+    assert len(cache) == 6
+    calls = []
+    tokenizer.quantize = lambda occ, quantize=tokenizer.quantize: calls.append(occ.shape) or quantize(occ)
+    early = cache.quantize(occ[:, :6], [scene.name], torch.tensor([0]))
+    assert calls == [(1, 1, *GRID)] * 3 and len(cache) == 9  # frames 3-5 came from the cache
+    with torch.no_grad():
+        window = tokenizer.quantize(occ[:, :6])
+    for k, (cached, direct) in enumerate(zip(early, window)):
+        assert torch.equal(cached.indices, direct.indices), k  # the window's own pass, up to float rounding
+        torch.testing.assert_close(cached.features, direct.features, rtol=0, atol=1e-5)
+        torch.testing.assert_close(cached.codes, direct.codes, rtol=0, atol=1e-5)
+        assert cached.codes.stride() == direct.codes.stride()  # channels-last, as the forecaster reads fastest
+        assert torch.equal(cached.features[:, 3:], late[k].features[:, :3])  # one value per frame, bit for bit
+    run.folder.release()
+
+
+def test_a_world_model_trained_on_cached_tokens_learns_as_one_quantizing_every_window(data, tmp_path, tokenizer_run):
+    losses = {}
+    for gib in (0, 1):
+        run = trainer(data, tmp_path / str(gib), "world-model", tokenizer=tokenizer_run / "final", max_steps=6,
+                      token_cache_gib=gib)  # fmt: skip
+        run.fit()
+        losses[gib] = [r["loss"] for r in metrics(tmp_path / str(gib))]
+    assert len(run.token_cache) > 0
+    assert losses[1] == pytest.approx(losses[0], rel=1e-4)
+
+
+def test_a_run_on_cached_tokens_resumes_bit_for_bit(data, tmp_path, tokenizer_run):
+    def run(out: Path, steps: int, resume: bool = False) -> Trainer:
+        return trainer(data, out, "world-model", tokenizer=tokenizer_run / "final", max_steps=steps,
+                       token_cache_gib=1, resume=resume)  # fmt: skip
+
+    straight = run(tmp_path / "straight", 7)
+    straight.fit()
+    run(tmp_path / "split", 4).fit()
+    resumed = run(tmp_path / "split", 7, resume=True)  # a new process's cache: empty again
+    resumed.fit()
+    _assert_same_state(straight, resumed)
+    assert [r["loss"] for r in metrics(tmp_path / "split")] == [r["loss"] for r in metrics(tmp_path / "straight")]
+
+
 # ---- refusals ------------------------------------------------------------------------------------
+def test_a_token_cache_too_small_or_in_the_wrong_stage_is_refused_saying_what_it_needs(data, tmp_path, tokenizer_run):
+    with pytest.raises(TrainingError, match=r"too small for the 48 frames .* take 0\.\d+ GiB.* or set it to 0"):
+        trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", token_cache_gib=1e-6)
+    with pytest.raises(ConfigError, match="in the world-model stage"):
+        trainer(data, tmp_path, token_cache_gib=1)
+
+
 def test_world_model_refuses_a_missing_untrained_or_mismatched_tokenizer(data, tmp_path, tokenizer_run):
     with pytest.raises(TrainingError, match="needs a trained tokenizer"):
         trainer(data, tmp_path, "world-model")

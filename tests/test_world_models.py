@@ -460,6 +460,11 @@ def test_bad_input_errors():
         model.forecast(occ, poses, torch.cat([commands] * 5, 1), steps=16)
     with pytest.raises(ValueError, match=r"class ids in"):
         model(occ + 18, poses, commands)
+    with torch.no_grad():
+        other_window = model.tokenizer.quantize(occ[:, :3])
+    shapes = r"ids of shapes \[\(1, 3, 16, 16\)\] for occ of \(B, T\) = \(1, 4\): expected \[\(1, 4, 16, 16\)\]"
+    with pytest.raises(ValueError, match=shapes):
+        model(occ, poses, commands, quantized=other_window)
 
 
 def test_tokenizer_scales_must_match_the_forecaster():

@@ -24,7 +24,7 @@ from ..forecasters.base import Forecaster, ForecastOutput, Guide, RolloutCache
 from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..registry import register, register_base
-from ..tokenizers.base import Tokenizer, lookup_codes
+from ..tokenizers.base import QuantizedScale, Tokenizer, lookup_codes
 from .agent_motion import move_agents, observed_steps
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
@@ -149,14 +149,26 @@ class WorldModel(nn.Module, HubMixin):
         return self
 
     # ---- training ---------------------------------------------------------------------------
-    def forward(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor) -> WorldModelOutput:
+    def forward(
+        self,
+        occ: torch.Tensor,
+        rel_poses: torch.Tensor,
+        commands: torch.Tensor,
+        *,
+        quantized: list[QuantizedScale] | None = None,
+    ) -> WorldModelOutput:
         """Teacher-forced stage-2 loss on a window of T+1 frames.
 
-        occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, P)`` (P = :attr:`pose_dims`), commands ``(B, T+1, 3)``.
+        occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, P)`` (P = :attr:`pose_dims`), commands ``(B, T+1, 3)``;
+        `quantized`: the frozen tokenizer's ``quantize(occ)`` where the caller has it already (training's
+        :class:`~occworlds.train.token_cache.TokenCache`), else it is computed here.
         """
         self._check_window(occ, rel_poses, commands, minimum=2)
-        with torch.no_grad():
-            quantized = self.tokenizer.quantize(occ)
+        if quantized is None:
+            with torch.no_grad():
+                quantized = self.tokenizer.quantize(occ)
+        else:
+            self._check_quantized(occ, quantized)
         codes = [q.codes.detach() for q in quantized]
         targets = [q.indices[:, 1:] for q in quantized]
         books = self.tokenizer.codebooks()
@@ -433,6 +445,15 @@ class WorldModel(nn.Module, HubMixin):
         return [t[:, H:] for t in tokens], torch.stack(step_poses, 1)
 
     # ---- input checks -----------------------------------------------------------------------
+    def _check_quantized(self, occ: torch.Tensor, quantized: list[QuantizedScale]) -> None:
+        expected = [(*occ.shape[:2], *scale.grid) for scale in self.tokenizer.scales]
+        got = [tuple(q.indices.shape) for q in quantized]
+        if got != expected:
+            raise InputError(
+                f"quantized has ids of shapes {got} for occ of (B, T) = {tuple(occ.shape[:2])}: expected "
+                f"{expected}, what this tokenizer's quantize(occ) gives."
+            )
+
     def _check_window(self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, minimum: int) -> None:
         check_occupancy(occ, num_classes=self.tokenizer.num_classes, expected=self.tokenizer.occupancy)
         if rel_poses.shape[:2] != occ.shape[:2]:

@@ -70,6 +70,9 @@ class TrainConfig(Config):
     # backward pass instead of keeping them: the same gradients for less memory and about one more
     # forward pass per step (occworlds.layers.set_activation_checkpointing; docs/performance.md).
     activation_checkpointing: bool = False
+    # Stage 2: keep the frozen tokenizer's tokens of each training frame in memory, up to this many GiB,
+    # instead of quantizing every window at every step (train/token_cache.py); 0 turns it off.
+    token_cache_gib: float = 0.0
     seed: int = 0
     log_every: int = 10  # optimizer steps between log lines
     checkpoint_every: int = 500  # optimizer steps between checkpoints (and one at the end)
@@ -84,6 +87,11 @@ class TrainConfig(Config):
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.grad_accum < 1 or self.epochs < 1:
             raise ConfigError("batch_size, grad_accum and epochs must be >= 1.")
+        if self.token_cache_gib < 0 or (self.token_cache_gib and self.stage != "world-model"):
+            raise ConfigError(
+                f"token_cache_gib={self.token_cache_gib} caches a frozen tokenizer's tokens in the world-model stage: "
+                "give it a size in GiB there, or 0."
+            )
         unknown = sorted(set(self.trackers) - set(TRACKERS))
         if unknown:
             raise ConfigError(

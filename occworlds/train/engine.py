@@ -45,6 +45,7 @@ from .logs import Record
 from .optimization import make_optimization
 from .run_folder import RunFolder, RunLockedError
 from .stage2 import load_trained_tokenizer
+from .token_cache import TokenCache
 
 __all__ = ["TrainSummary", "Trainer", "TrainingError"]
 
@@ -61,6 +62,7 @@ RESUMABLE_CHANGES = frozenset(
         "val_every",
         "out",
         "activation_checkpointing",
+        "token_cache_gib",
         "trackers",
         "mlflow_uri",
     }
@@ -131,7 +133,9 @@ class Trainer:
             ids = [self.ctx.local_rank] if self.ctx.device.type == "cuda" else None
             self.train_module = DistributedDataParallel(self.module, device_ids=ids)
         if config.compile:
-            self.train_module = torch.compile(self.train_module)
+            # Static shapes: the first step's k-means seeding changes a guard, and the dynamic-shape graph
+            # dynamo then tries fails in inductor on the tokenizer (torch 2.14, CPU).
+            self.train_module = torch.compile(self.train_module, dynamic=False)
 
         self.step, self.epoch, self.position = 0, 0, 0  # optimizer steps; epoch; micro-batches into the epoch
         self.resumed_from: Path | None = None
@@ -173,9 +177,13 @@ class Trainer:
             self.tokenizer.occupancy = data_occupancy(self.windows.index)
         except ValueError as error:
             raise TrainingError(f"The data at {cfg.data.root} does not fit the model: {error}") from None
+        self.token_cache: TokenCache | None = None
         if cfg.stage == "world-model":
             loaded = load_trained_tokenizer(self.module, tokenizer, cfg.data.root)
             self.model_config = {**self.model_config, "tokenizer": loaded}
+            if cfg.token_cache_gib:
+                frames = sum(len(scene) for scene in self.windows.index.scenes)
+                self.token_cache = TokenCache(self.module.tokenizer, frames, cfg.token_cache_gib)
         self.module.to(self.ctx.device).train()
         set_activation_checkpointing(self.module, cfg.activation_checkpointing)
 
@@ -223,7 +231,9 @@ class Trainer:
             else:
                 rel_poses = ego_steps(batch, self.module.pose_dims).to(self.ctx.device)
                 commands = batch["commands"].to(self.ctx.device)
-                out = self.train_module(occ, rel_poses, commands)
+                cache = self.token_cache
+                quantized = None if cache is None else cache.quantize(occ, batch["scene"], batch["start"])
+                out = self.train_module(occ, rel_poses, commands, quantized=quantized)
                 logs = out.losses
         return out.loss, {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in logs.items()}
 

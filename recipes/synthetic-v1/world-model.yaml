@@ -32,6 +32,9 @@ optim:
   grad_clip: 35
 epochs: 6  # 720 steps of one window
 batch_size: 1
+# The frozen tokenizer's tokens of the 960 training frames stay in memory (0.3 GiB for cascadeocc-tiny):
+# quantizing every window again was 15 % of a step (docs/performance.md).
+token_cache_gib: 1
 log_every: 20
 checkpoint_every: 200
 out: runs/synthetic-v1/world-model
