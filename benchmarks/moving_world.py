@@ -17,7 +17,8 @@ the agents at constant velocity). Each trained row is also evaluated with the fo
 with the ego origin rather than the lidar, ``voxel_copy_origin="ego"``), then ``copy-agents`` (that, and
 their agents moved at their last observed step, ``copy_agents="last_step"``). A row's planned
 evaluation, and occworld's ground-truth one, are the reproduction's own (``eval.json``,
-``eval-gt-trajectory.json``); the rest run ``--jobs`` at a time.
+``eval-gt-trajectory.json``); the rest of a row's evaluations in a setting share one rollout per window
+(the variants change only the copy after it), a job per row and setting, ``--jobs`` at a time.
 
 Writes ``moving-world.json`` (per setting: ``references`` as {name: {miou, iou, movable_miou: 6
 values}} and ``rows`` as {name: [{seed, miou, iou, movable_miou}]}, steps 1 to 6) and
@@ -49,11 +50,12 @@ from reproduce import (
     evaluated,
     perform_all,
     prepare,
+    saved_evaluation,
 )
 
 from occworlds import from_pretrained
 from occworlds._io import json_text
-from occworlds.evaluation import evaluate_forecasting
+from occworlds.evaluation import evaluate_forecast_copies
 from occworlds.metrics import EvaluationReport
 
 # Each setting's references, the one to beat last; the key is the JSON's, the value the evaluation's name.
@@ -97,37 +99,48 @@ class RowEvaluation:
         return f"{self.stage}{'' if self.variant is None else ' + ' + self.variant}: evaluated, {self.setting}"
 
 
-def evaluate_row(task: RowEvaluation, setting: Setting) -> dict:
-    """The saved evaluation of `task`, or a new one; under ``--jobs`` this runs in a worker process."""
-    trajectory = SETTINGS[task.setting][0]
+def evaluate_row(tasks: tuple[RowEvaluation, ...], setting: Setting) -> list[dict]:
+    """The evaluations of one trained row in one setting, as trained and with its variants: those saved,
+    and the rest from one rollout per window (the variants change only the copy after it:
+    ``WorldModel.forecast_copies``). Under ``--jobs`` this runs in a worker process."""
+    stage, key = tasks[0].stage, tasks[0].setting
+    trajectory = SETTINGS[key][0]
     windows, protocol = setting.forecasting()
-
-    def evaluate() -> EvaluationReport:
-        model = from_pretrained(setting.out / task.stage.folder / "final", **VARIANTS.get(task.variant, {}))
-        options = {"limit": setting.limit, "progress": False, "name": task.name, "trajectory": trajectory}
-        return evaluate_forecasting(model, windows, **options)
-
-    report = evaluated(task.path(setting.out), evaluate, protocol | {"trajectory": trajectory})
-    return report | {"seed": task.stage.seed}
+    protocol |= {"trajectory": trajectory}
+    missing = [task for task in tasks if saved_evaluation(task.path(setting.out), protocol) is None]
+    if missing:
+        model = from_pretrained(setting.out / stage.folder / "final")
+        copies = {task.name: VARIANTS.get(task.variant, {}) for task in missing}
+        options = {"limit": setting.limit, "progress": False, "trajectory": trajectory}
+        for task, report in zip(missing, evaluate_forecast_copies(model, windows, copies, **options), strict=True):
+            report.save(task.path(setting.out))
+    return [saved_evaluation(task.path(setting.out), protocol) | {"seed": stage.seed} for task in tasks]
 
 
 def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progress: Progress) -> list[dict]:
-    """Every task's report, in order, `jobs` at a time, each worker on its share of the threads: an
-    evaluation is a rollout per window at batch size 1, too small to keep two threads busy."""
-    reports = []
+    """Every task's report, in order: one job per trained row and setting, `jobs` at a time, each worker
+    on its share of the threads (an evaluation is a rollout per window at batch size 1, too small to
+    keep two threads busy)."""
+    groups: dict[tuple[Stage, str], list[RowEvaluation]] = {}
+    for task in tasks:
+        groups.setdefault((task.stage, task.setting), []).append(task)
+    jobs_of = [tuple(group) for group in groups.values()]
+    reports: dict[RowEvaluation, dict] = {}
     if jobs == 1:
-        for task in tasks:
-            reports.append(evaluate_row(task, setting))
-            progress(str(task))
-        return reports
+        for group in jobs_of:
+            reports.update(zip(group, evaluate_row(group, setting), strict=True))
+            for task in group:
+                progress(str(task))
+        return [reports[task] for task in tasks]
     threads = max(1, torch.get_num_threads() // jobs)
     spawn = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(jobs, mp_context=spawn, initializer=torch.set_num_threads, initargs=(threads,)) as pool:
-        futures = [pool.submit(evaluate_row, task, setting) for task in tasks]
-        for task, future in zip(tasks, futures):
-            reports.append(future.result())
-            progress(str(task))
-    return reports
+        futures = [pool.submit(evaluate_row, group, setting) for group in jobs_of]
+        for group, future in zip(jobs_of, futures, strict=True):
+            reports.update(zip(group, future.result(), strict=True))
+            for task in group:
+                progress(str(task))
+    return [reports[task] for task in tasks]
 
 
 def evaluations(args: argparse.Namespace) -> dict:

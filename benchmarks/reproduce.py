@@ -133,14 +133,23 @@ def evaluated(path: Path, evaluate: Callable[[], EvaluationReport], protocol: di
     """The saved evaluation at `path` if its notes match `protocol` (windows, planning target ...), else
     run `evaluate()` (an EvaluationReport) and save it: a code change that moves the protocol redoes
     the evaluations made before it, not the training."""
-    if path.is_file():
-        saved = json.loads(path.read_text())
-        changed = {k: saved["notes"].get(k) for k, v in protocol.items() if saved["notes"].get(k) != v}
-        if not changed:
-            return saved
-        print(f"re-evaluating {path}: it was made with {changed}, the protocol is now {protocol}", flush=True)
+    saved = saved_evaluation(path, protocol)
+    if saved is not None:
+        return saved
     evaluate().save(path)
     return json.loads(path.read_text())
+
+
+def saved_evaluation(path: Path, protocol: dict) -> dict | None:
+    """The evaluation saved at `path` if there is one and its notes match `protocol`, else None."""
+    if not path.is_file():
+        return None
+    saved = json.loads(path.read_text())
+    changed = {k: saved["notes"].get(k) for k, v in protocol.items() if saved["notes"].get(k) != v}
+    if changed:
+        print(f"re-evaluating {path}: it was made with {changed}, the protocol is now {protocol}", flush=True)
+        return None
+    return saved
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,9 @@ OccWorld's reference frame) as obstacles.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -40,6 +41,7 @@ __all__ = [
     "MASKS",
     "REFERENCES",
     "SETTING_REFERENCES",
+    "evaluate_forecast_copies",
     "evaluate_forecasting",
     "evaluate_reconstruction",
     "evaluate_references",
@@ -121,6 +123,10 @@ def _device_of(module: torch.nn.Module) -> torch.device:
     return next(module.parameters(), torch.empty(0)).device  # a baseline has no parameters: the CPU
 
 
+# The observed fields a forecast may read beyond occupancy, ego steps and commands (WorldModel.observed_inputs).
+OBSERVED_FIELDS = ("agents", "ego2global", "lidar2ego")
+
+
 def _observed_part(field: torch.Tensor | dict, history: int) -> torch.Tensor | dict:
     """A window's field (B, T, ...), or a dict of them (its ``agents``), cut to the observed frames."""
     if isinstance(field, dict):
@@ -136,8 +142,10 @@ def _timed_forecast(
     steps: int,
     future_commands: str,
     trajectory: str,
-) -> tuple[Forecast, float]:
-    """The forecast of one batch of windows and its wall time (the GPU synchronised around it)."""
+    copies: Sequence[Mapping[str, Any]] | None,
+) -> tuple[list[Forecast], float]:
+    """The forecast of one batch of windows, or one per setting of the copy options in `copies`
+    (:meth:`WorldModel.forecast_copies`), and its wall time (the GPU synchronised around it)."""
     occ = batch["occ"].to(device)
     # The ego steps the model reads: (x, y), OccWorld's, unless it says it plans turns too.
     rel_poses = ego_steps(batch, getattr(model, "pose_dims", 2)).to(device)
@@ -149,13 +157,16 @@ def _timed_forecast(
         extra["future_poses"] = rel_poses[:, history : history + steps]
     # What a model reads of the observed frames besides their occupancy, ego steps and commands (the
     # boxes and poses of copy_agents, the lidar mounting of voxel_copy_origin): the history's part.
-    for key in getattr(model, "observed_inputs", ()):
+    for key in getattr(model, "observed_inputs", ()) if copies is None else OBSERVED_FIELDS:
         extra[key] = _observed_part(batch[key], history)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     start = time.perf_counter()
     observed = (occ[:, :history], rel_poses[:, :history], commands[:, : history + steps])
-    out = model.forecast(*observed, steps, future_commands=future_commands, **extra)
+    if copies is None:
+        out = [model.forecast(*observed, steps, future_commands=future_commands, **extra)]
+    else:
+        out = model.forecast_copies(*observed, steps, copies=copies, future_commands=future_commands, **extra)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     return out, time.perf_counter() - start
@@ -200,6 +211,39 @@ def evaluate_forecasting(
     steps of the forecast frames instead of its planned ones (DOME's "GT trajectory" setting: not
     comparable with planned rows, and its planning scores say nothing). FPS counts future frames per
     second of forecast wall time."""
+    options = dict(history=history, steps=steps, batch_size=batch_size, mask=mask, future_commands=future_commands)
+    options |= dict(planning_target=planning_target, trajectory=trajectory, limit=limit, progress=progress)
+    return _evaluate(model, windows, {name or model.name: None}, **options)[0]
+
+
+@torch.no_grad()
+def evaluate_forecast_copies(
+    model: WorldModel, windows: OccupancyWindows, copies: Mapping[str, Mapping[str, Any]], **options: Any
+) -> list[EvaluationReport]:
+    """:func:`evaluate_forecasting` of `model` under each of `copies` ({report name: a setting of
+    :data:`~occworlds.models.world_model.COPY_OPTIONS`}), all from one rollout per window
+    (:meth:`WorldModel.forecast_copies`): the same forecasts as building the model with each setting and
+    evaluating it, at the cost of one evaluation and the copies. Their FPS is the shared forecast's."""
+    return _evaluate(model, windows, dict(copies), **options)
+
+
+def _evaluate(
+    model: WorldModel | CopyLast,
+    windows: OccupancyWindows,
+    copies: dict[str, Mapping[str, Any] | None],
+    *,
+    history: int = 5,
+    steps: int = 6,
+    batch_size: int = 1,
+    mask: Mask = "none",
+    future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+    planning_target: PlanningTarget = "occworld",
+    trajectory: Literal["planned", "ground_truth"] = "planned",
+    limit: int | None = None,
+    progress: bool = True,
+) -> list[EvaluationReport]:
+    """The reports of :func:`evaluate_forecasting`, one per name of `copies`: the model as it is where
+    the only copy is None, else each setting of the copy options."""
     if windows.window < history + steps:
         raise InputError(
             f"Windows of {windows.window} frames cannot hold {history} observed + {steps} forecast frames."
@@ -211,8 +255,9 @@ def evaluate_forecasting(
     model.eval()
     device = _device_of(model)
     grid = windows.index.grid  # the dataset's classes, which a world model's must match
-    occupancy = OccupancyIoU(steps, grid["num_classes"], grid["free_class"])
-    planning = PlanningMetric()
+    scored = {name: OccupancyIoU(steps, grid["num_classes"], grid["free_class"]) for name in copies}
+    settings = None if list(copies.values()) == [None] else list(copies.values())
+    planning = PlanningMetric()  # the copies share the plan
     loader = DataLoader(windows, batch_size=batch_size, shuffle=False, collate_fn=collate_windows)
     total = len(loader) if limit is None else min(limit, len(loader))
     seconds, frames = 0.0, 0
@@ -220,35 +265,41 @@ def evaluate_forecasting(
         if i == total:
             break
         occ = batch["occ"].to(device)
-        out, took = _timed_forecast(model, batch, device, history, steps, future_commands, trajectory)
+        out, took = _timed_forecast(model, batch, device, history, steps, future_commands, trajectory, settings)
         seconds, frames = seconds + took, frames + occ.shape[0] * steps
         future = slice(history, history + steps)
-        occupancy.update(out.occupancy, occ[:, future], _mask_of(batch, mask, future), scenes=batch["scene"])
+        for occupancy, forecast in zip(scored.values(), out, strict=True):
+            occupancy.update(forecast.occupancy, occ[:, future], _mask_of(batch, mask, future), scenes=batch["scene"])
         if planned:
-            _score_plans(planning, out.trajectory, batch, history, steps, planning_target)
-    return EvaluationReport(
-        name=name or model.name,
-        forecasting=occupancy.compute(),
-        planning=planning.compute() if planned else None,
-        fps=frames / seconds if seconds else None,
-        statistics=_statistics(occupancy, planning if planned else None),
-        notes={
-            "windows": total * batch_size if limit else len(windows),
-            "scenes": len(windows.starts),
-            "dropped_scenes": dict(windows.dropped),
-            "history": history,
-            "steps": steps,
-            "mask": mask,
-            "planning": planned,
-            "future_commands": future_commands,
-            "planning_target": planning_target,
-            "trajectory": trajectory,
-            "occworld_windows": windows.occworld_windows,
-            "device": device_name(device),
-            "batch_size": batch_size,
-            "dataset": str(windows.index.root),
-        },
-    )
+            _score_plans(planning, out[0].trajectory, batch, history, steps, planning_target)
+    notes = {
+        "windows": total * batch_size if limit else len(windows),
+        "scenes": len(windows.starts),
+        "dropped_scenes": dict(windows.dropped),
+        "history": history,
+        "steps": steps,
+        "mask": mask,
+        "planning": planned,
+        "future_commands": future_commands,
+        "planning_target": planning_target,
+        "trajectory": trajectory,
+        "occworld_windows": windows.occworld_windows,
+        "device": device_name(device),
+        "batch_size": batch_size,
+        "dataset": str(windows.index.root),
+    }
+    plans = planning.compute() if planned else None
+    return [
+        EvaluationReport(
+            name=name,
+            forecasting=occupancy.compute(),
+            planning=plans,
+            fps=frames / seconds if seconds else None,
+            statistics=_statistics(occupancy, planning if planned else None),
+            notes=notes | ({"copy": dict(copies[name])} if settings else {}),
+        )
+        for name, occupancy in scored.items()
+    ]
 
 
 def evaluate_references(

@@ -15,7 +15,7 @@ from occworlds.data import OccupancyWindows, SynthConfig, collate_windows, synth
 from occworlds.data.geometry import pose_matrix, yaw_matrix
 from occworlds.ego import ego_steps, to_next_frame
 from occworlds.errors import InputError
-from occworlds.evaluation import _observed_part, evaluate_forecasting, evaluate_references
+from occworlds.evaluation import _observed_part, evaluate_forecast_copies, evaluate_forecasting, evaluate_references
 from occworlds.models.agent_motion import move_agents, observed_steps
 from occworlds.models.baselines import BASELINES, CopyLast, CopyWarped, Extrapolated, warp_occupancy
 
@@ -205,6 +205,44 @@ def test_a_copying_model_with_copy_agents_moves_them_as_the_reference_does(synth
     inside = inside_the_border(moved)
     assert torch.equal(moving[inside], moved[inside])
     assert (moving != still)[inside].sum() > 100  # the agents moved
+
+
+def test_one_rollout_gives_each_copy_setting_the_forecast_of_a_model_built_with_it(synthetic):
+    """The copy options change only the copy after the rollout: forecast_copies and
+    evaluate_forecast_copies give, from one rollout, what a model built with each setting gives."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    copies = {
+        "as built": {},
+        "ego-origin": {"voxel_copy_origin": "ego"},
+        "copy-agents": {"voxel_copy_origin": "ego", "copy_agents": "last_step"},
+        "decoded": {"voxel_copy": False},
+    }
+    model, batch = copying_model(spec), collate_windows([windows[0], windows[40]])
+    H, poses = 5, ego_steps(batch, 3)
+    observed = {key: _observed_part(batch[key], H) for key in ("agents", "ego2global", "lidar2ego")}
+    shared = model.forecast_copies(
+        batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, copies=list(copies.values()),
+        future_poses=poses[:, H:], **observed,
+    )  # fmt: skip
+    for (name, copy), forecast in zip(copies.items(), shared, strict=True):
+        alone = copied(copying_model(spec, **copy), batch)
+        assert torch.equal(forecast.occupancy, alone.occupancy), name
+        assert torch.equal(forecast.trajectory, alone.trajectory), name
+    assert len({forecast.occupancy.sum().item() for forecast in shared}) == 4  # four different forecasts
+    options = dict(limit=3, progress=False, trajectory="ground_truth")
+    reports = evaluate_forecast_copies(model, windows, copies, **options)
+    for (name, copy), report in zip(copies.items(), reports, strict=True):
+        alone = evaluate_forecasting(copying_model(spec, **copy), windows, **options)
+        assert report.name == name and report.notes["copy"] == copy
+        np.testing.assert_array_equal(report.forecasting.miou, alone.forecasting.miou)
+        np.testing.assert_array_equal(report.forecasting.iou, alone.forecasting.iou)
+    with pytest.raises(
+        InputError, match=r"copies may set voxel_copy, voxel_copy_origin, copy_agents.*\['copy_prior'\]"
+    ):
+        model.forecast_copies(
+            batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, copies=[{"copy_prior": False}]
+        )
 
 
 def test_copy_agents_asks_for_the_boxes_and_for_voxel_copy(driving):

@@ -10,6 +10,7 @@ to occupancy.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal, NamedTuple
 
 import torch
@@ -31,7 +32,18 @@ from .ego_planner import EgoHistoryPlanner
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
 from .voxel_copy import copy_kept_voxels
 
-__all__ = ["Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
+__all__ = ["COPY_OPTIONS", "Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
+
+# The options that change only how a forecast copies the voxels of the tokens it keeps, after the rollout
+# and the decoding: one rollout serves any setting of them (WorldModel.forecast_copies).
+COPY_OPTIONS = ("voxel_copy", "voxel_copy_origin", "copy_agents")
+
+
+def _observed_inputs(cfg: WorldModelConfig) -> tuple[str, ...]:
+    """What a forecast under `cfg` reads of the observed frames beyond occupancy, ego steps and commands."""
+    if cfg.copy_agents == "last_step":
+        return ("agents", "ego2global", "lidar2ego")
+    return ("lidar2ego",) if cfg.voxel_copy_origin == "ego" else ()
 
 
 class WorldModelOutput(NamedTuple):
@@ -133,9 +145,7 @@ class WorldModel(nn.Module, HubMixin):
         :meth:`forecast` takes (as keywords of those names, the history's part of a window): the agents'
         boxes and the poses their motion is read in, with ``copy_agents="last_step"``; the lidar's
         mounting, with ``voxel_copy_origin="ego"``."""
-        if self.cfg.copy_agents == "last_step":
-            return ("agents", "ego2global", "lidar2ego")
-        return ("lidar2ego",) if self.cfg.voxel_copy_origin == "ego" else ()
+        return _observed_inputs(self.cfg)
 
     @property
     def pose_dims(self) -> int:
@@ -311,9 +321,53 @@ class WorldModel(nn.Module, HubMixin):
         frames are read. With ``voxel_copy_origin="ego"`` the last frame's ``lidar2ego`` says where the
         lidar, whose steps rel_poses are, sits from the ego origin.
         """
+        return self.forecast_copies(
+            occ,
+            rel_poses,
+            commands,
+            steps,
+            copies=[{}],
+            temperature=temperature,
+            top_k=top_k,
+            generator=generator,
+            future_commands=future_commands,
+            future_poses=future_poses,
+            use_cache=use_cache,
+            agents=agents,
+            ego2global=ego2global,
+            lidar2ego=lidar2ego,
+        )[0]
+
+    @torch.no_grad()
+    def forecast_copies(
+        self,
+        occ: torch.Tensor,
+        rel_poses: torch.Tensor,
+        commands: torch.Tensor,
+        steps: int = 6,
+        *,
+        copies: Sequence[Mapping[str, Any]],
+        temperature: float = 0.0,
+        top_k: int | None = None,
+        generator: torch.Generator | None = None,
+        future_commands: Literal["ground_truth", "hold"] = "ground_truth",
+        future_poses: torch.Tensor | None = None,
+        use_cache: bool = True,
+        agents: dict[str, torch.Tensor] | None = None,
+        ego2global: torch.Tensor | None = None,
+        lidar2ego: torch.Tensor | None = None,
+    ) -> list[Forecast]:
+        """:meth:`forecast` once for each of `copies`, a setting of :data:`COPY_OPTIONS` over this model's
+        config (``{}``: as it is; ``{"copy_agents": "last_step", "voxel_copy_origin": "ego"}``), all from
+        one rollout: they change only how the kept tokens' voxels are copied, so the tokens and the plan
+        are the same in every one. The observed fields are those any of them reads."""
+        if unknown := sorted({key for copy in copies for key in copy} - set(COPY_OPTIONS)):
+            raise InputError(f"copies may set {', '.join(COPY_OPTIONS)}, which change only the copy; got {unknown}.")
+        configs = [self.cfg.replace(**copy) if copy else self.cfg for copy in copies]  # each checked as a config is
         H = occ.shape[1]
         self._check_history(occ, rel_poses, commands, steps, future_commands)
-        self._check_observed(occ, agents=agents, ego2global=ego2global, lidar2ego=lidar2ego)
+        for cfg in configs:
+            self._check_observed(occ, cfg, agents=agents, ego2global=ego2global, lidar2ego=lidar2ego)
         if future_commands == "ground_truth":
             future = commands[:, H : H + steps]
         else:
@@ -341,34 +395,40 @@ class WorldModel(nn.Module, HubMixin):
             future_poses=future_poses,
             use_cache=use_cache,
         )
-        occupancy = self.tokenizer.decode(predicted).argmax(-1)
+        decoded = self.tokenizer.decode(predicted).argmax(-1)
         chosen = (poses * future[..., None]).sum(2)  # (B, S, P): each step's mode of its command
-        if self.cfg.voxel_copy:
-            fed = chosen if future_poses is None else future_poses.to(chosen.dtype)  # what the rollout moved by
-            into = torch.cat([rel_poses[:, -1:].to(fed.dtype), fed[:, :-1]], 1)  # (B, S, P): into each forecast frame
-            # The scales on the finest grid: a coarser code covers many cells and changes more often
-            # (docs/design-decisions.md, "What does the forecast keep"); two grids of one size (dynamic
-            # and static) must both keep theirs.
-            scales = self.tokenizer.scales
-            finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
-            tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
-            last = occ[:, -1]
-            if self.cfg.copy_agents == "last_step":  # (B, S, X, Y, Z): its agents moved to each step
-                seen = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
-                last = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu()).to(occ.device)
-            offset = None  # (B, 2): where the last frame's lidar sits from the ego origin
-            if self.cfg.voxel_copy_origin == "ego":
-                offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))
-            extent = self.forecaster.cfg.grid_extent
-            occupancy = copy_kept_voxels(last, occupancy, tokens, into, extent, offset)
-        return Forecast(occupancy, compose_steps(chosen)[..., :2], poses, future, predicted)
+        fed = chosen if future_poses is None else future_poses.to(chosen.dtype)  # what the rollout moved by
+        into = torch.cat([rel_poses[:, -1:].to(fed.dtype), fed[:, :-1]], 1)  # (B, S, P): into each forecast frame
+        # The scales on the finest grid: a coarser code covers many cells and changes more often
+        # (docs/design-decisions.md, "What does the forecast keep"); two grids of one size (dynamic and
+        # static) must both keep theirs.
+        scales = self.tokenizer.scales
+        finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
+        tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
+        trajectory = compose_steps(chosen)[..., :2]
+        forecasts = []
+        for cfg in configs:
+            occupancy = decoded
+            if cfg.voxel_copy:
+                last = occ[:, -1]
+                if cfg.copy_agents == "last_step":  # (B, S, X, Y, Z): its agents moved to each step
+                    seen = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
+                    last = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu()).to(occ.device)
+                offset = None  # (B, 2): where the last frame's lidar sits from the ego origin
+                if cfg.voxel_copy_origin == "ego":
+                    offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))
+                extent = self.forecaster.cfg.grid_extent
+                occupancy = copy_kept_voxels(last, decoded, tokens, into, extent, offset)
+            forecasts.append(Forecast(occupancy, trajectory, poses, future, predicted))
+        return forecasts
 
-    def _check_observed(self, occ: torch.Tensor, **given: Any) -> None:
-        """Raise unless every field of :attr:`observed_inputs` is given, its poses finite, one per observed frame."""
+    def _check_observed(self, occ: torch.Tensor, cfg: WorldModelConfig, **given: Any) -> None:
+        """Raise unless every observed field a forecast under `cfg` reads is given, its poses finite, one per
+        observed frame."""
         B, H = occ.shape[:2]
-        needed = self.observed_inputs
+        needed = _observed_inputs(cfg)
         if missing := [k for k in needed if given[k] is None]:
-            options = f"copy_agents={self.cfg.copy_agents!r}, voxel_copy_origin={self.cfg.voxel_copy_origin!r}"
+            options = f"copy_agents={cfg.copy_agents!r}, voxel_copy_origin={cfg.voxel_copy_origin!r}"
             raise InputError(
                 f"With {options} the forecast reads the observed frames' {', '.join(needed)}; "
                 f"{', '.join(missing)} not given: pass the window's fields of the observed frames (evaluation "
@@ -381,7 +441,7 @@ class WorldModel(nn.Module, HubMixin):
                 raise InputError(
                     f"{name} must be finite ({B}, {H}, 4, 4), one pose per observed frame, got {tuple(pose.shape)}."
                 )
-        if self.cfg.copy_agents == "last_step" and H < 2:
+        if cfg.copy_agents == "last_step" and H < 2:
             raise InputError(f"copy_agents='last_step' reads an agent's step from 2 observed frames, got {H}.")
 
     @torch.no_grad()
