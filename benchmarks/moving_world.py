@@ -29,6 +29,7 @@ setting's target reference beyond the 95 % interval of their paired difference o
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -107,14 +108,16 @@ def evaluate_row(tasks: tuple[RowEvaluation, ...], setting: Setting) -> list[dic
     trajectory = SETTINGS[key][0]
     windows, protocol = setting.forecasting()
     protocol |= {"trajectory": trajectory}
-    missing = [task for task in tasks if saved_evaluation(task.path(setting.out), protocol) is None]
+    reports = {task: saved_evaluation(task.path(setting.out), protocol) for task in tasks}
+    missing = [task for task, report in reports.items() if report is None]
     if missing:
         model = from_pretrained(setting.out / stage.folder / "final")
         copies = {task.name: VARIANTS.get(task.variant, {}) for task in missing}
         options = {"limit": setting.limit, "progress": False, "trajectory": trajectory}
         for task, report in zip(missing, evaluate_forecast_copies(model, windows, copies, **options), strict=True):
             report.save(task.path(setting.out))
-    return [saved_evaluation(task.path(setting.out), protocol) | {"seed": stage.seed} for task in tasks]
+            reports[task] = json.loads(task.path(setting.out).read_text())  # as saved, what a rerun reads
+    return [reports[task] | {"seed": stage.seed} for task in tasks]
 
 
 def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progress: Progress) -> list[dict]:

@@ -34,7 +34,7 @@ from .metrics import (
     ground_truth_trajectory,
 )
 from .models.baselines import BASELINES, CopyLast
-from .models.world_model import Forecast, WorldModel
+from .models.world_model import OBSERVED_INPUTS, Forecast, WorldModel
 from .tokenizers.base import Tokenizer
 
 __all__ = [
@@ -123,10 +123,6 @@ def _device_of(module: torch.nn.Module) -> torch.device:
     return next(module.parameters(), torch.empty(0)).device  # a baseline has no parameters: the CPU
 
 
-# The observed fields a forecast may read beyond occupancy, ego steps and commands (WorldModel.observed_inputs).
-OBSERVED_FIELDS = ("agents", "ego2global", "lidar2ego")
-
-
 def _observed_part(field: torch.Tensor | dict, history: int) -> torch.Tensor | dict:
     """A window's field (B, T, ...), or a dict of them (its ``agents``), cut to the observed frames."""
     if isinstance(field, dict):
@@ -157,7 +153,7 @@ def _timed_forecast(
         extra["future_poses"] = rel_poses[:, history : history + steps]
     # What a model reads of the observed frames besides their occupancy, ego steps and commands (the
     # boxes and poses of copy_agents, the lidar mounting of voxel_copy_origin): the history's part.
-    for key in getattr(model, "observed_inputs", ()) if copies is None else OBSERVED_FIELDS:
+    for key in getattr(model, "observed_inputs", ()) if copies is None else OBSERVED_INPUTS:
         extra[key] = _observed_part(batch[key], history)
     if device.type == "cuda":
         torch.cuda.synchronize(device)

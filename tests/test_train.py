@@ -253,7 +253,7 @@ def test_the_token_cache_gives_each_frames_tokens_alone_whatever_window_held_it_
     scene = run.windows.index.scenes[0]
     frames = [run.windows.index.read_frame(scene, t)["semantics"] for t in range(9)]
     occ = torch.from_numpy(np.stack(frames)).long()[None]
-    late, early = cache.quantize(occ[:, 3:9], [scene.name], torch.tensor([3])), None
+    late = cache.quantize(occ[:, 3:9], [scene.name], torch.tensor([3]))
     assert len(cache) == 6
     calls = []
     tokenizer.quantize = lambda occ, quantize=tokenizer.quantize: calls.append(occ.shape) or quantize(occ)

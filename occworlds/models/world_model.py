@@ -32,17 +32,19 @@ from .ego_planner import EgoHistoryPlanner
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
 from .voxel_copy import copy_kept_voxels
 
-__all__ = ["COPY_OPTIONS", "Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
+__all__ = ["COPY_OPTIONS", "OBSERVED_INPUTS", "Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
 
 # The options that change only how a forecast copies the voxels of the tokens it keeps, after the rollout
 # and the decoding: one rollout serves any setting of them (WorldModel.forecast_copies).
 COPY_OPTIONS = ("voxel_copy", "voxel_copy_origin", "copy_agents")
+# Every field of the observed frames, beyond occupancy, ego steps and commands, that some setting of them reads.
+OBSERVED_INPUTS = ("agents", "ego2global", "lidar2ego")
 
 
 def _observed_inputs(cfg: WorldModelConfig) -> tuple[str, ...]:
-    """What a forecast under `cfg` reads of the observed frames beyond occupancy, ego steps and commands."""
+    """What a forecast under `cfg` reads of :data:`OBSERVED_INPUTS`."""
     if cfg.copy_agents == "last_step":
-        return ("agents", "ego2global", "lidar2ego")
+        return OBSERVED_INPUTS
     return ("lidar2ego",) if cfg.voxel_copy_origin == "ego" else ()
 
 
@@ -406,18 +408,25 @@ class WorldModel(nn.Module, HubMixin):
         finest = [k for k, scale in enumerate(scales) if scale.grid == scales[-1].grid]
         tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
         trajectory = compose_steps(chosen)[..., :2]
+        extent = self.forecaster.cfg.grid_extent
+        moved = None  # (B, S, X, Y, Z): the last frame with its agents moved to each step, once for all settings
         forecasts = []
         for cfg in configs:
             occupancy = decoded
             if cfg.voxel_copy:
                 last = occ[:, -1]
-                if cfg.copy_agents == "last_step":  # (B, S, X, Y, Z): its agents moved to each step
-                    seen = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
-                    last = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu()).to(occ.device)
+                if cfg.copy_agents == "last_step":
+                    if moved is None:
+                        seen = observed_steps(
+                            {k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu()
+                        )
+                        moved = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu()).to(
+                            occ.device
+                        )
+                    last = moved
                 offset = None  # (B, 2): where the last frame's lidar sits from the ego origin
                 if cfg.voxel_copy_origin == "ego":
                     offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))
-                extent = self.forecaster.cfg.grid_extent
                 occupancy = copy_kept_voxels(last, decoded, tokens, into, extent, offset)
             forecasts.append(Forecast(occupancy, trajectory, poses, future, predicted))
         return forecasts
