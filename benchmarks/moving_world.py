@@ -4,6 +4,7 @@
     python benchmarks/moving_world.py --rows cascadeocc --seeds 0
     python benchmarks/moving_world.py --smoke --out /tmp/mw    # the whole pipeline at toy size
     python benchmarks/moving_world.py --variants               # the trained rows only, no forecast-time variant
+    python benchmarks/moving_world.py --seeds 2 --merge docs/reproduction/moving-world.json  # a seed joins a table
 
 On ``synthetic-v1`` val, the rows are trained as ``benchmarks/reproduce.py`` trains them (the same
 recipes, seeds and run folders, so runs made by either serve both; a rerun skips what has finished and
@@ -24,6 +25,11 @@ Writes ``moving-world.json`` (per setting: ``references`` as {name: {miou, iou, 
 values}} and ``rows`` as {name: [{seed, miou, iou, movable_miou}]}, steps 1 to 6) and
 ``moving-world.md``, whose target lines say, at 1 / 2 / 3 s, whether every seed of a row is above the
 setting's target reference beyond the 95 % interval of their paired difference over scenes.
+
+``--merge FILE`` adds the seeds of an earlier ``moving-world.json`` (of the same benchmark, references and
+rows) that this run does not evaluate, so that a seed trained later, or on another machine, joins a
+table without its runs being redone; a row's verdict is then every seed's of both, and the JSON's
+``sources`` says which command and commit made which seeds.
 """
 
 from __future__ import annotations
@@ -202,6 +208,45 @@ def targets(reports: dict) -> dict[str, dict[str, dict[str, bool]]]:
     return met
 
 
+def merged(result: dict, earlier: dict) -> dict:
+    """`result` with the seeds of `earlier` (an earlier run's JSON): their per-step values join each row,
+    and each verdict holds where it held in both (an "every seed" verdict over two disjoint sets of seeds
+    is the conjunction of theirs). Refuses a JSON of another benchmark, references, rows, or of a seed
+    this run evaluated again (its verdicts would count that seed's earlier runs)."""
+    problems = []
+    if earlier["benchmark"] != result["benchmark"]:
+        problems.append(f"benchmark {earlier['benchmark']!r}, not {result['benchmark']!r}")
+    for key in SETTINGS:
+        if earlier[key]["references"] != result[key]["references"]:
+            problems.append(f"other {key} references (another split or version of the data)")
+        if set(earlier[key]["rows"]) != set(result[key]["rows"]):
+            problems.append(f"other {key} rows ({sorted(earlier[key]['rows'])})")
+    sources = [*earlier.get("sources", [_source(earlier)]), *result.get("sources", [_source(result)])]
+    both = set(_source(earlier)["seeds"]) & set(_source(result)["seeds"])
+    if both:
+        problems.append(f"seeds {sorted(both)} evaluated again here")
+    if problems:
+        raise SystemExit("--merge: the earlier table has " + "; ".join(problems) + ": merge a table of other seeds.")
+    out = {**result, "targets": {}, "sources": sources}
+    for key in SETTINGS:
+        rows = {
+            name: sorted([*seeds, *earlier[key]["rows"][name]], key=lambda s: s["seed"])
+            for name, seeds in result[key]["rows"].items()
+        }
+        out[key] = {"references": result[key]["references"], "rows": rows}
+        out["targets"][key] = {
+            name: {s: ok and earlier["targets"][key][name][s] for s, ok in verdicts.items()}
+            for name, verdicts in result["targets"][key].items()
+        }
+    return out
+
+
+def _source(result: dict) -> dict:
+    """What made a table's seeds: its command, commit and the seeds of its rows."""
+    seeds = sorted({s["seed"] for key in SETTINGS for rows in result[key]["rows"].values() for s in rows})
+    return {"command": result["command"], "commit": result["commit"], "seeds": seeds}
+
+
 def _mean_and_half_range(values: np.ndarray) -> str:
     """A cell over seeds: the mean, and the half range with two seeds or more; "-" with none."""
     if not len(values):
@@ -210,12 +255,10 @@ def _mean_and_half_range(values: np.ndarray) -> str:
 
 
 def table(result: dict) -> str:
-    lines = [
-        f"# World models that move the world ({result['benchmark']})",
-        "",
-        f"`{result['command']}` at {result['commit']}",
-        "",
-    ]
+    lines = [f"# World models that move the world ({result['benchmark']})", ""]
+    for source in result.get("sources", [_source(result)]):
+        seeds = ", ".join(map(str, source["seeds"]))
+        lines += [f"`{source['command']}` at {source['commit']} (seed{'s' * (len(source['seeds']) > 1)} {seeds})", ""]
     for key, (_, names) in SETTINGS.items():
         lines += [
             f"## {key.replace('_', ' ')}",
@@ -261,7 +304,9 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time, each on its share of the threads")
     parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU)")
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
+    parser.add_argument("--merge", type=Path, help="an earlier moving-world.json whose other seeds join the table")
     args = parser.parse_args()
+    earlier = json.loads(args.merge.read_text()) if args.merge else None  # read before the tables are rewritten
     folder = Path(args.tables or (args.out if args.smoke else ROOT / "docs" / "reproduction"))
     commit = _commit(ignore=folder)
     reports = evaluations(args)
@@ -280,6 +325,8 @@ def main() -> None:
                 for name, seeds in reports[key]["rows"].items()
             },
         }
+    if earlier is not None:
+        result = merged(result, earlier)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "moving-world.json").write_text(json_text(result))
     (folder / "moving-world.md").write_text(table(result))

@@ -358,3 +358,30 @@ def test_the_moving_world_tables_read_each_setting_and_say_the_targets():
     text = moving.table(result)
     assert text.count("| row (2 seeds) | 50.00 ± 0.00 / 50.00 ± 0.00 / 50.00 ± 0.00 |") == 2
     assert "- row above warp+agents-cv beyond the interval, every seed: 1s met, 2s not met, 3s not met." in text
+
+
+def test_a_later_seed_joins_the_moving_world_table_and_every_verdict_needs_both():
+    benchmark("reproduce")
+    moving = benchmark("moving_world")
+    steps = {"miou": [50.0] * 6, "iou": [70.0] * 6, "movable_miou": [10.0] * 6}
+
+    def table_of(seeds: list[int], verdict: bool, commit: str) -> dict:
+        result = {"benchmark": "b", "command": f"run {seeds}", "commit": commit}
+        result["targets"] = {key: {"row": {"1s": verdict, "2s": True, "3s": False}} for key in moving.SETTINGS}
+        for key in moving.SETTINGS:
+            result[key] = {"references": {"past-motion": steps}, "rows": {"row": [{"seed": s, **steps} for s in seeds]}}
+        return result
+
+    merged = moving.merged(table_of([2], True, "new"), table_of([0, 1], False, "old"))
+    for key in moving.SETTINGS:
+        assert [s["seed"] for s in merged[key]["rows"]["row"]] == [0, 1, 2]
+        assert merged["targets"][key]["row"] == {"1s": False, "2s": True, "3s": False}
+    assert merged["sources"] == [
+        {"command": "run [0, 1]", "commit": "old", "seeds": [0, 1]},
+        {"command": "run [2]", "commit": "new", "seeds": [2]},
+    ]
+    assert "`run [2]` at new (seed 2)" in moving.table(merged)
+    other = table_of([0, 2], True, "old")
+    other["planned"]["references"] = {"past-motion": {**steps, "miou": [1.0] * 6}}
+    with pytest.raises(SystemExit, match=r"other planned references.*seeds \[2\] evaluated again"):
+        moving.merged(table_of([2], True, "new"), other)
