@@ -37,7 +37,7 @@ def rollout_agreement(model: torch.nn.Module, window: dict[str, torch.Tensor]) -
     """The cached rollout against the full recompute in fp32 on this device: equal tokens, trajectory gap."""
     with torch.no_grad():
         bench = inference.Forecasting(model, window)
-        (cached, cached_poses), (full, full_poses) = bench.rollout(True), bench.rollout(False)
+        (cached, cached_poses, _), (full, full_poses, _) = bench.rollout(True), bench.rollout(False)
     return {
         "tokens_equal": min((a == b).float().mean().item() for a, b in zip(cached, full)),
         "max_pose_gap_m": (cached_poses - full_poses).abs().max().item(),

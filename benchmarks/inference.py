@@ -37,7 +37,7 @@ from occworlds import from_pretrained
 from occworlds.data import OccupancyWindows, SynthConfig, synthesize
 from occworlds.ego import ego_steps
 from occworlds.metrics import device_name, peak_memory_mb, time_call
-from occworlds.models import Forecast, WorldModel, build_model
+from occworlds.models import Forecast, Rollout, WorldModel, build_model
 from occworlds.precision import DTYPES, PRECISIONS, autocast, default_precisions
 
 PRESETS = ("occworld", "occworld-timemixer", "cascadeocc-plain", "cascadeocc")
@@ -83,12 +83,12 @@ class Forecasting:
         self.history_commands, self.future = self.commands[:, :HISTORY], self.commands[:, HISTORY:]
         with torch.no_grad():
             self.tokens = model.tokenizer.encode(self.occ)
-            self.predicted, _ = self.rollout()
+            self.predicted = self.rollout().tokens
 
     def encode(self) -> list[torch.Tensor]:
         return self.model.tokenizer.encode(self.occ)
 
-    def rollout(self, use_cache: bool = True) -> tuple[list[torch.Tensor], torch.Tensor]:
+    def rollout(self, use_cache: bool = True) -> Rollout:
         return self.model.rollout(self.tokens, self.poses, self.history_commands, self.future, use_cache=use_cache)
 
     def decode(self) -> torch.Tensor:

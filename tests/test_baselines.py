@@ -16,8 +16,9 @@ from occworlds.data.geometry import pose_matrix, yaw_matrix
 from occworlds.ego import ego_steps, to_next_frame
 from occworlds.errors import InputError
 from occworlds.evaluation import _observed_part, evaluate_forecast_copies, evaluate_forecasting, evaluate_references
-from occworlds.models.agent_motion import move_agents, observed_steps
+from occworlds.models.agent_motion import move_agents, move_by_flow, observed_steps
 from occworlds.models.baselines import BASELINES, CopyLast, CopyWarped, Extrapolated, warp_occupancy
+from occworlds.models.flow_head import token_flow
 
 SPEC = OccupancySpec(grid_size=(8, 8, 2), voxel_size=1.0, point_cloud_range=(-4.0, -4.0, -1.0, 4.0, 4.0, 1.0))
 
@@ -243,6 +244,44 @@ def test_one_rollout_gives_each_copy_setting_the_forecast_of_a_model_built_with_
         model.forecast_copies(
             batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, copies=[{"copy_prior": False}]
         )
+
+
+def test_voxels_carried_by_flow_move_with_it_and_only_the_movable_ones():
+    spec = OccupancySpec(grid_size=(8, 8, 2), voxel_size=0.4, point_cloud_range=(-1.6, -1.6, -1.0, 1.6, 1.6, 1.0))
+    last = torch.full((1, 8, 8, 2), spec.free_class)
+    last[0, 1, 1, 0] = 4  # a car voxel...
+    last[0, 1, 2, 0] = 15  # ...beside a building
+    flow = torch.zeros(1, 2, 4, 4)
+    flow[0, :, 0, 0] = torch.tensor([1.6, 0.0])  # 0.8 m a frame forward: two voxels, in both of the column's
+    flow[0, :, 0, 1] = torch.tensor([0.0, 50.0])  # the building's column: not movable, not carried
+    moved = move_by_flow(last, flow, 4, spec)  # (1, 4, 8, 8, 2)
+    for s, x in enumerate((3, 5, 7)):
+        assert moved[0, s, x, 1, 0] == 4 and (moved[0, s] == 4).sum() == 1
+        assert moved[0, s, 1, 1, 0] == spec.free_class and moved[0, s, 1, 2, 0] == 15
+    assert (moved[0, 3] == 4).sum() == 0  # carried out of the grid at the fourth step
+
+
+def test_copy_agents_flow_carries_the_agents_at_the_flow_heads_flow(synthetic, monkeypatch):
+    """With the flow head giving the last frame's true flow (an oracle), copy_agents='flow' puts more of
+    the movable voxels where they will be than copying them where they were."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential", fields=("flow",))
+    batch = collate_windows([windows[0], windows[40]])
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    model = copying_model(spec, voxel_copy_origin="ego", flow_head=True)
+    true = token_flow(batch["flow"][:, 4:5], model.tokenizer.scales[-1].grid)[0]  # (B, 1, 2, h, w): frame H-1
+    monkeypatch.setattr(model.flow_head, "forward", lambda codes, logits, book: true)
+    H, poses = 5, ego_steps(batch, 3)
+    observed = {key: _observed_part(batch[key], H) for key in model.observed_inputs}
+    still, carried = (f.occupancy for f in model.forecast_copies(
+        batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, copies=[{}, {"copy_agents": "flow"}],
+        future_poses=poses[:, H:], **observed,
+    ))  # fmt: skip
+    truth = batch["occ"][:, H:].long()
+    movable = torch.isin(truth, torch.tensor([4, 7, 10]))  # cars, pedestrians, trucks
+    hits = {name: (occ == truth)[movable].sum().item() for name, occ in (("still", still), ("flow", carried))}
+    assert hits["flow"] > 1.2 * hits["still"], hits
+    with pytest.raises(ConfigError, match="copy_agents='flow' carries the agents at the flow head's flow"):
+        copying_model(spec, copy_agents="flow")
 
 
 def test_copy_agents_asks_for_the_boxes_and_for_voxel_copy(driving):

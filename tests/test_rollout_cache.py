@@ -9,7 +9,7 @@ from torch._dynamo.utils import counters
 
 import occworlds
 from occworlds.errors import InputError
-from occworlds.models import world_model
+from occworlds.models import Rollout, world_model
 from occworlds.rollout_cache import RolloutCache
 
 SMALL = {"tokenizer": {"grid_size": [32, 32, 4]}}
@@ -68,7 +68,7 @@ def test_a_compiled_forecaster_compiles_the_rollouts_step_once():
     model = small("cascadeocc")
     occ, poses, commands = toy_window(frames=22, batch=1)
 
-    def rollout(start: int) -> tuple[list[torch.Tensor], torch.Tensor]:
+    def rollout(start: int) -> Rollout:
         window = slice(start, start + 5)
         tokens = model.tokenizer.encode(occ[:, window])
         return model.rollout(tokens, poses[:, window], commands[:, window], commands[:, start + 5 : start + 11])

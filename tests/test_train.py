@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -182,6 +183,28 @@ def test_world_model_stage_freezes_the_tokenizer_and_learns(data, tmp_path, toke
         torch.testing.assert_close(run.tokenizer.state_dict()[name], value, rtol=0, atol=0, msg=name)
     exported = from_pretrained(tmp_path / "final")
     assert type(exported).__name__ == "WorldModel"
+
+
+def test_a_world_model_learns_the_datas_flow_as_a_second_target(data, tmp_path, tokenizer_run):
+    fields = {"model": {**MODEL, "flow_head": True}, "data.cache": str(tmp_path / "cache")}
+    run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=14, **fields)
+    run.fit()  # the frame cache gives labels and masks, the frame files the flow
+    records = metrics(tmp_path)
+    first, last = sum(r["flow"] for r in records[:3]), sum(r["flow"] for r in records[-3:])
+    assert last < 0.8 * first, (first, last)
+    assert from_pretrained(tmp_path / "final").flow_head is not None
+
+
+def test_a_flow_head_on_data_without_flow_is_refused_naming_the_field(data, tmp_path, tokenizer_run):
+    bare = tmp_path / "bare"
+    shutil.copytree(data, bare)
+    index = json.loads((bare / "index.json").read_text())
+    del index["grid"]["fields"]["flow"]
+    (bare / "index.json").write_text(json.dumps(index))
+    with pytest.raises(TrainingError, match=r"carry no \['flow'\]"):
+        trainer(
+            bare, tmp_path / "run", "world-model", tokenizer=tokenizer_run / "final", model={**MODEL, "flow_head": True}
+        )
 
 
 def test_cli_trains_both_stages_then_evaluates_and_forecasts(data, tmp_path, capsys):

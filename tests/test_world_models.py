@@ -496,3 +496,77 @@ def test_the_soft_token_loss_is_the_kl_divergence_from_the_targets():
     torch.testing.assert_close(grad, want)
     matched = soft.clamp_min(1e-12).log().movedim(-1, 2)  # a prediction equal to the targets
     assert token_cross_entropy(matched, soft).abs() < 1e-5
+
+
+# ---- the flow head ------------------------------------------------------------------------------
+def toy_flow(occ: torch.Tensor) -> torch.Tensor:
+    """(B, T, X, Y, Z, 2) flow of the toy scenes: the cars (class 4) drive at 4 m/s along x, 1 m/s along -y."""
+    return (occ == 4)[..., None] * torch.tensor([4.0, -1.0])
+
+
+def test_token_flow_averages_each_columns_moving_voxels_and_says_which_tokens_move():
+    from occworlds.models.flow_head import flow_loss, token_flow
+
+    flow = torch.zeros(1, 1, 4, 4, 2, 2)
+    flow[0, 0, 0, 0, 0] = torch.tensor([2.0, 0.0])  # one moving voxel of the first 2 x 2 x 2 column...
+    flow[0, 0, 1, 1, 1] = torch.tensor([4.0, 2.0])  # ...and another: the mean of the two, not of all eight
+    target, moving = token_flow(flow, (2, 2))
+    assert target.shape == (1, 1, 2, 2, 2) and moving.tolist() == [[[[True, False], [False, False]]]]
+    torch.testing.assert_close(target[0, 0, :, 0, 0], torch.tensor([3.0, 1.0]))
+    assert target[0, 0, :, 1:].abs().sum() == 0 and target[0, 0, :, 0, 1].abs().sum() == 0
+    # Balanced: a prediction of no motion anywhere costs the moving tokens' whole error, not a quarter of it.
+    assert flow_loss(torch.zeros_like(target), target, moving).item() == pytest.approx(4.0)
+    assert flow_loss(target, target, moving).item() == 0
+
+
+@pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
+def test_a_flow_head_learns_how_each_frame_moves_and_a_forecast_returns_it(name):
+    torch.manual_seed(0)
+    model = small(name, flow_head=True)
+    occ, poses, commands = toy_window(frames=6)
+    flow = toy_flow(occ)
+    before = model(occ, poses, commands, flow=flow).losses["flow"].item()
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=3e-3)
+    for _ in range(25):
+        optimizer.zero_grad()
+        model(occ, poses, commands, flow=flow).loss.backward()
+        optimizer.step()
+    after = model(occ, poses, commands, flow=flow).losses["flow"].item()
+    assert after < 0.6 * before, (before, after)
+    model.eval()
+    history, future_commands = occ[:, :4], torch.eye(3)[[2] * 6][None]
+    out = model.forecast(history, poses[:, :4], future_commands, steps=2)
+    grid = model.tokenizer.scales[-1].grid
+    assert out.flow.shape == (1, 2, 2, *grid) and out.flow.dtype == torch.float32
+    torch.testing.assert_close(model.forecast(history, poses[:, :4], future_commands, steps=2).flow, out.flow)
+    full = model.forecast(history, poses[:, :4], future_commands, steps=2, use_cache=False).flow
+    torch.testing.assert_close(full, out.flow, atol=1e-4, rtol=1e-4)  # the cache changes only the rounding
+    assert small(name).eval().forecast(history, poses[:, :4], future_commands, steps=2).flow is None
+
+
+def test_a_flow_head_is_saved_and_loaded_with_its_model(tmp_path):
+    torch.manual_seed(0)
+    model = small("cascadeocc", flow_head=True, flow_head_channels=8).eval()
+    torch.nn.init.normal_(model.flow_head.net[-1].weight)  # not the zeros a new head starts from
+    model.save_pretrained(tmp_path)
+    loaded = occworlds.from_pretrained(tmp_path).eval()
+    occ, poses, _ = toy_window(frames=4)
+    commands = torch.eye(3)[[2] * 6][None]
+    torch.testing.assert_close(
+        loaded.forecast(occ, poses, commands, steps=2).flow, model.forecast(occ, poses, commands, steps=2).flow
+    )
+
+
+def test_a_flow_head_without_its_target_or_with_a_wrong_one_is_refused_saying_what_it_needs():
+    model = small("occworld", flow_head=True)
+    occ, poses, commands = toy_window(frames=4)
+    with pytest.raises(occworlds.errors.InputError, match="pass flow="):
+        model(occ, poses, commands)
+    with pytest.raises(occworlds.errors.InputError, match=r"flow must be finite \(1, 4, 32, 32, 4, 2\)"):
+        model(occ, poses, commands, flow=toy_flow(occ)[..., :1])
+    nan = toy_flow(occ)
+    nan[0, 0, 0, 0, 0, 0] = float("nan")
+    with pytest.raises(occworlds.errors.InputError, match="non-finite"):
+        model(occ, poses, commands, flow=nan)
+    with pytest.raises(occworlds.config.ConfigError, match="flow_loss_weight must be >= 0"):
+        small("occworld", flow_head=True, flow_loss_weight=-1.0)

@@ -41,7 +41,8 @@ class OccupancyWindows(Dataset):
             ``draws_per_scene`` times per epoch (training); ``"sequential"``: every window in order (evaluation).
         draws_per_scene: items per scene per epoch in random mode (OccWorld: 5).
         seed: random windows depend on (seed, epoch, item) only: reproducible with any worker count.
-        cache: a folder for a decoded :class:`FrameCache` (built on first use), or None to read npz.
+        cache: a folder for a decoded :class:`FrameCache` (built on first use), or None to read npz;
+            it holds labels and masks, so `fields` still come from the frame files.
         skip_bad: drop the windows that touch an unreadable frame instead of raising; the frames and
             reasons are in :attr:`skipped`.
         next_frame: in sequential mode, keep only the windows whose next frame exists (forecasting and
@@ -85,8 +86,6 @@ class OccupancyWindows(Dataset):
                 f"{self.index.root}'s frames carry no {missing} (they carry {list(self.index.fields) or 'no fields'}): "
                 "regenerate synthetic data with this version, or convert a source that has them (OpenOcc: flow)."
             )
-        if fields and cache is not None:
-            raise InputError("The frame cache holds labels and masks only: read per-voxel fields without cache=.")
         self.fields = tuple(fields)
         if window < 1:
             raise InputError(f"window must be >= 1 frame, got {window}.")
@@ -165,7 +164,12 @@ class OccupancyWindows(Dataset):
         s, start = self.window_of(item)
         stop = start + self.window
         scene = self.index.scenes[s]
-        frames = self.cache.read(s, start, stop) if self.cache is not None else self._read_npz(s, start, stop)
+        if self.cache is None:
+            frames = self._read_npz(s, start, stop)
+        else:
+            frames = self.cache.read(s, start, stop)
+            if self.fields:  # the cache holds labels and masks: the fields come from the frame files
+                frames |= {k: v for k, v in self._read_npz(s, start, stop).items() if k in self.fields}
         return {
             "occ": torch.from_numpy(frames["semantics"]),
             "mask_lidar": torch.from_numpy(frames["mask_lidar"]).bool(),

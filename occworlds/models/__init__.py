@@ -5,12 +5,13 @@ from .baselines import CopyLast
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .factory import build_model, from_pretrained, get_config, list_models, resolve_model_config, save_pretrained
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
-from .world_model import Forecast, WorldModel, WorldModelOutput, sample_tokens
+from .world_model import Forecast, Rollout, WorldModel, WorldModelOutput, sample_tokens
 
 __all__ = [
     "WORLD_MODEL_TYPE",
     "CopyLast",
     "Forecast",
+    "Rollout",
     "WorldModel",
     "WorldModelConfig",
     "WorldModelOutput",

@@ -1,6 +1,7 @@
-"""The other agents moved in a copied frame: along their boxes' futures, or at the motion they were last
-seen making. What a copy of the last frame lacks and a world model must forecast; the reference rows
-that move agents (:mod:`.baselines`) and ``benchmarks/warp_ceiling.py`` use it."""
+"""The other agents moved in a copied frame: along their boxes' futures, at the motion they were last
+seen making, or by a flow field. What a copy of the last frame lacks and a world model must forecast;
+the reference rows that move agents (:mod:`.baselines`), ``benchmarks/warp_ceiling.py`` and the world
+model's voxel copy (``copy_agents``) use it."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import torch
 from ..contract import OccupancySpec
 from ..tokenizers.motion import OCC3D_DYNAMIC
 
-__all__ = ["move_agents", "observed_steps"]
+__all__ = ["move_agents", "move_by_flow", "observed_steps"]
+
+FRAME_SECONDS = 0.5  # Occ3D-nuScenes' keyframes: 2 Hz
 
 
 def observed_steps(
@@ -93,4 +96,33 @@ def move_agents(
                 ij = torch.floor((q - lo) / v).long()
                 ok = ((ij >= 0) & (ij < size)).all(-1)
                 out[b, s, ij[ok, 0], ij[ok, 1], cells[ok, 2]] = classes[ok]
+    return out
+
+
+def move_by_flow(last: torch.Tensor, flow: torch.Tensor, steps: int, spec: OccupancySpec) -> torch.Tensor:
+    """The last frame (B, X, Y, Z) at each of `steps` future steps with the voxels of the movable classes
+    (``OCC3D_DYNAMIC``) carried at their flow -> (B, S, X, Y, Z).
+
+    `flow` (B, C, h, w): m/s along the frame's ego x and y on a grid of token columns (the flow head's,
+    :class:`~occworlds.models.flow_head.FlowHead`); each voxel takes its column's, constant over the
+    steps. A voxel is taken out and put back where its flow carries it by each step, to the nearest
+    voxel; those carried out of the grid are left out. The frame stays in the last frame's ego grid.
+    """
+    B, X, Y = last.shape[:3]
+    h, w = flow.shape[-2:]
+    movable = torch.zeros(spec.num_classes, dtype=torch.bool, device=last.device)
+    movable[list(OCC3D_DYNAMIC)] = True
+    size = torch.tensor([X, Y], device=last.device)
+    out = last[:, None].repeat(1, steps, 1, 1, 1)
+    for b in range(B):
+        member = movable[last[b].long()]  # (X, Y, Z)
+        cells = member.nonzero()  # (K, 3)
+        classes = last[b][member]
+        velocity = flow[b, :2, cells[:, 0] * h // X, cells[:, 1] * w // Y].T.double()  # (K, 2) m/s
+        out[b] = last[b].masked_fill(member, spec.free_class)
+        for s in range(steps):
+            shift = velocity * (FRAME_SECONDS * (s + 1)) / spec.voxel_size  # voxels
+            ij = torch.floor(cells[:, :2] + 0.5 + shift).long()  # from each voxel's centre
+            ok = ((ij >= 0) & (ij < size)).all(-1)
+            out[b, s, ij[ok, 0], ij[ok, 1], cells[ok, 2]] = classes[ok]
     return out

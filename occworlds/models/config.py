@@ -73,8 +73,17 @@ class WorldModelConfig(Config):
     # copied where they were, as the static world is; "last_step": each agent's voxels are first moved
     # at the step its box was last seen making (models.agent_motion, the past-motion reference's
     # agents), so a kept token carries its agent forward. Reads the observed frames' boxes
-    # (observed_inputs); only the occupancy changes, so a trained model can be switched over.
-    copy_agents: Literal["still", "last_step"] = "still"
+    # (observed_inputs); only the occupancy changes, so a trained model can be switched over. "flow": the
+    # movable classes' voxels carried at the flow head's flow of the last observed frame (flow_head), no boxes.
+    copy_agents: Literal["still", "last_step", "flow"] = "still"
+    # Ours, off in OccWorld and CascadeOcc: flow as a second training target. A small head reads frame t's
+    # per-token flow (m/s, the data's per-voxel `flow` field: how frame t moves into frame t+1) from its
+    # finest codes and the forecaster's prediction of frame t+1 (models.flow_head); its L1 loss, weighted
+    # by flow_loss_weight, reaches the forecaster through that prediction; a forecast returns the flow it
+    # predicts. Training then reads the data's flow (its index must list the field: synthetic-v1, OpenOcc).
+    flow_head: bool = False
+    flow_loss_weight: float = 0.1  # an L1 error of 1 m/s per token counts as 0.1 nat of code cross-entropy
+    flow_head_channels: int = 64
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}
 
@@ -92,6 +101,16 @@ class WorldModelConfig(Config):
             raise ConfigError(
                 f"copy_agents={self.copy_agents!r} moves the agents of the voxels that voxel_copy copies: "
                 "set voxel_copy=true too, or copy_agents='still'."
+            )
+        if self.flow_loss_weight < 0 or self.flow_head_channels < 1:
+            raise ConfigError(
+                f"flow_loss_weight must be >= 0 and flow_head_channels >= 1, got {self.flow_loss_weight} and "
+                f"{self.flow_head_channels}."
+            )
+        if self.copy_agents == "flow" and not self.flow_head:
+            raise ConfigError(
+                "copy_agents='flow' carries the agents at the flow head's flow: train with flow_head=true, or "
+                "use copy_agents='last_step' (their boxes' last step) or 'still'."
             )
         if not 0.0 <= self.scheduled_sampling <= 1.0:
             raise ConfigError(f"scheduled_sampling is a probability in [0, 1], got {self.scheduled_sampling}.")

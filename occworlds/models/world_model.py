@@ -26,13 +26,14 @@ from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..registry import register, register_base
 from ..tokenizers.base import QuantizedScale, Tokenizer, lookup_codes
-from .agent_motion import move_agents, observed_steps
+from .agent_motion import move_agents, move_by_flow, observed_steps
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
+from .flow_head import FlowHead, flow_loss, token_flow
 from .losses import plan_regression_loss, plan_step_loss, token_cross_entropy
 from .voxel_copy import copy_kept_voxels
 
-__all__ = ["COPY_OPTIONS", "OBSERVED_INPUTS", "Forecast", "WorldModel", "WorldModelOutput", "sample_tokens"]
+__all__ = ["COPY_OPTIONS", "OBSERVED_INPUTS", "Forecast", "Rollout", "WorldModel", "WorldModelOutput", "sample_tokens"]
 
 # The options that change only how a forecast copies the voxels of the tokens it keeps, after the rollout
 # and the decoding: one rollout serves any setting of them (WorldModel.forecast_copies).
@@ -52,7 +53,7 @@ class WorldModelOutput(NamedTuple):
     """The teacher-forced pass of :meth:`WorldModel.forward`: the stage-2 loss and what it was computed from."""
 
     loss: torch.Tensor  # () weighted stage-2 loss
-    losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first) or "latent/0", and "pose"
+    losses: dict[str, torch.Tensor]  # unweighted: "tokens/k" per scale (coarse first) or "latent/0", "pose", "flow"
     logits: list[torch.Tensor]  # [(B, T, V_k, h_k, w_k)] predictions of frames 1..T; none for a latent forecaster
     poses: torch.Tensor  # (B, T, M, P) predicted motion of frames 1..T per mode (P = model.pose_dims)
     targets: list[torch.Tensor]  # [(B, T, h_k, w_k)] token ids of frames 1..T
@@ -66,6 +67,18 @@ class Forecast(NamedTuple):
     poses: torch.Tensor  # (B, S, M, P) predicted motion of every step for every mode
     commands: torch.Tensor  # (B, S, 3) the command that chose each step's mode
     tokens: list[torch.Tensor]  # [(B, S, h_k, w_k)] predicted tokens, coarse first
+    # (B, S, C, h, w) the flow head's flow of the frame before each forecast frame (the last observed one
+    # first), how it moves into that forecast frame: on the finest token grid, m/s along the frame's ego
+    # x and y; None without a flow head (models.flow_head)
+    flow: torch.Tensor | None = None
+
+
+class Rollout(NamedTuple):
+    """The token-space part of a forecast (:meth:`WorldModel.rollout`)."""
+
+    tokens: list[torch.Tensor]  # [(B, S, h_k, w_k)] predicted tokens, coarse first
+    poses: torch.Tensor  # (B, S, M, P) predicted motion of every step for every mode
+    flow: torch.Tensor | None  # (B, S, C, h, w) the flow head's at each step (Forecast.flow); None without one
 
 
 def sample_tokens(
@@ -106,10 +119,10 @@ class WorldModel(nn.Module, HubMixin):
         weights = config.token_loss_weights
         if weights is not None and len(weights) != len(scales):
             raise ConfigError(f"token_loss_weights has {len(weights)} entries for {len(scales)} scales.")
-        if self.forecaster.predicts_latents and (config.copy_prior or config.soft_labels):
+        if self.forecaster.predicts_latents and (config.copy_prior or config.soft_labels or config.flow_head):
             raise ConfigError(
                 f"The {config.forecaster['type']!r} forecaster predicts continuous latents, which the token "
-                "options copy_prior and soft_labels do not apply to: set both to false."
+                "options copy_prior, soft_labels and flow_head do not apply to: set them to false."
             )
         self.tokenizer.requires_grad_(False)
         self.tokenizer.eval()
@@ -119,6 +132,7 @@ class WorldModel(nn.Module, HubMixin):
             if config.ego_history
             else None
         )
+        self.flow_head = FlowHead(scales[-1].code_dim, config.flow_head_channels) if config.flow_head else None
 
     @property
     def config(self) -> dict[str, Any]:
@@ -168,14 +182,17 @@ class WorldModel(nn.Module, HubMixin):
         commands: torch.Tensor,
         *,
         quantized: list[QuantizedScale] | None = None,
+        flow: torch.Tensor | None = None,
     ) -> WorldModelOutput:
         """Teacher-forced stage-2 loss on a window of T+1 frames.
 
         occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, P)`` (P = :attr:`pose_dims`), commands ``(B, T+1, 3)``;
         `quantized`: the frozen tokenizer's ``quantize(occ)`` where the caller has it already (training's
-        :class:`~occworlds.train.token_cache.TokenCache`), else it is computed here.
+        :class:`~occworlds.train.token_cache.TokenCache`), else it is computed here; `flow`
+        ``(B, T+1, X, Y, Z, C)``: the window's per-voxel flow, m/s, whose frames 0..T-1 the ``flow_head`` learns.
         """
         self._check_window(occ, rel_poses, commands, minimum=2)
+        self._check_flow(occ, flow)
         if quantized is None:
             with torch.no_grad():
                 quantized = self.tokenizer.quantize(occ)
@@ -216,6 +233,10 @@ class WorldModel(nn.Module, HubMixin):
         weights = self.cfg.token_loss_weights or (1.0,) * len(terms)
         loss = sum(w * term for w, term in zip(weights, terms.values()))
         loss = loss + self.cfg.pose_loss_weight * losses["pose"]
+        if self.flow_head is not None:  # frame t's flow from its codes and the prediction of frame t+1
+            predicted = self.flow_head(inputs[-1], out.logits[-1], books[-1])
+            losses["flow"] = flow_loss(predicted, *token_flow(flow[:, :-1], self.tokenizer.scales[-1].grid))
+            loss = loss + self.cfg.flow_loss_weight * losses["flow"]
         return WorldModelOutput(loss, losses, out.logits, out.poses, targets)
 
     @torch.no_grad()
@@ -385,7 +406,7 @@ class WorldModel(nn.Module, HubMixin):
         # OccWorld feeds the observed frames' straight-through vectors z + (e - z), which differ from
         # the codebook's e in the last bits; exact arithmetic does too (occworlds.precision).
         codes = [q.codes for q in observed] if is_exact_arithmetic() else None
-        predicted, poses = self.rollout(
+        predicted, poses, flow = self.rollout(
             [q.indices for q in observed],
             rel_poses,
             commands[:, :H],
@@ -409,26 +430,24 @@ class WorldModel(nn.Module, HubMixin):
         tokens = [torch.cat([observed[k].indices[:, -1:], predicted[k]], 1) for k in finest]  # [(B, 1 + S, h, w)]
         trajectory = compose_steps(chosen)[..., :2]
         extent = self.forecaster.cfg.grid_extent
-        moved = None  # (B, S, X, Y, Z): the last frame with its agents moved to each step, once for all settings
+        moved = {}  # copy_agents -> (B, S, X, Y, Z): the last frame with its agents moved to each step, once
         forecasts = []
         for cfg in configs:
             occupancy = decoded
             if cfg.voxel_copy:
                 last = occ[:, -1]
-                if cfg.copy_agents == "last_step":
-                    if moved is None:
-                        seen = observed_steps(
-                            {k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu()
-                        )
-                        moved = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu()).to(
-                            occ.device
-                        )
-                    last = moved
+                if cfg.copy_agents == "last_step" and "last_step" not in moved:
+                    seen = observed_steps({k: v.cpu() for k, v in agents.items()}, H, ego2global.cpu(), lidar2ego.cpu())
+                    moved["last_step"] = move_agents(last.cpu(), seen, steps, self.occupancy, lidar2ego[:, -1].cpu())
+                if cfg.copy_agents == "flow" and "flow" not in moved:  # the last observed frame's flow
+                    moved["flow"] = move_by_flow(last, flow[:, 0], steps, self.occupancy)
+                if cfg.copy_agents in moved:
+                    last = moved[cfg.copy_agents].to(occ.device)
                 offset = None  # (B, 2): where the last frame's lidar sits from the ego origin
                 if cfg.voxel_copy_origin == "ego":
                     offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))
                 occupancy = copy_kept_voxels(last, decoded, tokens, into, extent, offset)
-            forecasts.append(Forecast(occupancy, trajectory, poses, future, predicted))
+            forecasts.append(Forecast(occupancy, trajectory, poses, future, predicted, flow))
         return forecasts
 
     def _check_observed(self, occ: torch.Tensor, cfg: WorldModelConfig, **given: Any) -> None:
@@ -467,10 +486,11 @@ class WorldModel(nn.Module, HubMixin):
         generator: torch.Generator | None = None,
         future_poses: torch.Tensor | None = None,
         use_cache: bool = True,
-    ) -> tuple[list[torch.Tensor], torch.Tensor]:
+    ) -> Rollout:
         """The token-space part of :meth:`forecast`, without its checks: history tokens per scale
         ``[(B, H, h_k, w_k)]``, rel_poses and commands ``(B, H, ...)`` of the history, and the command of
-        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]`` and motions ``(B, S, M, P)``.
+        each future step ``(B, S, 3)`` -> predicted tokens ``[(B, S, h_k, w_k)]``, motions ``(B, S, M, P)``
+        and, with a flow head, the flow of every step ``(B, S, C, h, w)``.
         `codes`: the history's code vectors ``[(B, H, D_k, h_k, w_k)]`` (default: the tokens' codebook vectors);
         `future_poses` ``(B, S, P)``: the ego steps fed after each forecast frame (default: the planned ones)."""
         H, steps = rel_poses.shape[1], future.shape[1]
@@ -484,7 +504,7 @@ class WorldModel(nn.Module, HubMixin):
         cache = None
         if use_cache and self.forecaster.supports_cache:
             cache = RolloutCache(H + steps - 1, device=rel_poses.device)
-        step_poses = []
+        step_poses, step_flows = [], []
         for step in range(steps):
             first = 0 if cache is None else cache.frames  # the frames this pass feeds: first .. newest
             new = [c[:, first:].contiguous() for c in codes]  # contiguous: the same strides at every step
@@ -504,6 +524,8 @@ class WorldModel(nn.Module, HubMixin):
             for k in range(len(tokens)):
                 tokens[k] = torch.cat([tokens[k], sampled[k][:, None]], 1)
                 codes[k] = torch.cat([codes[k], lookup_codes(sampled[k][:, None], books[k])], 1)
+            if self.flow_head is not None:  # (B, 1, C, h, w): the newest frame's flow into the one forecast now
+                step_flows.append(self.flow_head(new[-1][:, -1:], out.logits[-1][:, -1:], books[-1]))
             motion = out.poses[:, -1]  # (B, M, P): frame H+step's motion per mode
             chosen = (motion * future[:, step, :, None]).sum(1)  # the mode of that frame's command
             if future_poses is not None:  # the "GT trajectory" setting
@@ -511,9 +533,27 @@ class WorldModel(nn.Module, HubMixin):
             poses_in = torch.cat([poses_in, chosen[:, None]], 1)
             commands_in = torch.cat([commands_in, future[:, step : step + 1]], 1)
             step_poses.append(motion)
-        return [t[:, H:] for t in tokens], torch.stack(step_poses, 1)
+        flow = torch.cat(step_flows, 1) if step_flows else None
+        return Rollout([t[:, H:] for t in tokens], torch.stack(step_poses, 1), flow)
 
     # ---- input checks -----------------------------------------------------------------------
+    def _check_flow(self, occ: torch.Tensor, flow: torch.Tensor | None) -> None:
+        """Raise unless a flow head has its target, the window's finite per-voxel flow."""
+        if self.flow_head is None:
+            return
+        if flow is None:
+            raise InputError(
+                "This model has a flow head (flow_head=true), which learns the window's per-voxel flow: pass "
+                "flow= (training reads it from data whose index lists the field), or build it with flow_head=false."
+            )
+        expected = (*occ.shape, self.flow_head.net[-1].out_channels)
+        if tuple(flow.shape) != expected or not torch.isfinite(flow).all():
+            raise InputError(
+                f"flow must be finite {expected}, each voxel's motion in m/s, got {tuple(flow.shape)}"
+                + ("" if tuple(flow.shape) != expected else " with a non-finite value")
+                + "."
+            )
+
     def _check_quantized(self, occ: torch.Tensor, quantized: list[QuantizedScale]) -> None:
         expected = [(*occ.shape[:2], *scale.grid) for scale in self.tokenizer.scales]
         got = [tuple(q.indices.shape) for q in quantized]

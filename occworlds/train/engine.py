@@ -118,7 +118,9 @@ class Trainer:
         if config.precision == "fp16" and self.ctx.device.type != "cuda":
             raise TrainingError("precision fp16 needs CUDA (it uses a gradient scaler); use bf16 on the CPU.")
         check_precision(self.ctx.device, config.precision)  # before any work: emulated bf16 is a trap
-        self.windows, self.sampler, self.loader = make_loader(config, self.ctx)
+        self.model_config = resolve_model_config(config.model)
+        learns_flow = config.stage == "world-model" and self.model_config.get("flow_head", False)
+        self.windows, self.sampler, self.loader = make_loader(config, self.ctx, ("flow",) if learns_flow else ())
         self._build_module(tokenizer)
         self.steps_per_epoch = self.sampler.batches_per_epoch // config.grad_accum
         if self.steps_per_epoch == 0:
@@ -161,7 +163,6 @@ class Trainer:
         """The module this stage trains, on the data's occupancy: the tokenizer alone (as its own config builds
         it: an EMA codebook takes no gradient), or the world model over the trained `tokenizer`."""
         cfg = self.cfg
-        self.model_config = resolve_model_config(cfg.model)
         if cfg.stage == "world-model":
             self.module: torch.nn.Module = build_model(self.model_config)
             self.windows.index.require_poses("training a world model")
@@ -233,7 +234,8 @@ class Trainer:
                 commands = batch["commands"].to(self.ctx.device)
                 cache = self.token_cache
                 quantized = None if cache is None else cache.quantize(occ, batch["scene"], batch["start"])
-                out = self.train_module(occ, rel_poses, commands, quantized=quantized)
+                flow = batch["flow"].to(self.ctx.device, non_blocking=True) if "flow" in batch else None
+                out = self.train_module(occ, rel_poses, commands, quantized=quantized, flow=flow)
                 logs = out.losses
         return out.loss, {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in logs.items()}
 

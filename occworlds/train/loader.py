@@ -7,6 +7,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from ..data import OccupancyWindows, SceneIndexError, collate_windows
+from ..errors import InputError
 from .config import TrainConfig
 from .distributed import DistributedContext, EpochSampler
 from .errors import TrainingError
@@ -14,8 +15,11 @@ from .errors import TrainingError
 __all__ = ["make_loader"]
 
 
-def make_loader(cfg: TrainConfig, ctx: DistributedContext) -> tuple[OccupancyWindows, EpochSampler, DataLoader]:
-    """The windows of ``cfg.data``, the sampler of this process's share of each epoch, and their loader."""
+def make_loader(
+    cfg: TrainConfig, ctx: DistributedContext, fields: tuple[str, ...] = ()
+) -> tuple[OccupancyWindows, EpochSampler, DataLoader]:
+    """The windows of ``cfg.data`` with the per-voxel `fields` the model learns (``("flow",)`` for a flow
+    head), the sampler of this process's share of each epoch, and their loader."""
     try:
         windows = OccupancyWindows(
             cfg.data.root,
@@ -23,8 +27,9 @@ def make_loader(cfg: TrainConfig, ctx: DistributedContext) -> tuple[OccupancyWin
             draws_per_scene=cfg.data.draws_per_scene,
             seed=cfg.seed,
             cache=cfg.data.cache,
+            fields=fields,
         )
-    except SceneIndexError as error:
+    except (SceneIndexError, InputError) as error:
         raise TrainingError(f"data.root={cfg.data.root!r}: {error}") from error
     sampler = EpochSampler(len(windows), cfg.batch_size, seed=cfg.seed, rank=ctx.rank, world_size=ctx.world_size)
     loader = DataLoader(
