@@ -5,6 +5,7 @@
     python benchmarks/moving_world.py --smoke --out /tmp/mw    # the whole pipeline at toy size
     python benchmarks/moving_world.py --variants               # the trained rows only, no forecast-time variant
     python benchmarks/moving_world.py --seeds 2 --merge docs/reproduction/moving-world.json  # a seed joins a table
+    python benchmarks/moving_world.py --rows cascadeocc --levers flow-head --tables /tmp/levers  # a lever's rows
 
 On ``synthetic-v1`` val, the rows are trained as ``benchmarks/reproduce.py`` trains them (the same
 recipes, seeds and run folders, so runs made by either serve both; a rerun skips what has finished and
@@ -16,7 +17,8 @@ are ``past-motion`` (planned: the past only) and ``warp+agents-cv`` (ground trut
 the agents at constant velocity). Each trained row is also evaluated with the forecast-time options of
 :data:`VARIANTS`, one added at a time, each a row of its own: ``ego-origin`` (the copied voxels moved
 with the ego origin rather than the lidar, ``voxel_copy_origin="ego"``), then ``copy-agents`` (that, and
-their agents moved at their last observed step, ``copy_agents="last_step"``). A row's planned
+their agents moved at their last observed step, ``copy_agents="last_step"``), and on the rows of the
+``flow-head`` lever ``copy-flow`` (the agents carried at the flow head's flow instead). A row's planned
 evaluation, and occworld's ground-truth one, are the reproduction's own (``eval.json``,
 ``eval-gt-trajectory.json``); the rest of a row's evaluations in a setting share one rollout per window
 (the variants change only the copy after it), a job per row and setting, ``--jobs`` at a time.
@@ -30,6 +32,10 @@ setting's target reference beyond the 95 % interval of their paired difference o
 rows) that this run does not evaluate, so that a seed trained later, or on another machine, joins a
 table without its runs being redone; a row's verdict is then every seed's of both, and the JSON's
 ``sources`` says which command and commit made which seeds.
+
+``--levers NAME`` trains and evaluates, instead of the rows, each row with one change to its recipe
+(``reproduce.LEVERS``: ``flow-head``, flow as a second target), as a row ``ROW+NAME`` of its own run
+folder on the row's tokenizer of the same seed, to be read against the row as trained.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ import numpy as np
 import torch
 from reproduce import (
     GT_SUFFIX,
+    LEVERS,
     ROOT,
     ROWS,
     Progress,
@@ -75,7 +82,10 @@ SETTINGS = {
 VARIANTS = {
     "ego-origin": {"voxel_copy_origin": "ego"},  # the copied voxels move with the ego origin, not the lidar
     "copy-agents": {"voxel_copy_origin": "ego", "copy_agents": "last_step"},  # ... and their agents move
+    "copy-flow": {"voxel_copy_origin": "ego", "copy_agents": "flow"},  # ... at the flow head's flow, no boxes
 }
+# Variants that read what a lever trains (the flow head's flow): evaluated on that lever's rows only.
+LEVER_VARIANTS = {"copy-flow": "flow-head"}
 PER_STEP = ("miou", "iou", "movable_miou")
 SECONDS = ("1s", "2s", "3s")
 
@@ -152,19 +162,26 @@ def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progre
     return [reports[task] for task in tasks]
 
 
+def row_variants(stage: Stage, variants: list[str]) -> list[str]:
+    """The `variants` a trained row is evaluated with: those of :data:`LEVER_VARIANTS` on their lever's rows only."""
+    lever = stage.name.partition("+")[2]
+    return [v for v in variants if LEVER_VARIANTS.get(v, lever) == lever]
+
+
 def evaluations(args: argparse.Namespace) -> dict:
     """Train what is missing, evaluate what is not evaluated, and gather every report by setting."""
     _, setting = prepare(args)
     stages: list[Stage] = []
     for seed in args.seeds:
         for row in args.rows:
-            stages += [s for s in (Stage(seed, ROWS[row][0]), Stage(seed, row, ROWS[row][0])) if s not in stages]
-    variants = [None, *args.variants]
+            trained = [f"{row}+{lever}" for lever in args.levers] or [row]
+            for stage in (Stage(seed, ROWS[row][0]), *(Stage(seed, name, ROWS[row][0]) for name in trained)):
+                stages += [stage] if stage not in stages else []
     tasks = [
         RowEvaluation(stage, key, variant)
         for stage in stages
         if stage.tokenizer
-        for variant in variants
+        for variant in (None, *row_variants(stage, args.variants))
         for key in SETTINGS
     ]  # fmt: skip
     # Each reference once: none reads the trajectory a setting feeds the models.
@@ -304,6 +321,7 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time, each on its share of the threads")
     parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU)")
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
+    parser.add_argument("--levers", nargs="*", default=[], choices=LEVERS, help="rows with one change, instead")
     parser.add_argument("--merge", type=Path, help="an earlier moving-world.json whose other seeds join the table")
     args = parser.parse_args()
     earlier = json.loads(args.merge.read_text()) if args.merge else None  # read before the tables are rewritten

@@ -93,6 +93,9 @@ FAMILIES = {
 # What a family's row changes in the shared world-model recipe: the copy prior acts on token logits,
 # which a latent forecaster does not produce.
 FAMILY_OVERRIDES = {"latent-flow": ["model.copy_prior=false"]}
+# Levers (benchmarks/moving_world.py --levers): one change to a row's recipe, trained as a row of its own
+# named "ROW+LEVER" on the row's tokenizer, so that the four paper rows stay as they are.
+LEVERS = {"flow-head": ["model.flow_head=true"]}  # flow as a second target (models.flow_head)
 # Rows also evaluated fed the true future ego steps (DOME's "GT trajectory" setting), as a row of its
 # own: the latent row, whose peers report it, and occworld beside it to read it against.
 GT_TRAJECTORY = ("occworld", "latent-flow")
@@ -216,8 +219,9 @@ def perform(stage: Stage, setting: Setting) -> None:
         )
         evaluated(out / "eval.json", evaluate, protocol)
         return
-    overrides = [*setting.overrides, f"model.type={stage.name}-tiny", f"seed={stage.seed}"]
-    overrides += FAMILY_OVERRIDES.get(stage.name, [])
+    row, _, lever = stage.name.partition("+")
+    overrides = [*setting.overrides, f"model.type={row}-tiny", f"seed={stage.seed}"]
+    overrides += FAMILY_OVERRIDES.get(row, []) + LEVERS.get(lever, [])
     tokenizer = setting.out / stage.needs.folder / "final"
     model = from_pretrained(train("world-model.yaml", out, overrides, setting, tokenizer=tokenizer))
     windows, protocol = setting.forecasting()

@@ -14,6 +14,8 @@ import pytest
 import torch
 
 from occworlds.metrics import SceneStatistics
+from occworlds.models import build_model
+from occworlds.train import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -385,3 +387,18 @@ def test_a_later_seed_joins_the_moving_world_table_and_every_verdict_needs_both(
     other["planned"]["references"] = {"past-motion": {**steps, "miou": [1.0] * 6}}
     with pytest.raises(SystemExit, match=r"other planned references.*seeds \[2\] evaluated again"):
         moving.merged(table_of([2], True, "new"), other)
+
+
+def test_a_lever_is_a_row_of_its_own_trained_with_one_change_and_evaluated_with_its_variants():
+    reproduce = benchmark("reproduce")
+    moving = benchmark("moving_world")
+    plain, lever = (reproduce.Stage(0, name, "vqvae2") for name in ("cascadeocc", "cascadeocc+flow-head"))
+    assert moving.row_variants(plain, list(moving.VARIANTS)) == ["ego-origin", "copy-agents"]
+    assert moving.row_variants(lever, list(moving.VARIANTS)) == ["ego-origin", "copy-agents", "copy-flow"]
+    assert lever.folder == "seed-0/cascadeocc+flow-head"
+    overrides = ["model.type=cascadeocc-tiny", *reproduce.LEVERS["flow-head"]]
+    config = load_recipe(ROOT / "recipes" / "synthetic-v1" / "world-model.yaml", overrides)
+    model = build_model(config.model)
+    assert model.flow_head is not None and model.cfg.copy_prior  # the row's recipe, and the one change
+    assert moving.VARIANTS["copy-flow"]["copy_agents"] == "flow"
+    assert model.cfg.replace(**moving.VARIANTS["copy-flow"]).copy_agents == "flow"  # a setting it takes
