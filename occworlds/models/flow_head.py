@@ -28,6 +28,7 @@ class FlowHead(nn.Module):
 
     def __init__(self, code_dim: int, channels: int = 64, components: int = 2) -> None:
         super().__init__()
+        self.components = components  # C: the flow's axes (ego x and y)
         self.norm = nn.LayerNorm(2 * code_dim)
         self.net = nn.Sequential(
             nn.Conv2d(2 * code_dim, channels, 3, padding=1),

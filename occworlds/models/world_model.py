@@ -546,7 +546,7 @@ class WorldModel(nn.Module, HubMixin):
                 "This model has a flow head (flow_head=true), which learns the window's per-voxel flow: pass "
                 "flow= (training reads it from data whose index lists the field), or build it with flow_head=false."
             )
-        expected = (*occ.shape, self.flow_head.net[-1].out_channels)
+        expected = (*occ.shape, self.flow_head.components)
         if tuple(flow.shape) != expected or not torch.isfinite(flow).all():
             raise InputError(
                 f"flow must be finite {expected}, each voxel's motion in m/s, got {tuple(flow.shape)}"
