@@ -402,3 +402,21 @@ def test_a_lever_is_a_row_of_its_own_trained_with_one_change_and_evaluated_with_
     assert model.flow_head is not None and model.cfg.copy_prior  # the row's recipe, and the one change
     assert moving.VARIANTS["copy-flow"]["copy_agents"] == "flow"
     assert model.cfg.replace(**moving.VARIANTS["copy-flow"]).copy_agents == "flow"  # a setting it takes
+
+
+def test_the_flow_benchmark_scores_a_flow_heads_flow_against_the_datas(tmp_path, capsys, monkeypatch):
+    from occworlds.data import SynthConfig, synthesize
+
+    data = tmp_path / "data"
+    synthesize(data, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=12), progress=False)
+    torch.manual_seed(0)
+    model = build_model("cascadeocc-tiny", tokenizer={"grid_size": [32, 32, 4]}, flow_head=True)
+    model.save_pretrained(tmp_path / "model")
+    monkeypatch.setattr(sys, "argv", ["flow_head.py", str(tmp_path / "model"), "--data", str(data)])
+    benchmark("flow_head").main()
+    rows = [
+        line.split(" | ") for line in capsys.readouterr().out.splitlines() if line[:3] in {f"| {s}" for s in "123456"}
+    ]
+    assert len(rows) == 6
+    assert all(float(r[2]) == float(r[3]) for r in rows)  # a new head says nothing moves: exactly that error
+    assert sum(int(r[1]) for r in rows) > 0  # the scene's agents move
