@@ -269,7 +269,7 @@ def test_copy_agents_flow_carries_the_agents_at_the_flow_heads_flow(synthetic, m
     spec = OccupancySpec.from_grid(windows.index.grid)
     model = copying_model(spec, voxel_copy_origin="ego", flow_head=True)
     true = token_flow(batch["flow"][:, 4:5], model.tokenizer.scales[-1].grid)[0]  # (B, 1, 2, h, w): frame H-1
-    monkeypatch.setattr(model.flow_head, "forward", lambda codes, logits, book: true)
+    monkeypatch.setattr(model.flow_head, "forward", lambda previous, codes, logits, book: true)
     H, poses = 5, ego_steps(batch, 3)
     observed = {key: _observed_part(batch[key], H) for key in model.observed_inputs}
     still, carried = (f.occupancy for f in model.forecast_copies(

@@ -3,9 +3,9 @@
 Synthetic-v1 and OpenOcc give every voxel of a moving agent its velocity (``flow``, m/s along the
 frame's ego x and y: :mod:`occworlds.data.occ3d`; synthetic-v1's is the motion over the next 0.5 s).
 With ``flow_head`` on, the world model learns it as a second target (the auxiliary flow task of
-DFIT-OccWorld and D2-World, on our tokens): from frame t's codes and the forecaster's prediction of
-frame t+1, a small convolutional head reads frame t's flow on the finest token grid, the motion that
-takes frame t into the prediction. Its loss reaches the forecaster through the prediction, so the
+DFIT-OccWorld and D2-World, on our tokens): from the codes of frames t-1 and t and the forecaster's
+prediction of frame t+1, a small convolutional head reads frame t's flow on the finest token grid, the
+motion that takes frame t into the prediction. Its loss reaches the forecaster through the prediction, so the
 tokens it forecasts must say what moves; a forecast returns the flow of the frame before each frame
 it forecasts (:attr:`~occworlds.models.world_model.Forecast.flow`).
 """
@@ -20,18 +20,20 @@ __all__ = ["FlowHead", "flow_loss", "token_flow"]
 
 
 class FlowHead(nn.Module):
-    """(frame t's codes, the expected codes of frame t+1) -> frame t's flow per token.
+    """(the codes of frames t-1 and t, the expected codes of frame t+1) -> frame t's flow per token.
 
-    The expected codes are the codebook's vectors weighted by the forecaster's probabilities, so the
-    head reads the whole prediction (and passes gradient to it), not only its argmax.
+    Frame t-1 shows the motion already made (an agent's last step: what constant velocity repeats),
+    the prediction the motion the forecaster makes; the expected codes are the codebook's vectors
+    weighted by its probabilities, so the head reads the whole prediction (and passes gradient to it),
+    not only its argmax. Before a sequence's first frame, frame 0 stands in for frame -1 (no motion seen).
     """
 
     def __init__(self, code_dim: int, channels: int = 64, components: int = 2) -> None:
         super().__init__()
         self.components = components  # C: the flow's axes (ego x and y)
-        self.norm = nn.LayerNorm(2 * code_dim)
+        self.norm = nn.LayerNorm(3 * code_dim)
         self.net = nn.Sequential(
-            nn.Conv2d(2 * code_dim, channels, 3, padding=1),
+            nn.Conv2d(3 * code_dim, channels, 3, padding=1),
             nn.GELU(),
             nn.Conv2d(channels, channels, 3, padding=1),
             nn.GELU(),
@@ -40,11 +42,13 @@ class FlowHead(nn.Module):
         nn.init.zeros_(self.net[-1].weight)  # an untrained head says nothing moves: the static world's flow
         nn.init.zeros_(self.net[-1].bias)
 
-    def forward(self, codes: torch.Tensor, logits: torch.Tensor, codebook: torch.Tensor) -> torch.Tensor:
-        """codes ``(B, T, D, h, w)`` of frames t, logits ``(B, T, V, h, w)`` of frames t+1 over a ``(V, D)``
-        codebook -> flow ``(B, T, C, h, w)`` of frames t, m/s."""
+    def forward(
+        self, previous: torch.Tensor, codes: torch.Tensor, logits: torch.Tensor, codebook: torch.Tensor
+    ) -> torch.Tensor:
+        """codes ``(B, T, D, h, w)`` of frames t-1 (`previous`) and t, logits ``(B, T, V, h, w)`` of frames
+        t+1 over a ``(V, D)`` codebook -> flow ``(B, T, C, h, w)`` of frames t, m/s."""
         expected = torch.einsum("btvhw,vd->btdhw", logits.float().softmax(2), codebook.float())
-        x = rearrange(torch.cat([codes.float(), expected], 2), "b t d h w -> (b t) h w d")
+        x = rearrange(torch.cat([previous.float(), codes.float(), expected], 2), "b t d h w -> (b t) h w d")
         # Each token's vectors normalised: codebooks differ in norm by 100x between tokenizers and scales.
         x = self.norm(x).to(self.net[0].weight.dtype)
         flow = self.net(rearrange(x, "n h w d -> n d h w"))

@@ -233,8 +233,9 @@ class WorldModel(nn.Module, HubMixin):
         weights = self.cfg.token_loss_weights or (1.0,) * len(terms)
         loss = sum(w * term for w, term in zip(weights, terms.values()))
         loss = loss + self.cfg.pose_loss_weight * losses["pose"]
-        if self.flow_head is not None:  # frame t's flow from its codes and the prediction of frame t+1
-            predicted = self.flow_head(inputs[-1], out.logits[-1], books[-1])
+        if self.flow_head is not None:  # frame t's flow from frames t-1 and t and the prediction of frame t+1
+            previous = torch.cat([inputs[-1][:, :1], inputs[-1][:, :-1]], 1)  # frame 0 stands in for frame -1
+            predicted = self.flow_head(previous, inputs[-1], out.logits[-1], books[-1])
             losses["flow"] = flow_loss(predicted, *token_flow(flow[:, :-1], self.tokenizer.scales[-1].grid))
             loss = loss + self.cfg.flow_loss_weight * losses["flow"]
         return WorldModelOutput(loss, losses, out.logits, out.poses, targets)
@@ -521,11 +522,12 @@ class WorldModel(nn.Module, HubMixin):
             for k, logits in enumerate(out.logits):  # the finest scale, and any the forecaster did not guide by
                 if k not in sampled:
                     sampled[k] = sample_tokens(logits[:, -1], temperature, top_k, generator)
+            if self.flow_head is not None:  # (B, 1, C, h, w): the newest frame's flow into the one forecast now
+                newest = codes[-1][:, -2:]  # the frame before it stands in where there is none (frame 0)
+                step_flows.append(self.flow_head(newest[:, :1], newest[:, -1:], out.logits[-1][:, -1:], books[-1]))
             for k in range(len(tokens)):
                 tokens[k] = torch.cat([tokens[k], sampled[k][:, None]], 1)
                 codes[k] = torch.cat([codes[k], lookup_codes(sampled[k][:, None], books[k])], 1)
-            if self.flow_head is not None:  # (B, 1, C, h, w): the newest frame's flow into the one forecast now
-                step_flows.append(self.flow_head(new[-1][:, -1:], out.logits[-1][:, -1:], books[-1]))
             motion = out.poses[:, -1]  # (B, M, P): frame H+step's motion per mode
             chosen = (motion * future[:, step, :, None]).sum(1)  # the mode of that frame's command
             if future_poses is not None:  # the "GT trajectory" setting
