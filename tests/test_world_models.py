@@ -514,8 +514,9 @@ def test_token_flow_averages_each_columns_moving_voxels_and_says_which_tokens_mo
     assert target.shape == (1, 1, 2, 2, 2) and moving.tolist() == [[[[True, False], [False, False]]]]
     torch.testing.assert_close(target[0, 0, :, 0, 0], torch.tensor([3.0, 1.0]))
     assert target[0, 0, :, 1:].abs().sum() == 0 and target[0, 0, :, 0, 1].abs().sum() == 0
-    # Balanced: a prediction of no motion anywhere costs the moving tokens' whole error, not a quarter of it.
-    assert flow_loss(torch.zeros_like(target), target, moving).item() == pytest.approx(4.0)
+    # Balanced: a prediction of no motion anywhere costs the moving token's whole squared error (3^2 + 1^2),
+    # not a quarter of it.
+    assert flow_loss(torch.zeros_like(target), target, moving).item() == pytest.approx(10.0)
     assert flow_loss(target, target, moving).item() == 0
 
 

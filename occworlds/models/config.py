@@ -79,11 +79,11 @@ class WorldModelConfig(Config):
     # Ours, off in OccWorld and CascadeOcc: flow as a second training target. A small head reads frame t's
     # per-token flow (m/s, the data's per-voxel `flow` field: how frame t moves into frame t+1) from the
     # finest codes of frames t-1 and t and the forecaster's prediction of frame t+1 (models.flow_head);
-    # its L1 loss, weighted by flow_loss_weight, reaches the forecaster through that prediction; a
+    # its squared error, weighted by flow_loss_weight, reaches the forecaster through that prediction; a
     # forecast returns the flow it predicts. Training then reads the data's flow (its index must list
     # the field: synthetic-v1, OpenOcc).
     flow_head: bool = False
-    flow_loss_weight: float = 0.1  # an L1 error of 1 m/s per token counts as 0.1 nat of code cross-entropy
+    flow_loss_weight: float = 0.1  # a token's error of 1 m/s counts as 0.1 nat of code cross-entropy
     flow_head_channels: int = 64
 
     nested_specs: ClassVar[dict[str, str]] = {"tokenizer": "tokenizer", "forecaster": "forecaster"}

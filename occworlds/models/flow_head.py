@@ -70,9 +70,13 @@ def token_flow(flow: torch.Tensor, grid: tuple[int, int]) -> tuple[torch.Tensor,
 
 
 def flow_loss(predicted: torch.Tensor, target: torch.Tensor, moving: torch.Tensor) -> torch.Tensor:
-    """L1 error ``(B, T, C, h, w)`` in m/s, the mean over the tokens that hold a moving voxel plus the mean
-    over those that do not: agents cover a few tokens of a scene, and a plain mean would let the head
-    learn that nothing moves."""
-    error = (predicted.float() - target).abs().sum(2)  # (B, T, h, w)
+    """Squared end-point error ``(B, T, C, h, w)`` in (m/s)^2, the mean over the tokens that hold a moving
+    voxel plus the mean over those that do not: agents cover a few tokens of a scene, and a plain mean
+    would let the head learn that nothing moves.
+
+    Squared, not L1: from the zero flow an untrained head gives, an L1 error's gradient has the same size
+    on every token, and the many still tokens held the head at zero (trained alone for 400 steps on
+    synthetic-v1 it learnt nothing; with the squared error it did, docs/results.md)."""
+    error = (predicted.float() - target).square().sum(2)  # (B, T, h, w)
     terms = [error[where].mean() for where in (moving, ~moving) if where.any()]
     return torch.stack(terms).sum()
