@@ -132,7 +132,7 @@ def test_the_world_model_reads_latents_as_the_nearest_codes():
 
 @needs_diffusers
 def test_token_options_are_refused_with_the_fix():
-    with pytest.raises(ConfigError, match="copy_prior and soft_labels"):
+    with pytest.raises(ConfigError, match="copy_prior, soft_labels and flow_head"):
         _latent_world_model(copy_prior=True)
 
 
