@@ -164,8 +164,7 @@ def evaluate_all(tasks: list[RowEvaluation], setting: Setting, jobs: int, progre
 
 def row_variants(stage: Stage, variants: list[str]) -> list[str]:
     """The `variants` a trained row is evaluated with: those of :data:`LEVER_VARIANTS` on their lever's rows only."""
-    lever = stage.name.partition("+")[2]
-    return [v for v in variants if LEVER_VARIANTS.get(v, lever) == lever]
+    return [v for v in variants if LEVER_VARIANTS.get(v, stage.lever) == stage.lever]
 
 
 def evaluations(args: argparse.Namespace) -> dict:

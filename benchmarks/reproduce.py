@@ -203,6 +203,11 @@ class Stage:
         gt = {self.name + GT_SUFFIX: "eval-gt-trajectory.json"} if self.name in GT_TRAJECTORY else {}
         return {self.name: "eval.json", **gt}
 
+    @property
+    def lever(self) -> str:
+        """The lever of a row "ROW+LEVER" (a key of LEVERS); "" for a row as the recipe trains it."""
+        return self.name.partition("+")[2]
+
     def __str__(self) -> str:
         return f"seed {self.seed}: {'tokenizer ' if self.tokenizer is None else ''}{self.name}"
 
@@ -219,9 +224,9 @@ def perform(stage: Stage, setting: Setting) -> None:
         )
         evaluated(out / "eval.json", evaluate, protocol)
         return
-    row, _, lever = stage.name.partition("+")
+    row = stage.name.partition("+")[0]  # the paper row (or family) the lever changes
     overrides = [*setting.overrides, f"model.type={row}-tiny", f"seed={stage.seed}"]
-    overrides += FAMILY_OVERRIDES.get(row, []) + LEVERS.get(lever, [])
+    overrides += FAMILY_OVERRIDES.get(row, []) + LEVERS.get(stage.lever, [])
     tokenizer = setting.out / stage.needs.folder / "final"
     model = from_pretrained(train("world-model.yaml", out, overrides, setting, tokenizer=tokenizer))
     windows, protocol = setting.forecasting()

@@ -137,3 +137,13 @@ def test_windows_load_the_fields_asked_for_and_say_which_exist(tmp_path, synthet
     index.grid.pop("fields")  # as an index of Occ3D frames, which carry none
     with pytest.raises(InputError, match=r"carry no \['flow'\]"):
         OccupancyWindows(index, 2, fields=("flow",))
+
+
+def test_windows_from_the_frame_cache_read_their_fields_from_the_frame_files(tmp_path, synthetic):
+    keys = ("occ", "mask_lidar", "mask_camera", "flow", "instance")
+    read, cached = (
+        OccupancyWindows(synthetic, 3, mode="sequential", fields=("flow", "instance"), cache=cache)
+        for cache in (None, tmp_path / "cache")
+    )
+    for item in (0, len(read) - 1):
+        assert all(np.array_equal(read[item][k].numpy(), cached[item][k].numpy()) for k in keys)

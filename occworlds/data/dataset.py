@@ -155,9 +155,9 @@ class OccupancyWindows(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, item])
         return s, starts[int(rng.integers(len(starts)))]
 
-    def _read_npz(self, s: int, start: int, stop: int) -> dict[str, np.ndarray]:
+    def _read_npz(self, s: int, start: int, stop: int, labels: bool = True) -> dict[str, np.ndarray]:
         scene = self.index.scenes[s]
-        frames = [self.index.read_frame(scene, t, fields=self.fields) for t in range(start, stop)]
+        frames = [self.index.read_frame(scene, t, fields=self.fields, labels=labels) for t in range(start, stop)]
         return {k: np.stack([f[k] for f in frames]) for k in frames[0]}
 
     def __getitem__(self, item: int) -> dict[str, Any]:
@@ -169,7 +169,7 @@ class OccupancyWindows(Dataset):
         else:
             frames = self.cache.read(s, start, stop)
             if self.fields:  # the cache holds labels and masks: the fields come from the frame files
-                frames |= {k: v for k, v in self._read_npz(s, start, stop).items() if k in self.fields}
+                frames |= self._read_npz(s, start, stop, labels=False)
         return {
             "occ": torch.from_numpy(frames["semantics"]),
             "mask_lidar": torch.from_numpy(frames["mask_lidar"]).bool(),

@@ -163,11 +163,12 @@ class SceneIndex:
         return tuple(self.grid.get("fields", {}))
 
     def read_frame(
-        self, scene: SceneRecord, t: int, *, fields: bool | tuple[str, ...] = False
+        self, scene: SceneRecord, t: int, *, fields: bool | tuple[str, ...] = False, labels: bool = True
     ) -> dict[str, np.ndarray]:
         """Frame t of `scene`, checked against the index's grid and labels (:func:`~occworlds.data.read_frame`);
-        with `fields`, its per-voxel fields too (True: all the index has; or those named)."""
-        keys = FRAME_KEYS + (self.fields if fields is True else tuple(fields or ()))
+        with `fields`, its per-voxel fields too (True: all the index has; or those named); with
+        ``labels=False``, the fields alone (where the labels and masks come from a frame cache)."""
+        keys = (FRAME_KEYS if labels else ()) + (self.fields if fields is True else tuple(fields or ()))
         return read_frame(self.frame_path(scene, t), grid_size=self.grid_size, labels=self.labels, keys=keys)
 
     def scene(self, name: str) -> SceneRecord:

@@ -15,6 +15,13 @@ __all__ = ["move_agents", "move_by_flow", "observed_steps"]
 FRAME_SECONDS = 0.5  # Occ3D-nuScenes' keyframes: 2 Hz
 
 
+def _movable(spec: OccupancySpec, device: torch.device | None = None) -> torch.Tensor:
+    """(K,) bool: which of `spec`'s classes move (``OCC3D_DYNAMIC``), to index with class ids."""
+    movable = torch.zeros(spec.num_classes, dtype=torch.bool, device=device)
+    movable[list(OCC3D_DYNAMIC)] = True
+    return movable
+
+
 def observed_steps(
     agents: dict[str, torch.Tensor], H: int, ego2global: torch.Tensor, lidar2ego: torch.Tensor
 ) -> dict[str, torch.Tensor]:
@@ -62,8 +69,7 @@ def move_agents(
     lo = torch.tensor(spec.point_cloud_range[:2], dtype=torch.float64)
     axes = [lo[d] + (torch.arange(n, dtype=torch.float64) + 0.5) * v for d, n in enumerate((X, Y))]
     centres = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)  # (X, Y, 2) ego (forward, left)
-    movable = torch.zeros(spec.num_classes, dtype=torch.bool)
-    movable[list(OCC3D_DYNAMIC)] = True
+    movable = _movable(spec)
     size = torch.tensor([X, Y])
     out = last[:, None].repeat(1, steps, 1, 1, 1)
     for b in range(B):
@@ -110,8 +116,7 @@ def move_by_flow(last: torch.Tensor, flow: torch.Tensor, steps: int, spec: Occup
     """
     B, X, Y = last.shape[:3]
     h, w = flow.shape[-2:]
-    movable = torch.zeros(spec.num_classes, dtype=torch.bool, device=last.device)
-    movable[list(OCC3D_DYNAMIC)] = True
+    movable = _movable(spec, last.device)
     size = torch.tensor([X, Y], device=last.device)
     out = last[:, None].repeat(1, steps, 1, 1, 1)
     for b in range(B):

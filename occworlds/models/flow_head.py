@@ -76,7 +76,7 @@ def flow_loss(predicted: torch.Tensor, target: torch.Tensor, moving: torch.Tenso
 
     Squared, not L1: from the zero flow an untrained head gives, an L1 error's gradient has the same size
     on every token, and the many still tokens held the head at zero (trained alone for 400 steps on
-    synthetic-v1 it learnt nothing; with the squared error it did, docs/results.md)."""
+    synthetic-v1 it learnt nothing; with the squared error it did, docs/history.md)."""
     error = (predicted.float() - target).square().sum(2)  # (B, T, h, w)
     terms = [error[where].mean() for where in (moving, ~moving) if where.any()]
     return torch.stack(terms).sum()
