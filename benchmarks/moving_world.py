@@ -83,9 +83,10 @@ VARIANTS = {
     "ego-origin": {"voxel_copy_origin": "ego"},  # the copied voxels move with the ego origin, not the lidar
     "copy-agents": {"voxel_copy_origin": "ego", "copy_agents": "last_step"},  # ... and their agents move
     "copy-flow": {"voxel_copy_origin": "ego", "copy_agents": "flow"},  # ... at the flow head's flow, no boxes
+    "copy-forecast": {"voxel_copy_origin": "ego", "copy_agents": "forecast"},  # ... along the agent forecaster's
 }
-# Variants that read what a lever trains (the flow head's flow): evaluated on that lever's rows only.
-LEVER_VARIANTS = {"copy-flow": "flow-head"}
+# Variants that read what a lever trains (the flow head's flow, the agent forecaster): on that lever's rows only.
+LEVER_VARIANTS = {"copy-flow": "flow-head", "copy-forecast": "agent-forecast"}
 PER_STEP = ("miou", "iou", "movable_miou")
 SECONDS = ("1s", "2s", "3s")
 

@@ -95,7 +95,10 @@ FAMILIES = {
 FAMILY_OVERRIDES = {"latent-flow": ["model.copy_prior=false"]}
 # Levers (benchmarks/moving_world.py --levers): one change to a row's recipe, trained as a row of its own
 # named "ROW+LEVER" on the row's tokenizer, so that the four paper rows stay as they are.
-LEVERS = {"flow-head": ["model.flow_head=true"]}  # flow as a second target (models.flow_head)
+LEVERS = {
+    "flow-head": ["model.flow_head=true"],  # flow as a second target (models.flow_head)
+    "agent-forecast": ["model.agent_forecaster=true"],  # the other agents forecast (models.agent_forecaster)
+}
 # Rows also evaluated fed the true future ego steps (DOME's "GT trajectory" setting), as a row of its
 # own: the latent row, whose peers report it, and occworld beside it to read it against.
 GT_TRAJECTORY = ("occworld", "latent-flow")

@@ -404,6 +404,38 @@ def test_a_lever_is_a_row_of_its_own_trained_with_one_change_and_evaluated_with_
     assert model.cfg.replace(**moving.VARIANTS["copy-flow"]).copy_agents == "flow"  # a setting it takes
 
 
+def test_the_agent_forecast_lever_trains_the_forecaster_and_is_evaluated_moving_the_agents_along_it():
+    reproduce = benchmark("reproduce")
+    moving = benchmark("moving_world")
+    lever = reproduce.Stage(0, "occworld-timemixer+agent-forecast", "vqvae")
+    assert moving.row_variants(lever, list(moving.VARIANTS)) == ["ego-origin", "copy-agents", "copy-forecast"]
+    overrides = ["model.type=occworld-timemixer-tiny", *reproduce.LEVERS["agent-forecast"]]
+    model = build_model(load_recipe(ROOT / "recipes" / "synthetic-v1" / "world-model.yaml", overrides).model)
+    assert model.agent_forecaster is not None and model.cfg.voxel_copy
+    assert model.cfg.replace(**moving.VARIANTS["copy-forecast"]).copy_agents == "forecast"
+
+
+def test_the_agent_forecaster_benchmark_reads_an_untrained_one_as_the_last_step(tmp_path, capsys, monkeypatch):
+    from occworlds.data import SynthConfig, synthesize
+
+    data = tmp_path / "data"
+    synthesize(data, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=12), progress=False)
+    torch.manual_seed(0)
+    model = build_model("occworld-tiny", tokenizer={"grid_size": [32, 32, 4]}, agent_forecaster=True)
+    model.save_pretrained(tmp_path / "model")
+    monkeypatch.setattr(sys, "argv", ["agent_forecaster.py", str(tmp_path / "model"), "--data", str(data)])
+    benchmark("agent_forecaster").main()
+    out = capsys.readouterr().out
+    rows = [line.split(" | ") for line in out.splitlines() if line[:3] in {f"| {s}" for s in "123456"}]
+    assert len(rows) == 6
+    assert all(
+        abs(float(r[2]) - float(r[3])) < 0.01 and abs(float(r[5]) - float(r[6].strip(" |"))) < 0.01 for r in rows
+    )
+    assert sum(int(r[1]) for r in rows) > 0  # the scene's agents move
+    copies = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in out.splitlines() if line.startswith("| warp")}
+    assert copies["warp+agents-forecast"] == copies["warp+agents-cv"]  # untrained: the same copy
+
+
 def test_the_flow_benchmark_scores_a_flow_heads_flow_against_the_datas(tmp_path, capsys, monkeypatch):
     from occworlds.data import SynthConfig, synthesize
 

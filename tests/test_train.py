@@ -195,6 +195,16 @@ def test_a_world_model_learns_the_datas_flow_as_a_second_target(data, tmp_path, 
     assert from_pretrained(tmp_path / "final").flow_head is not None
 
 
+def test_a_world_model_trains_its_agent_forecaster_on_the_batches_boxes(data, tmp_path, tokenizer_run):
+    fields = {"model": {**MODEL, "agent_forecaster": True}}
+    run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=3, **fields)
+    run.fit()
+    records = metrics(tmp_path)
+    assert all(r["agents"] > 0 for r in records)  # the boxes reached it at every step
+    trained = from_pretrained(tmp_path / "final").agent_forecaster
+    assert trained is not None and trained.out.weight.abs().sum() > 0  # it moved from its zero start
+
+
 def test_a_flow_head_on_data_without_flow_is_refused_naming_the_field(data, tmp_path, tokenizer_run):
     bare = tmp_path / "bare"
     shutil.copytree(data, bare)

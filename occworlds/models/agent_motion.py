@@ -5,14 +5,17 @@ model's voxel copy (``copy_agents``) use it."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 
 from ..contract import OccupancySpec
 from ..tokenizers.motion import OCC3D_DYNAMIC
 
-__all__ = ["move_agents", "move_by_flow", "observed_steps"]
+__all__ = ["AgentTracks", "move_agents", "move_by_flow", "observed_steps", "observed_tracks", "with_futures"]
 
 FRAME_SECONDS = 0.5  # Occ3D-nuScenes' keyframes: 2 Hz
+MATCH_METRES = 0.5  # an earlier box is the same agent where its future offsets land within this of it
 
 
 def _movable(spec: OccupancySpec, device: torch.device | None = None) -> torch.Tensor:
@@ -22,34 +25,67 @@ def _movable(spec: OccupancySpec, device: torch.device | None = None) -> torch.T
     return movable
 
 
+class AgentTracks(NamedTuple):
+    """The agents of one frame and what the frames before it saw of them (:func:`observed_tracks`)."""
+
+    agents: dict[str, torch.Tensor]  # that frame's box fields (B, N, ...) and ``valid`` (B, N)
+    steps: torch.Tensor  # (B, N, K, 2) each observed step, the latest first, in that frame's lidar axes
+    spins: torch.Tensor  # (B, N, K) the heading change of each step
+    seen: torch.Tensor  # (B, N, K) bool: whether both ends of the step were seen
+
+
+def observed_tracks(
+    agents: dict[str, torch.Tensor], frame: int, ego2global: torch.Tensor, lidar2ego: torch.Tensor, history: int
+) -> AgentTracks:
+    """The agents of `frame` of a window and their last `history` steps, read from the boxes of the frames
+    before it: past information only. An agent of frame ``frame - k`` is one of `frame` where its first
+    k future offsets (its steps through the frames between, all observed) land within 0.5 m of it in
+    `frame`'s lidar axes; a step with an end not seen is zero and not ``seen``. `agents`: the window's
+    box fields (B, T, N, ...) and ``valid``; `ego2global`, `lidar2ego`: (B, T, 4, 4)."""
+    now = {k: v[:, frame].clone() for k, v in agents.items()}
+    B, N = now["valid"].shape
+    lidar = ego2global.double() @ lidar2ego.double()  # (B, T, 4, 4): each frame's lidar pose
+    # where each agent of `frame` stood k = 0 .. history frames earlier, in `frame`'s lidar axes
+    where = torch.zeros(B, N, history + 1, 2, dtype=torch.float64)
+    known = torch.zeros(B, N, history + 1, dtype=torch.bool)
+    spins = torch.zeros(B, N, history)
+    where[:, :, 0], known[:, :, 0] = now["boxes"][..., :2].double(), True
+    for k in range(1, min(history, frame) + 1):
+        earlier = frame - k
+        for b in range(B):
+            into = lidar[b, frame].inverse() @ lidar[b, earlier]  # frame `earlier`'s lidar axes into `frame`'s
+            rotation, origin = into[:2, :2], into[:2, 3]
+            alive = agents["valid"][b, earlier] & (agents["box_fut_masks"][b, earlier, :, :k] > 0).all(-1)
+            start = agents["boxes"][b, earlier, alive, :2].double() @ rotation.T + origin  # (M, 2)
+            if not len(start):
+                continue
+            landed = start + agents["box_fut_trajs"][b, earlier, alive, :k].double().sum(1) @ rotation.T
+            gap, match = torch.cdist(where[b, :, 0], landed).min(1)  # (N,)
+            found = gap < MATCH_METRES
+            where[b, found, k], known[b, found, k] = start[match[found]], True
+            spins[b, found, k - 1] = agents["box_fut_yaws"][b, earlier, alive, 0][match[found]].float()
+    seen = known[..., :-1] & known[..., 1:]  # (B, N, K): step k - 1 .. k frames back
+    steps = torch.where(seen[..., None], where[:, :, :-1] - where[:, :, 1:], 0.0).float()
+    return AgentTracks(now, steps, torch.where(seen, spins, 0.0), seen)
+
+
+def with_futures(
+    agents: dict[str, torch.Tensor], offsets: torch.Tensor, spins: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """`agents` (box fields (B, N, ...)) with these futures: per-step offsets (B, N, S, 2) in their frame's
+    lidar axes and heading changes (B, N, S), every step valid."""
+    return {**agents, "box_fut_trajs": offsets, "box_fut_yaws": spins, "box_fut_masks": torch.ones_like(spins)}
+
+
 def observed_steps(
     agents: dict[str, torch.Tensor], H: int, ego2global: torch.Tensor, lidar2ego: torch.Tensor
 ) -> dict[str, torch.Tensor]:
     """The agents of the last observed frame H - 1 with their futures replaced by their last observed
-    step repeated (its offset and heading change): past information only. An agent of frame H - 2 is
-    the same as one of frame H - 1 where its first future offset lands within 0.5 m of it (in frame
-    H - 1's lidar axes); an agent seen first at H - 1 stays where it is. `ego2global` and `lidar2ego`
-    are the window's (B, T, 4, 4)."""
-    last = {k: v[:, H - 1].clone() for k, v in agents.items()}
-    lidar = ego2global.double() @ lidar2ego.double()  # (B, T, 4, 4): each frame's lidar pose
-    for b in range(last["boxes"].shape[0]):
-        before = lidar[b, H - 1].inverse() @ lidar[b, H - 2]  # frame H - 2's lidar axes into H - 1's
-        rotation, origin = before[:2, :2], before[:2, 3]
-        seen = agents["valid"][b, H - 2] & (agents["box_fut_masks"][b, H - 2, :, 0] > 0)
-        start = agents["boxes"][b, H - 2, seen, :2].double() @ rotation.T + origin  # (M, 2) in H - 1's axes
-        landed = start + agents["box_fut_trajs"][b, H - 2, seen, 0].double() @ rotation.T
-        turned = agents["box_fut_yaws"][b, H - 2, seen, 0]
-        now = last["boxes"][b, :, :2].double()  # (N, 2)
-        step, spin = torch.zeros_like(now), torch.zeros(now.shape[0])
-        if len(start):
-            gap, match = torch.cdist(now, landed).min(1)  # (N,)
-            known = gap < 0.5
-            step[known] = now[known] - start[match[known]]
-            spin[known] = turned[match[known]].float()
-        last["box_fut_trajs"][b] = step.float()[:, None].expand(-1, last["box_fut_trajs"].shape[2], -1)
-        last["box_fut_yaws"][b] = spin[:, None].expand(-1, last["box_fut_yaws"].shape[2])
-        last["box_fut_masks"][b] = 1.0
-    return last
+    step (:func:`observed_tracks`) repeated, its offset and heading change: past information only. An
+    agent seen first at H - 1 stays where it is. `ego2global` and `lidar2ego` are the window's (B, T, 4, 4)."""
+    tracks = observed_tracks(agents, H - 1, ego2global, lidar2ego, history=1)
+    S = agents["box_fut_trajs"].shape[3]
+    return with_futures(tracks.agents, tracks.steps.expand(-1, -1, S, -1), tracks.spins.expand(-1, -1, S))
 
 
 def move_agents(

@@ -26,7 +26,8 @@ from torch import nn
 
 from ..contract import OCC3D_NUSCENES, OccupancySpec, check_ego, check_occupancy
 from ..errors import InputError
-from .agent_motion import move_agents, observed_steps
+from .agent_forecaster import AgentForecaster
+from .agent_motion import move_agents, observed_steps, observed_tracks
 from .world_model import Forecast
 
 __all__ = ["BASELINES", "AgentsMoved", "CopyLast", "CopyWarped", "Extrapolated", "warp_occupancy"]
@@ -161,21 +162,28 @@ class Extrapolated(CopyWarped):
 
 class AgentsMoved(CopyLast):
     """A copying `row` run on the last frame with its other agents first moved (:func:`.agent_motion.move_agents`):
-    at the step each was last seen making (`constant_velocity`, past information only), or along their
-    true futures (an oracle on the other agents, ``benchmarks/warp_ceiling.py``'s ceiling)."""
+    at the step each was last seen making (`constant_velocity`, past information only), along a trained
+    agent forecaster's forecast from the same boxes (`forecaster`: what it is worth inside the copy,
+    ``benchmarks/agent_forecaster.py``), or along their true futures (an oracle on the other agents,
+    ``benchmarks/warp_ceiling.py``'s ceiling)."""
 
     oracle_inputs: ClassVar[tuple[str, ...]] = ("ego2global", "agents", "lidar2ego")
 
-    def __init__(self, row: CopyLast, *, name: str, constant_velocity: bool = True) -> None:
+    def __init__(
+        self, row: CopyLast, *, name: str, constant_velocity: bool = True, forecaster: AgentForecaster | None = None
+    ) -> None:
         super().__init__(row.spec)
-        self.row, self.name, self.constant_velocity = row, name, constant_velocity
+        self.row, self.name, self.constant_velocity, self.forecaster = row, name, constant_velocity, forecaster
 
     def forecast(
         self, occ: torch.Tensor, rel_poses: torch.Tensor, commands: torch.Tensor, steps: int, **kw: object
     ) -> Forecast:
         agents, lidar2ego = kw.pop("agents"), kw.pop("lidar2ego")
         H = occ.shape[1]
-        if self.constant_velocity:
+        if self.forecaster is not None:
+            tracks = observed_tracks(agents, H - 1, kw["ego2global"], lidar2ego, self.forecaster.history)
+            last = {k: v.cpu() for k, v in self.forecaster(tracks).items()}
+        elif self.constant_velocity:
             last = observed_steps(agents, H, kw["ego2global"], lidar2ego)
         else:
             last = {k: v[:, H - 1] for k, v in agents.items()}

@@ -75,7 +75,16 @@ class WorldModelConfig(Config):
     # agents), so a kept token carries its agent forward. Reads the observed frames' boxes
     # (observed_inputs); only the occupancy changes, so a trained model can be switched over. "flow": the
     # movable classes' voxels carried at the flow head's flow of the last observed frame (flow_head), no boxes.
-    copy_agents: Literal["still", "last_step", "flow"] = "still"
+    # "forecast": each agent moved along the agent forecaster's forecast from the same boxes (agent_forecaster).
+    copy_agents: Literal["still", "last_step", "flow", "forecast"] = "still"
+    # Ours, off in OccWorld and CascadeOcc: the other agents forecast from their boxes. A small MLP reads
+    # each agent's last agent_history observed steps (matched through the observed frames' boxes), its
+    # class and size, and corrects its last step repeated into its next 6 (models.agent_forecaster);
+    # trained on every frame of each window against the data's box futures (their average displacement
+    # error, weighted by agent_loss_weight; its own parameters, so the rest of the model learns as without it).
+    agent_forecaster: bool = False
+    agent_history: int = 4
+    agent_loss_weight: float = 1.0
     # Ours, off in OccWorld and CascadeOcc: flow as a second training target. A small head reads frame t's
     # per-token flow (m/s, the data's per-voxel `flow` field: how frame t moves into frame t+1) from the
     # finest codes of frames t-1 and t and the forecaster's prediction of frame t+1 (models.flow_head);
@@ -107,6 +116,16 @@ class WorldModelConfig(Config):
             raise ConfigError(
                 f"flow_loss_weight must be >= 0 and flow_head_channels >= 1, got {self.flow_loss_weight} and "
                 f"{self.flow_head_channels}."
+            )
+        if self.copy_agents == "forecast" and not self.agent_forecaster:
+            raise ConfigError(
+                "copy_agents='forecast' moves the agents along the agent forecaster's forecast: train with "
+                "agent_forecaster=true, or use copy_agents='last_step' (their boxes' last step) or 'still'."
+            )
+        if self.agent_history < 1 or self.agent_loss_weight < 0:
+            raise ConfigError(
+                f"agent_history is a number of observed steps, >= 1, and agent_loss_weight >= 0; got "
+                f"{self.agent_history} and {self.agent_loss_weight}."
             )
         if self.copy_agents == "flow" and not self.flow_head:
             raise ConfigError(

@@ -235,7 +235,10 @@ class Trainer:
                 cache = self.token_cache
                 quantized = None if cache is None else cache.quantize(occ, batch["scene"], batch["start"])
                 flow = batch["flow"].to(self.ctx.device, non_blocking=True) if "flow" in batch else None
-                out = self.train_module(occ, rel_poses, commands, quantized=quantized, flow=flow)
+                boxes = {}  # what an agent forecaster learns from: the window's boxes and poses
+                if self.module.agent_forecaster is not None:
+                    boxes = {k: batch[k] for k in ("agents", "ego2global", "lidar2ego")}
+                out = self.train_module(occ, rel_poses, commands, quantized=quantized, flow=flow, **boxes)
                 logs = out.losses
         return out.loss, {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in logs.items()}
 

@@ -1,0 +1,218 @@
+"""The other agents forecast from their boxes: the tracks read from the observed frames, the forecaster,
+its loss, and the world model that trains it and moves the copied agents along its forecast."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import occworlds
+from occworlds.config import ConfigError
+from occworlds.contract import OccupancySpec
+from occworlds.data import OccupancyWindows, collate_windows
+from occworlds.ego import ego_steps
+from occworlds.errors import InputError
+from occworlds.evaluation import _observed_part
+from occworlds.models.agent_forecaster import AgentForecaster, agent_loss
+from occworlds.models.agent_motion import AgentTracks, observed_steps, observed_tracks, with_futures
+
+CAR = 4  # Occ3D's car, a movable class (occworlds.tokenizers.motion.OCC3D_DYNAMIC)
+
+
+def _window(positions: list[list[tuple[float, float] | None]], yaw: float = 0.0) -> dict:
+    """A window's agents, frame by frame, from each agent's position per frame (None: not there), on an
+    ego standing still: its fields (1, T, N, ...) and identity poses (1, T, 4, 4). Each box's futures are
+    its next positions' steps, as the data writes them."""
+    T, N = len(positions[0]), len(positions)
+    boxes = torch.zeros(1, T, N, 7)
+    trajs, masks = torch.zeros(1, T, N, 6, 2), torch.zeros(1, T, N, 6)
+    valid = torch.zeros(1, T, N, dtype=torch.bool)
+    for n, track in enumerate(positions):
+        for t, here in enumerate(track):
+            if here is None:
+                continue
+            valid[0, t, n] = True
+            boxes[0, t, n] = torch.tensor([*here, 0.8, 4.0, 1.8, 1.6, yaw])
+            for s in range(6):
+                ahead = track[t + s + 1] if t + s + 1 < T else None
+                before = track[t + s]
+                if ahead is None or before is None:
+                    break
+                trajs[0, t, n, s] = torch.tensor(ahead) - torch.tensor(before)
+                masks[0, t, n, s] = 1.0
+    agents = {
+        "boxes": boxes,
+        "box_classes": torch.full((1, T, N), CAR),
+        "box_fut_trajs": trajs,
+        "box_fut_masks": masks,
+        "box_fut_yaws": torch.zeros(1, T, N, 6),
+        "valid": valid,
+    }
+    eye = torch.eye(4).expand(1, T, 4, 4)
+    return {"agents": agents, "ego2global": eye, "lidar2ego": eye}
+
+
+def test_tracks_read_each_agents_last_steps_through_the_boxes_of_the_frames_before():
+    """Steps latest first; an agent seen only from frame 3 has its earlier steps unseen and zero."""
+    speeding = [(float(x), 0.0) for x in (0, 1, 3, 6, 10)]  # steps 1, 2, 3, 4 m
+    late = [None, None, None, (20.0, 5.0), (20.0, 6.5)]
+    window = _window([speeding, late])
+    tracks = observed_tracks(window["agents"], 4, window["ego2global"], window["lidar2ego"], history=3)
+    assert tracks.steps.shape == (1, 2, 3, 2)
+    torch.testing.assert_close(tracks.steps[0, 0], torch.tensor([[4.0, 0.0], [3.0, 0.0], [2.0, 0.0]]))
+    assert tracks.seen[0, 0].tolist() == [True, True, True]
+    torch.testing.assert_close(tracks.steps[0, 1, 0], torch.tensor([0.0, 1.5]))
+    assert tracks.seen[0, 1].tolist() == [True, False, False]
+    assert tracks.steps[0, 1, 1:].abs().sum() == 0
+    # the first frame has no past; the last step repeated is observed_steps' future
+    first = observed_tracks(window["agents"], 0, window["ego2global"], window["lidar2ego"], history=3)
+    assert not first.seen.any()
+    repeated = observed_steps(window["agents"], 5, window["ego2global"], window["lidar2ego"])
+    torch.testing.assert_close(repeated["box_fut_trajs"][0, 0], torch.tensor([[4.0, 0.0]] * 6))
+
+
+def test_tracks_read_the_steps_in_the_last_frames_axes_from_a_moving_ego():
+    """The ego drives 2 m a frame along x, an agent ahead 3 m a frame: in each frame's lidar axes the
+    box comes 1 m further a frame, its futures (as the data writes them) are its world steps, and its
+    tracked steps, in the last frame's axes, are the world's 3 m."""
+    T = 5
+    window = _window([[(10.0 + t, 0.0) for t in range(T)]])  # where each frame's lidar sees it
+    window["agents"]["box_fut_trajs"][0, :, 0] = torch.tensor([3.0, 0.0])  # its world motion, each frame's axes
+    window["agents"]["box_fut_masks"][0, :, 0] = 1.0
+    ego = torch.eye(4).repeat(1, T, 1, 1)
+    ego[0, :, 0, 3] = 2.0 * torch.arange(T)
+    tracks = observed_tracks(window["agents"], 4, ego, window["lidar2ego"], history=4)
+    assert tracks.seen.all()
+    torch.testing.assert_close(tracks.steps[0, 0], torch.tensor([[3.0, 0.0]] * 4))
+    # read as if the ego stood still, the boxes do not land on each other: no step is seen
+    assert not observed_tracks(window["agents"], 4, window["ego2global"], window["lidar2ego"], history=4).seen.any()
+
+
+def _tracks(batch: int = 64, seed: int = 0) -> tuple[AgentTracks, dict]:
+    """Cars accelerating (or braking) at a constant rate and turning at a constant rate: their last 4
+    steps and their next 6, in the lidar axes of the present frame, headings spread around."""
+    g = torch.Generator().manual_seed(seed)
+    N = batch
+    speed = 2 + 8 * torch.rand(N, generator=g)  # m/s
+    accel = -2 + 4 * torch.rand(N, generator=g)  # m/s^2
+    rate = -0.4 + 0.8 * torch.rand(N, generator=g)  # rad/s
+    heading = 2 * math.pi * torch.rand(N, generator=g)
+    dt, steps = 0.5, []
+    for k in range(-4, 6):  # step k: from frame k to k + 1 (0: the present frame)
+        v = (speed + accel * dt * (k + 0.5)).clamp(min=0)
+        angle = heading + rate * dt * (k + 0.5)
+        steps.append(torch.stack([v * dt * angle.cos(), v * dt * angle.sin()], -1))
+    past, future = torch.stack(steps[:4][::-1], 1), torch.stack(steps[4:], 1)  # (N, 4, 2) latest first, (N, 6, 2)
+    boxes = torch.zeros(1, N, 7)
+    boxes[0, :, 3:6] = torch.tensor([4.0, 1.8, 1.6])
+    boxes[0, :, 6] = heading
+    agents = {"boxes": boxes, "box_classes": torch.full((1, N), CAR), "valid": torch.ones(1, N, dtype=torch.bool)}
+    spins = torch.full((1, N, 4), 1.0) * (rate * dt)[None, :, None]
+    tracks = AgentTracks(agents, past[None], spins, torch.ones(1, N, 4, dtype=torch.bool))
+    truth = with_futures(agents, future[None], (rate * dt)[None, :, None].expand(-1, -1, 6))
+    return tracks, truth
+
+
+def test_an_untrained_forecaster_repeats_the_last_step_and_training_makes_it_better():
+    tracks, truth = _tracks()
+    forecaster = AgentForecaster(history=4, num_classes=18)
+    start = forecaster(tracks)
+    repeated = with_futures(
+        tracks.agents, tracks.steps[:, :, :1].expand(-1, -1, 6, -1), tracks.spins[..., :1].expand(-1, -1, 6)
+    )
+    torch.testing.assert_close(start["box_fut_trajs"], repeated["box_fut_trajs"], atol=1e-5, rtol=0)
+    torch.testing.assert_close(start["box_fut_yaws"], repeated["box_fut_yaws"])
+    optimizer = torch.optim.AdamW(forecaster.parameters(), lr=3e-3)
+    before = agent_loss(start, truth)
+    torch.manual_seed(0)
+    for step in range(300):
+        batch, target = _tracks(seed=step + 1)
+        loss = agent_loss(forecaster(batch), target)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    after = agent_loss(forecaster(tracks), truth)  # cars it never saw
+    assert after < 0.5 * before, (float(before), float(after))
+
+
+def test_the_agent_loss_is_the_average_displacement_and_heading_error_of_the_agents_with_a_future():
+    _, truth = _tracks(batch=2)
+    forecast = with_futures(truth, truth["box_fut_trajs"] + torch.tensor([0.3, 0.4]), truth["box_fut_yaws"])
+    # the summed offsets are 0.5 m off after one step, 1.0 after two, ...: the mean of 0.5 x (1 .. 6)
+    torch.testing.assert_close(agent_loss(forecast, truth), torch.tensor(0.5 * 3.5))
+    truth["box_fut_masks"][0, 1, 2:] = 0.0  # the second agent leaves the data after 2 steps
+    truth["valid"][0, 0] = False  # the first is padding
+    torch.testing.assert_close(agent_loss(forecast, truth), torch.tensor(0.5 * 1.5))
+    truth["valid"][:] = False
+    assert agent_loss(forecast, truth) == 0
+
+
+def _model(spec: OccupancySpec, **options) -> occworlds.models.WorldModel:
+    extent = [n * spec.voxel_size for n in spec.grid_size[:2]]
+    parts = {
+        "tokenizer": {"grid_size": list(spec.grid_size)},
+        "forecaster": {"grid_extent": extent, "motion_compensation": True, "ego_yaw": True},
+    }
+    model = occworlds.build_model("occworld-tiny", agent_forecaster=True, voxel_copy=True, **parts, **options)
+    model.occupancy = spec
+    return model
+
+
+def test_a_world_model_learns_the_agents_futures_from_every_frame_of_its_windows(synthetic):
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    torch.manual_seed(0)
+    model = _model(spec).train()
+    batch = collate_windows([windows[0], windows[40]])
+    inputs = (batch["occ"].long(), ego_steps(batch, 3), batch["commands"])
+    boxes = {k: batch[k] for k in ("agents", "ego2global", "lidar2ego")}
+    out = model(*inputs, **boxes)
+    assert out.losses["agents"] > 0
+    out.loss.backward()  # the agents' term reaches the forecaster, and only it
+    assert model.agent_forecaster.out.weight.grad.abs().sum() > 0
+    optimizer = torch.optim.AdamW(model.agent_forecaster.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(100):  # the forecaster's term alone: the rest of the pass does not change it
+        loss = model._agent_loss(**boxes)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.9 * losses[0], losses
+    with pytest.raises(InputError, match="agent forecaster.*pass agents="):
+        model(*inputs)
+    with pytest.raises(InputError, match=r"ego2global must be finite \(2, 11, 4, 4\)"):
+        model(*inputs, **{**boxes, "ego2global": boxes["ego2global"][:, :5]})
+
+
+def test_copy_agents_forecast_moves_the_copied_agents_along_the_forecasters_forecast(synthetic, tmp_path):
+    """Untrained, the forecast is the last step repeated: nearly the voxels of copy_agents='last_step'
+    (the same motion, up to the rounding of a turn into the agent's axes and back); saved and loaded,
+    the forecaster gives the same forecast."""
+    windows = OccupancyWindows(synthetic, 11, mode="sequential")
+    spec = OccupancySpec.from_grid(windows.index.grid)
+    torch.manual_seed(0)
+    model = _model(spec, voxel_copy_origin="ego", copy_prior=True, copy_prior_gain=1e4).eval()  # keeps every token
+    batch = collate_windows([windows[0], windows[40]])
+    H, poses = 5, ego_steps(batch, 3)
+    history = {key: _observed_part(batch[key], H) for key in occworlds.models.world_model.OBSERVED_INPUTS}
+    args = (batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6)
+    copies = [{}, {"copy_agents": "last_step"}, {"copy_agents": "forecast"}]
+    still, last_step, forecast = model.forecast_copies(*args, copies=copies, future_poses=poses[:, H:], **history)
+    assert (forecast.occupancy != still.occupancy).sum() > 100  # the agents moved
+    assert (forecast.occupancy != last_step.occupancy).float().mean() < 1e-4
+    occworlds.save_pretrained(model, tmp_path / "model")
+    loaded = occworlds.from_pretrained(tmp_path / "model").eval()
+    for name, value in model.agent_forecaster.state_dict().items():
+        assert torch.equal(loaded.agent_forecaster.state_dict()[name], value), name
+    with pytest.raises(InputError, match="copy_agents='forecast'.* reads the observed frames' agents, ego2global"):
+        loaded.forecast_copies(*args, copies=[copies[-1]], future_poses=poses[:, H:], lidar2ego=history["lidar2ego"])
+
+
+def test_copy_agents_forecast_needs_the_forecaster_and_a_history():
+    with pytest.raises(ConfigError, match="copy_agents='forecast' moves the agents along the agent forecaster"):
+        occworlds.build_model("occworld-tiny", voxel_copy=True, copy_agents="forecast")
+    with pytest.raises(ConfigError, match="agent_history is a number of observed steps, >= 1"):
+        occworlds.build_model("occworld-tiny", agent_forecaster=True, agent_history=0)
