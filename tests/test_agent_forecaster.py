@@ -15,7 +15,7 @@ from occworlds.data import OccupancyWindows, collate_windows
 from occworlds.ego import ego_steps
 from occworlds.errors import InputError
 from occworlds.evaluation import _observed_part
-from occworlds.models.agent_forecaster import AgentForecaster, agent_loss
+from occworlds.models.agent_forecaster import AgentForecaster, AgentModes, agent_loss
 from occworlds.models.agent_motion import AgentTracks, observed_steps, observed_tracks, with_futures
 
 CAR = 4  # Occ3D's car, a movable class (occworlds.tokenizers.motion.OCC3D_DYNAMIC)
@@ -118,35 +118,46 @@ def _tracks(batch: int = 64, seed: int = 0) -> tuple[AgentTracks, dict]:
 def test_an_untrained_forecaster_repeats_the_last_step_and_training_makes_it_better():
     tracks, truth = _tracks()
     forecaster = AgentForecaster(history=4, num_classes=18)
-    start = forecaster(tracks)
+    start = forecaster(tracks)  # the likeliest mode: the first, while the scores are all zero
     repeated = with_futures(
         tracks.agents, tracks.steps[:, :, :1].expand(-1, -1, 6, -1), tracks.spins[..., :1].expand(-1, -1, 6)
     )
     torch.testing.assert_close(start["box_fut_trajs"], repeated["box_fut_trajs"], atol=1e-5, rtol=0)
     torch.testing.assert_close(start["box_fut_yaws"], repeated["box_fut_yaws"])
+    modes = forecaster.modes(tracks)
+    assert modes.offsets.shape == (1, 64, 3, 6, 2) and modes.logits.shape == (1, 64, 3)
+    assert (modes.offsets[:, :, 1:] - modes.offsets[:, :, :1]).abs().amax() > 0.1  # the other modes start apart
     optimizer = torch.optim.AdamW(forecaster.parameters(), lr=3e-3)
-    before = agent_loss(start, truth)
+    before = agent_loss(AgentModes(*(m[:, :, :1] for m in modes)), truth)  # the last step's error
     torch.manual_seed(0)
     for step in range(300):
         batch, target = _tracks(seed=step + 1)
-        loss = agent_loss(forecaster(batch), target)
+        loss = agent_loss(forecaster.modes(batch), target)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    after = agent_loss(forecaster(tracks), truth)  # cars it never saw
-    assert after < 0.5 * before, (float(before), float(after))
+    after = forecaster(tracks)  # cars it never saw, the likeliest mode
+    one = AgentModes(after["box_fut_trajs"][:, :, None], after["box_fut_yaws"][:, :, None], torch.zeros(1, 64, 1))
+    assert agent_loss(one, truth) < 0.5 * before, (float(before), float(agent_loss(one, truth)))
 
 
-def test_the_agent_loss_is_the_average_displacement_and_heading_error_of_the_agents_with_a_future():
+def _one_mode(futures: dict) -> AgentModes:
+    return AgentModes(futures["box_fut_trajs"][:, :, None], futures["box_fut_yaws"][:, :, None], torch.zeros(1, 2, 1))
+
+
+def test_the_agent_loss_is_the_best_modes_displacement_and_heading_error_and_the_scores_cross_entropy():
     _, truth = _tracks(batch=2)
-    forecast = with_futures(truth, truth["box_fut_trajs"] + torch.tensor([0.3, 0.4]), truth["box_fut_yaws"])
+    off = with_futures(truth, truth["box_fut_trajs"] + torch.tensor([0.3, 0.4]), truth["box_fut_yaws"])
     # the summed offsets are 0.5 m off after one step, 1.0 after two, ...: the mean of 0.5 x (1 .. 6)
-    torch.testing.assert_close(agent_loss(forecast, truth), torch.tensor(0.5 * 3.5))
+    torch.testing.assert_close(agent_loss(_one_mode(off), truth), torch.tensor(0.5 * 3.5))
+    # a second, exact mode is the best one: no error, and the scores' cross-entropy (log 2 at equal scores)
+    both = AgentModes(*(torch.cat([a, b], 2) for a, b in zip(_one_mode(off), _one_mode(truth))))
+    torch.testing.assert_close(agent_loss(both, truth, score_weight=1.0), torch.tensor(math.log(2.0)))
     truth["box_fut_masks"][0, 1, 2:] = 0.0  # the second agent leaves the data after 2 steps
     truth["valid"][0, 0] = False  # the first is padding
-    torch.testing.assert_close(agent_loss(forecast, truth), torch.tensor(0.5 * 1.5))
+    torch.testing.assert_close(agent_loss(_one_mode(off), truth), torch.tensor(0.5 * 1.5))
     truth["valid"][:] = False
-    assert agent_loss(forecast, truth) == 0
+    assert agent_loss(_one_mode(off), truth) == 0
 
 
 def _model(spec: OccupancySpec, **options) -> occworlds.models.WorldModel:
@@ -214,5 +225,6 @@ def test_copy_agents_forecast_moves_the_copied_agents_along_the_forecasters_fore
 def test_copy_agents_forecast_needs_the_forecaster_and_a_history():
     with pytest.raises(ConfigError, match="copy_agents='forecast' moves the agents along the agent forecaster"):
         occworlds.build_model("occworld-tiny", voxel_copy=True, copy_agents="forecast")
-    with pytest.raises(ConfigError, match="agent_history is a number of observed steps, >= 1"):
-        occworlds.build_model("occworld-tiny", agent_forecaster=True, agent_history=0)
+    for wrong in ({"agent_history": 0}, {"agent_modes": 0}):
+        with pytest.raises(ConfigError, match=r"agent_history \(observed steps\) and agent_modes .* >= 1"):
+            occworlds.build_model("occworld-tiny", agent_forecaster=True, **wrong)

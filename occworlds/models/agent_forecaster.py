@@ -12,13 +12,15 @@ exactly. The voxel copy then moves each agent's voxels along the forecast (``cop
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from .agent_motion import AgentTracks, with_futures
 
-__all__ = ["AgentForecaster", "agent_loss"]
+__all__ = ["AgentForecaster", "AgentModes", "agent_loss"]
 
 STEP_SCALE = 5.0  # metres: the features' unit, about a car's step at 10 m/s in 0.5 s
 
@@ -29,54 +31,89 @@ def _rotate(xy: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([xy[..., 0] * cos - xy[..., 1] * sin, xy[..., 0] * sin + xy[..., 1] * cos], -1)
 
 
+class AgentModes(NamedTuple):
+    """An agent forecaster's futures of each agent, one per mode, and how likely it finds each."""
+
+    offsets: torch.Tensor  # (B, N, K, S, 2) per-step offsets in the frame's lidar axes
+    spins: torch.Tensor  # (B, N, K, S) per-step heading changes
+    logits: torch.Tensor  # (B, N, K) the modes' scores
+
+
 class AgentForecaster(nn.Module):
-    """Each agent's next `steps` steps from its last `history` observed steps, its class and its size.
+    """Each agent's next `steps` steps, `modes` ways, from its last `history` observed steps, its class and
+    its size.
 
     The steps are read in the agent's own axes (along and across its box's heading), so that a manoeuvre
-    reads the same wherever it happens; the output is a correction added to the last observed step
-    repeated, and its layer starts at zero: untrained, the forecast is ``copy_agents="last_step"``'s."""
+    reads the same wherever it happens. Each mode is a correction added to the last observed step
+    repeated; the first mode's layer and the scores' start at zero, so that untrained the likeliest
+    forecast is ``copy_agents="last_step"``'s, and the other modes start apart, each to take a manoeuvre
+    of its own (:func:`agent_loss` trains only the best)."""
 
-    def __init__(self, history: int, num_classes: int, steps: int = 6, width: int = 128) -> None:
+    def __init__(self, history: int, num_classes: int, steps: int = 6, modes: int = 3, width: int = 128) -> None:
         super().__init__()
-        self.history, self.num_classes, self.steps = history, num_classes, steps
+        self.history, self.num_classes, self.steps, self.num_modes = history, num_classes, steps, modes
         features = history * 4 + num_classes + 3  # per step: along, across, turn, seen; the class; the size
         self.net = nn.Sequential(nn.Linear(features, width), nn.GELU(), nn.Linear(width, width), nn.GELU())
-        self.out = nn.Linear(width, steps * 3)  # per future step: along, across, turn
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
+        self.out = nn.Linear(width, modes * steps * 3 + modes)  # per mode and step: along, across, turn; scores
+        with torch.no_grad():
+            for rows in (slice(0, steps * 3), slice(modes * steps * 3, None)):  # the first mode, the scores
+                self.out.weight[rows] = 0.0
+                self.out.bias[rows] = 0.0
 
-    def forward(self, tracks: AgentTracks) -> dict[str, torch.Tensor]:
-        """-> the agents of `tracks` with their forecast futures (on this module's device): ``box_fut_trajs``
-        (B, N, S, 2) per-step offsets in their frame's lidar axes, ``box_fut_yaws`` (B, N, S), every step valid."""
+    def modes(self, tracks: AgentTracks) -> AgentModes:
+        """Every mode's future of every agent of `tracks`, on this module's device."""
         device = self.out.weight.device
-        agents = {k: v.to(device) for k, v in tracks.agents.items()}
-        heading = agents["boxes"][..., 6, None]  # (B, N, 1)
-        steps = _rotate(tracks.steps.to(device), -heading)  # (B, N, K, 2): along, across the agent
+        boxes = tracks.agents["boxes"].to(device)
+        heading = boxes[..., 6, None]  # (B, N, 1)
+        steps = _rotate(tracks.steps.to(device), -heading)  # (B, N, K_past, 2): along, across the agent
         spins = tracks.spins.to(device)
-        classes = F.one_hot(agents["box_classes"].long().clamp(0, self.num_classes - 1), self.num_classes)
+        classes = F.one_hot(
+            tracks.agents["box_classes"].to(device).long().clamp(0, self.num_classes - 1), self.num_classes
+        )
         features = torch.cat(
             [
                 (steps / STEP_SCALE).flatten(2),
                 spins,
                 tracks.seen.to(device).float(),
                 classes.float(),
-                agents["boxes"][..., 3:6] / STEP_SCALE,
+                boxes[..., 3:6] / STEP_SCALE,
             ],
             -1,
         )  # (B, N, F)
-        correction = self.out(self.net(features)).unflatten(-1, (self.steps, 3))  # (B, N, S, 3)
-        along = steps[:, :, :1] + STEP_SCALE * correction[..., :2]  # (B, N, S, 2): the last step, corrected
-        return with_futures(agents, _rotate(along, heading), spins[..., :1] + correction[..., 2])
+        out = self.out(self.net(features))
+        correction = out[..., : -self.num_modes].unflatten(-1, (self.num_modes, self.steps, 3))  # (B, N, K, S, 3)
+        along = steps[:, :, None, :1] + STEP_SCALE * correction[..., :2]  # the last step, corrected
+        offsets = _rotate(along, heading[..., None])
+        return AgentModes(offsets, spins[:, :, None, :1] + correction[..., 2], out[..., -self.num_modes :])
+
+    def forward(self, tracks: AgentTracks) -> dict[str, torch.Tensor]:
+        """-> the agents of `tracks` (on this module's device) with their likeliest forecast futures:
+        ``box_fut_trajs`` (B, N, S, 2) per-step offsets in their frame's lidar axes, ``box_fut_yaws``
+        (B, N, S), every step valid."""
+        modes = self.modes(tracks)
+        best = modes.logits.argmax(-1)[..., None, None]  # (B, N, 1, 1)
+        offsets = modes.offsets.gather(2, best[..., None].expand(-1, -1, 1, self.steps, 2))[:, :, 0]
+        spins = modes.spins.gather(2, best.expand(-1, -1, 1, self.steps))[:, :, 0]
+        agents = {k: v.to(offsets.device) for k, v in tracks.agents.items()}
+        return with_futures(agents, offsets, spins)
 
 
 def agent_loss(
-    forecast: dict[str, torch.Tensor], truth: dict[str, torch.Tensor], yaw_metres: float = 1.0
+    modes: AgentModes, truth: dict[str, torch.Tensor], yaw_metres: float = 1.0, score_weight: float = 0.1
 ) -> torch.Tensor:
-    """The mean distance (m) between the forecast and the true positions of every valid agent at every
-    step it is still in the data (of the summed offsets: motion forecasting's average displacement
-    error), plus `yaw_metres` x the error of its summed heading change (rad). Fields (B, N, S, ...)."""
-    alive = truth["valid"][..., None] & (truth["box_fut_masks"].cumprod(-1) > 0)  # (B, N, S)
-    position = (forecast["box_fut_trajs"].cumsum(2) - truth["box_fut_trajs"].cumsum(2)).norm(dim=-1)
-    heading = (forecast["box_fut_yaws"].cumsum(2) - truth["box_fut_yaws"].cumsum(2)).abs()
-    error = position + yaw_metres * heading  # (B, N, S)
-    return (error * alive).sum() / alive.sum().clamp(min=1)  # 0, with a graph, where no agent has a future
+    """Winner takes all (as multimodal motion forecasters train, e.g. MultiPath): each agent's error is its
+    best mode's average displacement error over the steps it is still in the data (of the summed offsets,
+    m) plus `yaw_metres` x the error of its summed heading change (rad); the mean over the agents with a
+    future, plus `score_weight` x the cross-entropy of the scores against the best mode. `truth`: the
+    frame's box fields (B, N, S, ...) and ``valid``."""
+    alive = (truth["valid"][..., None] & (truth["box_fut_masks"].cumprod(-1) > 0)).float()  # (B, N, S)
+    position = (modes.offsets.cumsum(3) - truth["box_fut_trajs"][:, :, None].cumsum(3)).norm(dim=-1)
+    heading = (modes.spins.cumsum(3) - truth["box_fut_yaws"][:, :, None].cumsum(3)).abs()
+    steps = alive.sum(-1)  # (B, N)
+    error = ((position + yaw_metres * heading) * alive[:, :, None]).sum(-1) / steps[..., None].clamp(min=1)  # (B, N, K)
+    best = error.argmin(-1)  # (B, N)
+    has = steps > 0
+    if not has.any():
+        return modes.offsets.sum() * 0.0  # nothing to learn in this batch: zero, with a graph all the same
+    closest = error.gather(-1, best[..., None])[..., 0]
+    return closest[has].mean() + score_weight * F.cross_entropy(modes.logits[has], best[has])

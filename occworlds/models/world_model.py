@@ -135,7 +135,9 @@ class WorldModel(nn.Module, HubMixin):
         )
         self.flow_head = FlowHead(scales[-1].code_dim, config.flow_head_channels) if config.flow_head else None
         self.agent_forecaster = (
-            AgentForecaster(config.agent_history, self.occupancy.num_classes) if config.agent_forecaster else None
+            AgentForecaster(config.agent_history, self.occupancy.num_classes, modes=config.agent_modes)
+            if config.agent_forecaster
+            else None
         )
 
     @property
@@ -270,7 +272,7 @@ class WorldModel(nn.Module, HubMixin):
             torch.cat([t.seen for t in tracks]),
         )
         truth = {k: v.to(self.agent_forecaster.out.weight.device) for k, v in together.agents.items()}
-        return agent_loss(self.agent_forecaster(together), truth)
+        return agent_loss(self.agent_forecaster.modes(together), truth)
 
     @torch.no_grad()
     def _with_own_predictions(
