@@ -82,11 +82,14 @@ SETTINGS = {
 VARIANTS = {
     "ego-origin": {"voxel_copy_origin": "ego"},  # the copied voxels move with the ego origin, not the lidar
     "copy-agents": {"voxel_copy_origin": "ego", "copy_agents": "last_step"},  # ... and their agents move
-    "copy-flow": {"voxel_copy_origin": "ego", "copy_agents": "flow"},  # ... at the flow head's flow, no boxes
+    "copy-static": {"voxel_copy_origin": "ego", "copy_agents": "last_step", "voxel_copy_static": True},  # ... and
+    # the changed tokens keep the observed static world
+    "copy-flow": {"voxel_copy_origin": "ego", "copy_agents": "flow"},  # copy-agents at the flow head's flow, no boxes
     "copy-forecast": {"voxel_copy_origin": "ego", "copy_agents": "forecast"},  # ... along the agent forecaster's
+    "copy-forecast-static": {"voxel_copy_origin": "ego", "copy_agents": "forecast", "voxel_copy_static": True},
 }
 # Variants that read what a lever trains (the flow head's flow, the agent forecaster): on that lever's rows only.
-LEVER_VARIANTS = {"copy-flow": "flow-head", "copy-forecast": "agent-forecast"}
+LEVER_VARIANTS = {"copy-flow": "flow-head", "copy-forecast": "agent-forecast", "copy-forecast-static": "agent-forecast"}
 PER_STEP = ("miou", "iou", "movable_miou")
 SECONDS = ("1s", "2s", "3s")
 

@@ -206,6 +206,9 @@ def test_a_copying_model_with_copy_agents_moves_them_as_the_reference_does(synth
     inside = inside_the_border(moved)
     assert torch.equal(moving[inside], moved[inside])
     assert (moving != still)[inside].sum() > 100  # the agents moved
+    # every token kept: keeping the static world of the changed ones changes nothing
+    static = copying_model(spec, voxel_copy_origin="ego", copy_agents="last_step", voxel_copy_static=True)
+    assert torch.equal(copied(static, batch).occupancy, moving)
 
 
 def test_one_rollout_gives_each_copy_setting_the_forecast_of_a_model_built_with_it(synthetic):
@@ -285,7 +288,7 @@ def test_copy_agents_flow_carries_the_agents_at_the_flow_heads_flow(synthetic, m
 
 
 def test_copy_agents_asks_for_the_boxes_and_for_voxel_copy(driving):
-    for option in ({"copy_agents": "last_step"}, {"voxel_copy_origin": "ego"}):
+    for option in ({"copy_agents": "last_step"}, {"voxel_copy_origin": "ego"}, {"voxel_copy_static": True}):
         with pytest.raises(ConfigError, match="set voxel_copy=true too"):
             occworlds.build_model("occworld-tiny", voxel_copy=False, **option)
     windows = OccupancyWindows(driving, 11, mode="sequential")

@@ -393,8 +393,13 @@ def test_a_lever_is_a_row_of_its_own_trained_with_one_change_and_evaluated_with_
     reproduce = benchmark("reproduce")
     moving = benchmark("moving_world")
     plain, lever = (reproduce.Stage(0, name, "vqvae2") for name in ("cascadeocc", "cascadeocc+flow-head"))
-    assert moving.row_variants(plain, list(moving.VARIANTS)) == ["ego-origin", "copy-agents"]
-    assert moving.row_variants(lever, list(moving.VARIANTS)) == ["ego-origin", "copy-agents", "copy-flow"]
+    assert moving.row_variants(plain, list(moving.VARIANTS)) == ["ego-origin", "copy-agents", "copy-static"]
+    assert moving.row_variants(lever, list(moving.VARIANTS)) == [
+        "ego-origin",
+        "copy-agents",
+        "copy-static",
+        "copy-flow",
+    ]
     assert lever.folder == "seed-0/cascadeocc+flow-head"
     overrides = ["model.type=cascadeocc-tiny", *reproduce.LEVERS["flow-head"]]
     config = load_recipe(ROOT / "recipes" / "synthetic-v1" / "world-model.yaml", overrides)
@@ -408,7 +413,8 @@ def test_the_agent_forecast_lever_trains_the_forecaster_and_is_evaluated_moving_
     reproduce = benchmark("reproduce")
     moving = benchmark("moving_world")
     lever = reproduce.Stage(0, "occworld-timemixer+agent-forecast", "vqvae")
-    assert moving.row_variants(lever, list(moving.VARIANTS)) == ["ego-origin", "copy-agents", "copy-forecast"]
+    variants = ["ego-origin", "copy-agents", "copy-static", "copy-forecast", "copy-forecast-static"]
+    assert moving.row_variants(lever, list(moving.VARIANTS)) == variants
     overrides = ["model.type=occworld-timemixer-tiny", *reproduce.LEVERS["agent-forecast"]]
     model = build_model(load_recipe(ROOT / "recipes" / "synthetic-v1" / "world-model.yaml", overrides).model)
     assert model.agent_forecaster is not None and model.cfg.voxel_copy

@@ -399,6 +399,29 @@ def test_voxel_copy_moves_the_kept_voxels_and_decodes_the_rest(name):
     assert torch.equal(decoded_then_moved[:, 1], moved[:, 0].round().long().permute(0, 2, 3, 1))
 
 
+def test_changed_tokens_can_keep_the_observed_static_world_and_take_only_what_moves_from_the_decoding():
+    """voxel_copy_static: a changed token's static voxels are the observed frame's moved into the frame;
+    where the decoding or that copy gives a movable class, the decoding decides."""
+    X, Y, Z, extent = 8, 8, 2, (3.2, 3.2)
+    road, building, car, free = 11, 15, 4, 17
+    last = torch.full((1, X, Y, Z), free)
+    last[..., 0] = road
+    last[0, 6, :, 1] = building
+    last[0, 2, 2, 1] = car  # a car that drives off
+    decoded = torch.full((1, 1, X, Y, Z), free)
+    decoded[..., 0] = building  # the decoding gets the ground wrong ...
+    decoded[0, 0, 4, 4, 1] = car  # ... and puts the car here
+    steps = torch.zeros(1, 1, 3)  # the ego stands still
+    changed = [torch.tensor([0, 1]).view(1, 2, 1, 1).expand(1, 2, 2, 2)]  # every token changes
+    movable = torch.zeros(18, dtype=torch.bool)
+    movable[car] = True
+    assert torch.equal(copy_kept_voxels(last, decoded, changed, steps, extent), decoded)  # decoded whole
+    kept = copy_kept_voxels(last, decoded, changed, steps, extent, movable=movable)[0, 0]
+    assert (kept[..., 0] == road).all() and (kept[6, :, 1] == building).all()  # the static world as observed
+    assert kept[4, 4, 1] == car and kept[2, 2, 1] == free  # the car where the decoding drives it, gone from before
+    assert (kept != last[0]).sum() == 2
+
+
 @pytest.mark.parametrize("name", ["occworld", "cascadeocc"])
 def test_the_motion_prior_plans_constant_velocity_before_training(name):
     torch.manual_seed(0)

@@ -12,13 +12,21 @@ import torch
 from ..contract import OccupancySpec
 from ..tokenizers.motion import OCC3D_DYNAMIC
 
-__all__ = ["AgentTracks", "move_agents", "move_by_flow", "observed_steps", "observed_tracks", "with_futures"]
+__all__ = [
+    "AgentTracks",
+    "movable_classes",
+    "move_agents",
+    "move_by_flow",
+    "observed_steps",
+    "observed_tracks",
+    "with_futures",
+]
 
 FRAME_SECONDS = 0.5  # Occ3D-nuScenes' keyframes: 2 Hz
 MATCH_METRES = 0.5  # an earlier box is the same agent where its future offsets land within this of it
 
 
-def _movable(spec: OccupancySpec, device: torch.device | None = None) -> torch.Tensor:
+def movable_classes(spec: OccupancySpec, device: torch.device | None = None) -> torch.Tensor:
     """(K,) bool: which of `spec`'s classes move (``OCC3D_DYNAMIC``), to index with class ids."""
     movable = torch.zeros(spec.num_classes, dtype=torch.bool, device=device)
     movable[list(OCC3D_DYNAMIC)] = True
@@ -105,7 +113,7 @@ def move_agents(
     lo = torch.tensor(spec.point_cloud_range[:2], dtype=torch.float64)
     axes = [lo[d] + (torch.arange(n, dtype=torch.float64) + 0.5) * v for d, n in enumerate((X, Y))]
     centres = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)  # (X, Y, 2) ego (forward, left)
-    movable = _movable(spec)
+    movable = movable_classes(spec)
     size = torch.tensor([X, Y])
     out = last[:, None].repeat(1, steps, 1, 1, 1)
     for b in range(B):
@@ -152,7 +160,7 @@ def move_by_flow(last: torch.Tensor, flow: torch.Tensor, steps: int, spec: Occup
     """
     B, X, Y = last.shape[:3]
     h, w = flow.shape[-2:]
-    movable = _movable(spec, last.device)
+    movable = movable_classes(spec, last.device)
     size = torch.tensor([X, Y], device=last.device)
     out = last[:, None].repeat(1, steps, 1, 1, 1)
     for b in range(B):

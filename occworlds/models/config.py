@@ -69,6 +69,13 @@ class WorldModelConfig(Config):
     # ego origin's, from the observed lidar2ego (observed_inputs). The tokens are still compared as the
     # forecaster moves them. "lidar" is what the committed tables were measured with (docs/results.md).
     voxel_copy_origin: Literal["lidar", "ego"] = "lidar"
+    # Ours: with voxel_copy, whether the tokens the forecast changes keep the static world as observed. On:
+    # every voxel takes the class of the last observed frame moved into its frame (its agents moved as
+    # copy_agents says), except where that or the decoding gives a movable class, which the decoding
+    # decides: the scene forecast adds and moves the agents, and the static world skips the tokenizer's
+    # round trip even where a car drove over it; cells coming into view repeat the grid's edge, as the
+    # copy does. Off (the recipes): a changed token is decoded whole.
+    voxel_copy_static: bool = False
     # Ours, off in OccWorld: what the voxel copy does with the other agents' voxels. "still": they are
     # copied where they were, as the static world is; "last_step": each agent's voxels are first moved
     # at the step its box was last seen making (models.agent_motion, the past-motion reference's
@@ -109,6 +116,11 @@ class WorldModelConfig(Config):
             raise ConfigError(
                 f"voxel_copy_origin={self.voxel_copy_origin!r} says how voxel_copy moves the copied voxels: set "
                 "voxel_copy=true too, or leave voxel_copy_origin='lidar'."
+            )
+        if self.voxel_copy_static and not self.voxel_copy:
+            raise ConfigError(
+                "voxel_copy_static=true keeps the observed static world in the tokens voxel_copy does not copy: "
+                "set voxel_copy=true too, or voxel_copy_static=false."
             )
         if self.copy_agents != "still" and not self.voxel_copy:
             raise ConfigError(

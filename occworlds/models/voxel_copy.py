@@ -19,6 +19,7 @@ def copy_kept_voxels(
     steps: torch.Tensor,
     extent: tuple[float, float],
     offset: torch.Tensor | None = None,
+    movable: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The last observed frame ``(B, X, Y, Z)`` (or, its agents moved, that frame as it would be at each
     forecast step ``(B, S, X, Y, Z)``, still in its own grid), the decoded forecast ``(B, S, X, Y, Z)``, the tokens of
@@ -32,7 +33,10 @@ def copy_kept_voxels(
     resampling by the composed steps: moving it frame by frame would round to the nearest voxel at
     every step. `offset` ``(B, 2)``: where the lidar sits from the ego origin (:func:`~occworlds.ego.lidar_offset`),
     when the steps are the lidar's and the copy should move the ego-centred grid by the ego origin's
-    (:func:`~occworlds.ego.to_ego_origin`); None moves it by the steps as they are.
+    (:func:`~occworlds.ego.to_ego_origin`); None moves it by the steps as they are. `movable` (K,) bool,
+    which classes move: given, only those come from the decoding; every other voxel takes the class the
+    observed frame moved into this one gives it, unless one of the two is of a movable class
+    (``voxel_copy_static``).
     """
     X, Y = decoded.shape[2:4]
     kept = torch.ones_like(decoded[..., 0], dtype=torch.bool)  # (B, S, X, Y)
@@ -59,5 +63,9 @@ def copy_kept_voxels(
             seen = observed[:, s : s + 1] if j == 0 else decoded_columns[:, j - 1 : j]  # (B, 1, Z, X, Y)
             columns = move_ids(seen, pose, extent)
             frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
+        if movable is not None:  # the static world as observed, moved into this frame: the decoding adds what moves
+            whole = move_ids(observed[:, s : s + 1], compose_steps(moves[:, : s + 1])[:, -1:], extent)
+            whole = rearrange(whole, "b 1 z x y -> b x y z")
+            frame = torch.where(movable[frame] | movable[whole], frame, whole)
         frames.append(frame)
     return torch.stack(frames, 1)

@@ -27,7 +27,7 @@ from ..precision import is_exact_arithmetic
 from ..registry import register, register_base
 from ..tokenizers.base import QuantizedScale, Tokenizer, lookup_codes
 from .agent_forecaster import AgentForecaster, agent_loss
-from .agent_motion import AgentTracks, move_agents, move_by_flow, observed_steps, observed_tracks
+from .agent_motion import AgentTracks, movable_classes, move_agents, move_by_flow, observed_steps, observed_tracks
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
 from .flow_head import FlowHead, flow_loss, token_flow
@@ -38,7 +38,7 @@ __all__ = ["COPY_OPTIONS", "OBSERVED_INPUTS", "Forecast", "Rollout", "WorldModel
 
 # The options that change only how a forecast copies the voxels of the tokens it keeps, after the rollout
 # and the decoding: one rollout serves any setting of them (WorldModel.forecast_copies).
-COPY_OPTIONS = ("voxel_copy", "voxel_copy_origin", "copy_agents")
+COPY_OPTIONS = ("voxel_copy", "voxel_copy_origin", "voxel_copy_static", "copy_agents")
 # Every field of the observed frames, beyond occupancy, ego steps and commands, that some setting of them reads.
 OBSERVED_INPUTS = ("agents", "ego2global", "lidar2ego")
 
@@ -483,7 +483,8 @@ class WorldModel(nn.Module, HubMixin):
                 offset = None  # (B, 2): where the last frame's lidar sits from the ego origin
                 if cfg.voxel_copy_origin == "ego":
                     offset = lidar_offset(lidar2ego[:, -1].to(into.dtype))
-                occupancy = copy_kept_voxels(last, decoded, tokens, into, extent, offset)
+                movable = movable_classes(self.occupancy, decoded.device) if cfg.voxel_copy_static else None
+                occupancy = copy_kept_voxels(last, decoded, tokens, into, extent, offset, movable)
             forecasts.append(Forecast(occupancy, trajectory, poses, future, predicted, flow))
         return forecasts
 
