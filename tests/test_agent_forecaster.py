@@ -1,5 +1,5 @@
 """The other agents forecast from their boxes: the tracks read from the observed frames, the forecaster,
-its loss, and the world model that trains it and moves the copied agents along its forecast."""
+its loss, its fit on the training boxes, and the world model that moves the copied agents along it."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from occworlds.errors import InputError
 from occworlds.evaluation import _observed_part
 from occworlds.models.agent_forecaster import AgentForecaster, AgentModes, agent_loss
 from occworlds.models.agent_motion import AgentTracks, observed_steps, observed_tracks, with_futures
+from occworlds.train.agent_fit import fit_agent_forecaster
 
 CAR = 4  # Occ3D's car, a movable class (occworlds.tokenizers.motion.OCC3D_DYNAMIC)
 
@@ -137,27 +138,22 @@ def test_an_untrained_forecaster_repeats_the_last_step_and_training_makes_it_bet
         loss.backward()
         optimizer.step()
     after = forecaster(tracks)  # cars it never saw, the likeliest mode
-    one = AgentModes(after["box_fut_trajs"][:, :, None], after["box_fut_yaws"][:, :, None], torch.zeros(1, 64, 1))
-    assert agent_loss(one, truth) < 0.5 * before, (float(before), float(agent_loss(one, truth)))
-
-
-def _one_mode(futures: dict) -> AgentModes:
-    return AgentModes(futures["box_fut_trajs"][:, :, None], futures["box_fut_yaws"][:, :, None], torch.zeros(1, 2, 1))
+    assert agent_loss(_modes(after), truth) < 0.5 * before, (float(before), float(agent_loss(_modes(after), truth)))
 
 
 def test_the_agent_loss_is_the_best_modes_displacement_and_heading_error_and_the_scores_cross_entropy():
     _, truth = _tracks(batch=2)
     off = with_futures(truth, truth["box_fut_trajs"] + torch.tensor([0.3, 0.4]), truth["box_fut_yaws"])
     # the summed offsets are 0.5 m off after one step, 1.0 after two, ...: the mean of 0.5 x (1 .. 6)
-    torch.testing.assert_close(agent_loss(_one_mode(off), truth), torch.tensor(0.5 * 3.5))
+    torch.testing.assert_close(agent_loss(_modes(off), truth), torch.tensor(0.5 * 3.5))
     # a second, exact mode is the best one: no error, and the scores' cross-entropy (log 2 at equal scores)
-    both = AgentModes(*(torch.cat([a, b], 2) for a, b in zip(_one_mode(off), _one_mode(truth))))
+    both = AgentModes(*(torch.cat([a, b], 2) for a, b in zip(_modes(off), _modes(truth))))
     torch.testing.assert_close(agent_loss(both, truth, score_weight=1.0), torch.tensor(math.log(2.0)))
     truth["box_fut_masks"][0, 1, 2:] = 0.0  # the second agent leaves the data after 2 steps
     truth["valid"][0, 0] = False  # the first is padding
-    torch.testing.assert_close(agent_loss(_one_mode(off), truth), torch.tensor(0.5 * 1.5))
+    torch.testing.assert_close(agent_loss(_modes(off), truth), torch.tensor(0.5 * 1.5))
     truth["valid"][:] = False
-    assert agent_loss(_one_mode(off), truth) == 0
+    assert agent_loss(_modes(off), truth) == 0
 
 
 def _model(spec: OccupancySpec, **options) -> occworlds.models.WorldModel:
@@ -171,31 +167,38 @@ def _model(spec: OccupancySpec, **options) -> occworlds.models.WorldModel:
     return model
 
 
-def test_a_world_model_learns_the_agents_futures_from_every_frame_of_its_windows(synthetic):
+def test_the_forecaster_is_fit_on_the_training_boxes_deterministically_and_left_frozen(synthetic):
+    """Fit on the boxes of the windows alone, it forecasts the agents of frames it was fit on better than
+    their last step does; the same seed fits the same weights."""
+    index = OccupancyWindows(synthetic, 11, mode="sequential").index
+
+    def fitted(seed: int, steps: int = 50) -> AgentForecaster:
+        torch.manual_seed(0)
+        forecaster = AgentForecaster(history=4, num_classes=18)
+        fit_agent_forecaster(forecaster, index, steps=steps, frames=11, seed=seed)
+        return forecaster
+
+    once, again, other = fitted(seed=0), fitted(seed=0), fitted(seed=1)
+    assert all(torch.equal(a, b) for a, b in zip(once.state_dict().values(), again.state_dict().values()))
+    assert not torch.equal(once.out.weight, other.out.weight)
+    forecaster = fitted(seed=0, steps=2000)
+    assert not any(p.requires_grad for p in forecaster.parameters()) and not forecaster.training
     windows = OccupancyWindows(synthetic, 11, mode="sequential")
-    spec = OccupancySpec.from_grid(windows.index.grid)
-    torch.manual_seed(0)
-    model = _model(spec).train()
-    batch = collate_windows([windows[0], windows[40]])
-    inputs = (batch["occ"].long(), ego_steps(batch, 3), batch["commands"])
-    boxes = {k: batch[k] for k in ("agents", "ego2global", "lidar2ego")}
-    out = model(*inputs, **boxes)
-    assert out.losses["agents"] > 0
-    out.loss.backward()  # the agents' term reaches the forecaster, and only it
-    assert model.agent_forecaster.out.weight.grad.abs().sum() > 0
-    optimizer = torch.optim.AdamW(model.agent_forecaster.parameters(), lr=1e-3)
-    losses = []
-    for _ in range(100):  # the forecaster's term alone: the rest of the pass does not change it
-        loss = model._agent_loss(**boxes)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        losses.append(loss.item())
-    assert losses[-1] < 0.9 * losses[0], losses
-    with pytest.raises(InputError, match="agent forecaster.*pass agents="):
-        model(*inputs)
-    with pytest.raises(InputError, match=r"ego2global must be finite \(2, 11, 4, 4\)"):
-        model(*inputs, **{**boxes, "ego2global": boxes["ego2global"][:, :5]})
+    batch = collate_windows([windows[i] for i in range(0, len(windows), 9)])
+    tracks = observed_tracks(batch["agents"], 4, batch["ego2global"], batch["lidar2ego"], 4)
+    truth = {k: v[:, 4] for k, v in batch["agents"].items()}
+    truth["valid"] &= truth["box_fut_trajs"].norm(dim=-1).sum(-1) > 0.5  # the agents that move
+    repeated = observed_steps(batch["agents"], 5, batch["ego2global"], batch["lidar2ego"])
+    errors = [agent_loss(_modes(f), truth) for f in (forecaster(tracks), repeated)]
+    assert errors[0] < 0.95 * errors[1], errors
+    with pytest.raises(ValueError, match="no scene of .* has 99 frames"):
+        fit_agent_forecaster(forecaster, index, steps=1, frames=99)
+
+
+def _modes(futures: dict) -> AgentModes:
+    """One forecast as the only mode of each agent."""
+    B, N = futures["box_fut_yaws"].shape[:2]
+    return AgentModes(futures["box_fut_trajs"][:, :, None], futures["box_fut_yaws"][:, :, None], torch.zeros(B, N, 1))
 
 
 def test_copy_agents_forecast_moves_the_copied_agents_along_the_forecasters_forecast(synthetic, tmp_path):

@@ -195,14 +195,17 @@ def test_a_world_model_learns_the_datas_flow_as_a_second_target(data, tmp_path, 
     assert from_pretrained(tmp_path / "final").flow_head is not None
 
 
-def test_a_world_model_trains_its_agent_forecaster_on_the_batches_boxes(data, tmp_path, tokenizer_run):
-    fields = {"model": {**MODEL, "agent_forecaster": True}}
-    run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=3, **fields)
+def test_a_world_model_fits_its_agent_forecaster_on_the_boxes_first_and_resumes_with_it(data, tmp_path, tokenizer_run):
+    fields = {"model": {**MODEL, "agent_forecaster": True}, "agent_steps": 20, "checkpoint_every": 2}
+    run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=2, **fields)
+    fitted = {k: v.clone() for k, v in run.module.agent_forecaster.state_dict().items()}
+    assert fitted["out.weight"][:18].abs().sum() > 0  # it moved from its start (the last step repeated) ...
     run.fit()
-    records = metrics(tmp_path)
-    assert all(r["agents"] > 0 for r in records)  # the boxes reached it at every step
     trained = from_pretrained(tmp_path / "final").agent_forecaster
-    assert trained is not None and trained.out.weight.abs().sum() > 0  # it moved from its zero start
+    for name, value in trained.state_dict().items():  # ... and stage 2 left it as fitted
+        assert torch.equal(value, fitted[name]), name
+    with pytest.raises(ConfigError, match="agent_steps is a number of steps, >= 0"):
+        TrainConfig.from_dict(recipe(data, tmp_path / "bad", "world-model", agent_steps=-1))
 
 
 def test_a_flow_head_on_data_without_flow_is_refused_naming_the_field(data, tmp_path, tokenizer_run):

@@ -87,14 +87,11 @@ class WorldModelConfig(Config):
     # Ours, off in OccWorld and CascadeOcc: the other agents forecast from their boxes. A small MLP reads
     # each agent's last agent_history observed steps (matched through the observed frames' boxes), its
     # class and size, and corrects its last step repeated into its next 6, agent_modes ways, each scored
-    # (models.agent_forecaster); trained on every frame of each window against the data's box futures
-    # (the best mode's average displacement error, winner takes all, and the scores' cross-entropy,
-    # weighted by agent_loss_weight; its own parameters, so the rest of the model learns as without it).
-    # The likeliest mode is the forecast.
+    # (models.agent_forecaster); the likeliest mode is the forecast. Fitted on the training split's boxes
+    # before stage 2 (the recipe's agent_steps, occworlds.train.agent_fit), then frozen.
     agent_forecaster: bool = False
     agent_history: int = 4
     agent_modes: int = 3
-    agent_loss_weight: float = 1.0
     # Ours, off in OccWorld and CascadeOcc: flow as a second training target. A small head reads frame t's
     # per-token flow (m/s, the data's per-voxel `flow` field: how frame t moves into frame t+1) from the
     # finest codes of frames t-1 and t and the forecaster's prediction of frame t+1 (models.flow_head);
@@ -137,10 +134,10 @@ class WorldModelConfig(Config):
                 "copy_agents='forecast' moves the agents along the agent forecaster's forecast: train with "
                 "agent_forecaster=true, or use copy_agents='last_step' (their boxes' last step) or 'still'."
             )
-        if self.agent_history < 1 or self.agent_modes < 1 or self.agent_loss_weight < 0:
+        if self.agent_history < 1 or self.agent_modes < 1:
             raise ConfigError(
-                f"agent_history (observed steps) and agent_modes (forecasts per agent) must be >= 1 and "
-                f"agent_loss_weight >= 0; got {self.agent_history}, {self.agent_modes} and {self.agent_loss_weight}."
+                f"agent_history (observed steps) and agent_modes (forecasts per agent) must be >= 1; got "
+                f"{self.agent_history} and {self.agent_modes}."
             )
         if self.copy_agents == "flow" and not self.flow_head:
             raise ConfigError(

@@ -26,8 +26,8 @@ from ..hub import HubMixin
 from ..precision import is_exact_arithmetic
 from ..registry import register, register_base
 from ..tokenizers.base import QuantizedScale, Tokenizer, lookup_codes
-from .agent_forecaster import AgentForecaster, agent_loss
-from .agent_motion import AgentTracks, movable_classes, move_agents, move_by_flow, observed_steps, observed_tracks
+from .agent_forecaster import AgentForecaster
+from .agent_motion import movable_classes, move_agents, move_by_flow, observed_steps, observed_tracks
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
 from .flow_head import FlowHead, flow_loss, token_flow
@@ -134,11 +134,12 @@ class WorldModel(nn.Module, HubMixin):
             else None
         )
         self.flow_head = FlowHead(scales[-1].code_dim, config.flow_head_channels) if config.flow_head else None
-        self.agent_forecaster = (
-            AgentForecaster(config.agent_history, self.occupancy.num_classes, modes=config.agent_modes)
-            if config.agent_forecaster
-            else None
-        )
+        self.agent_forecaster = None
+        if config.agent_forecaster:  # fitted apart on the boxes before stage 2 (occworlds.train.agent_fit), then frozen
+            self.agent_forecaster = AgentForecaster(
+                config.agent_history, self.occupancy.num_classes, modes=config.agent_modes
+            )
+            self.agent_forecaster.requires_grad_(False)
 
     @property
     def config(self) -> dict[str, Any]:
@@ -189,23 +190,16 @@ class WorldModel(nn.Module, HubMixin):
         *,
         quantized: list[QuantizedScale] | None = None,
         flow: torch.Tensor | None = None,
-        agents: dict[str, torch.Tensor] | None = None,
-        ego2global: torch.Tensor | None = None,
-        lidar2ego: torch.Tensor | None = None,
     ) -> WorldModelOutput:
         """Teacher-forced stage-2 loss on a window of T+1 frames.
 
         occ ``(B, T+1, X, Y, Z)``, rel_poses ``(B, T+1, P)`` (P = :attr:`pose_dims`), commands ``(B, T+1, 3)``;
         `quantized`: the frozen tokenizer's ``quantize(occ)`` where the caller has it already (training's
         :class:`~occworlds.train.token_cache.TokenCache`), else it is computed here; `flow`
-        ``(B, T+1, X, Y, Z, C)``: the window's per-voxel flow, m/s, whose frames 0..T-1 the ``flow_head`` learns;
-        `agents` (the window's box fields, ``(B, T+1, N, ...)``), `ego2global` and `lidar2ego`
-        ``(B, T+1, 4, 4)``: what the ``agent_forecaster`` learns from, every frame's boxes and their futures.
+        ``(B, T+1, X, Y, Z, C)``: the window's per-voxel flow, m/s, whose frames 0..T-1 the ``flow_head`` learns.
         """
         self._check_window(occ, rel_poses, commands, minimum=2)
         self._check_flow(occ, flow)
-        if self.agent_forecaster is not None:
-            self._check_agents(occ, agents, ego2global, lidar2ego)
         if quantized is None:
             with torch.no_grad():
                 quantized = self.tokenizer.quantize(occ)
@@ -251,28 +245,7 @@ class WorldModel(nn.Module, HubMixin):
             predicted = self.flow_head(previous, inputs[-1], out.logits[-1], books[-1])
             losses["flow"] = flow_loss(predicted, *token_flow(flow[:, :-1], self.tokenizer.scales[-1].grid))
             loss = loss + self.cfg.flow_loss_weight * losses["flow"]
-        if self.agent_forecaster is not None:
-            losses["agents"] = self._agent_loss(agents, ego2global, lidar2ego)
-            loss = loss + self.cfg.agent_loss_weight * losses["agents"]
         return WorldModelOutput(loss, losses, out.logits, out.poses, targets)
-
-    def _agent_loss(
-        self, agents: dict[str, torch.Tensor], ego2global: torch.Tensor, lidar2ego: torch.Tensor
-    ) -> torch.Tensor:
-        """The agent forecaster's error on every frame of a window at once, each frame's agents forecast
-        from what the frames before it in the window saw of them (none, for the first)."""
-        agents = {k: v.cpu() for k, v in agents.items()}
-        frames = range(agents["valid"].shape[1])
-        tracks = [observed_tracks(agents, t, ego2global.cpu(), lidar2ego.cpu(), self.cfg.agent_history) for t in frames]
-        # (T+1) x (B, N, ...) -> ((T+1) B, N, ...): one pass of the forecaster
-        together = AgentTracks(
-            {k: torch.cat([t.agents[k] for t in tracks]) for k in tracks[0].agents},
-            torch.cat([t.steps for t in tracks]),
-            torch.cat([t.spins for t in tracks]),
-            torch.cat([t.seen for t in tracks]),
-        )
-        truth = {k: v.to(self.agent_forecaster.out.weight.device) for k, v in together.agents.items()}
-        return agent_loss(self.agent_forecaster.modes(together), truth)
 
     @torch.no_grad()
     def _with_own_predictions(
@@ -602,30 +575,6 @@ class WorldModel(nn.Module, HubMixin):
                 f"flow must be finite {expected}, each voxel's motion in m/s, got {tuple(flow.shape)}"
                 + ("" if tuple(flow.shape) != expected else " with a non-finite value")
                 + "."
-            )
-
-    def _check_agents(
-        self,
-        occ: torch.Tensor,
-        agents: dict[str, torch.Tensor] | None,
-        ego2global: torch.Tensor | None,
-        lidar2ego: torch.Tensor | None,
-    ) -> None:
-        """Raise unless an agent forecaster has what it learns from: the window's boxes and finite poses."""
-        if agents is None or ego2global is None or lidar2ego is None:
-            raise InputError(
-                "This model has an agent forecaster (agent_forecaster=true), which learns from the window's "
-                "boxes: pass agents=, ego2global= and lidar2ego= (training passes the batch's), or build it "
-                "with agent_forecaster=false."
-            )
-        expected = (*occ.shape[:2], 4, 4)
-        for name, pose in (("ego2global", ego2global), ("lidar2ego", lidar2ego)):
-            if tuple(pose.shape) != expected or not torch.isfinite(pose).all():
-                raise InputError(f"{name} must be finite {expected}, one pose per frame, got {tuple(pose.shape)}.")
-        if agents["valid"].shape[:2] != occ.shape[:2]:
-            raise InputError(
-                f"agents must hold the boxes of every frame, (B, T) = {tuple(occ.shape[:2])}, got "
-                f"{tuple(agents['valid'].shape[:2])}."
             )
 
     def _check_quantized(self, occ: torch.Tensor, quantized: list[QuantizedScale]) -> None:

@@ -73,6 +73,9 @@ class TrainConfig(Config):
     # Stage 2: keep the frozen tokenizer's tokens of each training frame in memory, up to this many GiB,
     # instead of quantizing every window at every step (train/token_cache.py); 0 turns it off.
     token_cache_gib: float = 0.0
+    # Steps of fitting a world model's agent forecaster (model.agent_forecaster) on the training split's
+    # boxes, 8 windows a step, before stage 2 trains the rest (occworlds.train.agent_fit): seconds on a CPU.
+    agent_steps: int = 6000
     seed: int = 0
     log_every: int = 10  # optimizer steps between log lines
     checkpoint_every: int = 500  # optimizer steps between checkpoints (and one at the end)
@@ -91,6 +94,10 @@ class TrainConfig(Config):
             raise ConfigError(
                 f"token_cache_gib={self.token_cache_gib} caches a frozen tokenizer's tokens in the world-model stage: "
                 "give it a size in GiB there, or 0."
+            )
+        if self.agent_steps < 0:
+            raise ConfigError(
+                f"agent_steps is a number of steps, >= 0 (0: the forecaster's start), got {self.agent_steps}."
             )
         unknown = sorted(set(self.trackers) - set(TRACKERS))
         if unknown:

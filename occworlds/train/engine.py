@@ -36,6 +36,7 @@ from ..models import WorldModel, build_model
 from ..models.factory import resolve_model_config
 from ..precision import autocast, check_precision
 from ..tokenizers import Tokenizer
+from .agent_fit import fit_agent_forecaster
 from .config import TrainConfig, flat_recipe
 from .distributed import setup_distributed
 from .errors import TrainingError
@@ -182,6 +183,17 @@ class Trainer:
         if cfg.stage == "world-model":
             loaded = load_trained_tokenizer(self.module, tokenizer, cfg.data.root)
             self.model_config = {**self.model_config, "tokenizer": loaded}
+            if self.module.agent_forecaster is not None:  # a resumed run then loads the fitted one it saved
+                first, last = fit_agent_forecaster(
+                    self.module.agent_forecaster,
+                    self.windows.index,
+                    steps=cfg.agent_steps,
+                    frames=cfg.data.window,
+                    seed=cfg.seed,
+                )
+                logger.info(
+                    "agent forecaster fitted on the boxes in %d steps: loss %.3f -> %.3f", cfg.agent_steps, first, last
+                )
             if cfg.token_cache_gib:
                 frames = sum(len(scene) for scene in self.windows.index.scenes)
                 self.token_cache = TokenCache(self.module.tokenizer, frames, cfg.token_cache_gib)
@@ -235,10 +247,7 @@ class Trainer:
                 cache = self.token_cache
                 quantized = None if cache is None else cache.quantize(occ, batch["scene"], batch["start"])
                 flow = batch["flow"].to(self.ctx.device, non_blocking=True) if "flow" in batch else None
-                boxes = {}  # what an agent forecaster learns from: the window's boxes and poses
-                if self.module.agent_forecaster is not None:
-                    boxes = {k: batch[k] for k in ("agents", "ego2global", "lidar2ego")}
-                out = self.train_module(occ, rel_poses, commands, quantized=quantized, flow=flow, **boxes)
+                out = self.train_module(occ, rel_poses, commands, quantized=quantized, flow=flow)
                 logs = out.losses
         return out.loss, {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in logs.items()}
 
