@@ -241,9 +241,7 @@ def test_one_rollout_gives_each_copy_setting_the_forecast_of_a_model_built_with_
         assert report.name == name and report.notes["copy"] == copy
         np.testing.assert_array_equal(report.forecasting.miou, alone.forecasting.miou)
         np.testing.assert_array_equal(report.forecasting.iou, alone.forecasting.iou)
-    with pytest.raises(
-        InputError, match=r"copies may set voxel_copy, .*, copy_agents.*\['copy_prior'\]"
-    ):
+    with pytest.raises(InputError, match=r"copies may set voxel_copy, .*, copy_agents.*\['copy_prior'\]"):
         model.forecast_copies(
             batch["occ"][:, :H].long(), poses[:, :H], batch["commands"], 6, copies=[{"copy_prior": False}]
         )
