@@ -16,11 +16,9 @@ forecast: what the forecast is worth in the occupancy, without the scene forecas
 
 from __future__ import annotations
 
-import argparse
-
 import torch
+from _learned_part import model_with
 
-from occworlds import from_pretrained
 from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows, collate_windows
 from occworlds.evaluation import evaluate_forecasting
@@ -54,14 +52,7 @@ def displacement_errors(model, windows: OccupancyWindows, limit: int) -> dict[st
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("model", help="a world model trained with an agent forecaster (a folder or a zoo name)")
-    parser.add_argument("--data", default="data/synthetic-v1/val")
-    parser.add_argument("--limit", type=int, help="the first N windows (default: all)")
-    args = parser.parse_args()
-    model = from_pretrained(args.model).eval()
-    if model.agent_forecaster is None:
-        raise SystemExit(f"{args.model} has no agent forecaster: train it with model.agent_forecaster=true.")
+    model, args = model_with("agent_forecaster", __doc__)
     windows = OccupancyWindows(args.data, HISTORY + STEPS, mode="sequential")
     limit = min(len(windows), args.limit or len(windows))
     errors = displacement_errors(model, windows, limit)

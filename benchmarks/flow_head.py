@@ -14,11 +14,9 @@ one Markdown row per step; step 1 is the flow that ``copy_agents="flow"`` carrie
 
 from __future__ import annotations
 
-import argparse
-
 import torch
+from _learned_part import model_with
 
-from occworlds import from_pretrained
 from occworlds.data import OccupancyWindows, collate_windows
 from occworlds.ego import ego_steps
 from occworlds.models.flow_head import token_flow
@@ -27,14 +25,7 @@ HISTORY, STEPS = 5, 6
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("model", help="a world model trained with a flow head (a folder or a zoo name)")
-    parser.add_argument("--data", default="data/synthetic-v1/val")
-    parser.add_argument("--limit", type=int, help="the first N windows (default: all)")
-    args = parser.parse_args()
-    model = from_pretrained(args.model).eval()
-    if model.flow_head is None:
-        raise SystemExit(f"{args.model} has no flow head: train it with model.flow_head=true.")
+    model, args = model_with("flow_head", __doc__)
     windows = OccupancyWindows(args.data, HISTORY + STEPS, mode="sequential", fields=("flow",))
     grid = model.tokenizer.scales[-1].grid
     errors = {key: torch.zeros(STEPS) for key in ("moving", "still", "zero")}

@@ -421,40 +421,34 @@ def test_the_agent_forecast_lever_trains_the_forecaster_and_is_evaluated_moving_
     assert model.cfg.replace(**moving.VARIANTS["copy-forecast"]).copy_agents == "forecast"
 
 
-def test_the_agent_forecaster_benchmark_reads_an_untrained_one_as_the_last_step(tmp_path, capsys, monkeypatch):
+def _learned_part_benchmark(name: str, preset: str, tmp_path, capsys, monkeypatch, **part) -> tuple[str, list]:
+    """Run ``benchmarks/NAME.py`` on an untrained `preset` with `part` on a small synthetic scene: its
+    output, and the cells of its six per-step rows."""
     from occworlds.data import SynthConfig, synthesize
 
     data = tmp_path / "data"
     synthesize(data, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=12), progress=False)
     torch.manual_seed(0)
-    model = build_model("occworld-tiny", tokenizer={"grid_size": [32, 32, 4]}, agent_forecaster=True)
-    model.save_pretrained(tmp_path / "model")
-    monkeypatch.setattr(sys, "argv", ["agent_forecaster.py", str(tmp_path / "model"), "--data", str(data)])
-    benchmark("agent_forecaster").main()
+    build_model(preset, tokenizer={"grid_size": [32, 32, 4]}, **part).save_pretrained(tmp_path / "model")
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", str(tmp_path / "model"), "--data", str(data)])
+    benchmark("_learned_part")  # what the script imports, as its folder on the path gives it
+    benchmark(name).main()
     out = capsys.readouterr().out
-    rows = [line.split(" | ") for line in out.splitlines() if line[:3] in {f"| {s}" for s in "123456"}]
+    rows = [line.strip(" |").split(" | ") for line in out.splitlines() if line[:3] in {f"| {s}" for s in "123456"}]
     assert len(rows) == 6
-    assert all(
-        abs(float(r[2]) - float(r[3])) < 0.01 and abs(float(r[5]) - float(r[6].strip(" |"))) < 0.01 for r in rows
-    )
     assert sum(int(r[1]) for r in rows) > 0  # the scene's agents move
+    return out, rows
+
+
+def test_the_agent_forecaster_benchmark_reads_an_untrained_one_as_the_last_step(tmp_path, capsys, monkeypatch):
+    out, rows = _learned_part_benchmark(
+        "agent_forecaster", "occworld-tiny", tmp_path, capsys, monkeypatch, agent_forecaster=True
+    )
+    assert all(abs(float(r[2]) - float(r[3])) < 0.01 and abs(float(r[5]) - float(r[6])) < 0.01 for r in rows)
     copies = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in out.splitlines() if line.startswith("| warp")}
     assert copies["warp+agents-forecast"] == copies["warp+agents-cv"]  # untrained: the same copy
 
 
 def test_the_flow_benchmark_scores_a_flow_heads_flow_against_the_datas(tmp_path, capsys, monkeypatch):
-    from occworlds.data import SynthConfig, synthesize
-
-    data = tmp_path / "data"
-    synthesize(data, 1, config=SynthConfig(grid_size=(32, 32, 4), frames=12), progress=False)
-    torch.manual_seed(0)
-    model = build_model("cascadeocc-tiny", tokenizer={"grid_size": [32, 32, 4]}, flow_head=True)
-    model.save_pretrained(tmp_path / "model")
-    monkeypatch.setattr(sys, "argv", ["flow_head.py", str(tmp_path / "model"), "--data", str(data)])
-    benchmark("flow_head").main()
-    rows = [
-        line.split(" | ") for line in capsys.readouterr().out.splitlines() if line[:3] in {f"| {s}" for s in "123456"}
-    ]
-    assert len(rows) == 6
+    _, rows = _learned_part_benchmark("flow_head", "cascadeocc-tiny", tmp_path, capsys, monkeypatch, flow_head=True)
     assert all(float(r[2]) == float(r[3]) for r in rows)  # a new head says nothing moves: exactly that error
-    assert sum(int(r[1]) for r in rows) > 0  # the scene's agents move
