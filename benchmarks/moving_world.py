@@ -6,6 +6,7 @@
     python benchmarks/moving_world.py --variants               # the trained rows only, no forecast-time variant
     python benchmarks/moving_world.py --seeds 2 --merge docs/reproduction/moving-world.json  # a seed joins a table
     python benchmarks/moving_world.py --rows cascadeocc --levers flow-head --tables /tmp/levers  # a lever's rows
+    python benchmarks/moving_world.py --rows occworld-timemixer --levers agent-forecast --tables /tmp/agents
 
 On ``synthetic-v1`` val, the rows are trained as ``benchmarks/reproduce.py`` trains them (the same
 recipes, seeds and run folders, so runs made by either serve both; a rerun skips what has finished and
@@ -17,8 +18,11 @@ are ``past-motion`` (planned: the past only) and ``warp+agents-cv`` (ground trut
 the agents at constant velocity). Each trained row is also evaluated with the forecast-time options of
 :data:`VARIANTS`, one added at a time, each a row of its own: ``ego-origin`` (the copied voxels moved
 with the ego origin rather than the lidar, ``voxel_copy_origin="ego"``), then ``copy-agents`` (that, and
-their agents moved at their last observed step, ``copy_agents="last_step"``), and on the rows of the
-``flow-head`` lever ``copy-flow`` (the agents carried at the flow head's flow instead). A row's planned
+their agents moved at their last observed step, ``copy_agents="last_step"``), then ``copy-static`` (that,
+and the changed tokens keeping the observed static world, ``voxel_copy_static``); on the rows of the
+``flow-head`` lever ``copy-flow`` (copy-agents with the agents carried at the flow head's flow instead),
+on those of the ``agent-forecast`` lever ``copy-forecast`` (along the agent forecaster's forecast) and
+``copy-forecast-static`` (that, and the static world kept). A row's planned
 evaluation, and occworld's ground-truth one, are the reproduction's own (``eval.json``,
 ``eval-gt-trajectory.json``); the rest of a row's evaluations in a setting share one rollout per window
 (the variants change only the copy after it), a job per row and setting, ``--jobs`` at a time.
@@ -34,7 +38,8 @@ table without its runs being redone; a row's verdict is then every seed's of bot
 ``sources`` says which command and commit made which seeds.
 
 ``--levers NAME`` trains and evaluates, instead of the rows, each row with one change to its recipe
-(``reproduce.LEVERS``: ``flow-head``, flow as a second target), as a row ``ROW+NAME`` of its own run
+(``reproduce.LEVERS``: ``flow-head``, flow as a second target; ``agent-forecast``, the other agents
+forecast from their boxes), as a row ``ROW+NAME`` of its own run
 folder on the row's tokenizer of the same seed, to be read against the row as trained.
 """
 
