@@ -6,7 +6,7 @@
     python benchmarks/moving_world.py --variants               # the trained rows only, no forecast-time variant
     python benchmarks/moving_world.py --seeds 2 --merge docs/reproduction/moving-world.json  # a seed joins a table
     python benchmarks/moving_world.py --rows cascadeocc --levers flow-head --tables /tmp/levers  # a lever's rows
-    python benchmarks/moving_world.py --rows occworld-timemixer --levers agent-forecast --tables /tmp/agents
+    python benchmarks/moving_world.py --rows occworld-timemixer --levers agent-forecast --merge TABLE.json  # + the rows
 
 On ``synthetic-v1`` val, the rows are trained as ``benchmarks/reproduce.py`` trains them (the same
 recipes, seeds and run folders, so runs made by either serve both; a rerun skips what has finished and
@@ -32,10 +32,11 @@ values}} and ``rows`` as {name: [{seed, miou, iou, movable_miou}]}, steps 1 to 6
 ``moving-world.md``, whose target lines say, at 1 / 2 / 3 s, whether every seed of a row is above the
 setting's target reference beyond the 95 % interval of their paired difference over scenes.
 
-``--merge FILE`` adds the seeds of an earlier ``moving-world.json`` (of the same benchmark, references and
-rows) that this run does not evaluate, so that a seed trained later, or on another machine, joins a
-table without its runs being redone; a row's verdict is then every seed's of both, and the JSON's
-``sources`` says which command and commit made which seeds.
+``--merge FILE`` joins an earlier ``moving-world.json`` (of the same benchmark and references): of the same
+rows, the seeds this run does not evaluate, so that a seed trained later, or on another machine, joins a
+table without its runs being redone (a row's verdict is then every seed's of both); of other rows
+only, those rows, so that a lever's rows join the paper rows' table. The JSON's ``sources`` says which
+command and commit made which seeds and rows.
 
 ``--levers NAME`` trains and evaluates, instead of the rows, each row with one change to its recipe
 (``reproduce.LEVERS``: ``flow-head``, flow as a second target; ``agent-forecast``, the other agents
@@ -234,42 +235,54 @@ def targets(reports: dict) -> dict[str, dict[str, dict[str, bool]]]:
 
 
 def merged(result: dict, earlier: dict) -> dict:
-    """`result` with the seeds of `earlier` (an earlier run's JSON): their per-step values join each row,
-    and each verdict holds where it held in both (an "every seed" verdict over two disjoint sets of seeds
-    is the conjunction of theirs). Refuses a JSON of another benchmark, references, rows, or of a seed
-    this run evaluated again (its verdicts would count that seed's earlier runs)."""
+    """`result` joined with `earlier` (an earlier run's JSON of the same benchmark and references). Of
+    the same rows, its seeds: their per-step values join each row, and each verdict holds where it held
+    in both (an "every seed" verdict over two disjoint sets of seeds is the conjunction of theirs); a
+    seed this run evaluated again is refused (its verdicts would count that seed's earlier runs). Of
+    other rows only (a lever's table beside the paper rows'), its rows and their verdicts, as they are.
+    Rows that are partly the same are refused."""
     problems = []
     if earlier["benchmark"] != result["benchmark"]:
         problems.append(f"benchmark {earlier['benchmark']!r}, not {result['benchmark']!r}")
+    shared = {key: set(earlier[key]["rows"]) & set(result[key]["rows"]) for key in SETTINGS}
+    same_rows = all(set(earlier[key]["rows"]) == set(result[key]["rows"]) for key in SETTINGS)
     for key in SETTINGS:
         if earlier[key]["references"] != result[key]["references"]:
             problems.append(f"other {key} references (another split or version of the data)")
-        if set(earlier[key]["rows"]) != set(result[key]["rows"]):
-            problems.append(f"other {key} rows ({sorted(earlier[key]['rows'])})")
-    sources = [*earlier.get("sources", [_source(earlier)]), *result.get("sources", [_source(result)])]
+        if shared[key] and not same_rows:
+            problems.append(f"some of the {key} rows ({sorted(shared[key])}), not all")
     both = set(_source(earlier)["seeds"]) & set(_source(result)["seeds"])
-    if both:
+    if same_rows and both:
         problems.append(f"seeds {sorted(both)} evaluated again here")
     if problems:
-        raise SystemExit("--merge: the earlier table has " + "; ".join(problems) + ": merge a table of other seeds.")
+        raise SystemExit(
+            "--merge: the earlier table has " + "; ".join(problems) + ": merge a table of other seeds or other rows."
+        )
+    sources = [*earlier.get("sources", [_source(earlier)]), *result.get("sources", [_source(result)])]
     out = {**result, "targets": {}, "sources": sources}
     for key in SETTINGS:
-        rows = {
-            name: sorted([*seeds, *earlier[key]["rows"][name]], key=lambda s: s["seed"])
-            for name, seeds in result[key]["rows"].items()
-        }
+        if same_rows:
+            rows = {
+                name: sorted([*seeds, *earlier[key]["rows"][name]], key=lambda s: s["seed"])
+                for name, seeds in result[key]["rows"].items()
+            }
+            targets = {
+                name: {s: ok and earlier["targets"][key][name][s] for s, ok in verdicts.items()}
+                for name, verdicts in result["targets"][key].items()
+            }
+        else:
+            rows = {**earlier[key]["rows"], **result[key]["rows"]}
+            targets = {**earlier["targets"][key], **result["targets"][key]}
         out[key] = {"references": result[key]["references"], "rows": rows}
-        out["targets"][key] = {
-            name: {s: ok and earlier["targets"][key][name][s] for s, ok in verdicts.items()}
-            for name, verdicts in result["targets"][key].items()
-        }
+        out["targets"][key] = targets
     return out
 
 
 def _source(result: dict) -> dict:
-    """What made a table's seeds: its command, commit and the seeds of its rows."""
+    """What made a table's rows: its command, commit, the seeds and the names of its rows."""
     seeds = sorted({s["seed"] for key in SETTINGS for rows in result[key]["rows"].values() for s in rows})
-    return {"command": result["command"], "commit": result["commit"], "seeds": seeds}
+    rows = sorted({name for key in SETTINGS for name in result[key]["rows"]})
+    return {"command": result["command"], "commit": result["commit"], "seeds": seeds, "rows": rows}
 
 
 def _mean_and_half_range(values: np.ndarray) -> str:
@@ -330,7 +343,9 @@ def main() -> None:
     parser.add_argument("--device", default="cpu", help="where to train (evaluation runs on the CPU)")
     parser.add_argument("--smoke", action="store_true", help="toy size: 2 scenes, 2 steps per run, 2 windows")
     parser.add_argument("--levers", nargs="*", default=[], choices=LEVERS, help="rows with one change, instead")
-    parser.add_argument("--merge", type=Path, help="an earlier moving-world.json whose other seeds join the table")
+    parser.add_argument(
+        "--merge", type=Path, help="an earlier moving-world.json whose other seeds or rows join the table"
+    )
     args = parser.parse_args()
     earlier = json.loads(args.merge.read_text()) if args.merge else None  # read before the tables are rewritten
     folder = Path(args.tables or (args.out if args.smoke else ROOT / "docs" / "reproduction"))

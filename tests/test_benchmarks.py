@@ -362,31 +362,44 @@ def test_the_moving_world_tables_read_each_setting_and_say_the_targets():
     assert "- row above warp+agents-cv beyond the interval, every seed: 1s met, 2s not met, 3s not met." in text
 
 
-def test_a_later_seed_joins_the_moving_world_table_and_every_verdict_needs_both():
+def test_a_later_seed_or_a_levers_rows_join_the_moving_world_table():
     benchmark("reproduce")
     moving = benchmark("moving_world")
     steps = {"miou": [50.0] * 6, "iou": [70.0] * 6, "movable_miou": [10.0] * 6}
 
-    def table_of(seeds: list[int], verdict: bool, commit: str) -> dict:
+    def table_of(seeds: list[int], verdict: bool, commit: str, rows: tuple[str, ...] = ("row",)) -> dict:
         result = {"benchmark": "b", "command": f"run {seeds}", "commit": commit}
-        result["targets"] = {key: {"row": {"1s": verdict, "2s": True, "3s": False}} for key in moving.SETTINGS}
+        result["targets"] = {
+            key: {r: {"1s": verdict, "2s": True, "3s": False} for r in rows} for key in moving.SETTINGS
+        }
         for key in moving.SETTINGS:
-            result[key] = {"references": {"past-motion": steps}, "rows": {"row": [{"seed": s, **steps} for s in seeds]}}
+            result[key] = {
+                "references": {"past-motion": steps},
+                "rows": {r: [{"seed": s, **steps} for s in seeds] for r in rows},
+            }
         return result
 
+    # a later seed: each row's seeds join, and every verdict needs both tables'
     merged = moving.merged(table_of([2], True, "new"), table_of([0, 1], False, "old"))
     for key in moving.SETTINGS:
         assert [s["seed"] for s in merged[key]["rows"]["row"]] == [0, 1, 2]
         assert merged["targets"][key]["row"] == {"1s": False, "2s": True, "3s": False}
     assert merged["sources"] == [
-        {"command": "run [0, 1]", "commit": "old", "seeds": [0, 1]},
-        {"command": "run [2]", "commit": "new", "seeds": [2]},
+        {"command": "run [0, 1]", "commit": "old", "seeds": [0, 1], "rows": ["row"]},
+        {"command": "run [2]", "commit": "new", "seeds": [2], "rows": ["row"]},
     ]
     assert "`run [2]` at new (seed 2)" in moving.table(merged)
     other = table_of([0, 2], True, "old")
     other["planned"]["references"] = {"past-motion": {**steps, "miou": [1.0] * 6}}
     with pytest.raises(SystemExit, match=r"other planned references.*seeds \[2\] evaluated again"):
         moving.merged(table_of([2], True, "new"), other)
+    # a lever's rows, of the same seeds: they join as they are, beside the earlier rows
+    lever = moving.merged(table_of([0, 1], True, "new", rows=("row+lever",)), table_of([0, 1], False, "old"))
+    for key in moving.SETTINGS:
+        assert list(lever[key]["rows"]) == ["row", "row+lever"]
+        assert lever["targets"][key]["row"]["1s"] is False and lever["targets"][key]["row+lever"]["1s"] is True
+    with pytest.raises(SystemExit, match=r"some of the planned rows \(\['row'\]\), not all"):
+        moving.merged(table_of([2], True, "new", rows=("row", "row+lever")), table_of([0, 1], False, "old"))
 
 
 def test_a_lever_is_a_row_of_its_own_trained_with_one_change_and_evaluated_with_its_variants():
