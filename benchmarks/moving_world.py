@@ -258,7 +258,11 @@ def merged(result: dict, earlier: dict) -> dict:
         raise SystemExit(
             "--merge: the earlier table has " + "; ".join(problems) + ": merge a table of other seeds or other rows."
         )
-    sources = [*earlier.get("sources", [_source(earlier)]), *result.get("sources", [_source(result)])]
+    made = _source(earlier)["rows"]  # what an earlier table's sources made, where they do not say
+    earlier_sources = [
+        {**source, "rows": source.get("rows", made)} for source in earlier.get("sources", [_source(earlier)])
+    ]
+    sources = [*earlier_sources, *result.get("sources", [_source(result)])]
     out = {**result, "targets": {}, "sources": sources}
     for key in SETTINGS:
         if same_rows:
@@ -294,9 +298,12 @@ def _mean_and_half_range(values: np.ndarray) -> str:
 
 def table(result: dict) -> str:
     lines = [f"# World models that move the world ({result['benchmark']})", ""]
+    every = _source(result)["rows"]
     for source in result.get("sources", [_source(result)]):
         seeds = ", ".join(map(str, source["seeds"]))
-        lines += [f"`{source['command']}` at {source['commit']} (seed{'s' * (len(source['seeds']) > 1)} {seeds})", ""]
+        rows = "" if source.get("rows", every) == every else f"; rows {', '.join(source['rows'])}"
+        made = f"seed{'s' * (len(source['seeds']) > 1)} {seeds}{rows}"
+        lines += [f"`{source['command']}` at {source['commit']} ({made})", ""]
     for key, (_, names) in SETTINGS.items():
         lines += [
             f"## {key.replace('_', ' ')}",
