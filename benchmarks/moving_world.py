@@ -301,7 +301,8 @@ def table(result: dict) -> str:
     every = _source(result)["rows"]
     for source in result.get("sources", [_source(result)]):
         seeds = ", ".join(map(str, source["seeds"]))
-        rows = "" if source.get("rows", every) == every else f"; rows {', '.join(source['rows'])}"
+        trained = sorted({name.split(" + ")[0] for name in source.get("rows", every)})  # the rows less their variants
+        rows = "" if source.get("rows", every) == every else f"; rows {', '.join(trained)} and their variants"
         made = f"seed{'s' * (len(source['seeds']) > 1)} {seeds}{rows}"
         lines += [f"`{source['command']}` at {source['commit']} ({made})", ""]
     for key, (_, names) in SETTINGS.items():

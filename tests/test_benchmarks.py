@@ -395,7 +395,7 @@ def test_a_later_seed_or_a_levers_rows_join_the_moving_world_table():
         moving.merged(table_of([2], True, "new"), other)
     # a lever's rows, of the same seeds: they join as they are, beside the earlier rows
     lever = moving.merged(table_of([0, 1], True, "new", rows=("row+lever",)), table_of([0, 1], False, "old"))
-    assert "`run [0, 1]` at new (seeds 0, 1; rows row+lever)" in moving.table(lever)
+    assert "`run [0, 1]` at new (seeds 0, 1; rows row+lever and their variants)" in moving.table(lever)
     for key in moving.SETTINGS:
         assert list(lever[key]["rows"]) == ["row", "row+lever"]
         assert lever["targets"][key]["row"]["1s"] is False and lever["targets"][key]["row+lever"]["1s"] is True
