@@ -54,9 +54,10 @@ def observed_tracks(
     B, N = now["valid"].shape
     lidar = ego2global.double() @ lidar2ego.double()  # (B, T, 4, 4): each frame's lidar pose
     # where each agent of `frame` stood k = 0 .. history frames earlier, in `frame`'s lidar axes
-    where = torch.zeros(B, N, history + 1, 2, dtype=torch.float64)
-    known = torch.zeros(B, N, history + 1, dtype=torch.bool)
-    spins = torch.zeros(B, N, history)
+    device = now["boxes"].device
+    where = torch.zeros(B, N, history + 1, 2, dtype=torch.float64, device=device)
+    known = torch.zeros(B, N, history + 1, dtype=torch.bool, device=device)
+    spins = torch.zeros(B, N, history, device=device)
     where[:, :, 0], known[:, :, 0] = now["boxes"][..., :2].double(), True
     for k in range(1, min(history, frame) + 1):
         earlier = frame - k

@@ -166,7 +166,7 @@ class WorldModel(nn.Module, HubMixin):
     def observed_inputs(self) -> tuple[str, ...]:
         """The fields of the observed frames, beyond occupancy, ego steps and commands, that
         :meth:`forecast` takes (as keywords of those names, the history's part of a window): the agents'
-        boxes and the poses their motion is read in, with ``copy_agents="last_step"``; the lidar's
+        boxes and the poses their motion is read in, with ``copy_agents="last_step"`` or ``"forecast"``; the lidar's
         mounting, with ``voxel_copy_origin="ego"``."""
         return _observed_inputs(self.cfg)
 
