@@ -17,6 +17,7 @@ from occworlds.errors import InputError
 from occworlds.evaluation import _observed_part
 from occworlds.models.agent_forecaster import AgentForecaster, AgentModes, agent_loss
 from occworlds.models.agent_motion import AgentTracks, observed_steps, observed_tracks, with_futures
+from occworlds.train import TrainingError
 from occworlds.train.agent_fit import fit_agent_forecaster
 
 CAR = 4  # Occ3D's car, a movable class (occworlds.tokenizers.motion.OCC3D_DYNAMIC)
@@ -191,7 +192,7 @@ def test_the_forecaster_is_fit_on_the_training_boxes_deterministically_and_left_
     repeated = observed_steps(batch["agents"], 5, batch["ego2global"], batch["lidar2ego"])
     errors = [agent_loss(_modes(f), truth) for f in (forecaster(tracks), repeated)]
     assert errors[0] < 0.95 * errors[1], errors
-    with pytest.raises(ValueError, match="no scene of .* has 99 frames"):
+    with pytest.raises(TrainingError, match="no scene of .* has 99 frames.*a shorter data.window"):
         fit_agent_forecaster(forecaster, index, steps=1, frames=99)
 
 

@@ -18,6 +18,7 @@ from ..data.dataset import frames_agents
 from ..data.index import SceneIndex
 from ..models.agent_forecaster import AgentForecaster, agent_loss
 from ..models.agent_motion import observed_tracks
+from .errors import TrainingError
 
 __all__ = ["fit_agent_forecaster"]
 
@@ -60,7 +61,10 @@ def fit_agent_forecaster(
     eval mode; -> the mean loss of the first and of the last tenth of the steps."""
     windows = [(s, t) for s, scene in enumerate(index.scenes) for t in range(len(scene) - frames + 1)]
     if not windows:
-        raise ValueError(f"no scene of {index.root} has {frames} frames, the windows the agent forecaster is fit on.")
+        raise TrainingError(
+            f"no scene of {index.root} has {frames} frames, the windows the agent forecaster is fitted on: "
+            "give data with longer scenes, or a shorter data.window."
+        )
     rng = np.random.default_rng(seed)
     forecaster.requires_grad_(True).train()
     optimizer = torch.optim.AdamW(forecaster.parameters(), lr=lr, weight_decay=0.01)
