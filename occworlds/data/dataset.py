@@ -26,7 +26,7 @@ from .geometry import future_positions, step_yaws
 from .index import BOX_FIELDS, SceneIndex, SceneRecord
 from .occ3d import FIELDS, OccupancyFileError
 
-__all__ = ["OccupancyWindows", "collate_windows", "frames_agents"]
+__all__ = ["OccupancyWindows", "collate_windows", "frames_agents", "stack_agents"]
 
 logger = logging.getLogger(__name__)
 
@@ -224,14 +224,20 @@ def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:
         out[key] = torch.stack([s[key] for s in samples])
     out["scene"] = [s["scene"] for s in samples]
     out["start"] = torch.tensor([s["start"] for s in samples])
-    n = max(s["agents"]["valid"].shape[1] for s in samples)
+    out["agents"] = stack_agents([s["agents"] for s in samples])
+    return out
+
+
+def stack_agents(windows: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The boxes of several windows (:func:`frames_agents`, each field (T, N_i, ...)) as one batch
+    (B, T, N, ...), each padded with invalid boxes to the most of any."""
+    n = max(w["valid"].shape[1] for w in windows)
     agents = {}
     for key in (*BOX_FIELDS, "valid"):
         padded = []
-        for s in samples:
-            x = s["agents"][key]
+        for w in windows:
+            x = w[key]
             pad = torch.zeros((x.shape[0], n - x.shape[1], *x.shape[2:]), dtype=x.dtype)
             padded.append(torch.cat([x, pad], 1))
         agents[key] = torch.stack(padded)
-    out["agents"] = agents
-    return out
+    return agents

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import torch
 
-from ..data.dataset import frames_agents
+from ..data.dataset import frames_agents, stack_agents
 from ..data.index import SceneIndex
 from ..models.agent_forecaster import AgentForecaster, agent_loss
 from ..models.agent_motion import observed_tracks
@@ -28,14 +28,7 @@ def _batch(
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
     """The box fields (B, T, N, ...) of the `windows` (scene, first frame) of `frames` frames, agents
     padded to the most of any, with their ``ego2global`` and ``lidar2ego`` (B, T, 4, 4)."""
-    parts = [frames_agents(index.scenes[s], t, t + frames) for s, t in windows]
-    n = max(p["valid"].shape[1] for p in parts)
-    agents = {
-        key: torch.stack(
-            [torch.nn.functional.pad(p[key], (0, 0) * (p[key].dim() - 2) + (0, n - p[key].shape[1])) for p in parts]
-        )
-        for key in parts[0]
-    }
+    agents = stack_agents([frames_agents(index.scenes[s], t, t + frames) for s, t in windows])
     poses = [
         torch.from_numpy(np.stack([index.scenes[s].arrays[k][t : t + frames] for s, t in windows]))
         for k in ("ego2global", "lidar2ego")
