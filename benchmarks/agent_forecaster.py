@@ -22,7 +22,7 @@ from _learned_part import model_with
 from occworlds.contract import OccupancySpec
 from occworlds.data import OccupancyWindows, collate_windows
 from occworlds.evaluation import evaluate_forecasting
-from occworlds.models.agent_motion import observed_steps, observed_tracks
+from occworlds.models.agent_motion import observed_steps
 from occworlds.models.baselines import BASELINES, AgentsMoved, CopyWarped
 
 HISTORY, STEPS = 5, 6
@@ -41,8 +41,10 @@ def displacement_errors(model, windows: OccupancyWindows, limit: int) -> dict[st
         truth = {k: v[:, HISTORY - 1] for k, v in agents.items()}
         alive = truth["valid"][..., None] & (truth["box_fut_masks"].cumprod(-1) > 0)  # (1, N, S)
         path = (truth["box_fut_trajs"].norm(dim=-1) * alive).sum(-1, keepdim=True)  # (1, N, 1) metres
-        tracks = observed_tracks(agents, HISTORY - 1, *poses, model.agent_forecaster.history)
-        forecasts = {"forecast": model.agent_forecaster(tracks), "last step": observed_steps(agents, HISTORY, *poses)}
+        forecasts = {
+            "forecast": model.agent_forecaster.forecast(agents, HISTORY, *poses),
+            "last step": observed_steps(agents, HISTORY, *poses),
+        }
         for which, where in (("moving", alive & (path > MOVING_METRES)), ("all", alive)):
             counts[which] += where.sum((0, 1))
             for who, forecast in forecasts.items():

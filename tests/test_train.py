@@ -34,6 +34,7 @@ from occworlds.train import (
     Trainer,
     TrainingError,
     apply_overrides,
+    engine,
     latest_checkpoint,
     load_recipe,
 )
@@ -195,7 +196,9 @@ def test_a_world_model_learns_the_datas_flow_as_a_second_target(data, tmp_path, 
     assert from_pretrained(tmp_path / "final").flow_head is not None
 
 
-def test_a_world_model_fits_its_agent_forecaster_on_the_boxes_first_and_resumes_with_it(data, tmp_path, tokenizer_run):
+def test_a_world_model_fits_its_agent_forecaster_on_the_boxes_first_and_resumes_with_it(
+    data, tmp_path, tokenizer_run, monkeypatch
+):
     fields = {"model": {**MODEL, "agent_forecaster": True}, "agent_steps": 20, "checkpoint_every": 2}
     run = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", max_steps=2, **fields)
     fitted = {k: v.clone() for k, v in run.module.agent_forecaster.state_dict().items()}
@@ -204,6 +207,17 @@ def test_a_world_model_fits_its_agent_forecaster_on_the_boxes_first_and_resumes_
     trained = from_pretrained(tmp_path / "final").agent_forecaster
     for name, value in trained.state_dict().items():  # ... and stage 2 left it as fitted
         assert torch.equal(value, fitted[name]), name
+
+    def refit(*args, **kwargs):
+        raise AssertionError("a resumed run fitted its agent forecaster again")
+
+    monkeypatch.setattr(engine, "fit_agent_forecaster", refit)
+    fields["max_steps"] = 3
+    resumed = trainer(data, tmp_path, "world-model", tokenizer=tokenizer_run / "final", resume=True, **fields)
+    assert resumed.step == 2  # from the checkpoint, the fitted forecaster with it
+    for name, value in resumed.module.agent_forecaster.state_dict().items():
+        assert torch.equal(value, fitted[name]), name
+    resumed.folder.release()
     with pytest.raises(ConfigError, match="agent_steps is a number of steps, >= 0"):
         TrainConfig.from_dict(recipe(data, tmp_path / "bad", "world-model", agent_steps=-1))
 

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .agent_motion import AgentTracks, with_futures
+from .agent_motion import AgentTracks, observed_tracks, with_futures
 
 __all__ = ["AgentForecaster", "AgentModes", "agent_loss"]
 
@@ -96,6 +96,15 @@ class AgentForecaster(nn.Module):
         spins = modes.spins.gather(2, best.expand(-1, -1, 1, self.steps))[:, :, 0]
         agents = {k: v.to(offsets.device) for k, v in tracks.agents.items()}
         return with_futures(agents, offsets, spins)
+
+    def forecast(
+        self, agents: dict[str, torch.Tensor], H: int, ego2global: torch.Tensor, lidar2ego: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """The agents of the last observed frame H - 1 of a window with their forecast futures, on the
+        boxes' device: what :func:`~occworlds.models.agent_motion.observed_steps` gives with their last
+        step repeated. `agents`: the window's box fields (B, T, N, ...); the poses (B, T, 4, 4)."""
+        tracks = observed_tracks(agents, H - 1, ego2global, lidar2ego, self.history)
+        return {k: v.to(agents["boxes"].device) for k, v in self(tracks).items()}
 
 
 def agent_loss(

@@ -27,7 +27,7 @@ from torch import nn
 from ..contract import OCC3D_NUSCENES, OccupancySpec, check_ego, check_occupancy
 from ..errors import InputError
 from .agent_forecaster import AgentForecaster
-from .agent_motion import move_agents, observed_steps, observed_tracks
+from .agent_motion import move_agents, observed_steps
 from .world_model import Forecast
 
 __all__ = ["BASELINES", "AgentsMoved", "CopyLast", "CopyWarped", "Extrapolated", "warp_occupancy"]
@@ -181,8 +181,7 @@ class AgentsMoved(CopyLast):
         agents, lidar2ego = kw.pop("agents"), kw.pop("lidar2ego")
         H = occ.shape[1]
         if self.forecaster is not None:
-            tracks = observed_tracks(agents, H - 1, kw["ego2global"], lidar2ego, self.forecaster.history)
-            last = {k: v.cpu() for k, v in self.forecaster(tracks).items()}
+            last = self.forecaster.forecast(agents, H, kw["ego2global"], lidar2ego)
         elif self.constant_velocity:
             last = observed_steps(agents, H, kw["ego2global"], lidar2ego)
         else:

@@ -54,18 +54,23 @@ def copy_kept_voxels(
     for s in range(decoded.shape[1]):
         source = move_ids(source[:, None, None], moves[:, s : s + 1], extent)[:, 0, 0]
         source = torch.where(kept[:, s], source, s + 1)
-        frame = decoded[:, s]
-        for j in range(s + 1):  # frame j (0: observed, 1..: decoded), moved into frame s by steps j .. s at once
+        # Frame j (0: observed, 1..: decoded) moved into frame s by steps j .. s at once; the observed one
+        # always: the static world of voxel_copy_static is it too.
+        observed_here = _moved_into(observed[:, s : s + 1], moves[:, : s + 1], extent)  # (B, X, Y, Z)
+        frame = torch.where((source == 0)[..., None], observed_here, decoded[:, s])
+        for j in range(1, s + 1):
             here = source == j
-            if not here.any():
-                continue
-            pose = compose_steps(moves[:, j : s + 1])[:, -1:]  # (B, 1, P): forecast frame s in frame j
-            seen = observed[:, s : s + 1] if j == 0 else decoded_columns[:, j - 1 : j]  # (B, 1, Z, X, Y)
-            columns = move_ids(seen, pose, extent)
-            frame = torch.where(here[..., None], rearrange(columns, "b 1 z x y -> b x y z"), frame)
-        if movable is not None:  # the static world as observed, moved into this frame: the decoding adds what moves
-            whole = move_ids(observed[:, s : s + 1], compose_steps(moves[:, : s + 1])[:, -1:], extent)
-            whole = rearrange(whole, "b 1 z x y -> b x y z")
-            frame = torch.where(movable[frame] | movable[whole], frame, whole)
+            if here.any():
+                columns = _moved_into(decoded_columns[:, j - 1 : j], moves[:, j : s + 1], extent)
+                frame = torch.where(here[..., None], columns, frame)
+        if movable is not None:  # the static world as observed: the decoding adds what moves
+            frame = torch.where(movable[frame] | movable[observed_here], frame, observed_here)
         frames.append(frame)
     return torch.stack(frames, 1)
+
+
+def _moved_into(columns: torch.Tensor, steps: torch.Tensor, extent: tuple[float, float]) -> torch.Tensor:
+    """A frame's columns ``(B, 1, Z, X, Y)`` moved by the ego `steps` ``(B, k, P)`` composed, into the frame
+    after the last of them -> ``(B, X, Y, Z)``."""
+    moved = move_ids(columns, compose_steps(steps)[:, -1:], extent)
+    return rearrange(moved, "b 1 z x y -> b x y z")

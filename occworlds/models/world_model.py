@@ -27,7 +27,7 @@ from ..precision import is_exact_arithmetic
 from ..registry import register, register_base
 from ..tokenizers.base import QuantizedScale, Tokenizer, lookup_codes
 from .agent_forecaster import AgentForecaster
-from .agent_motion import movable_classes, move_agents, move_by_flow, observed_steps, observed_tracks
+from .agent_motion import movable_classes, move_agents, move_by_flow, observed_steps
 from .config import WORLD_MODEL_TYPE, WorldModelConfig
 from .ego_planner import EgoHistoryPlanner
 from .flow_head import FlowHead, flow_loss, token_flow
@@ -469,8 +469,7 @@ class WorldModel(nn.Module, HubMixin):
         agents, H = {k: v.cpu() for k, v in agents.items()}, ego2global.shape[1]
         if how == "last_step":
             return observed_steps(agents, H, ego2global, lidar2ego)
-        tracks = observed_tracks(agents, H - 1, ego2global, lidar2ego, self.cfg.agent_history)
-        return {k: v.cpu() for k, v in self.agent_forecaster(tracks).items()}
+        return self.agent_forecaster.forecast(agents, H, ego2global, lidar2ego)
 
     def _check_observed(self, occ: torch.Tensor, cfg: WorldModelConfig, **given: Any) -> None:
         """Raise unless every observed field a forecast under `cfg` reads is given, its poses finite, one per

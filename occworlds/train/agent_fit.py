@@ -3,8 +3,9 @@
 The forecaster (``models.agent_forecaster``) reads only boxes and poses, so it needs no occupancy and
 no tokens: its own few thousand steps over every scene's windows take seconds, where a stage-2 step
 shows it one window (trained inside stage 2 on the synthetic-v1 recipe's 720 windows, it moved the
-agents of the true-pose warp 0.1 mIoU at 1 s; fitted here, 1.5; docs/history.md). Fitted once, it is
-frozen, and the world model trains as without it; a resumed run has it in its checkpoint.
+agents of the true-pose warp 0.1 mIoU at 1 s; fitted here, 1.8-2.0 in the three seeds' runs;
+docs/history.md). Fitted once, it is frozen, and the world model trains as without it; a resumed run
+has it in its checkpoint.
 """
 
 from __future__ import annotations
@@ -69,7 +70,8 @@ def fit_agent_forecaster(
         agents, ego2global, lidar2ego = _batch(index, chosen, frames)
         frame = int(rng.integers(frames))
         tracks = observed_tracks(agents, frame, ego2global, lidar2ego, forecaster.history)
-        loss = agent_loss(forecaster.modes(tracks), {k: v[:, frame] for k, v in agents.items()})
+        truth = {k: v[:, frame].to(forecaster.out.weight.device) for k, v in agents.items()}
+        loss = agent_loss(forecaster.modes(tracks), truth)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

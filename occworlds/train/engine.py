@@ -149,6 +149,8 @@ class Trainer:
         try:
             if resume:
                 self._resume()
+            if self.step == 0:  # a resumed run has its fitted agent forecaster in the checkpoint
+                self._fit_agent_forecaster()
         except BaseException:
             self.folder.release()
             raise
@@ -183,22 +185,25 @@ class Trainer:
         if cfg.stage == "world-model":
             loaded = load_trained_tokenizer(self.module, tokenizer, cfg.data.root)
             self.model_config = {**self.model_config, "tokenizer": loaded}
-            if self.module.agent_forecaster is not None:  # a resumed run then loads the fitted one it saved
-                first, last = fit_agent_forecaster(
-                    self.module.agent_forecaster,
-                    self.windows.index,
-                    steps=cfg.agent_steps,
-                    frames=cfg.data.window,
-                    seed=cfg.seed,
-                )
-                logger.info(
-                    "agent forecaster fitted on the boxes in %d steps: loss %.3f -> %.3f", cfg.agent_steps, first, last
-                )
             if cfg.token_cache_gib:
                 frames = sum(len(scene) for scene in self.windows.index.scenes)
                 self.token_cache = TokenCache(self.module.tokenizer, frames, cfg.token_cache_gib)
         self.module.to(self.ctx.device).train()
         set_activation_checkpointing(self.module, cfg.activation_checkpointing)
+
+    def _fit_agent_forecaster(self) -> None:
+        """Fit a world model's agent forecaster on the training split's boxes before stage 2, which leaves
+        it frozen (occworlds.train.agent_fit)."""
+        forecaster = getattr(self.module, "agent_forecaster", None)
+        if forecaster is None:
+            return
+        cfg = self.cfg
+        first, last = fit_agent_forecaster(
+            forecaster, self.windows.index, steps=cfg.agent_steps, frames=cfg.data.window, seed=cfg.seed
+        )
+        if self.ema is not None:  # the average starts from the fitted forecaster and keeps it
+            self.ema.module.agent_forecaster.load_state_dict(forecaster.state_dict())
+        logger.info("agent forecaster fitted on the boxes in %d steps: loss %.3f -> %.3f", cfg.agent_steps, first, last)
 
     def _resume(self) -> None:
         ema = None if self.ema is None else self.ema.module
